@@ -1,0 +1,439 @@
+"""The hardware abstraction: the driver base class, its lifecycle, and the
+registry of drivers.
+
+A driver is the only thing in rigctl that touches the rig. Its lifecycle
+states have physical meaning (after ros2_control):
+
+``UNCONFIGURED``
+    No I/O open. Nothing is read, nothing moves.
+``INACTIVE``
+    I/O open; sensors are read every cycle; the actuators are **held** where
+    they are (setpoints are ignored).
+``ACTIVE``
+    Setpoints are honoured.
+``FAULT``
+    Something failed; the driver holds the actuators (or the hardware's own
+    interlock does) and reports why in :attr:`RigDriver.fault_reason`.
+
+Each transition has one hook (``_on_configure``, ``_on_activate``,
+``_on_deactivate``, ``_on_cleanup``, ``_on_error``, ``_on_reset``) that a
+backend may override. The real-time operation :meth:`RigDriver.exchange`
+is a template method (after python-can's ``recv``/``_recv_internal``): it
+checks the state, calls the backend's ``_exchange`` and turns any exception
+into a FAULT status; nothing is raised through the real-time cycle.
+
+Backends are found by name in :data:`BUILTIN_DRIVERS`, in the entry-point
+group ``rigctl.drivers``, or by an import path ``package.module:Class``.
+"""
+
+from __future__ import annotations
+
+import enum
+import importlib
+import warnings
+from collections.abc import Mapping
+from importlib import metadata
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from rigctl.errors import (
+    DriverDependencyError,
+    DriverError,
+    DriverNotFoundError,
+    DriverStateError,
+)
+
+if TYPE_CHECKING:
+    from rigctl.config import RigConfig
+    from rigctl.signals import Channel
+
+__all__ = [
+    "BUILTIN_DRIVERS",
+    "ENTRY_POINT_GROUP",
+    "Frame",
+    "RigDriver",
+    "State",
+    "Status",
+    "create_driver",
+    "load_driver_class",
+]
+
+ENTRY_POINT_GROUP = "rigctl.drivers"
+
+#: Built-in drivers: name -> "module:Class", imported lazily so that a missing
+#: optional dependency of one backend never breaks another.
+BUILTIN_DRIVERS: dict[str, str] = {
+    "sim": "drivers.sim:SimDriver",
+    "can": "drivers.can:CanDriver",
+    "analog": "drivers.analog:AnalogDriver",
+}
+
+
+class State(enum.Enum):
+    """Lifecycle state of a driver (see the module docstring)."""
+
+    UNCONFIGURED = "unconfigured"
+    INACTIVE = "inactive"
+    ACTIVE = "active"
+    FAULT = "fault"
+
+
+class Status(enum.IntFlag):
+    """Health/status word returned with every frame of measurements.
+
+    ``OK`` (0) means healthy. Any of the fault bits makes the supervisor trip;
+    ``HELD`` only says that setpoints are not being honoured (the driver is
+    not ACTIVE).
+    """
+
+    OK = 0
+    FAULT = 1 << 0  #: the driver is in FAULT (see fault_reason)
+    COMM_LOST = 1 << 1  #: heartbeat or frames from the rig missing
+    SENSOR_FAULT = 1 << 2  #: the rig reports a sensor dropout or invalid reading
+    ACTUATOR_FAULT = 1 << 3  #: actuator stalled, end-stop, valve fault
+    PRESSURE_LOW = 1 << 4  #: hydraulic supply pressure below its minimum
+    OUT_OF_RANGE = 1 << 5  #: a value outside its encodable or physical range
+    SEQUENCE_ERROR = 1 << 6  #: missing or out-of-order frames (counters)
+    HELD = 1 << 7  #: actuators held; setpoints ignored (not ACTIVE)
+
+    @property
+    def is_fault(self) -> bool:
+        """True when any bit other than ``HELD`` is set."""
+        return bool(self & ~Status.HELD)
+
+    def describe(self) -> str:
+        """Names of the set bits, e.g. ``"COMM_LOST|SEQUENCE_ERROR"``."""
+        if self == Status.OK:
+            return "OK"
+        return "|".join(b.name for b in Status if b and b in self and b.name)
+
+
+class Frame:
+    """One frame of measurements, owned and reused by its driver.
+
+    Attributes
+    ----------
+    values : numpy.ndarray, shape (n_channels,)
+        Every configured channel, in the order of :attr:`RigDriver.channels`,
+        in engineering units. NaN marks a reading the driver does not have.
+    timestamp : float
+        Time of the measurement on the driver's clock (s).
+    status : Status
+        Health word for this frame.
+    """
+
+    __slots__ = ("status", "timestamp", "values")
+
+    def __init__(self, n_channels: int) -> None:
+        self.values = np.full(n_channels, np.nan)
+        self.timestamp = 0.0
+        self.status = Status.OK
+
+
+class RigDriver:
+    """Base class of every driver.
+
+    Parameters
+    ----------
+    rig : RigConfig
+        The rig: channels (measured, in this order in every frame), actuators
+        (setpoints in this order), sample rate.
+    settings : mapping, optional
+        Backend settings (``[driver.settings]`` of the rig file); default
+        ``rig.driver.settings``.
+
+    Notes
+    -----
+    A backend implements ``_exchange`` and whichever lifecycle hooks it
+    needs; it may also override ``_exchange_block`` when its hardware is
+    clocked in blocks. Backends must not raise from ``_exchange`` for
+    conditions the loop can act on; they set status bits instead. An
+    exception escaping ``_exchange`` is still caught and becomes a FAULT.
+    """
+
+    #: Name used in the registry and in messages.
+    driver_name: ClassVar[str] = "base"
+    #: True when the backend's own hardware clock paces the exchange (the
+    #: loop then does not sleep between cycles).
+    hardware_timed: ClassVar[bool] = False
+
+    def __init__(self, rig: RigConfig, settings: Mapping[str, Any] | None = None) -> None:
+        self.rig = rig
+        self.settings: dict[str, Any] = dict(rig.driver.settings if settings is None else settings)
+        self.channels: tuple[Channel, ...] = tuple(rig.measured_channels())
+        self.actuator_names: tuple[str, ...] = tuple(a.name for a in rig.actuators)
+        self.sample_rate = float(rig.sample_rate_hz)
+        self.period_s = 1.0 / self.sample_rate
+        self.state = State.UNCONFIGURED
+        self.fault_reason = ""
+        self.frame = Frame(len(self.channels))
+        self._closed = False
+
+    # -- description ---------------------------------------------------------------
+
+    def describe(self) -> dict[str, Any]:
+        """Description of the driver and its channels (the same channel
+        descriptions the recording and monitoring use)."""
+        return {
+            "driver": self.driver_name,
+            "sample_rate_hz": self.sample_rate,
+            "channels": [c.to_dict() for c in self.channels],
+            "actuators": list(self.actuator_names),
+        }
+
+    def channel_index(self, name: str) -> int:
+        for i, c in enumerate(self.channels):
+            if c.name == name:
+                return i
+        raise DriverError(f"driver {self.driver_name!r} has no channel {name!r}")
+
+    # -- lifecycle -----------------------------------------------------------------
+
+    def _transition(self, allowed: tuple[State, ...], target: State, hook: str) -> None:
+        if self.state not in allowed:
+            raise DriverStateError(
+                f"{self.driver_name}: cannot go to {target.name} from {self.state.name} "
+                f"(allowed from {', '.join(s.name for s in allowed)})"
+            )
+        try:
+            getattr(self, hook)()
+        except DriverError:
+            raise
+        except Exception as exc:  # a backend failure during set-up is a driver error
+            self._enter_fault(f"{hook[4:]} failed: {exc}")
+            raise DriverError(f"{self.driver_name}: {hook[4:]} failed: {exc}") from exc
+        self.state = target
+
+    def configure(self) -> None:
+        """UNCONFIGURED -> INACTIVE: open I/O, start reading sensors."""
+        self._closed = False
+        self._transition((State.UNCONFIGURED,), State.INACTIVE, "_on_configure")
+
+    def activate(self) -> None:
+        """INACTIVE -> ACTIVE: setpoints are honoured from the next exchange.
+
+        The caller (the safety supervisor) must send setpoints that start at
+        the actuators' current positions: activation never moves anything by
+        itself.
+        """
+        self._transition((State.INACTIVE,), State.ACTIVE, "_on_activate")
+
+    def deactivate(self) -> None:
+        """ACTIVE -> INACTIVE: hold the actuators where they are."""
+        self._transition((State.ACTIVE,), State.INACTIVE, "_on_deactivate")
+
+    def cleanup(self) -> None:
+        """INACTIVE -> UNCONFIGURED: close I/O."""
+        self._transition((State.INACTIVE,), State.UNCONFIGURED, "_on_cleanup")
+
+    def reset(self) -> None:
+        """FAULT -> INACTIVE, when the backend agrees that the fault has cleared.
+
+        Raises
+        ------
+        DriverStateError
+            When not in FAULT, or when ``_on_reset`` refuses.
+        """
+        self._transition((State.FAULT,), State.INACTIVE, "_on_reset")
+        self.fault_reason = ""
+
+    def fault(self, reason: str) -> None:
+        """Enter FAULT from any state (called by the supervisor or a backend)."""
+        self._enter_fault(reason)
+
+    def _enter_fault(self, reason: str) -> None:
+        if self.state is not State.FAULT:
+            self.fault_reason = reason
+            self.state = State.FAULT
+            try:
+                self._on_error(reason)
+            except Exception as exc:  # the error hook must not mask the fault
+                self.fault_reason = f"{reason}; error hook failed: {exc}"
+
+    def close(self) -> None:
+        """Close all I/O from any state. Safe to call more than once."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self.state is State.ACTIVE:
+                self._on_deactivate()
+            if self.state is not State.UNCONFIGURED:
+                self._on_cleanup()
+        finally:
+            self._on_close()
+            self.state = State.UNCONFIGURED
+
+    def __enter__(self) -> RigDriver:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        if not getattr(self, "_closed", True) and getattr(self, "state", None) not in (
+            None,
+            State.UNCONFIGURED,
+        ):
+            warnings.warn(
+                f"driver {self.driver_name!r} was not closed", ResourceWarning, stacklevel=1
+            )
+
+    # -- hooks (backends override what they need) -----------------------------------
+
+    def _on_configure(self) -> None:
+        """Open I/O. Called once on UNCONFIGURED -> INACTIVE."""
+
+    def _on_activate(self) -> None:
+        """Start honouring setpoints. Called on INACTIVE -> ACTIVE."""
+
+    def _on_deactivate(self) -> None:
+        """Hold the actuators. Called on ACTIVE -> INACTIVE and by close()."""
+
+    def _on_cleanup(self) -> None:
+        """Close I/O. Called on INACTIVE -> UNCONFIGURED and by close()."""
+
+    def _on_error(self, reason: str) -> None:
+        """Make the hardware safe after a fault. Called on entry to FAULT."""
+
+    def _on_reset(self) -> None:
+        """Clear a fault; raise DriverStateError to refuse. Called on FAULT -> INACTIVE."""
+
+    def _on_close(self) -> None:
+        """Release everything (always called once by close())."""
+
+    # -- real time -----------------------------------------------------------------
+
+    def exchange(self, setpoints: np.ndarray) -> Frame:
+        """Send one setpoint per actuator (m) and return one frame of measurements.
+
+        Called in the real-time loop, once per cycle. Returns the driver's own
+        :class:`Frame` (overwritten by the next call: copy what you keep).
+        Never raises for a backend failure: the driver goes to FAULT and the
+        frame's status carries ``Status.FAULT``.
+
+        Parameters
+        ----------
+        setpoints : numpy.ndarray, shape (n_actuators,)
+            Actuator position commands (m), in the order of the rig's
+            actuators. Ignored unless the driver is ACTIVE.
+        """
+        frame = self.frame
+        state = self.state
+        if state is State.UNCONFIGURED:
+            frame.values[:] = np.nan
+            frame.status = Status.FAULT
+            return frame
+        try:
+            status = self._exchange(setpoints, frame, state is State.ACTIVE)
+        except Exception as exc:
+            self._enter_fault(f"exchange failed: {type(exc).__name__}: {exc}")
+            frame.status = Status.FAULT
+            return frame
+        if self.state is State.FAULT:
+            status |= Status.FAULT
+        elif self.state is not State.ACTIVE:
+            status |= Status.HELD
+        frame.status = status
+        return frame
+
+    def exchange_block(
+        self, setpoints: np.ndarray, values: np.ndarray, timestamps: np.ndarray
+    ) -> Status:
+        """Exchange ``n`` cycles at once (hardware-timed backends).
+
+        Parameters
+        ----------
+        setpoints : numpy.ndarray, shape (n, n_actuators)
+            Setpoints (m) for ``n`` consecutive cycles.
+        values : numpy.ndarray, shape (n, n_channels)
+            Filled with the measurements.
+        timestamps : numpy.ndarray, shape (n,)
+            Filled with the time of each frame (s).
+
+        Returns
+        -------
+        Status
+            The OR of the status of every frame in the block.
+        """
+        total = Status.OK
+        for i in range(setpoints.shape[0]):
+            frame = self.exchange(setpoints[i])
+            values[i] = frame.values
+            timestamps[i] = frame.timestamp
+            total |= frame.status
+        return total
+
+    def _exchange(self, setpoints: np.ndarray, frame: Frame, active: bool) -> Status:
+        """Backend hook: honour ``setpoints`` if ``active`` (else hold), fill
+        ``frame.values`` and ``frame.timestamp``, return the status bits."""
+        raise NotImplementedError(f"driver {self.driver_name!r} does not implement _exchange")
+
+
+# ------------------------------------------------------------------------ registry
+
+
+def _import_target(target: str, name: str) -> type[RigDriver]:
+    module_name, _, attr = target.partition(":")
+    if not module_name or not attr:
+        raise DriverNotFoundError(
+            f"driver {name!r}: import path {target!r} must look like 'package.module:Class'"
+        )
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        missing = exc.name or "?"
+        if missing == module_name or module_name.startswith(missing + "."):
+            raise DriverNotFoundError(
+                f"driver {name!r}: module {module_name!r} not found"
+            ) from exc
+        raise DriverDependencyError(
+            f"driver {name!r} (module {module_name!r}) needs the package {missing!r}, which is "
+            f"not installed: {exc}"
+        ) from exc
+    except ImportError as exc:
+        raise DriverDependencyError(
+            f"driver {name!r} (module {module_name!r}) could not be imported: {exc}"
+        ) from exc
+    try:
+        cls = getattr(module, attr)
+    except AttributeError:
+        raise DriverNotFoundError(
+            f"driver {name!r}: module {module_name!r} has no attribute {attr!r}"
+        ) from None
+    if not (isinstance(cls, type) and issubclass(cls, RigDriver)):
+        raise DriverNotFoundError(f"driver {name!r}: {target!r} is not a RigDriver subclass")
+    return cls
+
+
+def load_driver_class(name: str) -> type[RigDriver]:
+    """Find a driver class by registry name, entry point or import path.
+
+    Raises
+    ------
+    DriverNotFoundError
+        No such driver (the message lists the known names).
+    DriverDependencyError
+        The driver exists but an optional dependency is missing.
+    """
+    if ":" in name:
+        return _import_target(name, name)
+    if name in BUILTIN_DRIVERS:
+        return _import_target(BUILTIN_DRIVERS[name], name)
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == name:
+            return _import_target(ep.value, name)
+    known = sorted(
+        {*BUILTIN_DRIVERS, *(ep.name for ep in metadata.entry_points(group=ENTRY_POINT_GROUP))}
+    )
+    raise DriverNotFoundError(
+        f"no driver named {name!r}; known drivers: {', '.join(known)} "
+        f"(or give an import path 'package.module:Class')"
+    )
+
+
+def create_driver(rig: RigConfig, **kwargs: Any) -> RigDriver:
+    """Instantiate the driver named in ``rig.driver`` (UNCONFIGURED)."""
+    cls = load_driver_class(rig.driver.name)
+    return cls(rig, **kwargs)

@@ -1,0 +1,129 @@
+"""The exception hierarchy of rigctl.
+
+Every error rigctl raises on purpose derives from :class:`RigctlError` and,
+where a built-in exception describes the same situation, from that built-in
+too, so callers may catch either (``except ValueError`` keeps working for a
+bad configuration value). The CLI maps the classes to exit codes: errors of
+bad input (:class:`InputError` and its children) exit 2; a run that trips or
+misses its criteria exits 1.
+
+The real-time drive loop never lets these escape a cycle: drivers report
+faults as a status word (see :mod:`drivers.base`), and the supervisor turns
+them into a trip.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ConfigError",
+    "DriveLimitError",
+    "DriverDependencyError",
+    "DriverError",
+    "DriverNotFoundError",
+    "DriverStateError",
+    "FormatError",
+    "InputError",
+    "IterationError",
+    "ModelError",
+    "RigctlError",
+    "SafetyError",
+    "SignalError",
+]
+
+
+class RigctlError(Exception):
+    """Base class of every error rigctl raises on purpose."""
+
+
+class InputError(RigctlError, ValueError):
+    """Bad input from the operator: a file, a value, an option.
+
+    The CLI prints the message without a traceback and exits 2.
+    """
+
+
+class ConfigError(InputError):
+    """An invalid configuration file, environment override or CLI flag.
+
+    Examples: ``sample_rate_hz = -5`` in ``rig.toml``; ``alpha + gamma != 1``
+    in a vehicle file; ``RIGCTL_SAMPLE_RATE_HZ=fast``. The message names the
+    file, the field path, the bad value and what is allowed.
+    """
+
+
+class FormatError(InputError):
+    """A file that cannot be read as the format it claims to be.
+
+    Examples: an RPC III file whose header has no ``CHANNELS`` key, an MCAP
+    file cut off inside its header, a CSV row with a missing column. The
+    message names the file and what is wrong.
+    """
+
+    def __init__(self, path: object, problem: str) -> None:
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+class SignalError(InputError):
+    """A time history that is not valid: NaN samples, a non-positive sample
+    rate, duplicate channel names, a channel that does not exist."""
+
+
+class ModelError(InputError):
+    """Vehicle-model parameters or arguments that make no physical sense:
+    negative stiffness, ``alpha + gamma != 1``, zero speed."""
+
+
+class DriveLimitError(InputError):
+    """A drive refused before any motion because it violates an actuator
+    limit (stroke, velocity, acceleration) or does not fit the rig.
+
+    Attributes name the channel, the time (s) and the offending value.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        channel: str | None = None,
+        time_s: float | None = None,
+        value: float | None = None,
+        limit: float | None = None,
+    ) -> None:
+        self.channel = channel
+        self.time_s = time_s
+        self.value = value
+        self.limit = limit
+        super().__init__(message)
+
+
+class SafetyError(RigctlError, RuntimeError):
+    """A safety condition that ended a run (a trip, an abort)."""
+
+
+class IterationError(RigctlError, RuntimeError):
+    """Drive iteration cannot go on (for example a diverging update that no
+    gain reduction rescues)."""
+
+
+class DriverError(RigctlError, RuntimeError):
+    """A driver could not be set up or used (outside the real-time cycle)."""
+
+
+class DriverNotFoundError(DriverError, LookupError):
+    """No driver is registered under the requested name or import path."""
+
+
+class DriverDependencyError(DriverError, ImportError):
+    """A driver's optional dependency is not installed.
+
+    Example: ``driver = "analog"`` with ``backend = "nidaqmx"`` when the
+    ``nidaqmx`` package is missing. The message names the driver, the module
+    and the cause.
+    """
+
+
+class DriverStateError(DriverError):
+    """A lifecycle transition that is not allowed from the current state
+    (for example ``activate()`` on an UNCONFIGURED driver)."""
