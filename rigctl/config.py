@@ -287,7 +287,9 @@ class MonitoringConfig(_Model):
 class RecordingConfig(_Model):
     """Streaming MCAP recording."""
 
-    chunk_period_s: float = Field(0.5, gt=0, le=1.0, description="flush a chunk at least this often")
+    chunk_period_s: float = Field(
+        0.5, gt=0, le=1.0, description="flush a chunk at least this often (s)"
+    )
     queue_blocks: int = Field(256, ge=4, description="blocks the loop may queue before dropping")
 
 

@@ -59,7 +59,8 @@ class Channel:
             raise SignalError(f"channel name must be a non-empty string, got {self.name!r}")
         if self.kind not in CHANNEL_KINDS:
             raise SignalError(
-                f"channel {self.name!r}: kind {self.kind!r} is not one of {', '.join(CHANNEL_KINDS)}"
+                f"channel {self.name!r}: kind {self.kind!r} is not one of "
+                f"{', '.join(CHANNEL_KINDS)}"
             )
 
     def to_dict(self) -> dict[str, str]:
@@ -151,7 +152,9 @@ class TimeHistory:
         if data.ndim == 1:
             data = data.reshape(-1, 1)
         if data.ndim != 2:
-            raise SignalError(f"samples must be 2-D (n_samples, n_channels), got shape {data.shape}")
+            raise SignalError(
+                f"samples must be 2-D (n_samples, n_channels), got shape {data.shape}"
+            )
         if data.shape[1] != len(chans):
             raise SignalError(
                 f"samples have {data.shape[1]} columns but {len(chans)} channels are described"
@@ -350,12 +353,14 @@ class TimeHistory:
     def slice(self, t_start: float | None = None, t_stop: float | None = None) -> TimeHistory:
         """Samples with ``t_start <= t < t_stop`` (s, on the record's own time
         axis, which begins at :attr:`start_time`)."""
-        i0 = 0 if t_start is None else math.ceil((t_start - self.start_time) * self.sample_rate - 1e-9)
-        i1 = (
-            self.n_samples
-            if t_stop is None
-            else math.ceil((t_stop - self.start_time) * self.sample_rate - 1e-9)
-        )
+        def to_index(t: float | None, default: int) -> int:
+            if t is None:
+                return default
+            # the tolerance keeps t = k/rate on sample k despite rounding
+            return math.ceil((t - self.start_time) * self.sample_rate - 1e-9)
+
+        i0 = to_index(t_start, 0)
+        i1 = to_index(t_stop, self.n_samples)
         i0 = min(max(i0, 0), self.n_samples)
         i1 = min(max(i1, i0), self.n_samples)
         return self.replace(
@@ -368,7 +373,8 @@ class TimeHistory:
         for o in others:
             if o.sample_rate != self.sample_rate:
                 raise SignalError(
-                    f"cannot concatenate records at {self.sample_rate:g} Hz and {o.sample_rate:g} Hz"
+                    f"cannot concatenate records at {self.sample_rate:g} Hz and "
+                    f"{o.sample_rate:g} Hz"
                 )
             if o.channels != self.channels:
                 raise SignalError(
