@@ -159,20 +159,24 @@ class TimeHistory:
             raise SignalError(
                 f"samples have {data.shape[1]} columns but {len(chans)} channels are described"
             )
+        try:
+            start = float(start_time)
+        except (TypeError, ValueError):
+            raise SignalError(f"start time must be a number (s), got {start_time!r}") from None
+        if not math.isfinite(start):
+            raise SignalError(f"start time must be finite, got {start_time!r}")
         if not allow_nonfinite and data.size and not np.isfinite(data).all():
             bad_row, bad_col = np.argwhere(~np.isfinite(data))[0]
             raise SignalError(
                 f"channel {chans[bad_col].name!r} has a non-finite sample "
-                f"({data[bad_row, bad_col]}) at t = {start_time + bad_row / rate:.6g} s"
+                f"({data[bad_row, bad_col]}) at t = {start + bad_row / rate:.6g} s"
             )
-        if not math.isfinite(float(start_time)):
-            raise SignalError(f"start time must be finite, got {start_time!r}")
         data.setflags(write=False)
         self.sample_rate = rate
         self._channels = chans
         self._samples = data
         self._index = {c.name: i for i, c in enumerate(chans)}
-        self.start_time = float(start_time)
+        self.start_time = start
         meta = dict(metadata or {})
         meta.setdefault("source", "")
         meta.setdefault("created", _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
@@ -209,6 +213,11 @@ class TimeHistory:
             raise SignalError(
                 f"time is not strictly increasing at sample {i + 1} (t = {t[i + 1]:.6g} s "
                 f"after {t[i]:.6g} s)"
+            )
+        n_rows = np.shape(samples)[0] if np.ndim(samples) else 0
+        if n_rows != t.size:
+            raise SignalError(
+                f"the time column has {t.size} values but the samples have {n_rows} rows"
             )
         step = (t[-1] - t[0]) / (t.size - 1)
         worst = float(np.max(np.abs(dt - step)))
@@ -422,17 +431,24 @@ class TimeHistory:
             )
         return self
 
-    def statistics(self) -> dict[str, dict[str, float]]:
+    def statistics(self, *, ddof: int = 1) -> dict[str, dict[str, float]]:
         """Per-channel max, min, mean, std and rms (see :func:`channel_statistics`)."""
         return {
-            c.name: channel_statistics(self._samples[:, i]) for i, c in enumerate(self._channels)
+            c.name: channel_statistics(self._samples[:, i], ddof=ddof)
+            for i, c in enumerate(self._channels)
         }
 
 
-def channel_statistics(x: Any) -> dict[str, float]:
-    """Max, min, mean, population standard deviation and rms of a 1-D signal,
-    NaN-aware (NaN samples are ignored). The population std (ddof=0) is the
-    convention of the nCode statistics stored in RPC III headers."""
+def channel_statistics(x: Any, *, ddof: int = 1) -> dict[str, float]:
+    """Max, min, mean, standard deviation and rms of a 1-D signal, NaN-aware
+    (NaN samples are ignored).
+
+    ``std`` is the sample standard deviation (``ddof=1``, divisor ``n - 1``)
+    by default: that is the convention of the nCode statistics stored in RPC
+    III headers (``NCODE_STAT1_CHAN_n``), checked against both real files in
+    the test suite; pass ``ddof=0`` for the population value. With ``n <=
+    ddof`` samples ``std`` is NaN.
+    """
     a = np.asarray(x, dtype=np.float64)
     a = a[np.isfinite(a)]
     if a.size == 0:
@@ -442,7 +458,6 @@ def channel_statistics(x: Any) -> dict[str, float]:
         "max": float(a.max()),
         "min": float(a.min()),
         "mean": float(a.mean()),
-        "std": float(a.std()),
+        "std": float(a.std(ddof=ddof)) if a.size > ddof else float("nan"),
         "rms": float(np.sqrt(np.mean(a * a))),
     }
-

@@ -1,0 +1,499 @@
+"""RPC III time-history files (``.rsp`` responses, ``.drv`` drives, ``.tim``).
+
+RPC III is the exchange format of drive-file iteration software (MTS RPC,
+nCode): the lab's targets, drives and responses already live in it. A file is
+a sequence of fixed 512-byte blocks. The header is ``NUM_HEADER_BLOCKS``
+blocks of four 128-byte records, each a 32-byte keyword and a 96-byte value,
+ASCII, NUL padded; the first three records are ``FORMAT``,
+``NUM_HEADER_BLOCKS`` and ``NUM_PARAMS``. The data follow group by group and,
+inside a group, channel by channel, ``PTS_PER_GROUP`` samples each, as int16
+counts times ``SCALE.CHAN_n`` (``DATA_TYPE = SHORT_INTEGER``, the default) or
+float32 (``FLOATING_POINT``). The sample count is ``FRAMES * PTS_PER_FRAME``;
+the padding of the last group is trimmed.
+
+Mapping to :class:`~rigctl.signals.TimeHistory`:
+
+- channel name = ``DESC.CHAN_n`` (``chan_n`` when blank or repeated), unit =
+  ``UNITS.CHAN_n``, description = ``DESC.CHAN_n``;
+- every other header key is kept, as text, in ``metadata["rpc3"]``;
+- keys this module adds so that its own files round-trip exactly (other
+  readers ignore them): ``RIGCTL_KIND.CHAN_n`` and ``RIGCTL_DESC.CHAN_n``
+  (channel kind and description), ``RIGCTL_POINTS`` (the true sample count
+  when it is not a whole number of frames: the last frame is padded by
+  holding the final value), ``RIGCTL_START_TIME`` (s) and
+  ``RIGCTL_SAMPLE_RATE`` (Hz, only for the rare rate that no printed
+  ``DELTA_T`` reproduces exactly), ``RIGCTL_AXIS = distance`` for a road
+  profile (``DELTA_T`` then in m, see :mod:`rigctl.io.erd`).
+
+``SCALE.CHAN_n`` multiplies float32 data too when present; the writer stores
+1.0 for float32 files, so either reading of the standard gives the same
+numbers.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from rigctl.errors import FormatError, SignalError
+from rigctl.io import interval_text, snap_rate
+from rigctl.signals import CHANNEL_KINDS, Channel, TimeHistory
+
+__all__ = [
+    "DEFAULT_INT_FULL_SCALE",
+    "read_rpc3",
+    "read_rpc3_header",
+    "write_rpc3",
+]
+
+BLOCK_BYTES = 512
+RECORD_BYTES = 128
+KEY_BYTES = 32
+VALUE_BYTES = RECORD_BYTES - KEY_BYTES
+#: Full-scale int16 count when ``INT_FULL_SCALE`` is absent (the RPC III default).
+DEFAULT_INT_FULL_SCALE = 32752
+
+_BYTE_ORDER = {"BINARY_IEEE_LITTLE_END": "<", "BINARY_IEEE_BIG_END": ">", "BINARY": "<"}
+_DTYPE = {"SHORT_INTEGER": "i2", "FLOATING_POINT": "f4"}
+# Keys this module computes on write; a passed-through header must not repeat them.
+_STRUCTURAL = {
+    "FORMAT", "NUM_HEADER_BLOCKS", "NUM_PARAMS", "FILE_TYPE", "DATA_TYPE", "CHANNELS", "DELTA_T",
+    "PTS_PER_FRAME", "PTS_PER_GROUP", "FRAMES", "INT_FULL_SCALE", "PARTITIONS", "HALF_FRAMES",
+    "RIGCTL_POINTS", "RIGCTL_START_TIME", "RIGCTL_SAMPLE_RATE", "RIGCTL_AXIS",
+}
+_PER_CHANNEL = ("DESC", "UNITS", "SCALE", "UPPER_LIMIT", "LOWER_LIMIT", "MAP", "RIGCTL_KIND",
+                "RIGCTL_DESC", "PART", "PART.NCHAN_")
+
+
+# --------------------------------------------------------------------------- header
+
+
+def _parse_header(raw: bytes, path: Path) -> dict[str, str]:
+    """The header records as ``{key: value}`` in file order."""
+    if len(raw) < BLOCK_BYTES:
+        raise FormatError(
+            path, f"truncated: {len(raw)} bytes, an RPC III header needs at least {BLOCK_BYTES}"
+        )
+    expected = ("FORMAT", "NUM_HEADER_BLOCKS", "NUM_PARAMS")
+    for i, want in enumerate(expected):
+        # The magic check comes first: a PNG or a zip must be called "not RPC III".
+        key = raw[i * RECORD_BYTES:i * RECORD_BYTES + KEY_BYTES].split(b"\0", 1)[0]
+        key = key.decode("latin-1").strip()
+        if key != want:
+            raise FormatError(
+                path,
+                f"not an RPC III file: header record {i + 1} is {key[:32]!r}, expected {want!r}",
+            )
+    first = [_record(raw, i, path) for i in range(3)]
+    n_blocks = _as_int(first[1][1], "NUM_HEADER_BLOCKS", path, minimum=1)
+    n_params = _as_int(first[2][1], "NUM_PARAMS", path, minimum=3)
+    capacity = n_blocks * BLOCK_BYTES // RECORD_BYTES
+    if n_params > capacity:
+        raise FormatError(
+            path,
+            f"NUM_PARAMS = {n_params} does not fit in NUM_HEADER_BLOCKS = {n_blocks} "
+            f"(at most {capacity} records)",
+        )
+    if len(raw) < n_blocks * BLOCK_BYTES:
+        raise FormatError(
+            path,
+            f"truncated inside the header: {len(raw)} bytes, NUM_HEADER_BLOCKS = {n_blocks} "
+            f"needs {n_blocks * BLOCK_BYTES}",
+        )
+    header: dict[str, str] = {}
+    for i in range(n_params):
+        key, value = first[i] if i < 3 else _record(raw, i, path)
+        if not key:
+            raise FormatError(path, f"header record {i + 1} of {n_params} has an empty key")
+        if key in header:
+            raise FormatError(path, f"header key {key!r} appears twice (record {i + 1})")
+        header[key] = value
+    return header
+
+
+def _record(raw: bytes, i: int, path: Path) -> tuple[str, str]:
+    rec = raw[i * RECORD_BYTES:(i + 1) * RECORD_BYTES]
+    key_bytes = rec[:KEY_BYTES].split(b"\0", 1)[0]
+    try:
+        key = key_bytes.decode("ascii").strip()
+    except UnicodeDecodeError:
+        raise FormatError(path, f"header record {i + 1} has a key that is not ASCII text") from None
+    if not key.isprintable():
+        raise FormatError(path, f"header record {i + 1} has a key with control characters")
+    # Values are free text (descriptions, units): latin-1 accepts any byte.
+    value = rec[KEY_BYTES:].split(b"\0", 1)[0].decode("latin-1").strip()
+    return key, value
+
+
+def _as_int(text: str, key: str, path: Path, *, minimum: int = 0) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise FormatError(path, f"{key} = {text!r} is not an integer") from None
+    if value < minimum:
+        raise FormatError(path, f"{key} = {value} must be >= {minimum}")
+    return value
+
+
+def _as_float(text: str, key: str, path: Path) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise FormatError(path, f"{key} = {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise FormatError(path, f"{key} = {text!r} is not finite")
+    return value
+
+
+def read_rpc3_header(path: str | os.PathLike[str]) -> dict[str, str]:
+    """The header of an RPC III file as ``{key: value}`` text, in file order;
+    raises :class:`FormatError` when it is not a readable RPC III file."""
+    p = Path(path)
+    return _parse_header(_read_bytes(p), p)
+
+
+def _read_bytes(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise FormatError(path, "file not found") from None
+    except IsADirectoryError:
+        raise FormatError(path, "is a directory, not an RPC III file") from None
+    except OSError as exc:
+        raise FormatError(path, f"cannot read: {exc.strerror or exc}") from None
+
+
+# --------------------------------------------------------------------------- reader
+
+
+def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
+    """Read an RPC III time-history file.
+
+    Parameters
+    ----------
+    path : path-like
+        An ``.rsp``, ``.drv`` or ``.tim`` file, binary (little- or big-endian).
+
+    Returns
+    -------
+    TimeHistory
+        Samples in engineering units (``int16 * SCALE.CHAN_n`` or float32),
+        sample rate ``1 / DELTA_T`` (Hz), partial last group trimmed.
+
+    Raises
+    ------
+    FormatError
+        Naming the file and what is wrong: a bad magic, a missing or invalid
+        key, data shorter than the header announces, non-finite samples.
+    """
+    p = Path(path)
+    raw = _read_bytes(p)
+    header = _parse_header(raw, p)
+
+    fmt = header["FORMAT"]
+    if fmt == "ASCII":
+        raise FormatError(p, "FORMAT = ASCII RPC III files are not supported (binary only)")
+    if fmt not in _BYTE_ORDER:
+        raise FormatError(
+            p, f"FORMAT = {fmt!r} is not one of {', '.join([*_BYTE_ORDER, 'ASCII'])}"
+        )
+    file_type = header.get("FILE_TYPE", "TIME_HISTORY")
+    if file_type != "TIME_HISTORY":
+        raise FormatError(p, f"FILE_TYPE = {file_type!r}: only TIME_HISTORY files are supported")
+    data_type = header.get("DATA_TYPE", "SHORT_INTEGER")
+    if data_type not in _DTYPE:
+        raise FormatError(p, f"DATA_TYPE = {data_type!r} is not one of {', '.join(_DTYPE)}")
+    for key in ("CHANNELS", "DELTA_T", "PTS_PER_FRAME", "PTS_PER_GROUP", "FRAMES"):
+        if key not in header:
+            raise FormatError(p, f"the header has no {key} key")
+    n_channels = _as_int(header["CHANNELS"], "CHANNELS", p, minimum=1)
+    if n_channels > len(header):
+        raise FormatError(p, f"CHANNELS = {n_channels} but the header has only {len(header)} keys")
+    delta_t = _as_float(header["DELTA_T"], "DELTA_T", p)
+    if delta_t <= 0 or not math.isfinite(1.0 / delta_t):
+        raise FormatError(p, f"DELTA_T = {header['DELTA_T']!r} must be a positive time step (s)")
+    pts_per_frame = _as_int(header["PTS_PER_FRAME"], "PTS_PER_FRAME", p, minimum=1)
+    pts_per_group = _as_int(header["PTS_PER_GROUP"], "PTS_PER_GROUP", p, minimum=1)
+    frames = _as_int(header["FRAMES"], "FRAMES", p, minimum=0)
+    if "INT_FULL_SCALE" in header:
+        _as_int(header["INT_FULL_SCALE"], "INT_FULL_SCALE", p, minimum=1)
+    n_samples = frames * pts_per_frame
+    if "RIGCTL_POINTS" in header:
+        points = _as_int(header["RIGCTL_POINTS"], "RIGCTL_POINTS", p, minimum=0)
+        if points > n_samples or points <= n_samples - pts_per_frame:
+            raise FormatError(
+                p, f"RIGCTL_POINTS = {points} is not within the last frame of {n_samples} samples"
+            )
+        n_samples = points
+    rate = snap_rate(1.0 / delta_t)
+    if "RIGCTL_SAMPLE_RATE" in header:
+        noted = _as_float(header["RIGCTL_SAMPLE_RATE"], "RIGCTL_SAMPLE_RATE", p)
+        if not abs(noted - rate) <= 1e-9 * rate:
+            raise FormatError(
+                p, f"RIGCTL_SAMPLE_RATE = {noted!r} contradicts DELTA_T = {header['DELTA_T']}"
+            )
+        rate = noted
+    start_time = 0.0
+    if "RIGCTL_START_TIME" in header:
+        start_time = _as_float(header["RIGCTL_START_TIME"], "RIGCTL_START_TIME", p)
+
+    n_groups = -(-frames * pts_per_frame // pts_per_group)
+    item = np.dtype(_DTYPE[data_type]).itemsize
+    offset = int(header["NUM_HEADER_BLOCKS"]) * BLOCK_BYTES
+    need = n_groups * pts_per_group * n_channels * item
+    have = len(raw) - offset
+    if have < need:
+        raise FormatError(
+            p,
+            f"truncated data: {have} bytes after the header, {frames} frames of {pts_per_frame} "
+            f"points x {n_channels} channels in {n_groups} groups of {pts_per_group} need {need}",
+        )
+
+    channels, scales = _channels(header, n_channels, data_type, p)
+    dtype = np.dtype(_DTYPE[data_type]).newbyteorder(_BYTE_ORDER[fmt])
+    if n_groups == 0:  # FRAMES = 0; the group size must not size an empty array
+        samples = np.zeros((0, n_channels))
+    else:
+        counts = np.frombuffer(raw, dtype=dtype, count=need // item, offset=offset)
+        # (group, channel, point) -> (sample, channel)
+        grouped = counts.reshape(n_groups, n_channels, pts_per_group).transpose(0, 2, 1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            samples = grouped.reshape(-1, n_channels)[:n_samples].astype(np.float64) * scales
+    if samples.size and not np.isfinite(samples).all():
+        row, col = np.argwhere(~np.isfinite(samples))[0]
+        raise FormatError(
+            p,
+            f"channel {col + 1} ({channels[col].name!r}) has a non-finite sample "
+            f"({samples[row, col]}) at sample {row}",
+        )
+    consumed = {"FORMAT", "NUM_HEADER_BLOCKS", "NUM_PARAMS", "CHANNELS", "DELTA_T",
+                "RIGCTL_POINTS", "RIGCTL_START_TIME", "RIGCTL_SAMPLE_RATE", "RIGCTL_AXIS"}
+    consumed |= {f"{k}.CHAN_{i}" for k in ("DESC", "UNITS", "SCALE", "RIGCTL_KIND", "RIGCTL_DESC")
+                 for i in range(1, n_channels + 1)}
+    metadata: dict[str, Any] = {
+        "source": str(p),
+        "format": "rpc3",
+        "rpc3": {k: v for k, v in header.items() if k not in consumed},
+    }
+    if header.get("RIGCTL_AXIS") == "distance":
+        metadata.update(axis="distance", x_unit="m")
+    try:
+        return TimeHistory(rate, channels, samples, metadata, start_time=start_time)
+    except SignalError as exc:  # pragma: no cover - every cause is checked above
+        raise FormatError(p, str(exc)) from None
+
+
+def _channels(
+    header: Mapping[str, str], n_channels: int, data_type: str, path: Path
+) -> tuple[list[Channel], np.ndarray]:
+    channels: list[Channel] = []
+    scales = np.ones(n_channels)
+    used: set[str] = set()
+    for i in range(1, n_channels + 1):
+        key = f"SCALE.CHAN_{i}"
+        if key in header:
+            scales[i - 1] = _as_float(header[key], key, path)
+        elif data_type == "SHORT_INTEGER":
+            raise FormatError(path, f"the header has no {key} for integer data")
+        desc = header.get(f"DESC.CHAN_{i}", "")
+        name = desc if desc and desc not in used else f"chan_{i}"
+        if name in used:
+            raise FormatError(path, f"channel {i}: name {name!r} is used twice")
+        used.add(name)
+        kind = header.get(f"RIGCTL_KIND.CHAN_{i}", "other")
+        if kind not in CHANNEL_KINDS:
+            kind = "other"
+        description = header.get(f"RIGCTL_DESC.CHAN_{i}", desc)
+        channels.append(Channel(name, header.get(f"UNITS.CHAN_{i}", ""), kind, description))
+    return channels, scales
+
+
+# --------------------------------------------------------------------------- writer
+
+
+def write_rpc3(
+    path: str | os.PathLike[str],
+    th: TimeHistory,
+    *,
+    data_type: Literal["int16", "float32"] = "int16",
+    byteorder: Literal["little", "big"] = "little",
+    pts_per_frame: int = 1024,
+    frames_per_group: int = 2,
+    int_full_scale: int = DEFAULT_INT_FULL_SCALE,
+    time_type: str | None = None,
+) -> None:
+    """Write a time history as an RPC III file.
+
+    Parameters
+    ----------
+    path : path-like
+        Output file (``.rsp``, ``.drv``, ``.tim``).
+    th : TimeHistory
+        The data; samples must be finite.
+    data_type : {"int16", "float32"}
+        ``int16``: ``SHORT_INTEGER`` counts with a per-channel scale chosen so
+        that ``max |x|`` maps to ``int_full_scale`` (error at most half a
+        count, ``scale / 2``). ``float32``: ``FLOATING_POINT``.
+    byteorder : {"little", "big"}
+        ``BINARY_IEEE_LITTLE_END`` or ``BINARY_IEEE_BIG_END``.
+    pts_per_frame, frames_per_group : int
+        Layout; a group holds ``pts_per_frame * frames_per_group`` points per
+        channel. A partial last frame is padded by holding the final value and
+        the true count is kept in ``RIGCTL_POINTS``.
+    int_full_scale : int
+        Count that ``max |x|`` maps to (1..32767), default 32752.
+    time_type : str, optional
+        ``TIME_TYPE`` (``RESPONSE``, ``DRIVE``...); default from
+        ``metadata["rpc3"]`` or the extension (``.drv`` -> ``DRIVE``).
+
+    Raises
+    ------
+    FormatError
+        For non-finite samples, a bad option, or a name, unit or description
+        longer than a 96-byte header value.
+    """
+    p = Path(path)
+    if data_type not in ("int16", "float32"):
+        raise FormatError(p, f"data_type {data_type!r} is not 'int16' or 'float32'")
+    if byteorder not in ("little", "big"):
+        raise FormatError(p, f"byteorder {byteorder!r} is not 'little' or 'big'")
+    if not 1 <= int_full_scale <= 32767:
+        raise FormatError(p, f"int_full_scale {int_full_scale} must be within 1..32767")
+    if pts_per_frame < 1 or frames_per_group < 1:
+        raise FormatError(p, "pts_per_frame and frames_per_group must be >= 1")
+    x = th.samples
+    if x.size and not np.isfinite(x).all():
+        row, col = np.argwhere(~np.isfinite(x))[0]
+        raise FormatError(
+            p, f"channel {th.names[col]!r} has a non-finite sample at index {row}: RPC III "
+            f"cannot store it"
+        )
+    if data_type == "float32" and x.size and np.abs(x).max() > np.finfo(np.float32).max:
+        raise FormatError(p, "samples exceed the float32 range")
+
+    n, n_ch = x.shape
+    frames = -(-n // pts_per_frame)
+    pts_per_group = pts_per_frame * frames_per_group
+    n_groups = -(-frames // frames_per_group)
+    padded = np.zeros((n_groups * pts_per_group, n_ch))
+    padded[:n] = x
+    if n:
+        padded[n:frames * pts_per_frame] = x[-1]  # hold: no step at the end of a drive
+
+    if data_type == "int16":
+        peak = np.abs(x).max(axis=0) if n else np.zeros(n_ch)
+        scales = np.where(peak > 0, peak / int_full_scale, 1.0)
+        counts = np.rint(padded / scales)
+        data = np.clip(counts, -32768, 32767).astype(np.int16)
+    else:
+        scales = np.ones(n_ch)
+        data = padded.astype(np.float32)
+    bo = "<" if byteorder == "little" else ">"
+    body = data.reshape(n_groups, pts_per_group, n_ch).transpose(0, 2, 1)
+    body = np.ascontiguousarray(body).astype(data.dtype.newbyteorder(bo)).tobytes()
+
+    header = _header_for(
+        th, p, data_type=data_type, byteorder=byteorder, pts_per_frame=pts_per_frame,
+        pts_per_group=pts_per_group, frames=frames, int_full_scale=int_full_scale,
+        scales=scales, time_type=time_type,
+    )
+    try:
+        with p.open("wb") as fh:
+            fh.write(header)
+            fh.write(body)
+            tail = (len(header) + len(body)) % BLOCK_BYTES
+            if tail:
+                fh.write(b"\0" * (BLOCK_BYTES - tail))
+    except OSError as exc:
+        raise FormatError(p, f"cannot write: {exc.strerror or exc}") from None
+
+
+def _header_for(
+    th: TimeHistory, path: Path, *, data_type: str, byteorder: str, pts_per_frame: int,
+    pts_per_group: int, frames: int, int_full_scale: int, scales: np.ndarray,
+    time_type: str | None,
+) -> bytes:
+    passthrough = th.metadata.get("rpc3") if isinstance(th.metadata.get("rpc3"), dict) else {}
+    if time_type is None:
+        time_type = str(passthrough.get("TIME_TYPE") or
+                        ("DRIVE" if path.suffix.lower() == ".drv" else "RESPONSE"))
+    records: list[tuple[str, str]] = [
+        ("FORMAT", "BINARY_IEEE_LITTLE_END" if byteorder == "little" else "BINARY_IEEE_BIG_END"),
+        ("NUM_HEADER_BLOCKS", ""),  # filled in below
+        ("NUM_PARAMS", ""),
+        ("FILE_TYPE", "TIME_HISTORY"),
+        ("TIME_TYPE", time_type),
+        ("DATA_TYPE", "SHORT_INTEGER" if data_type == "int16" else "FLOATING_POINT"),
+        ("DELTA_T", interval_text(th.sample_rate)),
+        ("CHANNELS", str(th.n_channels)),
+        ("PTS_PER_FRAME", str(pts_per_frame)),
+        ("PTS_PER_GROUP", str(pts_per_group)),
+        ("FRAMES", str(frames)),
+        ("INT_FULL_SCALE", str(int_full_scale)),
+        ("PARTITIONS", "1"),
+        ("PART.CHAN_1", "1"),
+        ("PART.NCHAN_1", str(th.n_channels)),
+        ("HALF_FRAMES", "0"),
+    ]
+    if 1.0 / float(records[6][1]) != th.sample_rate:
+        # No float64 interval has exactly this reciprocal: keep the rate itself.
+        records.append(("RIGCTL_SAMPLE_RATE", repr(th.sample_rate)))
+    if th.n_samples != frames * pts_per_frame:
+        records.append(("RIGCTL_POINTS", str(th.n_samples)))
+    if th.start_time != 0.0:
+        records.append(("RIGCTL_START_TIME", repr(th.start_time)))
+    if th.metadata.get("axis") == "distance":
+        records.append(("RIGCTL_AXIS", "distance"))  # a road profile: DELTA_T is in m
+    for i, (c, scale) in enumerate(zip(th.channels, scales, strict=True), start=1):
+        records += [
+            (f"DESC.CHAN_{i}", c.name),
+            (f"UNITS.CHAN_{i}", c.unit),
+            (f"SCALE.CHAN_{i}", repr(float(scale))),
+            (f"UPPER_LIMIT.CHAN_{i}", "1.0"),
+            (f"LOWER_LIMIT.CHAN_{i}", "-1.0"),
+            (f"MAP.CHAN_{i}", str(i)),
+            (f"RIGCTL_KIND.CHAN_{i}", c.kind),
+            (f"RIGCTL_DESC.CHAN_{i}", c.description),
+        ]
+    written = {k for k, _ in records}
+    for key, value in passthrough.items():
+        key = str(key)
+        base = key.split(".CHAN_", 1)[0].rstrip("0123456789")
+        # Statistics and per-channel keys describe the old data, not this.
+        if (key in written or key in _STRUCTURAL or base in _PER_CHANNEL
+                or key.startswith("NCODE_STAT")):
+            continue
+        records.append((key, str(value)))
+    n_blocks = -(-len(records) // (BLOCK_BYTES // RECORD_BYTES))
+    records[1] = ("NUM_HEADER_BLOCKS", str(n_blocks))
+    records[2] = ("NUM_PARAMS", str(len(records)))
+    out = bytearray(n_blocks * BLOCK_BYTES)
+    for i, (key, value) in enumerate(records):
+        kb = _encode(key, KEY_BYTES, "key", key, path)
+        vb = _encode(value, VALUE_BYTES, "value of", key, path)
+        out[i * RECORD_BYTES:i * RECORD_BYTES + len(kb)] = kb
+        start = i * RECORD_BYTES + KEY_BYTES
+        out[start:start + len(vb)] = vb
+    return bytes(out)
+
+
+def _encode(text: str, size: int, what: str, key: str, path: Path) -> bytes:
+    # Keys are ASCII by the standard; values are read as latin-1, so write them so.
+    try:
+        raw = text.encode("ascii" if what == "key" else "latin-1")
+    except UnicodeEncodeError:
+        raise FormatError(
+            path, f"{what} {key!r} has characters RPC III cannot hold: {text!r}"
+        ) from None
+    if "\0" in text:
+        raise FormatError(path, f"{what} {key!r} contains a NUL character")
+    if len(raw) > size:
+        raise FormatError(
+            path, f"{what} {key!r} is {len(raw)} characters, RPC III allows {size}: {text!r}"
+        )
+    return raw
