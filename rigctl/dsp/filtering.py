@@ -1,0 +1,492 @@
+"""Apply a MIMO frequency response to long records without wrap-around.
+
+A frequency response ``H(f)`` of shape ``(n_outputs, n_inputs,
+n_frequencies)`` turns input records ``x`` (``n_samples`` x ``n_inputs``) into
+output records ``y`` (``n_samples`` x ``n_outputs``). Multiplying the FFT of
+the record by ``H`` on the record's own frequency grid (what the paper did)
+is a *circular* convolution: the tail of the impulse response wraps around
+and the end of the record leaks into its start, or the start into its end
+for the non-causal part. When the record's start and end differ, as for any
+piece of road, this is the error at the end of the traces in the paper's
+figures 12 and 13.
+
+Two methods here avoid it, both built on the response's *effective impulse
+span* (the causal and anti-causal lags that hold all but a fraction ``tol``
+of the impulse response's energy, found by probing the response on doubling
+frequency grids):
+
+``"padded"``
+    One FFT of the record, extended at both ends by a tapered continuation
+    (the end value held and faded out with a raised cosine, so the filter
+    sees no step) and zero-padded to at least the extended length
+    plus the impulse span; the response is evaluated on that grid in chunks.
+    Memory: a few arrays of the padded length.
+``"overlap-add"``
+    The impulse response is cut to its span (faded at its ends when it never
+    decayed below ``tol``, a windowed-sinc cut) and convolved block by block
+    (FFT overlap-add); memory is bounded by the block length, for hour-long
+    multichannel records.
+
+Responses of continuous-time models rarely decay below ``tol``: a
+fractional-sample delay (the wheelbase delay) or a phase other than 0 or pi at
+the Nyquist frequency leaves tails falling like 1/lag. The probe then stops
+at ``max_impulse_samples`` and both methods stay accurate because the tail is
+small and smooth (the padded method evaluates the response exactly on its
+grid; the overlap-add FIR is faded).
+
+:func:`apply_frequency_response_circular` is the naive circular method, kept
+for comparison and tests only.
+
+A response is either an array sampled at ``freq_hz`` (interpolated linearly
+in its real and imaginary parts onto the FFT grid) or a callable
+``f_hz -> (n_outputs, n_inputs, len(f_hz))`` evaluated exactly on it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from scipy import fft as sp_fft
+
+from rigctl.errors import InputError, ModelError, SignalError
+
+__all__ = [
+    "ImpulseSpan",
+    "apply_frequency_response",
+    "apply_frequency_response_circular",
+    "impulse_span",
+]
+
+ResponseLike = np.ndarray | Callable[[np.ndarray], Any]
+
+#: Frequencies evaluated per call of the response (bounds the memory of a
+#: callable's temporaries on million-line grids).
+_CHUNK_FREQUENCIES = 1 << 16
+#: First probe length (samples) of the impulse-span search.
+_FIRST_PROBE = 1 << 12
+#: Records above this many values (samples x channels) go through the
+#: overlap-add path when ``method="auto"``.
+_AUTO_LIMIT = 1 << 24
+
+
+@dataclass(frozen=True)
+class ImpulseSpan:
+    """Where the impulse response of a frequency response lives.
+
+    Attributes
+    ----------
+    causal : int
+        Causal lags used, ``0..causal`` (samples).
+    anticausal : int
+        Anti-causal lags used, ``-anticausal..-1`` (samples).
+    converged : bool
+        False when the impulse response had not decayed below ``tol`` within
+        the longest probe (a pure fractional-sample delay never does): the
+        span is then the probe's half length.
+    probe_samples : int
+        Length of the probe grid that settled the span.
+    impulse : numpy.ndarray
+        The probe's impulse response, shape ``(n_outputs, n_inputs,
+        probe_samples)``, lag ``k`` at index ``k mod probe_samples``.
+    """
+
+    causal: int
+    anticausal: int
+    converged: bool
+    probe_samples: int
+    impulse: np.ndarray
+
+    @property
+    def length(self) -> int:
+        """Number of lags in the span, ``anticausal + causal + 1``."""
+        return self.anticausal + self.causal + 1
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _check_fs(fs_hz: float) -> float:
+    try:
+        fs = float(fs_hz)
+    except (TypeError, ValueError):
+        raise SignalError(f"fs_hz must be a number (Hz), got {fs_hz!r}") from None
+    if not np.isfinite(fs) or fs <= 0:
+        raise SignalError(f"fs_hz must be finite and > 0 Hz, got {fs_hz!r}")
+    return fs
+
+
+def _check_input(x: Any) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise SignalError(f"x must be a numeric array: {exc}") from None
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2:
+        raise SignalError(f"x must have shape (n_samples,) or (n_samples, n_inputs), got {a.shape}")
+    if a.shape[0] == 0 or a.shape[1] == 0:
+        raise SignalError(f"x is empty (shape {a.shape}): nothing to filter")
+    if not np.isfinite(a).all():
+        row, col = np.argwhere(~np.isfinite(a))[0]
+        raise SignalError(f"x has a non-finite sample ({a[row, col]}) at sample {row}, input {col}")
+    return a
+
+
+class _Response:
+    """A response evaluated on any frequency grid, with its shape checked."""
+
+    def __init__(self, response: ResponseLike, freq_hz: Any, outside: str) -> None:
+        if outside not in ("zero", "hold"):
+            raise InputError(f"outside must be 'zero' or 'hold', got {outside!r}")
+        self._outside = outside
+        if callable(response):
+            if freq_hz is not None:
+                raise ModelError("freq_hz is only for a sampled response, not for a callable")
+            self._func = response
+            probe = self._call(np.array([0.0, 1.0]))
+            self.n_out, self.n_in = probe.shape[:2]
+            return
+        self._func = None
+        h = np.asarray(response)
+        if h.ndim == 1:
+            h = h[None, None, :]
+        if h.ndim != 3:
+            raise ModelError(
+                f"response must have shape (n_outputs, n_inputs, n_frequencies), got {h.shape}"
+            )
+        if not np.isfinite(h).all():
+            raise ModelError("response has non-finite values")
+        if freq_hz is None:
+            raise ModelError("a sampled response needs freq_hz (Hz), one per frequency line")
+        f = np.asarray(freq_hz, dtype=np.float64)
+        if f.ndim != 1 or f.size != h.shape[2]:
+            raise ModelError(
+                f"freq_hz has shape {f.shape} but the response has {h.shape[2]} frequency lines"
+            )
+        if f.size < 2 or not np.isfinite(f).all() or f[0] < 0 or (np.diff(f) <= 0).any():
+            raise ModelError("freq_hz must hold >= 2 finite, non-negative, increasing values (Hz)")
+        self._freq = f
+        self._h = h.astype(np.complex128, copy=False)
+        self.n_out, self.n_in = h.shape[:2]
+
+    def _call(self, f: np.ndarray) -> np.ndarray:
+        h = np.asarray(self._func(f))
+        if h.ndim == 1 and h.shape[0] == f.size:
+            h = h[None, None, :]
+        if h.ndim != 3 or h.shape[2] != f.size:
+            raise ModelError(
+                f"the response callable must return shape (n_outputs, n_inputs, {f.size}) "
+                f"for {f.size} frequencies, got {h.shape}"
+            )
+        if not np.isfinite(h).all():
+            bad = f[np.argwhere(~np.isfinite(h))[0][2]]
+            raise ModelError(f"the response callable returned a non-finite value at {bad:g} Hz")
+        return h.astype(np.complex128, copy=False)
+
+    def at(self, f: np.ndarray) -> np.ndarray:
+        """The response at frequencies ``f`` (Hz), shape (n_out, n_in, len(f))."""
+        if self._func is not None:
+            return self._call(f)
+        out = np.empty((self.n_out, self.n_in, f.size), dtype=np.complex128)
+        fill = None if self._outside == "hold" else 0.0
+        for o in range(self.n_out):
+            for i in range(self.n_in):
+                h = self._h[o, i]
+                out[o, i].real = np.interp(f, self._freq, h.real, left=fill, right=fill)
+                out[o, i].imag = np.interp(f, self._freq, h.imag, left=fill, right=fill)
+        return out
+
+
+# --------------------------------------------------------------------------- impulse span
+
+
+def _span_of(h: np.ndarray, tol: float) -> tuple[int, int, bool]:
+    """Causal and anti-causal lags holding all but ``tol`` of each pair's energy."""
+    m = h.shape[-1]
+    half = m // 2
+    e = h.reshape(-1, m) ** 2
+    total = e.sum(axis=1)
+    e = e[total > 0] / total[total > 0, None]
+    if e.size == 0:  # an all-zero response: a single tap is enough
+        return 0, 0, True
+    far = e[:, m // 4 : 3 * m // 4].sum(axis=1).max()
+    # energy beyond causal lag k: reverse cumulative sum over lags k+1..half-1
+    causal_tail = np.cumsum(e[:, half - 1 :: -1], axis=1)[:, ::-1].max(axis=0)
+    anti_tail = np.cumsum(e[:, half:], axis=1).max(axis=0)  # lags -half..-1, from the far end
+    causal = int(np.argmax(np.append(causal_tail, 0.0) <= tol / 2))
+    causal = max(causal - 1, 0)
+    # anti_tail[j] = energy of lags -half..(-half+j); keep lags beyond the last small one
+    small = np.nonzero(anti_tail <= tol / 2)[0]
+    anticausal = half - (int(small[-1]) + 1) if small.size else half
+    return min(causal, half - 1), anticausal, bool(far <= tol)
+
+
+def impulse_span(
+    response: ResponseLike,
+    fs_hz: float,
+    *,
+    freq_hz: Any = None,
+    tol: float = 1e-12,
+    max_samples: int = 1 << 16,
+    outside: Literal["zero", "hold"] = "zero",
+) -> ImpulseSpan:
+    """Find the effective impulse span of a frequency response.
+
+    The response is sampled on ``rfft`` grids of ``4096, 8192, ...`` samples
+    at ``fs_hz`` until the impulse response (its inverse FFT) holds less than
+    ``tol`` of its energy in the middle half of the probe, i.e. it has
+    decayed well inside the probe, or ``max_samples`` is reached.
+
+    Parameters
+    ----------
+    response : array or callable
+        See :func:`apply_frequency_response`.
+    fs_hz : float
+        Sample rate (Hz).
+    freq_hz : array_like, optional
+        Frequencies (Hz) of a sampled ``response``.
+    tol : float
+        Fraction of each input-output pair's impulse energy allowed outside
+        the span.
+    max_samples : int
+        Longest probe (samples); bounds the work for responses that never
+        decay.
+    outside : {"zero", "hold"}
+        A sampled response beyond its frequency range: zero, or its end values.
+
+    Returns
+    -------
+    ImpulseSpan
+    """
+    fs = _check_fs(fs_hz)
+    return _impulse_span(_Response(response, freq_hz, outside), fs, tol, max_samples)
+
+
+def _impulse_span(resp: _Response, fs: float, tol: float, max_samples: int) -> ImpulseSpan:
+    if not 0 < tol < 1:
+        raise InputError(f"tol must be between 0 and 1, got {tol!r}")
+    if max_samples < 16:
+        raise InputError(f"max_samples must be >= 16, got {max_samples!r}")
+    m = min(_FIRST_PROBE, int(max_samples))
+    while True:
+        h = sp_fft.irfft(resp.at(np.fft.rfftfreq(m, 1.0 / fs)), n=m, axis=-1)
+        causal, anticausal, converged = _span_of(h, tol)
+        if converged or 2 * m > max_samples:
+            return ImpulseSpan(causal, anticausal, converged, m, h)
+        m *= 2
+
+
+# --------------------------------------------------------------------------- extension
+
+
+def _extensions(x: np.ndarray, n_ext: int) -> tuple[np.ndarray, np.ndarray]:
+    """Tapered continuations before and after the record, ``n_ext`` samples each.
+
+    The end value is held and faded to zero with a raised cosine (flat at the
+    record, zero slope at its far end): the filter sees no step, and no
+    invented road either (a reflection would replay the record's content
+    outside it, which a long or delaying response then carries into it).
+    """
+    if n_ext == 0:
+        empty = np.zeros((0, x.shape[1]))
+        return empty, empty
+    k = np.arange(1, n_ext + 1)
+    fade = (0.5 * (1.0 + np.cos(np.pi * k / (n_ext + 1))))[:, None]
+    return (x[0] * fade)[::-1], x[-1] * fade
+
+
+def _extended_block(
+    pre: np.ndarray, x: np.ndarray, post: np.ndarray, start: int, stop: int
+) -> np.ndarray:
+    """Samples ``start:stop`` of ``[pre, x, post]`` without building the whole."""
+    parts = []
+    offset = 0
+    for part in (pre, x, post):
+        lo, hi = max(start - offset, 0), min(stop - offset, part.shape[0])
+        if lo < hi:
+            parts.append(part[lo:hi])
+        offset += part.shape[0]
+    return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=0)
+
+
+# --------------------------------------------------------------------------- methods
+
+
+def _padded(x: np.ndarray, fs: float, resp: _Response, span: ImpulseSpan, n_ext: int) -> np.ndarray:
+    n = x.shape[0]
+    pre, post = _extensions(x, n_ext)
+    n_total = n + 2 * n_ext
+    # zeros after the extended record must cover the longer side of the span,
+    # so neither causal nor anti-causal lags reach across the circular seam
+    n_fft = sp_fft.next_fast_len(n_total + max(span.causal, span.anticausal) + 1, real=True)
+    u = np.zeros((n_fft, x.shape[1]))
+    u[:n_total] = np.concatenate([pre, x, post], axis=0)
+    spectrum = sp_fft.rfft(u, axis=0)
+    del u
+    freq = np.fft.rfftfreq(n_fft, 1.0 / fs)
+    out = np.empty((freq.size, resp.n_out), dtype=np.complex128)
+    for lo in range(0, freq.size, _CHUNK_FREQUENCIES):
+        hi = min(lo + _CHUNK_FREQUENCIES, freq.size)
+        out[lo:hi] = np.einsum("oif,fi->fo", resp.at(freq[lo:hi]), spectrum[lo:hi])
+    del spectrum
+    return sp_fft.irfft(out, n=n_fft, axis=0)[n_ext : n_ext + n]
+
+
+def _windowed_fir(span: ImpulseSpan) -> np.ndarray:
+    """The impulse response cut to its span, lags ``-anticausal..causal`` in
+    order.
+
+    A converged span already holds all but ``tol`` of the energy, and its
+    outermost taps may be large (a pure delay is one tap): it is cut as it
+    is. A span that never converged (fractional delays, a phase jump at the
+    Nyquist frequency: tails decaying like 1/lag) is faded over the outer
+    tenth of each side, a windowed-sinc truncation rather than a hard cut.
+    """
+    h = span.impulse
+    m = h.shape[-1]
+    fir = np.concatenate([h[..., m - span.anticausal :], h[..., : span.causal + 1]], axis=-1)
+    if span.converged:
+        return fir
+    window = np.ones(fir.shape[-1])
+    for n_side, sl in ((span.anticausal, slice(None)), (span.causal, slice(None, None, -1))):
+        n_fade = n_side // 10
+        if n_fade:
+            fade = 0.5 * (1.0 - np.cos(np.pi * (np.arange(n_fade) + 1) / (n_fade + 1)))
+            window[sl][:n_fade] = fade
+    return fir * window
+
+
+def _overlap_add(
+    x: np.ndarray, span: ImpulseSpan, n_ext: int, block_samples: int | None
+) -> np.ndarray:
+    n = x.shape[0]
+    fir = _windowed_fir(span)
+    n_out = fir.shape[0]
+    n_fir = fir.shape[-1]
+    block = int(block_samples) if block_samples else max(1 << 16, 4 * n_fir)
+    n_fft = sp_fft.next_fast_len(block + n_fir - 1, real=True)
+    fir_spectrum = sp_fft.rfft(fir, n=n_fft, axis=-1)
+    pre, post = _extensions(x, n_ext)
+    n_total = n + 2 * n_ext
+    y = np.zeros((n, n_out))
+    # full convolution index j holds output lag j - anticausal of the
+    # extended record, i.e. record sample j - anticausal - n_ext
+    shift = span.anticausal + n_ext
+    for start in range(0, n_total, block):
+        stop = min(start + block, n_total)
+        spectrum = sp_fft.rfft(_extended_block(pre, x, post, start, stop), n=n_fft, axis=0)
+        part = sp_fft.irfft(np.einsum("oif,fi->fo", fir_spectrum, spectrum), n=n_fft, axis=0)
+        j0 = start - shift
+        lo, hi = max(j0, 0), min(j0 + (stop - start) + n_fir - 1, n)
+        if lo < hi:
+            y[lo:hi] += part[lo - j0 : hi - j0]
+    return y
+
+
+def apply_frequency_response(
+    x: Any,
+    fs_hz: float,
+    response: ResponseLike,
+    *,
+    freq_hz: Any = None,
+    method: Literal["padded", "overlap-add", "auto"] = "padded",
+    extension: Literal["taper", "zero"] = "taper",
+    tol: float = 1e-12,
+    max_impulse_samples: int = 1 << 16,
+    block_samples: int | None = None,
+    outside: Literal["zero", "hold"] = "zero",
+) -> np.ndarray:
+    """Filter records through a MIMO frequency response, without wrap-around.
+
+    Parameters
+    ----------
+    x : array_like, shape (n_samples,) or (n_samples, n_inputs)
+        Input records, finite, one column per response input.
+    fs_hz : float
+        Sample rate of ``x`` (Hz), > 0.
+    response : array or callable
+        Complex ``(n_outputs, n_inputs, n_frequencies)`` sampled at
+        ``freq_hz`` (a 1-D array is one input and one output), or a callable
+        ``f_hz -> (n_outputs, n_inputs, len(f_hz))`` for exact evaluation.
+        ``y(f) = H(f) x(f)`` with ``x(t) = Re(X e^{j 2 pi f t})``: a delay of
+        ``tau`` seconds is ``exp(-j 2 pi f tau)``.
+    freq_hz : array_like, optional
+        Frequencies (Hz, increasing, >= 0) of a sampled ``response``.
+    method : {"padded", "overlap-add", "auto"}
+        One padded FFT, or block overlap-add of the windowed FIR (memory
+        bounded by the block). ``"auto"`` picks overlap-add above 2**24 values.
+    extension : {"taper", "zero"}
+        What the filter sees beyond the record: a tapered continuation (no
+        step at the ends, the default) or zeros (exact linear convolution of
+        the record alone, as ``scipy.signal.lfilter`` from rest).
+    tol : float
+        Fraction of the impulse energy that may fall outside the span used.
+    max_impulse_samples : int
+        Longest impulse response considered (samples).
+    block_samples : int, optional
+        Input samples per overlap-add block (default ``max(65536, 4 x span)``).
+    outside : {"zero", "hold"}
+        A sampled response beyond its frequency range: zero (nothing passes,
+        the default) or held at its end values.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_samples, n_outputs)
+        The real output records.
+
+    Raises
+    ------
+    SignalError
+        A bad ``fs_hz``, an empty or non-finite ``x``, or ``x`` with a number
+        of columns other than the response's inputs.
+    ModelError
+        A response of the wrong shape, non-finite, or without ``freq_hz``.
+    """
+    fs = _check_fs(fs_hz)
+    a = _check_input(x)
+    resp = _Response(response, freq_hz, outside)
+    if a.shape[1] != resp.n_in:
+        raise SignalError(
+            f"x has {a.shape[1]} input channel(s) but the response has {resp.n_in} input(s) "
+            f"(shape (n_outputs={resp.n_out}, n_inputs={resp.n_in}, n_frequencies))"
+        )
+    if method not in ("padded", "overlap-add", "auto"):
+        raise InputError(f"method must be 'padded', 'overlap-add' or 'auto', got {method!r}")
+    if extension not in ("taper", "zero"):
+        raise InputError(f"extension must be 'taper' or 'zero', got {extension!r}")
+    if block_samples is not None and block_samples < 1:
+        raise InputError(f"block_samples must be >= 1, got {block_samples!r}")
+    span = _impulse_span(resp, fs, tol, max_impulse_samples)
+    n = a.shape[0]
+    n_ext = min(n - 1, max(span.causal, span.anticausal)) if extension == "taper" else 0
+    if method == "auto":
+        values = (n + 2 * n_ext) * max(resp.n_in, resp.n_out)
+        method = "overlap-add" if values > _AUTO_LIMIT else "padded"
+    if method == "padded":
+        return _padded(a, fs, resp, span, n_ext)
+    return _overlap_add(a, span, n_ext, block_samples)
+
+
+def apply_frequency_response_circular(
+    x: Any, fs_hz: float, response: ResponseLike, *, freq_hz: Any = None
+) -> np.ndarray:
+    """The naive method: multiply the record's own FFT by the response.
+
+    A circular convolution: the impulse response wraps around the record, so
+    where the record's start and end differ the output is wrong near the
+    ends (the paper's figures 12-13). For comparison and tests only; use
+    :func:`apply_frequency_response`. Arguments as there.
+    """
+    fs = _check_fs(fs_hz)
+    a = _check_input(x)
+    resp = _Response(response, freq_hz, "zero")
+    if a.shape[1] != resp.n_in:
+        raise SignalError(
+            f"x has {a.shape[1]} input channel(s) but the response has {resp.n_in} input(s)"
+        )
+    n = a.shape[0]
+    h = resp.at(np.fft.rfftfreq(n, 1.0 / fs))
+    return sp_fft.irfft(np.einsum("oif,fi->fo", h, sp_fft.rfft(a, axis=0)), n=n, axis=0)
