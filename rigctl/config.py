@@ -215,6 +215,11 @@ class SafetyConfig(_Model):
     )
     ramp_min_time_s: float = Field(1.0, ge=0, description="shortest ramp in or out (s)")
     tracking_error_m: float = Field(0.010, gt=0, description="|setpoint - position| trip (m)")
+    tracking_lag_s: float = Field(
+        0.02, ge=0, le=0.5,
+        description="actuator lag allowed by the tracking check: the position is compared "
+        "with the span of the setpoints over this window (s)",
+    )
     stuck_samples: int = Field(
         200, ge=2, description="identical readings in a row that count as a stuck sensor"
     )
@@ -225,8 +230,10 @@ class SafetyConfig(_Model):
 class IdentifyConfig(_Model):
     """System identification excitation (``rigctl identify``)."""
 
-    level_rms_m: float = Field(0.004, gt=0, description="RMS displacement per actuator (m)")
-    band_hz: tuple[float, float] = Field((0.5, 40.0), description="excitation band (Hz)")
+    # Pink noise over 0.3-30 Hz at 0.7 mm RMS peaks near half of the default
+    # actuators' velocity (1 m/s) and acceleration (60 m/s^2) limits.
+    level_rms_m: float = Field(0.0007, gt=0, description="RMS displacement per actuator (m)")
+    band_hz: tuple[float, float] = Field((0.3, 30.0), description="excitation band (Hz)")
     duration_s: float = Field(120.0, gt=0)
     spectrum: Literal["white", "pink"] = "pink"
     signal: Literal["random", "periodic-random"] = "random"
@@ -259,9 +266,14 @@ class IterationConfig(_Model):
 
 
 class TlsConfig(_Model):
+    """Certificate files (paths) for Zenoh ``tls/`` endpoints; the mapping to
+    Zenoh's keys is in :mod:`rigctl.monitoring.session`."""
+
     root_ca_certificate: str
     connect_certificate: str | None = None
     connect_private_key: str | None = None
+    listen_certificate: str | None = None
+    listen_private_key: str | None = None
 
 
 class MonitoringConfig(_Model):
@@ -282,6 +294,9 @@ class MonitoringConfig(_Model):
     tls: TlsConfig | None = None
     user: str | None = None
     password: str | None = None
+    auth_dictionary_file: str | None = Field(
+        None, description="user:password lines a listening session accepts (Zenoh usrpwd)"
+    )
 
 
 class RecordingConfig(_Model):
@@ -434,6 +449,8 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not a text file: {exc}") from None
+    except OSError as exc:  # permissions, a broken mount: still the operator's input
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
 def load_vehicle_config(path: str | os.PathLike[str]) -> VehicleConfig:
@@ -536,6 +553,10 @@ def load_rig_config(
     for dotted, value in (overrides or {}).items():
         layered.append((f"command-line option for {dotted}", dotted.split("."), value))
     for src, keys, value in layered:
+        if keys == ["vehicle"] and isinstance(value, str):
+            # A vehicle file named on the command line or in the environment is
+            # read relative to the working directory, like any path argument.
+            value = load_vehicle_config(Path(value).expanduser()).model_dump()
         _set_path(data, keys, value, src)
         try:
             RigConfig.model_validate(data)
