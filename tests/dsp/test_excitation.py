@@ -166,13 +166,19 @@ def test_a_moderate_level_fits_the_default_rig(rig_config):
     assert all(h > 1 for h in headroom.values())
 
 
-def test_the_default_identification_level_is_too_fast_for_the_default_rig(rig_config):
+def test_the_default_identification_level_fits_the_default_rig(rig_config):
+    ident = rig_config.iteration.identify
+    exc = _random(rms_m=ident.level_rms_m, band_hz=ident.band_hz, spectrum=ident.spectrum)
+    headroom = check_excitation_limits(exc, rig_config)
+    assert all(h > 1.2 for h in headroom.values())
+
+
+def test_a_4mm_identification_to_40hz_is_too_fast_for_the_default_rig(rig_config):
     # 4 mm RMS of pink noise (PSD ~ 1/f) over 0.5-40 Hz: the acceleration RMS is
     # 4 mm * (2 pi)^2 * sqrt((40^4 - 0.5^4) / (4 ln 80)) = 60 m/s^2, peaks of
     # about 4.7 sigma in two minutes, far above the 60 m/s^2 limit (the velocity,
     # 0.34 m/s RMS, is over its 1 m/s limit too). Refused before anything moves.
-    ident = rig_config.iteration.identify
-    exc = _random(rms_m=ident.level_rms_m, band_hz=ident.band_hz, spectrum=ident.spectrum)
+    exc = _random(rms_m=0.004, band_hz=(0.5, 40.0), spectrum="pink")
     peaks = predict_excitation_peaks(exc)["middle_drive"]
     assert peaks.acceleration_m_s2 == pytest.approx(4.7 * 60.0, rel=0.2)
     assert peaks.velocity_m_s == pytest.approx(4.7 * 0.34, rel=0.2)
