@@ -6,6 +6,10 @@ from pathlib import Path
 
 import pytest
 
+# The driver conformance suite is a helper module, not a test file: ask pytest
+# to rewrite its asserts too so that failures show the compared values.
+pytest.register_assert_rewrite("conformance")
+
 ROOT = Path(__file__).resolve().parent.parent
 SHARED_DATA = ROOT.parent / "shared" / "data"
 
