@@ -1,0 +1,136 @@
+"""``rigctl play``: play a drive file on the rig.
+
+Validates the drive against the rig (nothing moves on a bad one, exit 2),
+ramps in from the actuators' positions, plays, ramps out to home, records the
+whole run to MCAP with ``-o`` and prints a summary. Exit 0 after a clean run,
+1 after a trip or an abort, 2 on bad input or configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rigctl.cli._common import add_config_option, add_json_option, emit_json, load_config
+from rigctl.errors import InputError
+from rigctl.signals import TimeHistory
+
+__all__ = ["read_drive", "register", "run"]
+
+#: Topic of the drive in MCAP files made by ``rigctl target from-road``.
+DRIVE_TOPIC = "/drive"
+
+
+def read_drive(path: str | Path) -> TimeHistory:
+    """Read a drive file in any format :func:`rigctl.io.read_time_history`
+    reads; for MCAP the topic ``"/drive"`` if there is one, else the only
+    time-history topic.
+
+    Raises
+    ------
+    InputError
+        For a missing file or one that cannot be read as a drive.
+    """
+    from rigctl.io import read_time_history
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: no such drive file")
+    if p.is_dir():
+        raise InputError(f"{p}: is a directory, not a drive file")
+    if p.suffix.lower() == ".mcap":
+        from rigctl.io.mcap import list_topics
+
+        topics = list_topics(p)
+        return read_time_history(p, DRIVE_TOPIC if DRIVE_TOPIC in topics else None)
+    return read_time_history(p)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "play",
+        help="play a drive file on the rig (validate, ramp in, play, ramp out, record)",
+        description=(
+            "Play DRIVE on the rig. The drive is checked against the actuator limits and the "
+            "rig's sample rate and channels before anything moves; the actuators ramp in from "
+            "where they are and ramp out to home. Ctrl-C ramps to home (a second Ctrl-C does "
+            "not skip the ramp). Exit 0 ok, 1 tripped or aborted, 2 bad input."
+        ),
+    )
+    p.add_argument("drive", metavar="DRIVE", help="drive file (.mcap, .drv/.rsp/.tim, .csv, .erd)")
+    p.add_argument("-o", "--output", metavar="RESPONSE.mcap",
+                   help="record the run to this MCAP file")
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--realtime", dest="clock", action="store_const", const="realtime",
+                       help="pace the loop by the wall clock (default for hardware drivers)")
+    clock.add_argument("--virtual", dest="clock", action="store_const", const="virtual",
+                       help="run in virtual time, as fast as possible (default for the sim)")
+    p.add_argument("--no-monitor", action="store_true",
+                   help="do not publish live data over Zenoh")
+    add_config_option(p)
+    add_json_option(p)
+    p.set_defaults(func=run, clock=None)
+
+
+def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
+    t = result.timing
+    lat = t.lateness_us
+    lines = [
+        f"played {result.samples / result.response.sample_rate:.3f} s ({result.samples} samples) "
+        f"of {drive_path} on {rig_name} [{result.clock} clock]",
+        f"ramp in {result.ramp_in_s:.2f} s, ramp out {result.ramp_out_s:.2f} s, "
+        f"{t.cycles} cycles",
+    ]
+    if result.clock == "realtime":
+        lines.append(
+            f"lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, p99.9 {lat['p999']:.0f} "
+            f"us, max {lat['max']:.0f} us; {t.overruns} overruns"
+        )
+    cpu = t.compute_us
+    lines.append(f"cycle compute p50 {cpu['p50']:.0f} us, p99 {cpu['p99']:.0f} us; "
+                 f"{result.dropped_blocks} blocks dropped")
+    if result.recording is not None:
+        lines.append(f"recording: {result.recording}")
+    for name, err in result.consumer_errors.items():
+        lines.append(f"WARNING: {name} failed: {err}")
+    if result.trip is not None:
+        tr = result.trip
+        where = f" on {tr.channel}" if tr.channel else ""
+        value = "" if tr.value is None else f", value {tr.value:.6g}"
+        limit = "" if tr.limit is None else f", limit {tr.limit:.6g}"
+        word = "ABORTED" if tr.kind == "abort" else "TRIPPED"
+        lines.append(f"{word} at t = {tr.time_s:.3f} s ({tr.reason}{where}{value}{limit}): "
+                     f"{tr.message}; ramped to home")
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    from rigctl.monitor import open_monitor
+    from rigctl.play import ProgressDisplay, play_drive
+    from rigctl.safety import Supervisor
+
+    rig = load_config(args)
+    drive = read_drive(args.drive)
+    progress = None
+    if not args.json and sys.stdout.isatty():
+        progress = ProgressDisplay(sys.stdout)
+    supervisor = Supervisor(rig)
+    # Live monitoring (on unless --no-monitor or monitoring.enabled = false): the
+    # publisher is one more block consumer, and <prefix>/cmd/abort reaches the
+    # supervisor. A session that cannot open only warns: monitoring never gates motion.
+    with open_monitor(rig, enabled=not args.no_monitor, activity=f"play {args.drive}",
+                      supervisor=supervisor) as monitor:
+        if monitor.error:
+            print(f"rigctl play: WARNING: {monitor.error}", file=sys.stderr)
+        result = play_drive(
+            rig, drive, clock=args.clock, output=args.output, progress=progress,
+            consumers=monitor.consumers, supervisor=supervisor,
+            metadata={"command": "rigctl play", "drive_file": str(args.drive)},
+        )
+    failed = result.tripped or (args.output is not None and "recorder" in result.consumer_errors)
+    if args.json:
+        emit_json(result.to_dict())
+    else:
+        print("\n".join(_summary_lines(result, str(args.drive), rig.name)))
+    return 1 if failed else 0

@@ -1,0 +1,461 @@
+"""The real-time drive loop: one owner of time that sends setpoints and reads
+measurements every cycle, lets the supervisor check each cycle, and hands
+sample blocks to non-real-time consumers (recording, monitoring, display).
+
+Design (after ros2_control's controller manager):
+
+* **Clocks.** :class:`RealTimeClock` sleeps to absolute deadlines
+  (``next += period``), wakes early and spins the last ~200 us; a cycle that
+  starts a whole period late counts the missed deadlines as overruns and
+  skips them (no burst to catch up: each executed cycle sends the next
+  setpoint, so the drive stretches in time rather than jumping).
+  :class:`VirtualClock` never sleeps: the simulated rig runs in virtual time
+  as fast as the machine allows. The loop exchanges one frame per cycle even
+  in virtual time, because the supervisor must see every sample to trip
+  within two cycles of a fault.
+* **No allocation or locks in the cycle.** The whole program of setpoints
+  (ramp in, drive, ramp out) and all result buffers are built before the
+  first cycle; ``gc.freeze()`` then ``gc.disable()`` for the run (re-enabled
+  after); CPU pinning and SCHED_FIFO are tried for a real-time clock and
+  quietly skipped when not permitted. The GIL has no priority inheritance,
+  so for a real-time run the switch interval is cut to 100 us and the
+  consumers' worker threads ask for a SCHED_FIFO priority just below the
+  loop's (they sleep nearly all the time).
+* **Consumers.** A :class:`BlockConsumer` owns a bounded queue and a worker
+  thread. Every ``block_period_s`` the loop calls :meth:`BlockConsumer.offer`,
+  which copies the block into one of the consumer's preallocated slots and
+  appends it to a deque (atomic, lock-free under the GIL) or, when the queue
+  is full, drops it and counts the drop; the loop never waits.
+* **Separable.** The loop does not create, configure or close the driver: it
+  needs one that is INACTIVE, activates it for the run and leaves it INACTIVE
+  (or FAULT after a trip), so a long-running service can keep the rig at rest
+  between jobs.
+"""
+
+from __future__ import annotations
+
+import gc
+import sys
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from drivers.base import State, Status
+from rigctl._blocks import BlockConsumer, RunInfo, SampleBlock
+from rigctl._clock import Clock, RealTimeClock, VirtualClock, enter_realtime, leave_realtime
+from rigctl.errors import DriveLimitError, DriverStateError, SafetyError
+from rigctl.safety import Supervisor, TripRecord, ramp, validate_drive
+from rigctl.signals import TimeHistory
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from drivers.base import RigDriver
+    from rigctl.config import RigConfig
+
+__all__ = [
+    "BlockConsumer",
+    "Clock",
+    "DriveLoop",
+    "LoopResult",
+    "RealTimeClock",
+    "RunInfo",
+    "SampleBlock",
+    "TimingStats",
+    "VirtualClock",
+]
+
+#: Frames read with the actuators held before motion (s): the start position
+#: and the static loads are their means.
+PRE_MOTION_S = 0.05
+#: GIL switch interval during a real-time run (s).
+REALTIME_SWITCH_INTERVAL_S = 1e-4
+_PHASES = ("ramp_in", "drive", "ramp_out", "trip_ramp")
+
+
+# ---------------------------------------------------------------------- results
+
+
+def _percentiles_us(x: np.ndarray) -> dict[str, float]:
+    if x.size == 0:
+        return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}
+    p50, p99, p999 = np.percentile(x, [50.0, 99.0, 99.9]) * 1e6
+    return {"p50": float(p50), "p99": float(p99), "p999": float(p999), "max": float(x.max() * 1e6)}
+
+
+@dataclass(frozen=True)
+class TimingStats:
+    """Timing of one run.
+
+    ``lateness_us`` and ``compute_us`` hold ``p50``, ``p99``, ``p999`` and
+    ``max`` in microseconds: lateness is how long after its deadline a cycle
+    started, compute the time from that start to the end of the cycle's work.
+    ``late_over_1ms`` counts cycles that started more than 1 ms late.
+    """
+
+    cycles: int
+    overruns: int
+    realtime: bool
+    lateness_us: dict[str, float]
+    compute_us: dict[str, float]
+    late_over_1ms: int
+    wall_s: float
+    cpu_s: float
+    scheduling: str = ""
+
+    @classmethod
+    def from_arrays(
+        cls, lateness_s: np.ndarray, compute_s: np.ndarray, *, overruns: int, realtime: bool,
+        wall_s: float, cpu_s: float, scheduling: str = "",
+    ) -> TimingStats:
+        return cls(
+            cycles=int(lateness_s.size), overruns=int(overruns), realtime=realtime,
+            lateness_us=_percentiles_us(lateness_s), compute_us=_percentiles_us(compute_s),
+            late_over_1ms=int(np.count_nonzero(lateness_s > 1e-3)), wall_s=wall_s, cpu_s=cpu_s,
+            scheduling=scheduling,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "cycles": self.cycles, "overruns": self.overruns, "realtime": self.realtime,
+            "lateness_us": dict(self.lateness_us), "compute_us": dict(self.compute_us),
+            "late_over_1ms": self.late_over_1ms, "wall_s": self.wall_s, "cpu_s": self.cpu_s,
+            "scheduling": self.scheduling,
+        }
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    """What one run of the loop produced.
+
+    Attributes
+    ----------
+    response : numpy.ndarray, shape (n_played, n_channels)
+        Measurements of the drive phase only, row 0 = drive sample 0.
+    drive_samples_played : int
+        Drive samples sent before the run ended or tripped.
+    trip : TripRecord or None
+    timing : TimingStats
+    dropped_blocks : int
+        Blocks dropped by all consumers together.
+    ramp_in_samples, ramp_out_samples : int
+        Cycles of ramp before and after the drive (ramp out: the trip ramp
+        after a trip).
+    start_position_m, static_load_n : numpy.ndarray, shape (n_actuators,)
+        Mean actuator positions and load-cell forces measured before motion.
+    consumer_errors : dict
+        Consumer name -> message, for consumers whose handler raised.
+    """
+
+    response: np.ndarray
+    drive_samples_played: int
+    trip: TripRecord | None
+    timing: TimingStats
+    dropped_blocks: int
+    ramp_in_samples: int
+    ramp_out_samples: int
+    start_position_m: np.ndarray
+    static_load_n: np.ndarray
+    consumer_errors: dict[str, str]
+
+
+# ------------------------------------------------------------------------ loop
+
+
+class DriveLoop:
+    """Runs validated drives through a driver, one cycle per sample.
+
+    Parameters
+    ----------
+    rig : RigConfig
+    driver : RigDriver
+        INACTIVE when :meth:`run` is called; it is activated for the motion and
+        left INACTIVE afterwards, or in FAULT after a trip (reset it before the
+        next run). After an abort it is left INACTIVE.
+    supervisor : Supervisor, optional
+        Default: a new one for ``rig``.
+    clock : Clock, optional
+        Default :class:`VirtualClock` for the simulated rig (driver name
+        ``"sim"``), :class:`RealTimeClock` for everything else.
+    consumers : sequence of BlockConsumer
+    block_period_s : float, optional
+        Time per block handed to consumers (s); default ``rig.monitoring.block_period_s``.
+    realtime_priority : int or None
+        SCHED_FIFO priority to ask for with a real-time clock (None: do not ask).
+    """
+
+    def __init__(
+        self,
+        rig: RigConfig,
+        driver: RigDriver,
+        *,
+        supervisor: Supervisor | None = None,
+        clock: Clock | None = None,
+        consumers: Sequence[BlockConsumer] = (),
+        block_period_s: float | None = None,
+        realtime_priority: int | None = 10,
+        metadata: dict[str, Any] | None = None,
+    ) -> None:
+        self.rig = rig
+        self.driver = driver
+        self.supervisor = supervisor or Supervisor(rig)
+        if clock is None:
+            clock = VirtualClock() if driver.driver_name == "sim" else RealTimeClock()
+        self.clock = clock
+        self.consumers = tuple(consumers)
+        period = rig.monitoring.block_period_s if block_period_s is None else block_period_s
+        self.block_rows = max(1, round(period * rig.sample_rate_hz))
+        self.realtime_priority = realtime_priority
+        self.metadata = dict(metadata or {})
+
+    def request_abort(self, reason: str = "operator abort", source: str = "operator") -> None:
+        """Thread-safe: stop the running drive with a ramp to home."""
+        self.supervisor.request_abort(reason, source)
+
+    # -- helpers (not real time) ------------------------------------------------------
+
+    def _pre_motion(self, hold: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+        """Read frames with the actuators held; refuse to move on a fault."""
+        rig, driver = self.rig, self.driver
+        n = max(1, round(PRE_MOTION_S * rig.sample_rate_hz))
+        values = np.zeros((n, len(driver.channels)))
+        timestamp = 0.0
+        for i in range(n):
+            self.clock.wait()
+            frame = driver.exchange(hold)
+            if frame.status.is_fault:
+                bits = (frame.status & ~Status.HELD).describe()  # HELD is normal at rest
+                why = f" ({driver.fault_reason})" if driver.fault_reason else ""
+                raise SafetyError(
+                    f"driver {driver.driver_name!r} reports {bits}{why} before motion; "
+                    f"nothing moved"
+                )
+            values[i] = frame.values
+            timestamp = frame.timestamp
+        sup = self.supervisor
+        bad = sup.sensor_fault(values[-1])
+        if bad is not None:
+            raise SafetyError(f"{bad} before motion; nothing moved")
+        position = values[:, sup._pos_idx].mean(axis=0)
+        for j, act in enumerate(rig.actuators):
+            if not np.isfinite(position[j]):
+                raise SafetyError(
+                    f"actuator {act.name!r}: no valid position reading on "
+                    f"{act.position_channel!r} before motion; nothing moved"
+                )
+            if abs(position[j] - act.home_m) > act.stroke_m:
+                raise SafetyError(
+                    f"actuator {act.name!r} is at {position[j]:.6g} m, outside home "
+                    f"{act.home_m:g} +/- {act.stroke_m:g} m, before motion; nothing moved"
+                )
+        static = values[:, sup._force_idx].mean(axis=0)
+        return values[-1].copy(), timestamp, position, static
+
+    def _flush(self, blk: SampleBlock) -> None:
+        if blk.n:
+            for c in self.consumers:
+                c.offer(blk)
+            blk.seq += 1
+        blk.n = 0
+        blk.status = 0
+
+    def _event(self, event: dict[str, Any]) -> None:
+        for c in self.consumers:
+            c.offer_event(event)
+
+    # -- the run ----------------------------------------------------------------------
+
+    def run(self, drive: np.ndarray) -> LoopResult:
+        """Ramp in, play ``drive``, ramp out (or ramp home after a trip).
+
+        Parameters
+        ----------
+        drive : numpy.ndarray, shape (n_samples, n_actuators)
+            Setpoints (m) in the order of ``rig.actuators``, at the rig's rate.
+            They are checked again by :func:`rigctl.safety.validate_drive`
+            (whoever calls the loop, nothing moves on a bad drive).
+
+        Raises
+        ------
+        DriverStateError
+            When the driver is not INACTIVE.
+        DriveLimitError
+            When the drive breaks a limit (nothing has moved).
+        SafetyError
+            When the driver reports a fault, or an actuator is outside its
+            stroke, before motion (nothing has moved).
+        """
+        rig, driver, sup, clock = self.rig, self.driver, self.supervisor, self.clock
+        if driver.state is not State.INACTIVE:
+            raise DriverStateError(
+                f"driver {driver.driver_name!r} is {driver.state.name}; the loop needs it "
+                f"INACTIVE (configured; reset() it after a fault)"
+            )
+        drive = np.ascontiguousarray(drive, dtype=np.float64)
+        if drive.ndim != 2 or drive.shape[1] != len(rig.actuators):
+            raise DriveLimitError(
+                f"drive setpoints must have shape (n_samples, {len(rig.actuators)}) for "
+                f"actuators {', '.join(a.name for a in rig.actuators)}, got {drive.shape}"
+            )
+        validate_drive(rig, TimeHistory(rig.sample_rate_hz, rig.drive_channels, drive,
+                                        allow_nonfinite=True))
+        fs = float(rig.sample_rate_hz)
+        period = 1.0 / fs
+        home = np.array([a.home_m for a in rig.actuators])
+        clock.start(period)
+        last_values, last_ts, start_pos, static = self._pre_motion(home)
+        sup.static_load_n[:] = static
+
+        ramp_in = ramp(rig, start_pos, drive[0])[:-1]
+        ramp_out = ramp(rig, drive[-1], home)[1:]
+        program = np.concatenate([ramp_in, drive, ramp_out])
+        drive_start, drive_end = len(ramp_in), len(ramp_in) + len(drive)
+        longest_trip = len(ramp(rig, home + np.array([a.stroke_m for a in rig.actuators]), home))
+        n_max = len(program) + longest_trip
+        lateness = np.zeros(n_max)
+        compute = np.zeros(n_max)
+        response = np.full((len(drive), len(driver.channels)), np.nan)
+        blk = SampleBlock(self.block_rows, len(driver.channels), len(rig.actuators), fs)
+        info = RunInfo(
+            rig.name, fs, tuple(rig.measured_channels()), tuple(rig.setpoint_channels()),
+            self.block_rows, {**self.metadata, "drive_start_s": drive_start * period},
+            worker_priority=(
+                max(1, self.realtime_priority - 1)
+                if clock.realtime and self.realtime_priority is not None else None
+            ),
+        )
+        started: list[BlockConsumer] = []
+        try:
+            for c in self.consumers:
+                c.start(info)
+                started.append(c)
+        except BaseException:
+            for c in started:
+                c.finish({"error": "run not started: a consumer failed to start"})
+            raise
+
+        trip: TripRecord | None = None
+        source = program
+        bounds = (drive_start, drive_end, len(program))
+        phase_i = 0  # ramp() has >= 2 rows, so the ramp in has >= 1
+        k = cycle = 0
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        gc.collect()
+        gc.freeze()
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        saved = (
+            enter_realtime(self.realtime_priority)
+            if clock.realtime and self.realtime_priority is not None
+            else (None, None, "virtual time" if not clock.realtime else "normal scheduling")
+        )
+        switch_interval = sys.getswitchinterval()
+        if clock.realtime:
+            # A consumer thread keeps the GIL up to the switch interval (5 ms by
+            # default) after the loop asks for it: shorten it for the run.
+            sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+        try:
+            sup.arm(last_values, program[0], clock.now(), last_ts)
+            if sup.abort_requested:
+                # An abort that came before motion (e.g. a remote abort between
+                # jobs) stops the run here: the driver is never activated.
+                trip = sup.check(last_values, last_ts, 0, program[0], 0.0, cycle=0)
+                source = program[:0]
+                self._event(trip.to_event())
+            else:
+                driver.activate()
+                self._event({"type": "state", "time_s": 0.0, "reason": _PHASES[phase_i]})
+            blk.phase = _PHASES[phase_i]
+            blk.start_time = 0.0
+            perf = time.perf_counter
+            while k < len(source):
+                late = clock.wait()
+                t_start = perf()
+                sp = source[k]
+                frame = driver.exchange(sp)
+                values = frame.values
+                row = blk.n
+                blk._values[row] = values
+                blk._setpoints[row] = sp
+                blk.status |= frame.status
+                blk.n = row + 1
+                if phase_i == 1:
+                    response[k - drive_start] = values
+                if trip is None:
+                    trip = sup.check(values, frame.timestamp, frame.status, sp, cycle * period,
+                                     cycle=cycle, now_s=clock.now())
+                    if trip is not None:
+                        # From the last commanded position, smoothly home.
+                        source = ramp(rig, sp, home)[1:]
+                        k = -1
+                        self._flush(blk)
+                        phase_i = 3
+                        blk.phase = _PHASES[3]
+                        blk.start_time = (cycle + 1) * period
+                        self._event(trip.to_event())
+                        self._event({"type": "state", "time_s": trip.time_s,
+                                     "reason": _PHASES[3]})
+                k += 1
+                cycle += 1
+                if blk.n == self.block_rows:
+                    self._flush(blk)
+                    blk.start_time = cycle * period
+                if trip is None and phase_i < 2 and k == bounds[phase_i]:
+                    self._flush(blk)
+                    blk.start_time = cycle * period
+                    phase_i += 1
+                    blk.phase = _PHASES[phase_i]
+                    self._event({"type": "state", "time_s": cycle * period,
+                                 "reason": _PHASES[phase_i]})
+                lateness[cycle - 1] = late
+                compute[cycle - 1] = perf() - t_start
+            self._flush(blk)
+        except BaseException as exc:
+            # A bug, not a trip: hold where we are (deactivate below) and
+            # still close the consumers so the recording is finished.
+            for c in self.consumers:
+                c.finish({"error": f"loop failed: {type(exc).__name__}: {exc}"})
+            raise
+        finally:
+            if driver.state is State.ACTIVE:
+                driver.deactivate()
+            leave_realtime(saved)
+            sys.setswitchinterval(switch_interval)
+            if gc_was_enabled:
+                gc.enable()
+            gc.unfreeze()
+        if trip is not None and trip.kind == "trip" and driver.state is not State.FAULT:
+            # After the ramp, not before: a driver in FAULT would hold instead of ramping.
+            driver.fault(f"supervisor trip: {trip.message}")
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        played = (
+            0 if cycle == 0
+            else min(len(drive), max(0, (trip.cycle + 1 if trip else len(program)) - drive_start))
+        )
+        timing = TimingStats.from_arrays(
+            lateness[:cycle], compute[:cycle], overruns=clock.overruns, realtime=clock.realtime,
+            wall_s=wall, cpu_s=cpu, scheduling=saved[2],
+        )
+        summary = {
+            "samples": played, "cycles": cycle, "tripped": trip is not None,
+            "trip": None if trip is None else trip.to_event(), "timing": timing.to_dict(),
+            "drive_start_s": drive_start * period, "static_load_n": static.tolist(),
+            "start_position_m": start_pos.tolist(),
+            "dropped_blocks": sum(c.dropped for c in self.consumers),
+        }
+        for c in self.consumers:
+            c.finish(summary)
+        return LoopResult(
+            response=response[:played],
+            drive_samples_played=played,
+            trip=trip,
+            timing=timing,
+            dropped_blocks=sum(c.dropped for c in self.consumers),
+            ramp_in_samples=min(drive_start, cycle),
+            ramp_out_samples=max(0, cycle - trip.cycle - 1) if trip else len(ramp_out),
+            start_position_m=start_pos,
+            static_load_n=static,
+            consumer_errors={c.name: repr(c.error) for c in self.consumers if c.error},
+        )

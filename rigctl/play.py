@@ -1,0 +1,289 @@
+"""Playing one drive on the rig: pre-flight, ramp in, play, ramp out, record.
+
+:func:`play_drive` is the procedure that ``rigctl play`` and drive iteration
+call: it validates the drive (nothing moves on a bad one), runs it through
+:class:`rigctl.loop.DriveLoop` with the safety supervisor, optionally records
+the run to MCAP, and returns the response **aligned to the drive's sample 0
+with the ramps cut off**: the record iteration compares with its target.
+
+It can create and close its own driver (a one-shot command) or reuse one the
+caller owns (``driver=...``, a long-running service): a reused driver is left
+INACTIVE after a clean run or an abort, and in FAULT after a trip (the caller
+decides when to ``reset()`` it).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
+
+import numpy as np
+
+from drivers.base import State, create_driver
+from rigctl.errors import DriverStateError, InputError
+from rigctl.loop import BlockConsumer, Clock, DriveLoop, RealTimeClock, RunInfo, VirtualClock
+from rigctl.record import McapRecorder
+from rigctl.safety import Supervisor, TripRecord, abort_on_signals, validate_drive
+from rigctl.signals import TimeHistory
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from drivers.base import RigDriver
+    from rigctl.config import RigConfig
+    from rigctl.loop import SampleBlock, TimingStats
+
+__all__ = ["PlayResult", "ProgressDisplay", "default_clock", "make_clock", "play_drive"]
+
+
+@dataclass(frozen=True)
+class PlayResult:
+    """Outcome of :func:`play_drive`.
+
+    Attributes
+    ----------
+    response : TimeHistory
+        Every measured channel during the drive only, row 0 = drive sample 0,
+        ``start_time`` equal to the drive's; shorter than the drive after a
+        trip. NaN where a sensor gave none.
+    recording : Path or None
+        The MCAP recording of the whole run (ramps included), if asked for.
+    tripped : bool
+        True after a trip or an abort.
+    trip : TripRecord or None
+    timing : TimingStats
+    dropped_blocks : int
+        Blocks dropped by slow consumers (a recording with gaps).
+    samples : int
+        Drive samples played.
+    ramp_in_s, ramp_out_s : float
+        Ramp durations (s); after a trip ``ramp_out_s`` is the trip ramp.
+    clock : str
+        ``"virtual"`` or ``"realtime"``.
+    consumer_errors : dict
+        Consumer name -> error, for consumers that failed (the run went on).
+    """
+
+    response: TimeHistory
+    recording: Path | None
+    tripped: bool
+    trip: TripRecord | None
+    timing: TimingStats
+    dropped_blocks: int
+    samples: int
+    ramp_in_s: float
+    ramp_out_s: float
+    clock: str
+    consumer_errors: dict[str, str]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``rigctl play --json`` object."""
+        t = self.timing
+        return {
+            "samples": self.samples,
+            "duration_s": self.samples / self.response.sample_rate,
+            "tripped": self.tripped,
+            "trip": None if self.trip is None else self.trip.to_event(),
+            "lateness_us": dict(t.lateness_us),
+            "compute_us": dict(t.compute_us),
+            "overruns": t.overruns,
+            "late_over_1ms": t.late_over_1ms,
+            "cycles": t.cycles,
+            "dropped_blocks": self.dropped_blocks,
+            "ramp_in_s": self.ramp_in_s,
+            "ramp_out_s": self.ramp_out_s,
+            "clock": self.clock,
+            "output": None if self.recording is None else str(self.recording),
+            "consumer_errors": dict(self.consumer_errors),
+        }
+
+
+def default_clock(rig: RigConfig, driver: RigDriver | None = None) -> str:
+    """``"virtual"`` for the simulated rig, ``"realtime"`` for everything else."""
+    name = driver.driver_name if driver is not None else rig.driver.name
+    return "virtual" if name == "sim" else "realtime"
+
+
+def make_clock(kind: str | Clock) -> Clock:
+    """A :class:`~rigctl.loop.Clock` from ``"virtual"`` / ``"realtime"`` (or pass one)."""
+    if isinstance(kind, Clock):
+        return kind
+    if kind == "virtual":
+        return VirtualClock()
+    if kind == "realtime":
+        return RealTimeClock()
+    raise InputError(f"clock must be 'virtual' or 'realtime', got {kind!r}")
+
+
+class ProgressDisplay(BlockConsumer):
+    """One status line for long runs: time played, time left and the live RMS
+    (last second) of the LVDT and load channels, rewritten in place.
+
+    Parameters
+    ----------
+    stream : file
+        Where to write (a terminal).
+    interval_s : float
+        Wall time between updates (s).
+    """
+
+    name = "progress"
+
+    def __init__(self, stream: TextIO | None = None, interval_s: float = 0.5) -> None:
+        super().__init__(capacity=64)
+        self.stream = stream or sys.stdout
+        self.interval_s = float(interval_s)
+        self._last = 0.0
+        self.lines = 0
+
+    def on_start(self, info: RunInfo) -> None:
+        self._fs = info.sample_rate
+        self._drive_start = float(info.metadata.get("drive_start_s", 0.0))
+        self._duration = float(info.metadata.get("drive_duration_s", 0.0))
+        self._main = [i for i, c in enumerate(info.channels) if c.kind in ("lvdt", "load")]
+        self._labels = [(info.channels[i].name, info.channels[i].unit) for i in self._main]
+        n = max(1, round(self._fs))
+        self._sq = np.zeros((n, len(self._main)))  # ring of squares over the last second
+        self._head = 0
+        self._filled = 0
+        self._phase = ""
+        self._played = 0.0
+
+    def handle_block(self, block: SampleBlock) -> None:
+        x = block.values[:, self._main]
+        for row in x * x:
+            self._sq[self._head] = row
+            self._head = (self._head + 1) % self._sq.shape[0]
+        self._filled = min(self._sq.shape[0], self._filled + block.n)
+        self._phase = block.phase
+        end = block.start_time + block.n / self._fs
+        self._played = min(max(0.0, end - self._drive_start), self._duration)
+        now = time.monotonic()
+        if now - self._last >= self.interval_s:
+            self._last = now
+            self._show()
+
+    def _show(self, final: bool = False) -> None:
+        rms = np.sqrt(self._sq[: self._filled].mean(axis=0)) if self._filled else []
+        parts = [f"{name} {v:.3g} {unit}" for (name, unit), v in zip(self._labels, rms,
+                                                                          strict=False)]
+        left = max(0.0, self._duration - self._played)
+        line = (f"\r{self._phase:<9} {self._played:7.1f} s played, {left:7.1f} s left | rms "
+                + ", ".join(parts))
+        self.stream.write(line + ("\n" if final else ""))
+        self.stream.flush()
+        self.lines += 1
+
+    def on_finish(self, summary: dict[str, Any]) -> None:
+        if self._filled:
+            self._show(final=True)
+
+
+def play_drive(
+    rig: RigConfig,
+    drive: TimeHistory,
+    *,
+    driver: RigDriver | None = None,
+    clock: str | Clock | None = None,
+    output: str | Path | None = None,
+    consumers: Sequence[BlockConsumer] = (),
+    progress: BlockConsumer | None = None,
+    supervisor: Supervisor | None = None,
+    handle_signals: bool = True,
+    metadata: dict[str, Any] | None = None,
+) -> PlayResult:
+    """Validate, ramp in, play, ramp out; record; return the response.
+
+    Parameters
+    ----------
+    rig : RigConfig
+    drive : TimeHistory
+        One channel per actuator drive channel (m), at the rig's sample rate.
+    driver : RigDriver, optional
+        A driver to reuse (UNCONFIGURED ones are configured; it is not
+        closed). Default: one made from ``rig.driver``, closed afterwards.
+    clock : {"virtual", "realtime"} or Clock, optional
+        Default: :func:`default_clock`.
+    output : path, optional
+        MCAP file to record the whole run to.
+    consumers : sequence of BlockConsumer
+        More receivers of the sample blocks (e.g. a Zenoh publisher).
+    progress : BlockConsumer, optional
+        A display such as :class:`ProgressDisplay`.
+    supervisor : Supervisor, optional
+        To call ``request_abort`` on from elsewhere while the drive plays.
+    handle_signals : bool
+        Turn SIGINT/SIGTERM into a controlled abort while playing (main
+        thread only).
+
+    Raises
+    ------
+    DriveLimitError
+        Pre-flight refused the drive; the driver was not activated.
+    DriverStateError
+        A reused driver in FAULT (reset it first) or ACTIVE.
+    SafetyError
+        The driver reported a fault before motion; nothing moved.
+    """
+    setpoints = validate_drive(rig, drive)
+    own = driver is None
+    if driver is not None and driver.state in (State.FAULT, State.ACTIVE):
+        raise DriverStateError(
+            f"driver {driver.driver_name!r} is {driver.state.name}"
+            + (f" ({driver.fault_reason})" if driver.fault_reason else "")
+            + "; reset() it to INACTIVE before playing a drive"
+        )
+    clock_obj = make_clock(clock or default_clock(rig, driver))
+    if driver is None:
+        driver = create_driver(rig)
+    try:
+        if driver.state is State.UNCONFIGURED:
+            driver.configure()
+        sinks: list[BlockConsumer] = []
+        recorder = None
+        meta = {
+            "drive_source": str(drive.metadata.get("source", "")),
+            "drive_duration_s": drive.duration,
+            **(metadata or {}),
+        }
+        if output is not None:
+            recorder = McapRecorder(
+                output, chunk_period_s=rig.recording.chunk_period_s,
+                capacity=rig.recording.queue_blocks, metadata=meta,
+            )
+            sinks.append(recorder)
+        if progress is not None:
+            sinks.append(progress)
+        sinks.extend(consumers)
+        loop = DriveLoop(rig, driver, supervisor=supervisor, clock=clock_obj, consumers=sinks,
+                         metadata=meta)
+        if handle_signals:
+            with abort_on_signals(loop.supervisor):
+                result = loop.run(setpoints)
+        else:
+            result = loop.run(setpoints)
+    finally:
+        if own:
+            driver.close()
+    response = TimeHistory(
+        rig.sample_rate_hz, rig.measured_channels(), result.response,
+        {"source": "rigctl play", "drive_source": meta["drive_source"], "rig": rig.name},
+        start_time=drive.start_time, allow_nonfinite=True,
+    )
+    fs = float(rig.sample_rate_hz)
+    return PlayResult(
+        response=response,
+        recording=None if recorder is None else recorder.path,
+        tripped=result.trip is not None,
+        trip=result.trip,
+        timing=result.timing,
+        dropped_blocks=result.dropped_blocks,
+        samples=result.drive_samples_played,
+        ramp_in_s=result.ramp_in_samples / fs,
+        ramp_out_s=result.ramp_out_samples / fs,
+        clock="realtime" if clock_obj.realtime else "virtual",
+        consumer_errors=result.consumer_errors,
+    )
