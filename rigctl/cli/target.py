@@ -121,6 +121,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="T",
         help="level road before and after (s; default: until the body settles)",
     )
+    q.add_argument(
+        "--compression",
+        choices=("none", "zstd", "lz4"),
+        default="none",
+        help="MCAP chunk compression (zstd saves about 10%% on road signals; default none)",
+    )
     add_config_option(q)
     add_json_option(q)
     q.set_defaults(func=_from_road)
@@ -245,6 +251,7 @@ def _from_road(args: argparse.Namespace) -> int:
         {"/target": target, "/drive": drive},
         records={"/metadata": [record]},
         metadata={"created_by": "rigctl target from-road", "profile": args.profile},
+        compression=args.compression,
     )
     stats = {**target.statistics(), **drive.statistics()}
     summary = {

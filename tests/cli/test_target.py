@@ -159,3 +159,18 @@ def test_bad_files_exit_2(tmp_path, capsys):
     bad.write_text("alpha = 0.7\n")  # alpha + gamma != 1
     code, _, err = _run(capsys, "iso8608:A", "--speed-kmh", "60", "-o", out, "--vehicle", str(bad))
     assert code == 2 and "alpha + gamma must equal 1" in err
+
+
+def test_compressed_target_reads_back_identically(tmp_path, capsys):
+    from rigctl.io import mcap
+
+    plain, packed = tmp_path / "plain.mcap", tmp_path / "zstd.mcap"
+    for out, extra in ((plain, []), (packed, ["--compression", "zstd"])):
+        code, _, _ = _run(
+            capsys, "iso8608:C", "--speed-kmh", "85", "-o", str(out), "--seed", "4", *SHORT, *extra
+        )
+        assert code == 0
+    for topic in ("/target", "/drive"):
+        a, b = mcap.read_time_history(plain, topic), mcap.read_time_history(packed, topic)
+        np.testing.assert_array_equal(a.samples, b.samples)
+    assert packed.stat().st_size < plain.stat().st_size
