@@ -274,6 +274,10 @@ class TlsConfig(_Model):
     connect_private_key: str | None = None
     listen_certificate: str | None = None
     listen_private_key: str | None = None
+    enable_mtls: bool | None = Field(
+        None, description="mutual TLS: a listener requires client certificates, a connecting "
+        "session presents one; default on when connect_certificate and connect_private_key are set",
+    )
 
 
 class MonitoringConfig(_Model):

@@ -1,0 +1,136 @@
+"""The documented Zenoh payload format: byte layout, round trips, bad input,
+the rig description and abort-request parsing (pure: no sessions)."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+
+from rigctl.errors import FormatError
+from rigctl.io.mcap import read_time_history, write_mcap
+from rigctl.monitoring.payload import (
+    SAMPLES_FORMAT,
+    SampleHeader,
+    decode_json,
+    decode_samples,
+    encode_json,
+    encode_samples,
+    rig_info,
+)
+from rigctl.monitoring.publisher import parse_abort_request
+from rigctl.signals import Channel, TimeHistory
+
+CHANNELS = (Channel("middle_lvdt", "m", "lvdt", "middle deflection"),
+            Channel("rear_load", "N", "load"), Channel("middle_drive", "m", "setpoint"))
+
+
+def _payload(rows, seq=7, start=0.14, phase="drive", status=0, wall=1.7e9):
+    head = SampleHeader("sim-rig", 1000.0, CHANNELS, run=2, run_id="abc")
+    header = head.header_bytes(seq, start, len(rows), phase=phase, status=status,
+                               wall_time_s=wall)
+    return encode_samples(header, rows)
+
+
+def test_byte_layout_matches_the_documentation():
+    rows = np.arange(12, dtype=float).reshape(4, 3) * 0.5 - 1.0
+    buf = _payload(rows)
+    # Decoded by hand from the documented layout, not with decode_samples.
+    magic, n_head = struct.unpack_from("<4sI", buf, 0)
+    assert magic == b"RGS1"
+    header = json.loads(buf[8 : 8 + n_head].decode("utf-8"))
+    assert header["format"] == SAMPLES_FORMAT
+    assert (header["seq"], header["n_samples"], header["start_time_s"]) == (7, 4, 0.14)
+    assert header["dtype"] == "<f8" and header["layout"] == "row-major"
+    assert header["channels"] == [c.to_dict() for c in CHANNELS]
+    assert len(buf) == 8 + n_head + 4 * 3 * 8
+    # row 2, column 1 sits at offset (2 * 3 + 1) * 8 of the data: row-major
+    (v,) = struct.unpack_from("<d", buf, 8 + n_head + (2 * 3 + 1) * 8)
+    assert v == rows[2, 1]
+
+
+def test_samples_round_trip_is_bit_exact_including_nan():
+    rng = np.random.default_rng(3)
+    rows = rng.normal(size=(20, 3)) * [0.01, 5e4, 0.02]
+    rows[5, 0] = np.nan
+    header, back = decode_samples(_payload(rows, seq=123456, start=12.345, phase="trip_ramp",
+                                           status=5, wall=1797271851.2157018))
+    np.testing.assert_array_equal(back, rows)
+    assert back.dtype == np.float64 and back.flags.writeable
+    assert header["seq"] == 123456 and header["phase"] == "trip_ramp"
+    assert header["status"] == 5 and header["wall_time_s"] == 1797271851.2157018
+    assert header["run"] == 2 and header["run_id"] == "abc" and header["rig"] == "sim-rig"
+
+
+@pytest.mark.parametrize(
+    ("mutate", "match"),
+    [
+        (lambda b: b[:5], "shorter than the 8-byte prefix"),
+        (lambda b: b"XXXX" + b[4:], "magic"),
+        (lambda b: b[:4] + struct.pack("<I", 10**6) + b[8:], "runs past the end"),
+        (lambda b: b[:-8], "data bytes, expected"),
+        (lambda b: b[:4] + struct.pack("<I", 3) + b"{x}", "not a UTF-8 JSON object"),
+        (lambda b: b[:4] + struct.pack("<I", 2) + b"[]", "expected a JSON object"),
+        (lambda b: b[:4] + struct.pack("<I", 2) + b"{}", "missing keys"),
+    ],
+)
+def test_bad_samples_payloads_are_refused_with_the_reason(mutate, match):
+    good = _payload(np.zeros((2, 3)))
+    with pytest.raises(FormatError, match=match):
+        decode_samples(mutate(good))
+
+
+def test_wrong_format_version_is_refused():
+    body = json.dumps({"format": "rigctl.samples/9", "seq": 0, "start_time_s": 0.0,
+                       "sample_rate_hz": 1000.0, "n_samples": 0, "channels": []}).encode()
+    with pytest.raises(FormatError, match=r"rigctl\.samples/9"):
+        decode_samples(struct.pack("<4sI", b"RGS1", len(body)) + body)
+
+
+def test_json_payloads_are_strict_json():
+    data = encode_json({"value": float("nan"), "arr": np.array([1.0, np.inf]), "n": np.int64(3)})
+    assert json.loads(data) == {"value": None, "arr": [1.0, None], "n": 3}
+    assert decode_json(data)["n"] == 3
+    with pytest.raises(FormatError, match="state payload"):
+        decode_json(b"\xff\xfe", "state payload")
+
+
+def test_info_channels_are_the_mcap_channel_descriptions(rig_config, tmp_path):
+    info = rig_info(rig_config, key_prefix="rigctl/sim-rig", version="9.9")
+    # What an MCAP recording of the rig stores for its channels:
+    chans = rig_config.measured_channels()
+    p = tmp_path / "r.mcap"
+    write_mcap(p, {"/samples": TimeHistory(1000.0, chans, np.zeros((3, len(chans))))})
+    stored = [c.to_dict() for c in read_time_history(p, "/samples").channels]
+    assert [{k: v for k, v in c.items() if k != "range"} for c in info["channels"]] == stored
+    assert info["channels"][0]["range"] == [-0.2, 0.2]
+    assert [c["name"] for c in info["setpoint_channels"]] == ["middle_drive", "rear_drive"]
+    assert info["software"] == {"name": "rigctl", "version": "9.9"}
+    assert info["sample_rate_hz"] == 1000.0 and info["block_period_s"] == 0.02
+    mid = info["actuators"][0]
+    assert (mid["stroke_m"], mid["velocity_m_s"], mid["acceleration_m_s2"], mid["force_n"]) == (
+        0.1, 1.0, 60.0, 250e3)
+    assert info["keys"]["cmd/abort"] == "rigctl/sim-rig/cmd/abort"
+    json.loads(encode_json(info))  # publishable as strict JSON
+
+
+@pytest.mark.parametrize(
+    ("payload", "sender", "reason"),
+    [
+        (b'{"sender": "alice@lab-pc", "reason": "strap loose"}', "alice@lab-pc", "strap loose"),
+        (b'{"reason": "no name"}', "unknown", "no name"),
+        (b"stop it", "unknown", "stop it"),
+        (b"", "unknown", ""),
+        (b'{"sender": "ev\\u001bil\\nname"}', "evilname", ""),
+        (b'{"sender": 42}', "42", ""),
+    ],
+)
+def test_abort_requests_state_who_sent_them(payload, sender, reason):
+    assert parse_abort_request(payload) == (sender, reason)
+
+
+def test_abort_sender_is_truncated():
+    sender, _ = parse_abort_request(json.dumps({"sender": "x" * 500}).encode())
+    assert sender == "x" * 80
