@@ -1,0 +1,176 @@
+"""``rigctl iterate``: drive-file iteration until the rig reproduces a target.
+
+``rigctl iterate TARGET.mcap`` identifies the rig (unless ``--frf`` names an
+FRF from ``rigctl identify``), builds the first drive (inverse FRF, the
+target file's model-based ``/drive``, or both and keeps the better: ``auto``),
+then plays, compares and updates until every target channel's RMS error is
+within ``--tolerance-pct`` or ``--max-iterations`` is reached. Everything is
+written to a session directory (``--session``, default
+``./sessions/<timestamp>/``) that ``--resume SESSION`` continues after a crash.
+Exit 0 converged, 1 not converged or tripped, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any
+
+from rigctl.cli._common import add_config_option, add_json_option, emit_json, load_config
+from rigctl.errors import InputError
+
+__all__ = ["attach_supervisor", "open_monitor_for", "register", "run"]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "iterate",
+        help="iterate drive files until the rig reproduces a target",
+        description="Identify the rig (or use --frf), build the first drive, then play, "
+        "compare and update until every target channel is within the tolerance. Exit 0 "
+        "converged, 1 not converged or tripped, 2 bad input.",
+    )
+    p.add_argument("target", nargs="?", metavar="TARGET.mcap",
+                   help="target file (/target, optionally the model drive /drive)")
+    p.add_argument("--frf", metavar="FRF.mcap", help="FRF from `rigctl identify` (default: "
+                   "identify first)")
+    p.add_argument("--tolerance-pct", type=float, metavar="P",
+                   help="RMS error goal per channel (%%, default from the config: 3)")
+    p.add_argument("--max-iterations", type=int, metavar="N")
+    p.add_argument("--gain", type=float, metavar="G", help="update gain (0-2]")
+    p.add_argument("--update", choices=("classic", "adaptive"))
+    p.add_argument("--initial-drive", choices=("frf", "model", "auto"))
+    p.add_argument("--band", metavar="LO,HI",
+                   help="correction band (Hz; default from the config: iteration.band_hz)")
+    p.add_argument("--session", "-o", metavar="DIR",
+                   help="session directory (default ./sessions/<UTC timestamp>/)")
+    p.add_argument("--resume", metavar="SESSION", help="continue a session after a crash")
+    p.add_argument("--no-monitor", action="store_true", help="do not publish over Zenoh")
+    add_config_option(p)
+    add_json_option(p)
+    p.set_defaults(func=run)
+
+
+def open_monitor_for(rig: Any, args: argparse.Namespace, activity: str):
+    """The rig's Zenoh monitor as a context manager (``None`` with ``--no-monitor``
+    or ``monitoring.enabled = false``)."""
+    if args.no_monitor or not rig.monitoring.enabled:
+        return nullcontext(None)
+    from rigctl.monitor import open_monitor
+
+    return open_monitor(rig, True, activity=activity)
+
+
+class _Display:
+    """Progress lines on stdout (human mode), a notice per guard decision."""
+
+    def __init__(self, quiet: bool, monitor: Any) -> None:
+        self.quiet = quiet
+        self.monitor = monitor
+
+    def __call__(self, kind: str, data: dict[str, Any]) -> None:
+        if kind == "iteration" and self.monitor is not None:
+            rec = data["record"]
+            self.monitor.publish_iteration({k: rec[k] for k in (
+                "iteration", "rms_error_pct", "peak_error_pct", "correlation", "gain")})
+        if self.quiet:
+            return
+        if kind == "identify":
+            s = data["settings"]
+            print(f"identifying: {s['duration_s']:g} s of {s['spectrum']} {s['signal']} noise, "
+                  f"{s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz", flush=True)
+        elif kind == "play":
+            if sys.stdout.isatty():
+                print(f"playing {data['label']} ({data['duration_s']:.1f} s)", flush=True)
+        elif kind == "notice":
+            print(f"notice: {data['message']}", flush=True)
+        elif kind == "iteration":
+            rec = data["record"]
+            parts = ", ".join(f"{c} {v:.2f}%" for c, v in rec["rms_error_pct"].items())
+            print(f"iteration {rec['iteration']}: RMS error {parts} (gain {rec['gain']:.3g})",
+                  flush=True)
+
+
+def attach_supervisor(monitor: Any, rig: Any, play_options: dict[str, Any]) -> None:
+    """One supervisor for the session: a remote abort over Zenoh stops the
+    play in progress (controlled ramp) or, between plays, the next one."""
+    from rigctl.safety import Supervisor
+
+    supervisor = Supervisor(rig)
+    play_options["supervisor"] = supervisor
+    play_options["consumers"] = tuple(getattr(monitor, "consumers", ()) or ())
+    if monitor is not None:
+        if getattr(monitor, "error", None):
+            print(f"WARNING: {monitor.error}", file=sys.stderr)
+        monitor.attach(supervisor)
+
+
+def _table(result: Any) -> list[str]:
+    lines = []
+    chans = list(result.history[0]["rms_error_pct"]) if result.history else []
+    head = f"{'iter':>4} {'gain':>6}" + "".join(
+        f" {c + ' rms%':>18} {'peak%':>7} {'corr':>6}" for c in chans)
+    lines.append(head)
+    for h in result.history:
+        row = f"{h['iteration']:>4} {h['gain']:>6.3g}"
+        for c in chans:
+            row += (f" {h['rms_error_pct'][c]:>18.2f} {h['peak_error_pct'][c]:>7.1f}"
+                    f" {h['correlation'][c]:>6.3f}")
+        lines.append(row + ("  <- best" if h["iteration"] == result.best_iteration else ""))
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    from rigctl.cli.identify import parse_band
+    from rigctl.iteration.run import resume_session, run_session
+    from rigctl.iteration.session import default_session_dir
+    from rigctl.iteration.update import IterationSettings
+    from rigctl.play import ProgressDisplay
+
+    if (args.target is None) == (args.resume is None):
+        raise InputError("give a TARGET file, or --resume SESSION (not both)")
+    for name, v in (("tolerance_pct", args.tolerance_pct), ("gain", args.gain)):
+        if v is not None and not v > 0:
+            raise InputError(f"--{name.replace('_', '-')} must be > 0, got {v:g}")
+    if args.max_iterations is not None and args.max_iterations < 1:
+        raise InputError(f"--max-iterations must be >= 1, got {args.max_iterations}")
+    play_options: dict[str, Any] = {}
+    if not args.json and sys.stdout.isatty():
+        play_options["progress"] = ProgressDisplay(sys.stdout)
+    if args.resume is not None:
+        if args.frf or args.session or args.config or args.band:
+            raise InputError("--resume uses the session's own target, FRF, band and "
+                             "configuration; drop --frf/--session/--config/--band")
+        from rigctl.config import RigConfig
+        from rigctl.iteration.session import SESSION_FILE, read_json
+
+        rig = RigConfig.model_validate(read_json(Path(args.resume) / SESSION_FILE)["rig"])
+        with open_monitor_for(rig, args, "iterate") as monitor:
+            attach_supervisor(monitor, rig, play_options)
+            result = resume_session(args.resume, on_event=_Display(args.json, monitor),
+                                    play_options=play_options,
+                                    max_iterations=args.max_iterations)
+    else:
+        rig = load_config(args)
+        settings = IterationSettings.from_config(
+            rig.iteration, tolerance_pct=args.tolerance_pct, max_iterations=args.max_iterations,
+            gain=args.gain, update=args.update, initial_drive=args.initial_drive,
+            band_hz=parse_band(args.band),
+        )  # fmt: skip
+        session = Path(args.session) if args.session else default_session_dir()
+        with open_monitor_for(rig, args, "iterate") as monitor:
+            attach_supervisor(monitor, rig, play_options)
+            result = run_session(rig, args.target, session, settings=settings,
+                                 frf_path=args.frf, on_event=_Display(args.json, monitor),
+                                 play_options=play_options)
+    if args.json:
+        emit_json(result.to_dict())
+    else:
+        print("\n".join(_table(result)))
+        word = "converged" if result.converged else f"NOT converged ({result.stopped})"
+        print(f"{word} after {result.iterations} iterations; session {result.session}")
+        if result.best_drive is not None:
+            print(f"best drive: {result.best_drive} (iteration {result.best_iteration})")
+    return 0 if result.converged else 1

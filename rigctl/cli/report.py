@@ -1,0 +1,170 @@
+"""``rigctl report SESSION -o report.html``: a test report of an iteration session.
+
+One self-contained HTML file (figures embedded as PNG, no external files)
+or, with ``-o DIR/``, the PNG figures in a folder: target vs response of
+the best iteration, the RMS error per iteration, the error spectra, the FRF
+(magnitude, phase, coherence) and the best drive, with a summary table per
+iteration and channel (RMS error %, peak error %, correlation) and the
+session's notices. Needs matplotlib (``rigctl[plot]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import html
+import io
+from pathlib import Path
+from typing import Any
+
+from rigctl.cli._common import add_json_option, emit_json
+from rigctl.errors import InputError
+
+__all__ = ["build_figures", "register", "run", "write_html"]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "report",
+        help="write a test report (HTML or PNG files) of an iteration session",
+        description="Make a report of an iteration session: target vs response, error per "
+        "iteration, error spectra, FRF and coherence, the drive, a summary table.",
+    )
+    p.add_argument("session", metavar="SESSION", help="session directory of `rigctl iterate`")
+    p.add_argument("-o", "--output", required=True, metavar="report.html|DIR/",
+                   help="an .html file, or a directory (ending in /) for PNG files")
+    add_json_option(p)
+    p.set_defaults(func=run)
+
+
+def _load(session: Path) -> dict[str, Any]:
+    from rigctl.io.mcap import read_time_history
+    from rigctl.iteration import session as ses
+    from rigctl.iteration.identify import load_frf
+
+    if not (session / ses.SESSION_FILE).exists():
+        raise InputError(f"{session}: not an iteration session (no {ses.SESSION_FILE})")
+    rec = ses.read_json(session / ses.SESSION_FILE)
+    summary = ses.read_json(session / ses.SUMMARY_FILE) if (
+        session / ses.SUMMARY_FILE).exists() else {}
+    ks = ses.completed_iterations(session)
+    if not ks:
+        raise InputError(f"{session}: no completed iteration to report on")
+    history = [ses.read_json(ses.iteration_dir(session, k) / ses.METRICS_FILE) for k in ks]
+    target = read_time_history(session / ses.TARGET_FILE, "/target")
+    best = summary.get("best_iteration") or min(
+        ks, key=lambda k: history[k - 1]["worst_rms_error_pct"])
+    bdir = ses.iteration_dir(session, best)
+    responses = [(k, read_time_history(ses.iteration_dir(session, k) / ses.RESPONSE_FILE,
+                                       "/response")) for k in sorted({ks[0], best, ks[-1]})]
+    frf = load_frf(session / ses.FRF_FILE) if (session / ses.FRF_FILE).exists() else None
+    return {
+        "record": rec, "summary": summary, "history": history, "target": target, "best": best,
+        "best_drive": read_time_history(bdir / ses.DRIVE_FILE, "/drive"),
+        "best_response": read_time_history(bdir / ses.RESPONSE_FILE, "/response"),
+        "responses": responses, "frf": frf,
+    }  # fmt: skip
+
+
+def build_figures(data: dict[str, Any]) -> dict[str, Any]:
+    """Name -> matplotlib Figure for every figure of the report."""
+    from rigctl.iteration import plots
+
+    t = data["target"]
+    tol = data["record"]["settings"]["tolerance_pct"]
+    figs = {
+        "overlay": plots.plot_overlay(t, data["best_response"],
+                                      title=f"target vs response, iteration {data['best']}"),
+        "error-history": plots.plot_error_history(data["history"], tolerance_pct=tol),
+        "error-spectra": plots.plot_error_spectra(t, data["responses"]),
+        "drive": plots.plot_drive(data["best_drive"], title=f"drive, iteration {data['best']}"),
+    }
+    if data["frf"] is not None:
+        figs["frf"] = plots.plot_frf(data["frf"], outputs=list(t.names),
+                                     band_hz=data["record"]["settings"]["band_hz"])
+    return figs
+
+
+def _table_html(history: list[dict[str, Any]], best: int) -> str:
+    chans = list(history[0]["rms_error_pct"])
+    head = "".join(f"<th>{html.escape(c)} RMS %</th><th>peak %</th><th>corr</th>" for c in chans)
+    rows = []
+    for h in history:
+        cells = "".join(
+            f"<td>{h['rms_error_pct'][c]:.2f}</td><td>{h['peak_error_pct'][c]:.1f}</td>"
+            f"<td>{h['correlation'][c]:.4f}</td>" for c in chans)
+        mark = ' class="best"' if h["iteration"] == best else ""
+        rows.append(f"<tr{mark}><td>{h['iteration']}</td><td>{h['gain']:.3g}</td>{cells}</tr>")
+    return (f"<table><tr><th>iteration</th><th>gain</th>{head}</tr>" + "".join(rows)
+            + "</table>")
+
+
+def write_html(path: Path, data: dict[str, Any], figs: dict[str, Any]) -> None:
+    """Write the self-contained HTML report."""
+    rec, summary = data["record"], data["summary"]
+    imgs = []
+    for name, fig in figs.items():
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=90)
+        b64 = base64.b64encode(buf.getvalue()).decode("ascii")
+        imgs.append(f'<h2>{html.escape(name)}</h2><img alt="{name}" '
+                    f'src="data:image/png;base64,{b64}">')
+    notices = "".join(f"<li>{html.escape(n)}</li>" for h in data["history"]
+                      for n in h.get("notices", []))
+    s = rec["settings"]
+
+    def esc(v: object) -> str:
+        return html.escape(str(v))
+
+    status = "converged" if summary.get("converged") else "not converged"
+    body = f"""<!DOCTYPE html><html><head><meta charset="utf-8">
+<title>rigctl iteration report</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #999;padding:2px 6px;text-align:right}}
+tr.best{{background:#dfd}}img{{max-width:100%}}</style></head><body>
+<h1>Drive iteration report</h1>
+<p>Session <code>{esc(summary.get('session', ''))}</code>, rig <b>{esc(rec['rig']['name'])}</b>,
+target <code>{esc(rec['target_source'])}</code> (sha256 {esc(rec['target_sha256'])[:16]}...),
+created {esc(rec['created'])}.</p>
+<p><b>{status}</b> after {len(data['history'])} iterations; best iteration {data['best']};
+tolerance {s['tolerance_pct']:g}% RMS, update {esc(s['update'])}, gain {s['gain']:g},
+band {s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz, initial drive {esc(s['initial_drive'])}.</p>
+{_table_html(data['history'], data['best'])}
+<h2>notices</h2><ul>{notices or '<li>none</li>'}</ul>
+{''.join(imgs)}
+</body></html>
+"""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(body)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rigctl.iteration.plots import require_matplotlib
+
+    plt = require_matplotlib()
+    session = Path(args.session)
+    out = str(args.output)
+    as_dir = out.endswith(("/", "\\")) or Path(out).is_dir()
+    if not as_dir and not out.lower().endswith((".html", ".htm")):
+        raise InputError(f"-o {out}: give a file ending in .html, or a directory ending in /")
+    data = _load(session)
+    figs = build_figures(data)
+    written: list[str] = []
+    if as_dir:
+        d = Path(out)
+        d.mkdir(parents=True, exist_ok=True)
+        for name, fig in figs.items():
+            p = d / f"{name}.png"
+            fig.savefig(p, dpi=90)
+            written.append(str(p))
+    else:
+        write_html(Path(out), data, figs)
+        written.append(out)
+    for fig in figs.values():
+        plt.close(fig)
+    if args.json:
+        emit_json({"session": str(session), "files": written, "figures": list(figs),
+                   "best_iteration": data["best"], "iterations": len(data["history"])})
+    else:
+        print("wrote " + ", ".join(written))
+    return 0

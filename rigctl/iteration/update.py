@@ -1,0 +1,262 @@
+"""The drive-iteration procedure without hardware: from each (drive, response)
+pair to the next drive, with the divergence guard.
+
+:class:`DriveIterator` is pure numerics over ``play(drive) -> response``
+(steps 3-5 of ``domain.md``): it proposes the first drive, takes each drive
+and the response it produced, measures the error (RMS %, peak %, correlation
+per channel), and proposes the next drive with
+
+``classic``
+    ``d_{k+1} = d_k + g H^-1 (target - response_k)``, ``H`` fixed
+    (:func:`rigctl.dsp.update.update_drive`);
+``adaptive``
+    the same step with the model updated from the changes between
+    iterations (Broyden's secant update, the part of the model a road drive
+    can tell; :mod:`rigctl.iteration.adaptive`).
+    :class:`rigctl.dsp.update.AdaptiveUpdater` (full MIMO model update) is not
+    used: with road drives the middle and rear drives are one road delayed,
+    their cross-power matrix has rank one at every line and its estimate
+    diverged on the simulated rig.
+
+Divergence guard: when the worst channel's RMS error is above the best seen
+so far, the iteration goes back to the best drive and its response and takes
+a smaller step from there (the gain is halved each time, down to
+``min_gain``, then the iteration stops with the best drive). Every such
+decision is a notice, so the operator sees it.
+
+Because it is deterministic, a session is resumed by replaying the stored
+pairs through a new iterator (:mod:`rigctl.iteration.session`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rigctl.dsp.frf import FrequencyResponse
+from rigctl.dsp.inverse import invert_frf
+from rigctl.dsp.metrics import tracking_metrics
+from rigctl.dsp.update import initial_drive, update_drive
+from rigctl.errors import InputError
+from rigctl.iteration.adaptive import secant_model_update
+from rigctl.signals import Channel, TimeHistory
+
+__all__ = ["DriveIterator", "IterationSettings", "StepResult"]
+
+#: Relative growth of the worst error (over the best) that counts as divergence.
+DIVERGENCE_MARGIN = 0.02
+
+
+@dataclass(frozen=True)
+class IterationSettings:
+    """How to iterate (``IterationConfig`` plus command-line changes)."""
+
+    tolerance_pct: float = 3.0
+    max_iterations: int = 8
+    gain: float = 0.8
+    update: str = "adaptive"
+    initial_drive: str = "auto"
+    inverse: str = "tikhonov"
+    regularisation: float = 1e-3
+    condition_limit: float = 1e3
+    band_hz: tuple[float, float] = (0.3, 40.0)
+    drive_limit_action: str = "clip"
+    min_gain: float = 0.05
+
+    def __post_init__(self) -> None:
+        checks = (
+            (self.tolerance_pct > 0, f"tolerance must be > 0 %, got {self.tolerance_pct}"),
+            (self.max_iterations >= 1, f"max iterations must be >= 1, got {self.max_iterations}"),
+            (0 < self.gain <= 2, f"gain must be in (0, 2], got {self.gain}"),
+            (self.update in ("classic", "adaptive"),
+             f"update must be 'classic' or 'adaptive', got {self.update!r}"),
+            (self.initial_drive in ("auto", "frf", "model"),
+             f"initial drive must be 'auto', 'frf' or 'model', got {self.initial_drive!r}"),
+            (self.drive_limit_action in ("clip", "stop"),
+             f"drive_limit_action must be 'clip' or 'stop', got {self.drive_limit_action!r}"),
+            (0 < self.min_gain <= self.gain, f"min_gain must be in (0, gain], got {self.min_gain}"),
+        )  # fmt: skip
+        for ok, msg in checks:
+            if not ok:
+                raise InputError(msg)
+
+    @classmethod
+    def from_config(cls, config: Any, **changes: Any) -> IterationSettings:
+        base = {k: getattr(config, k) for k in (
+            "tolerance_pct", "max_iterations", "gain", "update", "initial_drive", "inverse",
+            "regularisation", "condition_limit", "drive_limit_action")}  # fmt: skip
+        base["band_hz"] = tuple(config.band_hz)
+        base.update({k: v for k, v in changes.items() if v is not None})
+        return cls(**base)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.__dict__, "band_hz": list(self.band_hz)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> IterationSettings:
+        return cls(**{**data, "band_hz": tuple(data["band_hz"])})
+
+
+@dataclass
+class StepResult:
+    """What one iteration measured and decided.
+
+    Attributes
+    ----------
+    iteration : int
+    metrics : dict
+        Per channel: ``rms_error_pct``, ``peak_error_pct``, ``correlation``,
+        ``target_rms``, ``response_rms``.
+    worst_rms_error_pct : float
+    converged : bool
+        Every channel within the tolerance.
+    gain : float
+        The gain that made this iteration's drive (nominal x guard factor).
+    next_gain : float
+    best_iteration : int
+    next_drive : TimeHistory or None
+        None when the iteration stops (converged, or the guard gave up).
+    notices : list of str
+    stopped : str or None
+        Why no next drive: ``"converged"``, ``"diverged"``.
+    """
+
+    iteration: int
+    metrics: dict[str, dict[str, float]]
+    worst_rms_error_pct: float
+    converged: bool
+    gain: float
+    next_gain: float
+    best_iteration: int
+    next_drive: TimeHistory | None
+    notices: list[str] = field(default_factory=list)
+    stopped: str | None = None
+
+    def rms_error_pct(self) -> dict[str, float]:
+        return {ch: m["rms_error_pct"] for ch, m in self.metrics.items()}
+
+
+class DriveIterator:
+    """Drive iteration over (drive, response) pairs; see the module docstring.
+
+    Parameters
+    ----------
+    frf : FrequencyResponse
+        Responses x drives; its outputs must include the target's channels.
+    target : TimeHistory
+        The channels to match (rig names, rig rate).
+    settings : IterationSettings
+    drive_channels : sequence of str
+        The rig's drive channels, in actuator order.
+    """
+
+    def __init__(self, frf: FrequencyResponse, target: TimeHistory, settings: IterationSettings,
+                 drive_channels: list[str]) -> None:
+        self.settings = settings
+        self.target = target
+        self.frf = frf.select(outputs=list(target.names), inputs=list(drive_channels))
+        opts = {"method": settings.inverse, "regularisation": settings.regularisation,
+                "condition_limit": settings.condition_limit, "band_hz": settings.band_hz}
+        self.inverse_options = opts
+        self.inverse = invert_frf(self.frf, **opts)
+        self.model = self.frf
+        self._previous: tuple[np.ndarray, np.ndarray] | None = None
+        self.scale = 1.0  # the divergence guard's factor on the gain
+        self.best: tuple[int, float, TimeHistory, TimeHistory] | None = None
+        self.history: list[StepResult] = []
+
+    # -- drives -------------------------------------------------------------------
+
+    def frf_initial_drive(self) -> TimeHistory:
+        """``d_1 = H^-1 target`` (setpoint channels in m)."""
+        d = initial_drive(self.target, self.inverse)
+        chans = [Channel(n, "m", "setpoint", "drive from the inverse FRF")
+                 for n in self.inverse.input_names]
+        return TimeHistory(d.sample_rate, chans, d.samples,
+                           {"source": "rigctl iterate: H^-1 target"}, start_time=d.start_time)
+
+    def metrics(self, response: TimeHistory) -> dict[str, dict[str, float]]:
+        """Per-channel acceptance figures of a response against the target.
+
+        Both are compared about their means (``mean_error`` reports the
+        difference of the means, channel units): the drives carry no DC by
+        design (the correction band excludes it), an LVDT's zero is where the
+        rig was at rest, and a mean shift under motion (asymmetric dampers
+        pump a suspension down) is not something two posts can remove from
+        three suspensions.
+        """
+        t = self.target.samples
+        r = response.select(self.target.names).samples
+        m = tracking_metrics(t - t.mean(axis=0), r - r.mean(axis=0))
+        out = {}
+        for j, (name, v) in enumerate(zip(self.target.names, m.values(), strict=True)):
+            out[name] = {**v, "mean_error": float(t[:, j].mean() - r[:, j].mean())}
+        return out
+
+    def step(self, k: int, drive: TimeHistory, response: TimeHistory) -> StepResult:
+        """Take iteration ``k``'s drive and response; propose the next drive."""
+        s = self.settings
+        resp = response.select(self.target.names).replace(start_time=self.target.start_time)
+        m = self.metrics(resp)
+        worst = max(v["rms_error_pct"] for v in m.values())
+        used_gain = s.gain * self.scale
+        notices: list[str] = []
+        converged = worst <= s.tolerance_pct
+        diverged = self.best is not None and worst > self.best[1] * (1 + DIVERGENCE_MARGIN)
+        if self.best is None or worst < self.best[1]:
+            self.best = (k, worst, drive, resp)
+        if converged:
+            result = StepResult(k, m, worst, True, used_gain, used_gain, self.best[0], None,
+                                notices, "converged")
+            self.history.append(result)
+            return result
+        if diverged:
+            self.scale *= 0.5
+            b = self.best
+            notices.append(
+                f"iteration {k}: the worst RMS error grew to {worst:.2f}% (best {b[1]:.2f}% at "
+                f"iteration {b[0]}): gain reduced to {s.gain * self.scale:.3g}, going back to "
+                f"the drive of iteration {b[0]}"
+            )
+            if s.gain * self.scale < s.min_gain:
+                notices.append(
+                    f"iteration {k}: the gain would fall below {s.min_gain:g}; stopping with "
+                    f"the best drive (iteration {b[0]}, {b[1]:.2f}%)"
+                )
+                result = StepResult(k, m, worst, False, used_gain, s.gain * self.scale, b[0],
+                                    None, notices, "diverged")
+                self.history.append(result)
+                return result
+        base_k, _, base_d, base_r = self.best if diverged else (k, worst, drive, resp)
+        nxt = self._next(drive, resp, base_d, base_r, diverged)
+        nxt = nxt.replace(metadata={"source": f"rigctl iterate: update of iteration {base_k}",
+                                    "iteration": k + 1, "gain": s.gain * self.scale})
+        result = StepResult(k, m, worst, False, used_gain, s.gain * self.scale, self.best[0],
+                            nxt, notices)
+        self.history.append(result)
+        return result
+
+    def _next(self, drive: TimeHistory, resp: TimeHistory, base_d: TimeHistory,
+              base_r: TimeHistory, diverged: bool) -> TimeHistory:
+        s, t = self.settings, self.target
+        names = list(self.inverse.input_names)
+        b = base_d.select(names)
+        g = s.gain * self.scale
+        if s.update == "classic":
+            return update_drive(b, t, base_r, self.inverse, gain=g)
+        # Broyden: the change between two plays tells the derivative along the
+        # change; every pair counts, the diverged one too. The step is taken
+        # from the base (the best drive after a divergence).
+        d_now, r_now = drive.select(names).samples, resp.samples
+        if self._previous is not None:
+            d_prev, r_prev = self._previous
+            self.model = secant_model_update(self.model, d_now - d_prev, r_now - r_prev,
+                                             t.sample_rate, s.band_hz)
+            self.inverse = invert_frf(self.model, **self.inverse_options)
+        self._previous = (d_now, r_now)
+        return update_drive(b, t, base_r, self.inverse, gain=g)
+
+    def worst_channel_errors(self) -> np.ndarray:
+        return np.array([r.worst_rms_error_pct for r in self.history])

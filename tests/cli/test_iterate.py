@@ -1,0 +1,141 @@
+"""``rigctl iterate`` end to end against the simulated rig."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rigctl.cli import main
+from rigctl.io.mcap import read_time_history, write_mcap
+from rigctl.signals import Channel, TimeHistory
+from tests.iteration_support import EXAMPLE_TARGET, make_short_target, quick_rig_file
+
+pytestmark = pytest.mark.timeout(300)
+
+
+@pytest.fixture(autouse=True)
+def _no_env_config(monkeypatch):
+    monkeypatch.delenv("RIGCTL_CONFIG", raising=False)
+
+
+@pytest.fixture(scope="module")
+def short_target(tmp_path_factory):
+    return make_short_target(tmp_path_factory.mktemp("target") / "short.mcap")
+
+
+def _bad(tmp_path, **change):
+    t = read_time_history(EXAMPLE_TARGET, "/target")
+    names = change.get("names", t.names)
+    fs = change.get("fs", t.sample_rate)
+    x = t.samples[: change.get("n", t.n_samples)].copy()
+    if change.get("nan"):
+        x[30_000, 0] = np.nan
+    th = TimeHistory(fs, [Channel(n, "m", "lvdt") for n in names], x, allow_nonfinite=True)
+    p = tmp_path / "bad.mcap"
+    write_mcap(p, {"/target": th})
+    return p
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [({"names": ("middle_lvdt", "rear_deflection")},
+      "target channel 'rear_deflection' is not a measured channel of rig 'sim-rig'"),
+     ({"fs": 512.0}, "sampled at 512 Hz but the rig runs at 1000 Hz"),
+     ({"nan": True}, r"'middle_lvdt' has a non-finite sample \(nan\) at t = 30 s"),
+     ({"n": 5000}, r"5 s long, too short for the FRF's resolution 0.125 Hz \(8 s segments\)")],
+)
+def test_bad_targets_exit_2_with_a_clear_message(tmp_path, capsys, change, match):
+    import re
+
+    session = tmp_path / "s"
+    code = main(["iterate", str(_bad(tmp_path, **change)), "--session", str(session),
+                 "--no-monitor"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert re.search(match, err), err
+    assert "Traceback" not in err
+    assert not (session / "iter-001").exists()  # nothing moved
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [([], "give a TARGET file, or --resume SESSION"),
+     (["x.mcap", "--resume", "s"], "give a TARGET file, or --resume SESSION"),
+     (["x.mcap", "--tolerance-pct", "0"], "--tolerance-pct must be > 0"),
+     (["x.mcap", "--max-iterations", "0"], "--max-iterations must be >= 1"),
+     (["--resume", "nowhere"], "not found")],
+)
+def test_bad_options_exit_2(tmp_path, capsys, monkeypatch, args, match):
+    monkeypatch.chdir(tmp_path)
+    assert main(["iterate", "--no-monitor", *args]) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_json_output_and_exit_code(tmp_path, capsys, short_target):
+    session = tmp_path / "s"
+    code = main(["iterate", str(short_target), "--session", str(session), "--max-iterations",
+                 "2", "--config", str(quick_rig_file(tmp_path)), "--json", "--no-monitor"])
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) >= {"converged", "iterations", "rms_error_pct", "history", "session",
+                        "best_drive"}
+    assert code == (0 if out["converged"] else 1)
+    assert out["iterations"] == len(out["history"]) <= 2
+    assert out["session"] == str(session)
+    h = out["history"][0]
+    assert h["iteration"] == 1 and set(h["rms_error_pct"]) == {"middle_lvdt", "rear_lvdt"}
+    assert h["gain"] == pytest.approx(0.8)
+    best = read_time_history(out["best_drive"], "/drive")
+    assert best.names == ("middle_drive", "rear_drive")
+    assert out["rms_error_pct"] == out["history"][out["best_iteration"] - 1]["rms_error_pct"]
+
+
+def test_drive_limit_clipping_warns_with_channel_and_amount(tmp_path, capsys, short_target):
+    t = read_time_history(short_target, "/target")
+    d = read_time_history(short_target, "/drive")
+    big = d.replace(samples=d.samples * (0.13 / np.abs(d.samples).max()))  # 130 mm peak
+    p = tmp_path / "big.mcap"
+    write_mcap(p, {"/target": t, "/drive": big})
+    code = main(["iterate", str(p), "--session", str(tmp_path / "s"), "--max-iterations", "1",
+                 "--initial-drive", "model", "--config", str(quick_rig_file(tmp_path)),
+                 "--no-monitor"])
+    out = capsys.readouterr().out
+    assert code == 1
+    import re
+
+    assert re.search(r"notice: iteration 1: drive channel '(middle|rear)_drive': peak "
+                     r"(displacement|velocity|acceleration) [0-9.]+ m\S* at t = [0-9.]+ s "
+                     r"exceeds the limit [0-9.]+ m\S*; clipped by up to [0-9.]+% over", out), out
+
+
+def test_drive_limit_stop_is_exit_1_and_names_the_channel(tmp_path, capsys, short_target):
+    t = read_time_history(short_target, "/target")
+    d = read_time_history(short_target, "/drive")
+    big = d.replace(samples=d.samples * (0.13 / np.abs(d.samples).max()))
+    p = tmp_path / "big.mcap"
+    write_mcap(p, {"/target": t, "/drive": big})
+    rig = quick_rig_file(tmp_path)
+    rig.write_text(rig.read_text().replace("max_iterations = 3",
+                                           "max_iterations = 3\ndrive_limit_action = \"stop\""))
+    code = main(["iterate", str(p), "--session", str(tmp_path / "s"), "--initial-drive",
+                 "model", "--config", str(rig), "--no-monitor"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "drive channel 'middle_drive' needs a peak" in err
+    assert "stopped (drive_limit_action = 'stop'" in err
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "the default sim's progressive springs (+36-64% stiffness at the target's 60-80 mm "
+    "peaks) detune its 4.4%-damped body modes by more than their half-power bandwidth: "
+    "the first iteration is 31-37% off and the adaptive update reaches about 6-9% after "
+    "5 iterations, 4.5-6% after 6 (classic: 13-15%); see tools/bench/iterate.py"))
+def test_the_shipped_example_converges_to_3_percent_within_5_iterations(tmp_path, capsys):
+    code = main(["iterate", str(EXAMPLE_TARGET), "--session", str(tmp_path / "s"),
+                 "--max-iterations", "5", "--json", "--no-monitor"])
+    out = json.loads(capsys.readouterr().out)
+    assert out["iterations"] <= 5
+    assert all(v <= 3.0 for v in out["rms_error_pct"].values()), out["rms_error_pct"]
+    assert out["converged"] and code == 0

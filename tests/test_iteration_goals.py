@@ -1,0 +1,66 @@
+"""Iteration on the default simulated rig (nonlinear, sensor noise) with the
+shipped example target: what it reaches, measured, not timed.
+
+The shipped target itself does not reach 3% within 5 iterations (the xfail
+in tests/cli/test_iterate.py says why); these tests pin what does hold: the
+same road at half the amplitude converges within 5 iterations, and the
+adaptive update is ahead of the classic one on the full target.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from rigctl.config import load_rig_config
+from rigctl.io.mcap import read_time_history, write_mcap
+from rigctl.iteration import IterationSettings, identify_rig, run_session, save_identification
+from rigctl.iteration.identify import IdentifySettings
+from tests.iteration_support import EXAMPLE_TARGET
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+
+
+@pytest.fixture(scope="module")
+def default_rig():
+    return load_rig_config(env={})
+
+
+@pytest.fixture(scope="module")
+def frf_file(default_rig, tmp_path_factory):
+    ident = identify_rig(default_rig, IdentifySettings.from_config(
+        default_rig.iteration.identify), handle_signals=False)
+    p = tmp_path_factory.mktemp("frf") / "frf.mcap"
+    save_identification(p, ident)
+    return p
+
+
+def _run(rig, target, frf, session, **changes):
+    s = IterationSettings.from_config(rig.iteration, max_iterations=5, **changes)
+    return run_session(rig, target, session, settings=s, frf_path=frf,
+                       play_options={"handle_signals": False})
+
+
+def test_half_amplitude_road_meets_3_percent_within_5_iterations(default_rig, frf_file,
+                                                                  tmp_path):
+    t = read_time_history(EXAMPLE_TARGET, "/target")
+    d = read_time_history(EXAMPLE_TARGET, "/drive")
+    half = tmp_path / "half.mcap"
+    write_mcap(half, {"/target": t.replace(samples=0.5 * t.samples),
+                      "/drive": d.replace(samples=0.5 * d.samples)})
+    res = _run(default_rig, half, frf_file, tmp_path / "s")
+    assert res.converged
+    assert res.iterations <= 5
+    assert all(v <= 3.0 for v in res.rms_error_pct.values()), res.rms_error_pct
+
+
+def test_adaptive_update_beats_classic_on_the_shipped_target(default_rig, frf_file, tmp_path):
+    classic = _run(default_rig, EXAMPLE_TARGET, frf_file, tmp_path / "c", update="classic",
+                   initial_drive="frf")
+    adaptive = _run(default_rig, EXAMPLE_TARGET, frf_file, tmp_path / "a", update="adaptive",
+                    initial_drive="frf")
+    # Same first drive, same rig: the first iterations agree exactly.
+    assert classic.history[0]["rms_error_pct"] == adaptive.history[0]["rms_error_pct"]
+    worst_c = max(classic.rms_error_pct.values())
+    worst_a = max(adaptive.rms_error_pct.values())
+    assert worst_a < 0.75 * worst_c, (worst_a, worst_c)
+    assert worst_a < 10.0

@@ -1,0 +1,264 @@
+"""Benchmark: drive iteration on the default simulated rig (issue 6 figures).
+
+Everything runs on the default simulated rig (nonlinear, sensor noise) and
+the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
+
+1. one identification (the rig's defaults), shared by every session below;
+2. the classic constant-gain update against the improved (``adaptive``:
+   Broyden secant model update) one, side by side: RMS error per iteration,
+   iterations to reach the tolerance, final (best) error;
+   the same with the correction band narrowed to 0.3-16 Hz;
+3. the same (config band) on the target scaled by 0.5 (a milder excursion of the
+   progressive springs), to show where the linear update's reach ends;
+4. the noise floor: the best drive played twice more, the RMS of the two
+   responses' difference / sqrt(2), and the sensor-noise estimate
+   ``noise_std / rms(target)`` (:func:`rigctl.dsp.metrics.noise_floor_pct`);
+5. the first-iteration error of the model-based drive (``/drive`` of the
+   target file) against the FRF-inverse drive;
+6. the acceleration target: the middle and rear axle vertical accelerations
+   of ``belgian-pave-20kph-6ch.rsp`` (mean of left and right wheel of axles
+   2 and 3, g -> m/s^2, 256 Hz -> 1000 Hz, band-limited), iterated on the
+   sim's ``middle_accel``/``rear_accel``;
+7. the compute time and peak memory of identify + update on a 1 hour,
+   1 kHz record, by calling ``tools/bench/iterate_dsp.py`` (H's benchmark).
+
+Prints a table (``--json``: one JSON object). Usage::
+
+    python tools/bench/iterate.py [--iterations 5] [--skip-dsp] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rigctl.config import load_rig_config
+from rigctl.dsp.metrics import noise_floor_pct
+from rigctl.io import read_time_history
+from rigctl.io.mcap import write_mcap
+from rigctl.iteration import IterationSettings, identify_rig, run_session, save_identification
+from rigctl.iteration.identify import IdentifySettings
+from rigctl.signals import Channel, TimeHistory
+
+ROOT = Path(__file__).resolve().parents[2]
+TARGET = ROOT / "config" / "examples" / "iso8608-c-85kmh.mcap"
+PAVE = ROOT.parent / "shared" / "data" / "rpc3" / "belgian-pave-20kph-6ch.rsp"
+G = 9.80665
+LVDT_NOISE_STD_M = 2e-5  # the sim's default LVDT noise (drivers/sim/sensors.py)
+ACCEL_BAND_HZ = (2.0, 25.0)
+NARROW_BAND_HZ = (0.3, 16.0)
+ACCEL_SECONDS = (60.0, 120.0)
+
+
+def _session(rig, target, frf, tmp, name, **changes):
+    s = IterationSettings.from_config(rig.iteration, **changes)
+    t0 = time.perf_counter()
+    res = run_session(rig, target, tmp / name, settings=s, frf_path=frf,
+                      play_options={"handle_signals": False})
+    return res, time.perf_counter() - t0
+
+
+def _reached(res, tol):
+    for h in res.history:
+        if max(h["rms_error_pct"].values()) <= tol:
+            return h["iteration"]
+    return None
+
+
+def _row(label, res, tol, wall):
+    worst = [max(h["rms_error_pct"].values()) for h in res.history]
+    return {"case": label, "iterations_to_tolerance": _reached(res, tol),
+            "best_rms_error_pct": res.rms_error_pct, "worst_per_iteration": worst,
+            "converged": res.converged, "wall_s": wall,
+            "notices": [n for n in res.notices if "grew" in n or "clipped" in n]}
+
+
+def _noise_floor(rig, res):
+    from drivers.base import create_driver
+    from rigctl.play import play_drive
+
+    drive = read_time_history(res.best_drive, "/drive")
+    target = read_time_history(res.session / "target.mcap", "/target")
+    drv = create_driver(rig)
+    try:
+        drv.configure()
+        r = [play_drive(rig, drive, driver=drv, handle_signals=False).response.select(
+            target.names).samples for _ in range(2)]
+    finally:
+        drv.close()
+    t = target.samples - target.samples.mean(axis=0)
+    diff = (r[0] - r[0].mean(axis=0)) - (r[1] - r[1].mean(axis=0))
+    repeat = 100 * np.sqrt(np.mean(diff**2, axis=0)) / np.sqrt(2) / np.sqrt(np.mean(t**2, axis=0))
+    sensor = noise_floor_pct(target, LVDT_NOISE_STD_M)
+    return {"repeat_pct": dict(zip(target.names, repeat.tolist(), strict=True)),
+            "sensor_noise_pct": dict(zip(target.names, sensor.tolist(), strict=True))}
+
+
+def _accel_target(rig, tmp: Path) -> Path:
+    """Middle/rear axle vertical acceleration (m/s^2) at the rig rate, band-limited."""
+    from rigctl.dsp.bands import band_weight
+
+    rec = read_time_history(PAVE)
+    names = rec.names
+
+    def mean_of(tag_l: str, tag_r: str) -> np.ndarray:
+        cols = [i for i, n in enumerate(names) if tag_l in n or tag_r in n]
+        assert len(cols) == 2, (tag_l, names)
+        return rec.samples[:, cols].mean(axis=1) * G
+
+    x = np.stack([mean_of("@LM_", "@RM_"), mean_of("@LR_", "@RR_")], axis=1)
+    th = TimeHistory(rec.sample_rate, ["middle_accel", "rear_accel"], x)
+    th = th.slice(*ACCEL_SECONDS).resample(rig.sample_rate_hz)
+    n = th.n_samples
+    f = np.fft.rfftfreq(n, 1 / th.sample_rate)
+    spec = np.fft.rfft(th.samples - th.samples.mean(axis=0), axis=0)
+    spec *= band_weight(f, ACCEL_BAND_HZ, edge_octaves=0.5)[:, None]
+    y = np.fft.irfft(spec, n=n, axis=0)
+    k = round(2.0 * th.sample_rate)  # 2 s fades: the rig starts and ends at rest
+    env = np.ones(n)
+    env[:k] = np.sin(np.linspace(0, np.pi / 2, k)) ** 2
+    env[-k:] = env[:k][::-1]
+    chans = [Channel(c, "m/s^2", "accel", f"{c} from {PAVE.name}") for c in th.names]
+    out = TimeHistory(th.sample_rate, chans, y * env[:, None],
+                      {"source": str(PAVE), "band_hz": list(ACCEL_BAND_HZ)})
+    p = tmp / "pave-accel.mcap"
+    write_mcap(p, {"/target": out})
+    return p
+
+
+def _secant_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
+    """Time the adaptive step of :class:`rigctl.iteration.update.DriveIterator`
+    (secant model update, inverse, drive update) on H's synthetic 1 h 2x2 record."""
+    import importlib.util
+    import tracemalloc
+
+    from rigctl.dsp.frf import estimate_frf
+    from rigctl.dsp.inverse import invert_frf
+    from rigctl.dsp.update import update_drive
+    from rigctl.iteration.adaptive import secant_model_update
+
+    spec = importlib.util.spec_from_file_location("iterate_dsp", ROOT / "tools" / "bench" /
+                                                  "iterate_dsp.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    x, y = mod._record(2, 2, hours * 3600.0, fs)
+    frf = estimate_frf(x, y, fs, segment_length=round(8 * fs))
+
+    def step():
+        model = secant_model_update(frf, 0.1 * x, 0.1 * y, fs, (0.3, 40.0))
+        inv = invert_frf(model, band_hz=(0.3, 40.0))
+        return update_drive(x, 1.1 * y, y, inv, fs_hz=fs)
+
+    times = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t0)
+    tracemalloc.start()
+    step()
+    peak = tracemalloc.get_traced_memory()[1] / 1e6
+    tracemalloc.stop()
+    return {"median_s": float(np.median(times)), "peak_alloc_mb": peak, "hours": hours}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iterations", type=int, default=5)
+    ap.add_argument("--skip-dsp", action="store_true", help="skip the 1 h DSP benchmark")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    rig = load_rig_config(env={})
+    tol = rig.iteration.tolerance_pct
+    out: dict = {"rig": rig.name, "target": str(TARGET.relative_to(ROOT)), "tolerance_pct": tol}
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        t0 = time.perf_counter()
+        ident = identify_rig(rig, IdentifySettings.from_config(rig.iteration.identify),
+                             handle_signals=False)
+        frf = tmp / "frf.mcap"
+        save_identification(frf, ident)
+        out["identify"] = {**ident.settings, "wall_s": time.perf_counter() - t0}
+        rows = []
+        n = args.iterations
+        res_c, w = _session(rig, TARGET, frf, tmp, "classic", update="classic", max_iterations=n)
+        rows.append(_row("shipped target, classic", res_c, tol, w))
+        res_a, w = _session(rig, TARGET, frf, tmp, "adaptive", update="adaptive",
+                            max_iterations=n)
+        rows.append(_row("shipped target, adaptive", res_a, tol, w))
+        for upd in ("classic", "adaptive"):
+            res, w = _session(rig, TARGET, frf, tmp, f"band16-{upd}", update=upd,
+                              max_iterations=n, band_hz=NARROW_BAND_HZ)
+            rows.append(_row(f"band 0.3-16 Hz, {upd}", res, tol, w))
+        half = tmp / "half.mcap"
+        t = read_time_history(TARGET, "/target")
+        dr = read_time_history(TARGET, "/drive")
+        write_mcap(half, {"/target": t.replace(samples=0.5 * t.samples),
+                          "/drive": dr.replace(samples=0.5 * dr.samples)})
+        for upd in ("classic", "adaptive"):
+            res, w = _session(rig, half, frf, tmp, f"half-{upd}", update=upd, max_iterations=n)
+            rows.append(_row(f"target x 0.5, {upd}", res, tol, w))
+        out["updates"] = rows
+        out["initial_drive"] = res_a.initial_drive
+        best = min((res_c, res_a), key=lambda r: max(r.rms_error_pct.values()))
+        out["noise_floor"] = _noise_floor(rig, best)
+        if PAVE.exists():
+            acc = _accel_target(rig, tmp)
+            res, w = _session(rig, acc, frf, tmp, "accel", update="classic",
+                              initial_drive="frf", max_iterations=n)
+            out["acceleration"] = {**_row("pave accelerations, classic", res, tol, w),
+                                   "band_hz": list(ACCEL_BAND_HZ),
+                                   "seconds": list(ACCEL_SECONDS),
+                                   "clip_notices": [x for x in res.notices if "clipped" in x]}
+    if not args.skip_dsp:
+        out["secant_update_1h"] = _secant_timing()
+        p = subprocess.run([sys.executable, str(ROOT / "tools" / "bench" / "iterate_dsp.py"),
+                            "--hours", "1", "--configs", "2x2,2x4", "--repeat", "1", "--json"],
+                           capture_output=True, text=True, cwd=ROOT, check=False)
+        out["dsp_1h"] = json.loads(p.stdout) if p.returncode == 0 else {"error": p.stderr[-500:]}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"rig {out['rig']}, target {out['target']}, tolerance {tol:g}% RMS")
+    print(f"identification: {1e3 * out['identify']['level_used_rms_m']:.2g} mm RMS, "
+          f"{out['identify']['band_hz']} Hz, {out['identify']['duration_s']:g} s "
+          f"({out['identify']['wall_s']:.1f} s wall)")
+    print(f"{'case':<28}{'to tol':>7}  {'worst RMS error % per iteration':<40}{'best %':>16}")
+    for r in [*out["updates"], *([out["acceleration"]] if "acceleration" in out else [])]:
+        per = " ".join(f"{v:.1f}" for v in r["worst_per_iteration"])
+        best_s = "/".join(f"{v:.2f}" for v in r["best_rms_error_pct"].values())
+        reach = "-" if r["iterations_to_tolerance"] is None else str(r["iterations_to_tolerance"])
+        print(f"{r['case']:<28}{reach:>7}  {per:<40}{best_s:>16}")
+    first = out["initial_drive"]["first_iteration_rms_error_pct"]
+    for k, v in first.items():
+        print(f"first-iteration RMS error, {k} initial drive: "
+              + ", ".join(f"{c} {e:.1f}%" for c, e in v.items()))
+    nf = out["noise_floor"]
+    print("noise floor (repeat/sqrt2): " + ", ".join(f"{c} {v:.2f}%" for c, v in
+                                                    nf["repeat_pct"].items())
+          + "; sensor noise alone: " + ", ".join(f"{c} {v:.3f}%" for c, v in
+                                                  nf["sensor_noise_pct"].items()))
+    if "dsp_1h" in out:
+        print("DSP on a 1 h record at 1 kHz (tools/bench/iterate_dsp.py --hours 1 --configs "
+              "2x2,2x4 --repeat 1): median s / peak MB per stage")
+        for r in out["dsp_1h"].get("results", []):
+            st = r["stages"]
+            print(f"  {r['config']:<5} " + "  ".join(
+                f"{k} {v['median_s']:.2f} s/{v['peak_alloc_mb']:.0f} MB" for k, v in st.items())
+                + f"  | identify+invert+adaptive {r['total_s']:.2f} s")
+        if "process_max_rss_mb" in out["dsp_1h"]:
+            print(f"  process max RSS {out['dsp_1h']['process_max_rss_mb']:.0f} MB")
+        sec = out["secant_update_1h"]
+        print(f"  2x2 rigctl iterate adaptive step (secant model update + inverse + update): "
+              f"{sec['median_s']:.2f} s, peak {sec['peak_alloc_mb']:.0f} MB")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
