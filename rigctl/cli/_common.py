@@ -5,13 +5,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from typing import Any
 
-import numpy as np
-
 from rigctl.config import RigConfig, load_rig_config
+from rigctl.jsonsafe import to_jsonable
 
 __all__ = ["add_config_option", "add_json_option", "emit_json", "load_config", "to_jsonable"]
 
@@ -35,20 +33,6 @@ def load_config(args: argparse.Namespace, **overrides: Any) -> RigConfig:
     return load_rig_config(getattr(args, "config", None), overrides=flags)
 
 
-def to_jsonable(obj: Any) -> Any:
-    """Convert numpy scalars/arrays and non-finite floats to JSON-safe values
-    (NaN and inf become null)."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return to_jsonable(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def emit_json(obj: Any) -> None:

@@ -16,13 +16,14 @@ See ``docs/formats.md`` for the layout.
 from __future__ import annotations
 
 import json
-import math
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from rigctl.jsonsafe import to_jsonable
 
 __all__ = [
     "EVENT_SCHEMA",
@@ -401,24 +402,10 @@ class BlockCodec:
         )
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if obj is None or isinstance(obj, str | int | float | bool):
-        return obj
-    return str(obj)
 
 
 def json_dumps_strict(obj: Any) -> str:
     """JSON text that any JSON parser accepts: numpy values become plain
     numbers and lists, NaN and inf become ``null`` (JSON has no NaN), other
     objects their ``str``. Floats are written by ``repr``, so they round-trip."""
-    return json.dumps(_jsonable(obj), allow_nan=False, separators=(",", ":"))
+    return json.dumps(to_jsonable(obj), allow_nan=False, separators=(",", ":"))

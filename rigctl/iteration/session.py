@@ -106,7 +106,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 def write_json_atomic(path: str | Path, obj: Any) -> None:
     """Write ``obj`` as JSON (NaN as null), crash-safe (see :func:`atomic_path`)."""
-    from rigctl.cli._common import to_jsonable
+    from rigctl.jsonsafe import to_jsonable
 
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(to_jsonable(obj), indent=1) + "\n")

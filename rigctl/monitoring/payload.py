@@ -24,7 +24,6 @@ The module is pure (bytes in, bytes out): no sockets, no Zenoh.
 from __future__ import annotations
 
 import json
-import math
 import struct
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -32,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rigctl.errors import FormatError
+from rigctl.jsonsafe import to_jsonable
 
 if TYPE_CHECKING:
     from rigctl.config import RigConfig
@@ -63,24 +63,11 @@ _PREFIX = struct.Struct("<4sI")
 _REQUIRED = ("format", "seq", "start_time_s", "sample_rate_hz", "n_samples", "channels")
 
 
-def _jsonable(obj: Any) -> Any:
-    # Strict JSON for other languages: NaN and inf become null.
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def encode_json(obj: Mapping[str, Any]) -> bytes:
     """One JSON object as UTF-8 bytes (NaN and inf as ``null``)."""
-    return json.dumps(_jsonable(obj), separators=(",", ":"), allow_nan=False).encode()
+    return json.dumps(to_jsonable(obj), separators=(",", ":"), allow_nan=False).encode()
 
 
 def decode_json(payload: bytes, what: str = "payload") -> dict[str, Any]:
