@@ -54,6 +54,14 @@ class VirtualClock(Clock):
     def now(self) -> float:
         return max(self._cycles, 0) * self.period_s
 
+    def now_after(self, cycles: int) -> float:
+        """What :meth:`now` will say after ``cycles`` more :meth:`wait` calls (s)."""
+        return max(self._cycles + cycles, 0) * self.period_s
+
+    def advance(self, cycles: int) -> None:
+        """The same as ``cycles`` calls of :meth:`wait` (a block of cycles at once)."""
+        self._cycles += cycles
+
 
 class RealTimeClock(Clock):
     """Wall-clock pacing to absolute deadlines on ``time.perf_counter``.

@@ -10,9 +10,30 @@ Design (after ros2_control's controller manager):
   skips them (no burst to catch up: each executed cycle sends the next
   setpoint, so the drive stretches in time rather than jumping).
   :class:`VirtualClock` never sleeps: the simulated rig runs in virtual time
-  as fast as the machine allows. The loop exchanges one frame per cycle even
-  in virtual time, because the supervisor must see every sample to trip
-  within two cycles of a fault.
+  as fast as the machine allows.
+* **Speculative blocks (virtual time only).** One exchange and one
+  supervisor check per cycle cost ~25 us of Python per cycle, ten times the
+  simulated physics. So in virtual time, with a driver that can rewind (the
+  simulated rig: ``exchange_block_speculative`` / ``rewind``), the loop
+  exchanges up to :data:`SPECULATIVE_ROWS` cycles of the program in one call,
+  and :meth:`Supervisor.check_block <rigctl.safety.Supervisor.check_block>`
+  judges them all at once. When every cycle passes, the block stands: the
+  readings are bit for bit those of single exchanges, and the supervisor's
+  state is what the same checks cycle by cycle leave, so nothing differs
+  from the per-cycle run. When any cycle would trip (or an abort is pending,
+  or a frame is stale), the rig is rewound to the block's first cycle and the
+  block is replayed one cycle at a time through the ordinary path, which
+  finds the trip at the very cycle the per-cycle loop finds it and starts
+  the trip ramp on the next one. Hence the guarantees hold unchanged: every
+  sample is checked, a trip is raised at the same cycle (within two cycles of
+  the fault) and followed by the same ramp, and no setpoint the rig honours
+  ever differs from the per-cycle run's. (Merely exchanging blocks without
+  rewinding would not do: the rest of a block would be played after the
+  trip, a step away from the ramp home.) An abort request is applied at the
+  first cycle of the block in which it is seen: in virtual time an abort from
+  another thread has no defined cycle anyway. Real hardware cannot rewind, so
+  the real-time clock, and any driver without these methods, take the
+  per-cycle path.
 * **No allocation or locks in the cycle.** The whole program of setpoints
   (ramp in, drive, ramp out) and all result buffers are built before the
   first cycle; ``gc.freeze()`` then ``gc.disable()`` for the run (re-enabled
@@ -73,6 +94,11 @@ PRE_MOTION_S = 0.05
 #: GIL switch interval during a real-time run (s).
 REALTIME_SWITCH_INTERVAL_S = 1e-4
 _PHASES = ("ramp_in", "drive", "ramp_out", "trip_ramp")
+#: Cycles per speculative block in virtual time (0.5 s at 1 kHz): long
+#: enough to spread the fixed cost (~0.2 ms) of a block exchange and a block
+#: check (250 rows: ~10 % slower, 1000: ~5 % faster), short enough that the
+#: replay after a trip (at most this many single cycles) costs a few ms.
+SPECULATIVE_ROWS = 500
 
 
 # ---------------------------------------------------------------------- results
@@ -184,6 +210,13 @@ class DriveLoop:
         Time per block handed to consumers (s); default ``rig.monitoring.block_period_s``.
     realtime_priority : int or None
         SCHED_FIFO priority to ask for with a real-time clock (None: do not ask).
+    metadata : dict, optional
+        Passed to the consumers in :class:`RunInfo`.
+    speculative_rows : int, optional
+        Cycles per speculative block in virtual time with a driver that can
+        rewind (the simulated rig); default :data:`SPECULATIVE_ROWS`, 0 or 1
+        for one exchange per cycle. Ignored otherwise. The run is the same
+        bit for bit either way (see "Speculative blocks" in the module notes).
     """
 
     def __init__(
@@ -197,6 +230,7 @@ class DriveLoop:
         block_period_s: float | None = None,
         realtime_priority: int | None = 10,
         metadata: dict[str, Any] | None = None,
+        speculative_rows: int | None = None,
     ) -> None:
         self.rig = rig
         self.driver = driver
@@ -209,6 +243,11 @@ class DriveLoop:
         self.block_rows = max(1, round(period * rig.sample_rate_hz))
         self.realtime_priority = realtime_priority
         self.metadata = dict(metadata or {})
+        rewindable = (not clock.realtime and callable(getattr(clock, "advance", None))
+                      and callable(getattr(driver, "exchange_block_speculative", None)))
+        rows = SPECULATIVE_ROWS if speculative_rows is None else int(speculative_rows)
+        #: Cycles per speculative block (0: one exchange per cycle), see the module notes.
+        self.speculative_rows = rows if rewindable and rows >= 2 else 0
 
     def request_abort(self, reason: str = "operator abort", source: str = "operator") -> None:
         """Thread-safe: stop the running drive with a ramp to home."""
@@ -260,6 +299,24 @@ class DriveLoop:
             blk.seq += 1
         blk.n = 0
         blk.status = 0
+
+    def _fill(self, blk: SampleBlock, values: np.ndarray, setpoints: np.ndarray,
+              statuses: np.ndarray, cycle: int) -> None:
+        """Append a speculative block's cycles (from ``cycle`` on) to ``blk``,
+        handing full blocks to the consumers where the per-cycle path would."""
+        rows, m, i = self.block_rows, values.shape[0], 0
+        period = 1.0 / blk.sample_rate  # the loop's period, the same float
+        while i < m:
+            n0 = blk.n
+            r = min(rows - n0, m - i)
+            blk._values[n0 : n0 + r] = values[i : i + r]
+            blk._setpoints[n0 : n0 + r] = setpoints[i : i + r]
+            blk.status |= Status(int(np.bitwise_or.reduce(statuses[i : i + r])))
+            blk.n = n0 + r
+            i += r
+            if blk.n == rows:
+                self._flush(blk)
+                blk.start_time = (cycle + i) * period
 
     def _event(self, event: dict[str, Any]) -> None:
         for c in self.consumers:
@@ -342,7 +399,11 @@ class DriveLoop:
         phase_i = 0  # ramp() has >= 2 rows, so the ramp in has >= 1
         k = cycle = 0
         wall0, cpu0 = time.perf_counter(), time.process_time()
-        gc.collect()
+        if clock.realtime:
+            # A full collection costs tens of ms in a big process: worth it
+            # before a real-time run (nothing left to collect mid-run), not
+            # in virtual time, where no deadline is at stake.
+            gc.collect()
         gc.freeze()
         gc_was_enabled = gc.isenabled()
         gc.disable()
@@ -369,23 +430,66 @@ class DriveLoop:
                 self._event({"type": "state", "time_s": 0.0, "reason": _PHASES[phase_i]})
             blk.phase = _PHASES[phase_i]
             blk.start_time = 0.0
-            perf = time.perf_counter
+            # bound methods and buffers in locals: the per-cycle path below
+            # is the real-time one, where every attribute lookup counts
+            perf, wait, now, exchange, check = (
+                time.perf_counter, clock.wait, clock.now, driver.exchange, sup.check
+            )
+            blk_values, blk_setpoints = blk._values, blk._setpoints
+            spec = self.speculative_rows
+            if spec:
+                spec_values = np.zeros((spec, len(driver.channels)))
+                spec_stamps = np.zeros(spec)
+                spec_status = np.zeros(spec, dtype=np.int64)
+            replay_until = 0  # cycles up to here take the per-cycle path
             while k < len(source):
-                late = clock.wait()
+                if spec and trip is None and k >= replay_until:
+                    # Virtual time, a rewindable rig: see "Speculative blocks" above for why
+                    # this block is the same run as one exchange per cycle.
+                    m = min(spec, bounds[phase_i] - k)
+                    if m >= 2:
+                        t_start = perf()
+                        sp_blk = source[k : k + m]
+                        vals = spec_values[:m]
+                        snap = driver.exchange_block_speculative(
+                            sp_blk, vals, spec_stamps[:m], spec_status[:m]
+                        )
+                        if snap is not None and sup.check_block(
+                            vals, spec_stamps[:m], spec_status[:m], sp_blk, clock.now_after(m)
+                        ):
+                            clock.advance(m)
+                            if phase_i == 1:
+                                response[k - drive_start : k - drive_start + m] = vals
+                            self._fill(blk, vals, sp_blk, spec_status[:m], cycle)
+                            k += m
+                            cycle += m
+                            if phase_i < 2 and k == bounds[phase_i]:
+                                self._flush(blk)
+                                blk.start_time = cycle * period
+                                phase_i += 1
+                                blk.phase = _PHASES[phase_i]
+                                self._event({"type": "state", "time_s": cycle * period,
+                                             "reason": _PHASES[phase_i]})
+                            compute[cycle - m : cycle] = (perf() - t_start) / m
+                            continue
+                        if snap is not None:
+                            driver.rewind(snap)
+                        replay_until = k + m
+                late = wait()
                 t_start = perf()
                 sp = source[k]
-                frame = driver.exchange(sp)
+                frame = exchange(sp)
                 values = frame.values
                 row = blk.n
-                blk._values[row] = values
-                blk._setpoints[row] = sp
+                blk_values[row] = values
+                blk_setpoints[row] = sp
                 blk.status |= frame.status
                 blk.n = row + 1
                 if phase_i == 1:
                     response[k - drive_start] = values
                 if trip is None:
-                    trip = sup.check(values, frame.timestamp, frame.status, sp, cycle * period,
-                                     cycle=cycle, now_s=clock.now())
+                    trip = check(values, frame.timestamp, frame.status, sp, cycle * period,
+                                 cycle=cycle, now_s=now())
                     if trip is not None:
                         # From the last commanded position, smoothly home.
                         source = ramp(rig, sp, home)[1:]

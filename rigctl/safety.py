@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import operator
 import signal
 import sys
 import threading
@@ -165,21 +166,25 @@ class Supervisor:
         self._tracking_m = cfg.tracking_error_m
         lag_n = max(1, round(cfg.tracking_lag_s * self.sample_rate)) + 1
         n_ch, n_act = len(names), len(rig.actuators)
-        # Preallocated state and scratch: check() must not allocate arrays.
-        self._sp_hist = np.zeros((lag_n, n_act))
+        # check() runs once per cycle on plain Python floats: on 2 to 9 values
+        # a float comparison costs tens of ns where a numpy call costs about
+        # 1 us. Hence the state in lists and the limits in tuples below.
+        self._lag_n = lag_n
+        self._sp_cols = [[0.0] * lag_n for _ in range(n_act)]  # ring of recent setpoints
         self._sp_head = 0
-        self._sp_prev = np.zeros(n_act)
-        self._prev_values = np.full(n_ch, np.nan)
-        self._repeats = np.zeros(n_ch, dtype=np.int64)
-        self._prev_pos = np.zeros(n_act)
-        self._b_ch = np.zeros(n_ch, dtype=bool)
-        self._b_ch2 = np.zeros(n_ch, dtype=bool)
-        self._f_act = np.zeros(n_act)
-        self._f_act2 = np.zeros(n_act)
-        self._pos = np.zeros(n_act)
-        self._force = np.zeros(n_act)
-        self._lo = np.zeros(n_act)
-        self._hi = np.zeros(n_act)
+        self._sp_prev = [0.0] * n_act
+        self._prev_values = [math.nan] * n_ch
+        self._repeats = [0] * n_ch
+        self._prev_pos = [0.0] * n_act
+        self._ranges = tuple(zip(self._range_lo.tolist(), self._range_hi.tolist(), strict=True))
+        self._lo_list, self._hi_list = self._range_lo.tolist(), self._range_hi.tolist()
+        self._zero_repeats = [0] * n_ch
+        self._pos_list = tuple(self._pos_idx.tolist())
+        self._force_list = tuple(self._force_idx.tolist())
+        self._home_list = tuple(self._home.tolist())
+        self._stroke_list = tuple(self._stroke.tolist())
+        self._velocity_list = tuple(self._velocity_trip.tolist())
+        self._force_limit_list = tuple(self._force_limit.tolist())
         self._last_timestamp = math.nan
         self._last_fresh_s = 0.0
         self.static_load_n = np.zeros(n_act)
@@ -241,12 +246,13 @@ class Supervisor:
             The driver is ACTIVE for motion: a frame marked ``HELD`` trips
             (False for a rig held at rest, e.g. between jobs of a service).
         """
-        self._sp_hist[:] = setpoints
+        sp = [float(x) for x in setpoints]
+        self._sp_cols = [[x] * self._lag_n for x in sp]
         self._sp_head = 0
-        self._sp_prev[:] = setpoints
-        self._prev_values[:] = values
-        self._repeats[:] = 0
-        self._prev_pos[:] = values[self._pos_idx]
+        self._sp_prev = sp
+        self._prev_values = [float(x) for x in values]
+        self._repeats = [0] * len(self._prev_values)
+        self._prev_pos = [self._prev_values[i] for i in self._pos_list]
         self._last_timestamp = float(timestamp)
         self._last_fresh_s = float(t_s)
         self.expect_active = expect_active
@@ -322,96 +328,213 @@ class Supervisor:
                 f"no new frame from the driver for {now - self._last_fresh_s:.3g} s",
                 t_s, cycle, None, now - self._last_fresh_s, self._heartbeat_s,
             )
-        b = self._b_ch
-        np.isnan(values, out=b)
-        if b.any():
-            i = int(b.argmax())
-            return self._trip("nan", f"channel {self.channel_names[i]!r} reads NaN", t_s, cycle,
-                              self.channel_names[i], math.nan)
-        np.less(values, self._range_lo, out=b)
-        np.greater(values, self._range_hi, out=self._b_ch2)
-        np.logical_or(b, self._b_ch2, out=b)
-        if b.any():
-            i = int(b.argmax())
-            lim = self._range_lo[i] if values[i] < self._range_lo[i] else self._range_hi[i]
-            return self._trip(
-                "out_of_range",
-                f"channel {self.channel_names[i]!r} reads {values[i]:.6g}, outside its range "
-                f"[{self._range_lo[i]:.6g}, {self._range_hi[i]:.6g}]",
-                t_s, cycle, self.channel_names[i], values[i], lim,
-            )
+        vals = values.tolist() if isinstance(values, np.ndarray) else [float(v) for v in values]
+        # map() over operator functions compares in C; NaN fails both comparisons
+        if not (all(map(operator.le, self._lo_list, vals))
+                and all(map(operator.le, vals, self._hi_list))):
+            return self._sensor_trip(vals, t_s, cycle)
+        sps = setpoints.tolist() if isinstance(setpoints, np.ndarray) else list(setpoints)
         # Stuck: count repeats while the setpoints move; hold the count at rest.
-        np.equal(values, self._prev_values, out=b)
-        np.subtract(setpoints, self._sp_prev, out=self._f_act)
-        np.abs(self._f_act, out=self._f_act)
-        moving = bool(self._f_act.max() > 1e-12)
-        np.multiply(self._repeats, b, out=self._repeats)
-        if moving:
-            np.add(self._repeats, b, out=self._repeats)
-        self._prev_values[:] = values
-        self._sp_prev[:] = setpoints
-        i = int(self._repeats.argmax())
-        if self._repeats[i] >= self._stuck_limit:
+        moving = max([abs(a - b) for a, b in zip(sps, self._sp_prev, strict=True)]) > 1e-12
+        repeats = self._repeats
+        if any(map(operator.eq, vals, self._prev_values)):
+            for i, (v, p) in enumerate(zip(vals, self._prev_values, strict=True)):
+                if v != p:
+                    repeats[i] = 0
+                elif moving:
+                    repeats[i] += 1
+        else:  # the usual case in motion: every reading changed
+            repeats = self._repeats = self._zero_repeats.copy()
+        self._prev_values = vals
+        self._sp_prev = sps
+        worst = max(repeats)
+        if worst >= self._stuck_limit:
+            i = repeats.index(worst)
             return self._trip(
                 "stuck",
-                f"channel {self.channel_names[i]!r} has read {values[i]:.6g} for "
-                f"{self._repeats[i] + 1} cycles while the rig moves",
-                t_s, cycle, self.channel_names[i], values[i], self._stuck_limit + 1,
+                f"channel {self.channel_names[i]!r} has read {vals[i]:.6g} for "
+                f"{repeats[i] + 1} cycles while the rig moves",
+                t_s, cycle, self.channel_names[i], vals[i], self._stuck_limit + 1,
             )
-        pos = self._pos
-        np.take(values, self._pos_idx, out=pos)
-        actuators = self.rig.actuators
-        np.subtract(pos, self._home, out=self._f_act)
-        np.abs(self._f_act, out=self._f_act)
-        j = int(np.argmax(self._f_act - self._stroke))
-        if self._f_act[j] > self._stroke[j]:
+        pos = [vals[i] for i in self._pos_list]
+        excess = [abs(p - h) - s
+                  for p, h, s in zip(pos, self._home_list, self._stroke_list, strict=True)]
+        j = excess.index(max(excess))
+        if abs(pos[j] - self._home_list[j]) > self._stroke_list[j]:
             return self._trip(
                 "stroke",
-                f"actuator {actuators[j].name!r} at {pos[j]:.6g} m is outside home "
+                f"actuator {self.rig.actuators[j].name!r} at {pos[j]:.6g} m is outside home "
                 f"{self._home[j]:g} +/- {self._stroke[j]:g} m",
-                t_s, cycle, actuators[j].position_channel, pos[j], self._stroke[j],
+                t_s, cycle, self.rig.actuators[j].position_channel, pos[j], self._stroke[j],
             )
-        np.subtract(pos, self._prev_pos, out=self._f_act)
-        np.abs(self._f_act, out=self._f_act)
-        np.multiply(self._f_act, self.sample_rate, out=self._f_act)
-        self._prev_pos[:] = pos
-        j = int(np.argmax(self._f_act - self._velocity_trip))
-        if self._f_act[j] > self._velocity_trip[j]:
+        fs = self.sample_rate
+        speed = [abs(p - q) * fs for p, q in zip(pos, self._prev_pos, strict=True)]
+        self._prev_pos = pos
+        excess = [v - lim for v, lim in zip(speed, self._velocity_list, strict=True)]
+        j = excess.index(max(excess))
+        if speed[j] > self._velocity_list[j]:
             return self._trip(
                 "velocity",
-                f"actuator {actuators[j].name!r} moves at {self._f_act[j]:.6g} m/s, over "
+                f"actuator {self.rig.actuators[j].name!r} moves at {speed[j]:.6g} m/s, over "
                 f"{self._velocity_trip[j]:.6g} m/s ({VELOCITY_TRIP_MARGIN:g} x the limit)",
-                t_s, cycle, actuators[j].position_channel, self._f_act[j], self._velocity_trip[j],
+                t_s, cycle, self.rig.actuators[j].position_channel, speed[j],
+                self._velocity_trip[j],
             )
-        force = self._force
-        np.take(values, self._force_idx, out=force)
-        np.abs(force, out=self._f_act)
-        j = int(np.argmax(self._f_act - self._force_limit))
-        if self._f_act[j] > self._force_limit[j]:
+        force = [vals[i] for i in self._force_list]
+        excess = [abs(f) - lim for f, lim in zip(force, self._force_limit_list, strict=True)]
+        j = excess.index(max(excess))
+        if abs(force[j]) > self._force_limit_list[j]:
+            act = self.rig.actuators[j]
             return self._trip(
                 "force",
-                f"load cell {actuators[j].force_channel!r} reads {force[j]:.6g} N (static load "
+                f"load cell {act.force_channel!r} reads {force[j]:.6g} N (static load "
                 f"{self.static_load_n[j]:.6g} N), limit +/-{self._force_limit[j]:.6g} N",
-                t_s, cycle, actuators[j].force_channel, force[j], self._force_limit[j],
+                t_s, cycle, act.force_channel, force[j], self._force_limit[j],
             )
         # Tracking: distance of the position outside the recent setpoint span.
-        self._sp_hist[self._sp_head] = setpoints
-        self._sp_head = (self._sp_head + 1) % self._sp_hist.shape[0]
-        np.min(self._sp_hist, axis=0, out=self._lo)
-        np.max(self._sp_hist, axis=0, out=self._hi)
-        np.subtract(self._lo, pos, out=self._f_act)
-        np.subtract(pos, self._hi, out=self._f_act2)
-        np.maximum(self._f_act, self._f_act2, out=self._f_act)
-        j = int(self._f_act.argmax())
-        if self._f_act[j] > self._tracking_m:
+        head = self._sp_head
+        outside = []
+        spans = []
+        for col, x, p in zip(self._sp_cols, sps, pos, strict=True):
+            col[head] = x
+            lo, hi = min(col), max(col)
+            spans.append((lo, hi))
+            outside.append(max(lo - p, p - hi))
+        self._sp_head = head + 1 if head + 1 < self._lag_n else 0
+        j = outside.index(max(outside))
+        if outside[j] > self._tracking_m:
+            act = self.rig.actuators[j]
             return self._trip(
                 "tracking",
-                f"actuator {actuators[j].name!r} at {pos[j]:.6g} m is {self._f_act[j]:.6g} m "
+                f"actuator {act.name!r} at {pos[j]:.6g} m is {outside[j]:.6g} m "
                 f"outside its setpoints of the last {self.rig.safety.tracking_lag_s:g} s "
-                f"[{self._lo[j]:.6g}, {self._hi[j]:.6g}] m",
-                t_s, cycle, actuators[j].position_channel, self._f_act[j], self._tracking_m,
+                f"[{spans[j][0]:.6g}, {spans[j][1]:.6g}] m",
+                t_s, cycle, act.position_channel, outside[j], self._tracking_m,
             )
         return None
+
+    def _sensor_trip(self, vals: list[float], t_s: float, cycle: int) -> TripRecord:
+        """The trip for a NaN (first NaN channel) or else the first out-of-range one."""
+        for i, v in enumerate(vals):
+            if math.isnan(v):
+                return self._trip("nan", f"channel {self.channel_names[i]!r} reads NaN", t_s,
+                                  cycle, self.channel_names[i], math.nan)
+        for i, (v, (lo, hi)) in enumerate(zip(vals, self._ranges, strict=True)):
+            if not lo <= v <= hi:
+                return self._trip(
+                    "out_of_range",
+                    f"channel {self.channel_names[i]!r} reads {v:.6g}, outside its range "
+                    f"[{lo:.6g}, {hi:.6g}]",
+                    t_s, cycle, self.channel_names[i], v, lo if v < lo else hi,
+                )
+        raise AssertionError("no sensor fault in this frame")  # pragma: no cover
+
+    def check_block(
+        self, values: np.ndarray, timestamps: np.ndarray, statuses: np.ndarray,
+        setpoints: np.ndarray, now_s: float,
+    ) -> bool:
+        """Whether ``m`` consecutive cycles all pass :meth:`check` (virtual time).
+
+        True: no cycle of the block would trip (nor an abort be pending), and
+        the per-cycle state is now exactly what ``m`` calls of :meth:`check`
+        would have left. False: the state is untouched and the caller must
+        replay the block cycle by cycle with :meth:`check`, which then finds
+        the trip at its cycle (the drive loop rewinds the simulated rig for
+        that). False may also mean only "not certainly clear" (a frame
+        without a new timestamp): the replay decides.
+
+        Every test below is the per-cycle one on the same float operations,
+        so the answer is exact; it allocates temporaries, so it is for the
+        virtual-time loop, not the real-time one.
+
+        Parameters
+        ----------
+        values : numpy.ndarray, shape (m, n_channels)
+        timestamps : numpy.ndarray, shape (m,)
+            Driver timestamps (s).
+        statuses : numpy.ndarray of int, shape (m,)
+        setpoints : numpy.ndarray, shape (m, n_actuators)
+            Setpoints sent (m).
+        now_s : float
+            The loop clock's time at the last cycle of the block (s).
+        """
+        m = values.shape[0]
+        if self._abort is not None or m == 0:
+            return False
+        st = int(np.bitwise_or.reduce(statuses))
+        if st & _FAULT_MASK or (st & _HELD and self.expect_active):
+            return False
+        # Heartbeat: a block whose every frame is new cannot trip it, and the
+        # last frame is then the fresh one. Anything else: let check() judge.
+        if timestamps[0] == self._last_timestamp or not (timestamps[1:] != timestamps[:-1]).all():
+            return False
+        # NaN fails both comparisons, so this is the NaN and the range check.
+        if not ((values >= self._range_lo) & (values <= self._range_hi)).all():
+            return False
+        # Stuck: the repeat count of check(), cycle by cycle, in closed form:
+        # zero on a changed reading, +1 on a repeat while moving, held at rest.
+        prev_values = np.vstack((self._prev_values, values[:-1]))
+        same = values == prev_values
+        prev_sp = np.vstack((self._sp_prev, setpoints[:-1]))
+        moving = np.abs(setpoints - prev_sp).max(axis=1) > 1e-12
+        counts = np.zeros((m + 1, values.shape[1]), dtype=np.int64)
+        np.cumsum(same & moving[:, None], axis=0, out=counts[1:])
+        last_change = np.maximum.accumulate(
+            np.where(same, -1, np.arange(m)[:, None]), axis=0
+        )
+        repeats = (counts[1:] - np.take_along_axis(counts, last_change + 1, axis=0)
+                   + np.where(last_change < 0, self._repeats, 0))
+        if repeats.max() >= self._stuck_limit:
+            return False
+        pos = values[:, self._pos_idx]
+        if (np.abs(pos - self._home) > self._stroke).any():
+            return False
+        prev_pos = np.vstack((self._prev_pos, pos[:-1]))
+        if (np.abs(pos - prev_pos) * self.sample_rate > self._velocity_trip).any():
+            return False
+        if (np.abs(values[:, self._force_idx]) > self._force_limit).any():
+            return False
+        # Tracking: each cycle's window is its setpoint and the lag_n - 1 before.
+        hist = np.array(self._sp_cols).T  # (lag_n, n_actuators), ring order
+        lag_n, head = hist.shape[0], self._sp_head
+        recent = np.vstack((hist[head:], hist[:head]))[1:]  # oldest first, oldest dropped
+        joined = np.vstack((recent, setpoints))
+        lo = _running(joined, lag_n, np.minimum)
+        hi = _running(joined, lag_n, np.maximum)
+        outside = np.maximum(lo - pos, pos - hi)
+        if (outside > self._tracking_m).any():
+            return False
+        # Clear: leave the state as m calls of check() would.
+        keep = min(m, lag_n)
+        hist[(head + np.arange(m - keep, m)) % lag_n] = setpoints[m - keep :]
+        self._sp_cols = hist.T.tolist()
+        self._sp_head = (head + m) % lag_n
+        self._sp_prev = setpoints[-1].tolist()
+        self._prev_values = values[-1].tolist()
+        self._repeats = repeats[-1].tolist()
+        self._prev_pos = pos[-1].tolist()
+        self._last_timestamp = float(timestamps[-1])
+        self._last_fresh_s = now_s
+        return True
+
+
+def _running(x: np.ndarray, width: int, op: np.ufunc) -> np.ndarray:
+    """``op`` (np.minimum or np.maximum) over every window of ``width``
+    consecutive rows of ``x`` (n, k): row ``i`` of the result is over rows
+    ``i .. i + width - 1``. Exact, and O(n) (van Herk / Gil-Werman: the
+    rows in blocks of ``width``, a window is a block suffix joined to the
+    next block's prefix), where a strided window view reduces ``n * width``
+    values slowly."""
+    n, k = x.shape
+    m = n - width + 1
+    nb = -(-n // width)
+    padded = np.empty((nb * width, k))
+    padded[:n] = x
+    padded[n:] = x[-1]  # never inside a window: they end by row n - 1
+    blocks = padded.reshape(nb, width, k)
+    prefix = op.accumulate(blocks, axis=1).reshape(nb * width, k)
+    suffix = op.accumulate(blocks[:, ::-1], axis=1)[:, ::-1].reshape(nb * width, k)
+    return op(suffix[:m], prefix[width - 1 : width - 1 + m])
 
 
 # ---------------------------------------------------------------------- signals

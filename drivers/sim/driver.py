@@ -55,6 +55,9 @@ class SimDriver(RigDriver):
         # Building the model is pure computation (no I/O), so do it now to
         # validate everything; configure() then uses this plant.
         self._spare: SimulatedRig | None = SimulatedRig(rig, self.sim_settings)
+        cls = type(self)
+        self._plain_exchange = (cls._exchange is SimDriver._exchange
+                                and cls.exchange is RigDriver.exchange)
 
     # -- lifecycle hooks --------------------------------------------------------------
 
@@ -144,6 +147,56 @@ class SimDriver(RigDriver):
             frame.timestamp = float(timestamps[-1])
         frame.status = status
         return status
+
+    def exchange_block_speculative(
+        self, setpoints: np.ndarray, values: np.ndarray, timestamps: np.ndarray,
+        statuses: np.ndarray,
+    ) -> tuple | None:
+        """Exchange ``n`` cycles that :meth:`rewind` can take back (virtual time).
+
+        The drive loop in virtual time runs a block ahead, lets the supervisor
+        judge it, and rewinds when a cycle of it needs the per-cycle path (a
+        trip, an abort): a simulation can undo what a real rig cannot.
+
+        Parameters
+        ----------
+        setpoints : numpy.ndarray, shape (n, n_actuators)
+            Setpoints (m), finite.
+        values : numpy.ndarray, shape (n, n_channels)
+            Filled with the readings, as ``n`` calls of :meth:`exchange` give them.
+        timestamps : numpy.ndarray, shape (n,)
+            Filled with the frame times (s).
+        statuses : numpy.ndarray of int, shape (n,)
+            Filled with each frame's status word.
+
+        Returns
+        -------
+        tuple or None
+            The snapshot to :meth:`rewind` to; None when nothing was exchanged
+            (the driver is not ACTIVE, or the plant refused: the caller takes
+            the per-cycle path, which reports it the usual way), and always
+            for a subclass that overrides the per-cycle exchange (a block
+            would bypass what it does).
+        """
+        plant = self.plant
+        if plant is None or self.state is not State.ACTIVE or not self._plain_exchange:
+            return None
+        snap = plant.snapshot()
+        try:
+            status = plant.run_block(setpoints, True, values, timestamps)
+        except Exception:
+            plant.restore(snap)
+            return None
+        statuses[:] = plant.last_status
+        frame = self.frame
+        frame.values[:] = values[-1]
+        frame.timestamp = float(timestamps[-1])
+        frame.status = status
+        return snap
+
+    def rewind(self, snapshot: tuple) -> None:
+        """Undo the cycles since :meth:`exchange_block_speculative` returned ``snapshot``."""
+        self._require_plant().restore(snapshot)
 
     def _exchange_block(self, setpoints: np.ndarray, values: np.ndarray,
                         timestamps: np.ndarray, active: bool) -> Status:

@@ -230,6 +230,34 @@ class SimulatedRig:
         """Remove every fault, including those from the settings."""
         self.faults.clear()
 
+    # -- rewinding (virtual time only) ----------------------------------------------
+
+    def snapshot(self) -> tuple:
+        """Everything that stepping changes, so that :meth:`restore` can take
+        the rig back to this sample exactly (state, transport delay, noise
+        stream, faults): the drive loop's speculative blocks in virtual time.
+
+        Cheap (a few microseconds): most of the state is immutable tuples,
+        replaced rather than mutated by a step, so references suffice."""
+        faults = self.faults.faults
+        return (self._s, self._nl, self._q, self._queued, self._hold, self._was_held,
+                self._step, self._last_values.copy(), self._last_time, self.last_status,
+                self.sensors.noise.snapshot(), list(faults), [f.frozen for f in faults])
+
+    def restore(self, snap: tuple) -> None:
+        """Back to the sample of ``snap`` (from :meth:`snapshot` of this rig,
+        with no :meth:`reset` in between); later readings repeat bit for bit."""
+        (self._s, self._nl, self._q, self._queued, self._hold, self._was_held, self._step,
+         last_values, self._last_time, self.last_status, noise, faults, frozen) = snap
+        self._last_values[:] = last_values
+        self.sensors.noise.restore(noise)
+        # keep a fault injected after the snapshot (by another thread, say)
+        known = {id(f) for f in faults}
+        added = [f for f in self.faults.faults if id(f) not in known]
+        for f, fr in zip(faults, frozen, strict=True):
+            f.frozen = fr
+        self.faults.faults = [*faults, *added]
+
     # -- stepping -------------------------------------------------------------------
 
     def step(self, setpoints: np.ndarray, active: bool) -> None:

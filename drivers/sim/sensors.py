@@ -119,6 +119,20 @@ class NoiseStream:
     def _refill(self) -> None:
         self._buf = self._rng.standard_normal((self._chunk, self._std.shape[0])) * self._std
         self._pos = 0
+        # the generator just after this chunk, for restore(): one state copy
+        # per chunk instead of one per snapshot
+        self._after = self._rng.bit_generator.state
+
+    def snapshot(self) -> tuple:
+        """Where the stream is (for :meth:`restore`)."""
+        return self._buf, self._pos, self._after
+
+    def restore(self, snap: tuple) -> None:
+        """Back to a :meth:`snapshot`: the same rows follow, bit for bit."""
+        buf, self._pos, after = snap
+        if buf is not self._buf:  # chunks were drawn since: rewind the generator too
+            self._buf, self._after = buf, after
+            self._rng.bit_generator.state = after
 
     def take(self, n: int) -> np.ndarray:
         """The next ``n`` rows (a view when they lie in one chunk)."""
