@@ -343,7 +343,9 @@ def test_abort_from_a_thread_ramps_home_and_leaves_inactive(rig_config):
     col = Collect(on_block=maybe_abort)
     loop = DriveLoop(rig_config, drv, clock=VirtualClock(), consumers=[col])
     holder["loop"] = loop
-    drive = sine_drive(3.0)
+    # A long drive: the abort comes from the consumer's thread, which a loaded
+    # machine may starve for a while; the loop must still be running then.
+    drive = sine_drive(30.0)
     res = loop.run(drive.samples)
     assert res.trip.kind == "abort" and res.trip.source == "zenoh"
     assert 0 < res.drive_samples_played < drive.n_samples
