@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from rigctl.iteration.plots import plot_frf
 
-        plot_frf(ident.frf, args.plot)
+        plot_frf(ident.frf, args.plot, band_hz=ident.settings["band_hz"])
         summary["plot"] = args.plot
     if args.json:
         emit_json(summary)

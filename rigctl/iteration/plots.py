@@ -60,30 +60,62 @@ def _save(fig: Any, path: str | Path | None) -> Any:
 
 def plot_frf(frf: FrequencyResponse, path: str | Path | None = None, *,
              outputs: Sequence[str] | None = None, band_hz: Sequence[float] | None = None) -> Any:
-    """Magnitude (log), phase (deg) and multiple coherence of an FRF."""
+    """Magnitude, phase and coherence of an FRF: one column per drive, the
+    chosen outputs overlaid (pass outputs of one unit, e.g. the LVDTs, so the
+    magnitude axis means something).
+
+    Parameters
+    ----------
+    outputs : sequence of str, optional
+        Output channels to show (default: those named ``*_lvdt`` if any, else all).
+    band_hz : (float, float), optional
+        Excitation band (Hz): the axis spans it with a margin, and lines outside
+        it, or without coherence, are not drawn (they carry no information).
+    """
     plt = require_matplotlib()
-    sel = frf.select(outputs=list(outputs)) if outputs else frf
+    if outputs is None:
+        lvdts = [n for n in frf.output_names if n.endswith("_lvdt")]
+        outputs = lvdts or list(frf.output_names)
+    sel = frf.select(outputs=list(outputs))
     f = sel.freq_hz
-    lo = band_hz[0] / 2 if band_hz else max(f[1] if f.size > 1 else 0.1, 0.1)
-    hi = band_hz[1] * 2 if band_hz else f[-1]
-    m = (f >= lo) & (f <= hi)
-    fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
-    for o, out in enumerate(sel.output_names):
-        for i, inp in enumerate(sel.input_names):
-            label = f"{out} / {inp}"
-            ax[0].loglog(f[m], np.abs(sel.H[o, i, m]), label=label)
-            ax[1].semilogx(f[m], np.degrees(np.angle(sel.H[o, i, m])), label=label)
-        ax[2].semilogx(f[m], sel.coherence[o, m], label=out)
-    ax[0].set_ylabel("|H|")
-    ax[1].set_ylabel("phase (deg)")
-    ax[2].set_ylabel("multiple coherence")
-    ax[2].set_ylim(0, 1.05)
-    ax[2].set_xlabel("frequency (Hz)")
-    ax[0].set_title(f"FRF ({sel.estimator}, {sel.n_averages} averages)")
-    for a in ax:
-        a.grid(True, which="both", alpha=0.3)
-    ax[0].legend(fontsize=7, ncol=2)
-    ax[2].legend(fontsize=7, ncol=2)
+    if band_hz is None:
+        band_hz = sel.settings.get("band_hz") or (max(f[1] if f.size > 1 else 0.1, 0.1), f[-1])
+    lo, hi = float(band_hz[0]), float(band_hz[1])
+    view = (f >= max(lo / 2, f[1] if f.size > 1 else 0.0)) & (f <= hi * 1.15)
+    n_in = len(sel.input_names)
+    fig, ax = plt.subplots(3, n_in, figsize=(5.2 * n_in, 8), sharex=True, squeeze=False)
+    for i, inp in enumerate(sel.input_names):
+        for o, out in enumerate(sel.output_names):
+            h = sel.H[o, i]
+            # H is set to 0 where nothing was excited; leave those lines out
+            shown = view & (np.abs(h) > 0) & (sel.coherence[o] > 0)
+            mag = np.where(shown, np.abs(h), np.nan)
+            ph = np.where(shown, np.degrees(np.angle(h)), np.nan)
+            ax[0, i].loglog(f, mag, label=out, lw=1)
+            ax[1, i].semilogx(f, ph, label=out, lw=1)
+            line = ax[2, i].semilogx(f, np.where(view, sel.coherence[o], np.nan), lw=1,
+                                     ls="--", label=f"{out} multiple")[0]
+            if sel.ordinary_coherence is not None:
+                ax[2, i].semilogx(f, np.where(view, sel.ordinary_coherence[o, i], np.nan),
+                                  lw=1, color=line.get_color(), label=f"{out} with {inp}")
+        ax[0, i].set_title(f"from {inp}")
+        ax[1, i].set_ylim(-180, 180)
+        ax[1, i].set_yticks([-180, -90, 0, 90, 180])
+        ax[2, i].set_xlabel("frequency (Hz)")
+        for a in ax[:, i]:
+            a.axvspan(lo, hi, color="0.9", zorder=0)
+            a.grid(True, which="both", alpha=0.3)
+    ax[0, 0].set_ylabel("|H| (output unit per m of drive)")
+    ax[1, 0].set_ylabel("phase (deg)")
+    ax[2, 0].set_ylabel("coherence (dashed: multiple)")
+    for a in ax[2]:
+        a.set_ylim(0, 1.05)
+        a.legend(fontsize=7)
+    ax[0, 0].legend(fontsize=8)
+    fig.suptitle(
+        f"FRF {sel.estimator}, {sel.n_averages} averages; shaded: excitation band "
+        f"{lo:g}-{hi:g} Hz"
+    )
     fig.tight_layout()
     return _save(fig, path)
 
