@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from rigctl.errors import FormatError, SignalError
+from rigctl.io._text import read_text
 from rigctl.signals import CHANNEL_KINDS, Channel, TimeHistory
 
 __all__ = ["read_csv", "write_csv"]
@@ -62,16 +63,7 @@ def read_csv(path: str | os.PathLike[str]) -> TimeHistory:
         that is not strictly increasing and uniform.
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise FormatError(p, "file not found") from None
-    except IsADirectoryError:
-        raise FormatError(p, "is a directory, not a CSV file") from None
-    except UnicodeDecodeError as exc:
-        raise FormatError(p, f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    except OSError as exc:
-        raise FormatError(p, f"cannot read: {exc.strerror or exc}") from None
+    text = read_text(p, encoding="utf-8-sig", kind="a CSV file", encoding_name="UTF-8")
     if "\0" in text:
         raise FormatError(p, "contains NUL bytes: not a text CSV file")
     try:

@@ -42,6 +42,7 @@ import numpy as np
 
 from rigctl.errors import FormatError, SignalError
 from rigctl.io import interval_text, snap_rate
+from rigctl.io._text import read_text
 from rigctl.signals import Channel, TimeHistory
 
 __all__ = ["ERD_MAGIC", "read_erd", "write_erd"]
@@ -73,14 +74,7 @@ def read_erd(path: str | os.PathLike[str]) -> TimeHistory:
         samples, a non-numeric or non-finite value.
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="latin-1")
-    except FileNotFoundError:
-        raise FormatError(p, "file not found") from None
-    except IsADirectoryError:
-        raise FormatError(p, "is a directory, not an ERD file") from None
-    except OSError as exc:
-        raise FormatError(p, f"cannot read: {exc.strerror or exc}") from None
+    text = read_text(p, encoding="latin-1", kind="an ERD file")
     lines = text.splitlines()
     if not lines or lines[0].strip() != ERD_MAGIC:
         first = lines[0][:40] if lines else ""
