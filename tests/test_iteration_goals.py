@@ -3,8 +3,9 @@ shipped example target: what it reaches, measured, not timed.
 
 The shipped target itself does not reach 3% within 5 iterations (the xfail
 in tests/cli/test_iterate.py says why); these tests pin what does hold: the
-same road at half the amplitude converges within 5 iterations, and the
-adaptive update is ahead of the classic one on the full target.
+same road at half the amplitude converges within 5 iterations, the
+adaptive update is ahead of the classic one on the full target, and the
+describing-function update ahead of the adaptive one.
 """
 
 from __future__ import annotations
@@ -53,14 +54,18 @@ def test_half_amplitude_road_meets_3_percent_within_5_iterations(default_rig, fr
     assert all(v <= 3.0 for v in res.rms_error_pct.values()), res.rms_error_pct
 
 
-def test_adaptive_update_beats_classic_on_the_shipped_target(default_rig, frf_file, tmp_path):
-    classic = _run(default_rig, EXAMPLE_TARGET, frf_file, tmp_path / "c", update="classic",
-                   initial_drive="frf")
-    adaptive = _run(default_rig, EXAMPLE_TARGET, frf_file, tmp_path / "a", update="adaptive",
-                    initial_drive="frf")
+def test_each_improved_update_beats_the_one_before_on_the_shipped_target(default_rig,
+                                                                        frf_file, tmp_path):
+    runs = {u: _run(default_rig, EXAMPLE_TARGET, frf_file, tmp_path / u, update=u,
+                    initial_drive="frf") for u in ("classic", "adaptive", "describing")}
     # Same first drive, same rig: the first iterations agree exactly.
-    assert classic.history[0]["rms_error_pct"] == adaptive.history[0]["rms_error_pct"]
-    worst_c = max(classic.rms_error_pct.values())
-    worst_a = max(adaptive.rms_error_pct.values())
-    assert worst_a < 0.75 * worst_c, (worst_a, worst_c)
-    assert worst_a < 10.0
+    firsts = [r.history[0]["rms_error_pct"] for r in runs.values()]
+    assert firsts[0] == firsts[1] == firsts[2]
+    worst = {u: max(r.rms_error_pct.values()) for u, r in runs.items()}
+    assert worst["adaptive"] < 0.75 * worst["classic"], worst
+    assert worst["adaptive"] < 10.0
+    # The describing re-fit acts from iteration 1's pair on (the secant needs two).
+    second = {u: max(runs[u].history[1]["rms_error_pct"].values())
+              for u in ("adaptive", "describing")}
+    assert second["describing"] < 0.85 * second["adaptive"], second
+    assert worst["describing"] < worst["adaptive"] and worst["describing"] < 6.0, worst

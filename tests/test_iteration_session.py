@@ -122,6 +122,30 @@ def test_resume_after_sigkill_gives_the_same_drives_and_errors(tmp_path, short_t
         assert np.array_equal(x, y)
 
 
+def test_a_describing_session_extended_by_resume_equals_an_uninterrupted_one(tmp_path,
+                                                                             short_target):
+    from rigctl.iteration import IterationSettings
+
+    rig = quick_rig(tmp_path)
+
+    def settings(n):
+        return IterationSettings.from_config(rig.iteration, update="describing",
+                                             max_iterations=n, initial_drive="frf")
+
+    opts = {"handle_signals": False}
+    whole = run_session(rig, short_target, tmp_path / "whole", settings=settings(3),
+                        play_options=opts)
+    run_session(rig, short_target, tmp_path / "cut", settings=settings(2), play_options=opts)
+    resumed = resume_session(tmp_path / "cut", max_iterations=3, play_options=opts)
+    assert whole.iterations == resumed.iterations == 3
+    d_whole, e_whole = _drives_and_errors(tmp_path / "whole")
+    d_cut, e_cut = _drives_and_errors(tmp_path / "cut")
+    assert e_cut == e_whole
+    for x, y in zip(d_cut, d_whole, strict=True):
+        assert np.array_equal(x, y)
+    assert e_whole[2]["middle_lvdt"] < e_whole[0]["middle_lvdt"]
+
+
 def test_resume_of_something_that_is_not_a_session(tmp_path):
     from rigctl.errors import InputError
 

@@ -137,9 +137,11 @@ def test_an_acceleration_excess_is_taken_from_the_fast_content_only():
                              Channel("rear_drive", "m", "setpoint")],
                     np.stack([slow + fast, slow], axis=1))
     out, reports = enforce_drive_limits(d, RIG, "clip")
+    # 15 Hz lies in the crossover of the 16 Hz split (11.3-22.6 Hz), whose
+    # part above 16 Hz is enough to reduce.
     assert [(r.channel, r.quantity, r.scope) for r in reports] == [
-        ("middle_drive", "acceleration", "its content above 4 Hz")]
-    assert "(its content above 4 Hz)" in reports[0].message()
+        ("middle_drive", "acceleration", "its content above 16 Hz")]
+    assert "(its content above 16 Hz)" in reports[0].message()
     validate_drive(RIG, out)
     spec = np.fft.rfft(out["middle_drive"])
     f = np.fft.rfftfreq(t.size, 1e-3)
@@ -147,6 +149,50 @@ def test_an_acceleration_excess_is_taken_from_the_fast_content_only():
     kept = np.abs(spec[i]) / np.abs(np.fft.rfft(slow)[i])
     assert kept == pytest.approx(1.0, abs=0.01)  # the body motion is untouched
     assert np.abs(out["middle_drive"] - slow).max() < 0.008  # the fast part was reduced
+
+
+def _slow_plus(f_fast: float, amp_fast: float, f_mid: float = 0.0, amp_mid: float = 0.0):
+    t = np.arange(20_000) / 1000
+    env = np.sin(np.pi * t / 20.0) ** 2
+    slow = 0.05 * np.sin(2 * np.pi * 0.5 * t) * env
+    mid = amp_mid * np.sin(2 * np.pi * f_mid * t) * env
+    fast = amp_fast * np.sin(2 * np.pi * f_fast * t) * env
+    d = TimeHistory(1000.0, [Channel("middle_drive", "m", "setpoint"),
+                             Channel("rear_drive", "m", "setpoint")],
+                    np.stack([slow + mid + fast, slow], axis=1))
+    return t, slow, mid, d
+
+
+def _amplitude(x: np.ndarray, t: np.ndarray, f_hz: float) -> float:
+    f = np.fft.rfftfreq(t.size, t[1] - t[0])
+    return float(np.abs(np.fft.rfft(x)[int(np.argmin(abs(f - f_hz)))]))
+
+
+def test_an_acceleration_excess_above_the_wheel_hop_leaves_the_content_below_16_hz():
+    # 6 mm at 6 Hz (8.5 m/s^2) plus 4 mm at 22 Hz ((2 pi 22)^2 * 4 mm = 76 m/s^2):
+    # the excess is taken from the 22 Hz part, the 6 Hz part (what an LVDT
+    # target needs) and the 0.5 Hz body motion stay as they were.
+    t, slow, mid, d = _slow_plus(22.0, 0.004, 6.0, 0.006)
+    out, reports = enforce_drive_limits(d, RIG, "clip")
+    assert [(r.quantity, r.scope) for r in reports] == [("acceleration",
+                                                        "its content above 16 Hz")]
+    validate_drive(RIG, out)
+    x = out["middle_drive"]
+    for f_hz, ref in ((0.5, slow), (6.0, mid)):
+        assert _amplitude(x, t, f_hz) == pytest.approx(_amplitude(ref, t, f_hz), rel=0.01)
+    assert _amplitude(x, t, 22.0) < 0.85 * _amplitude(d["middle_drive"], t, 22.0)
+
+
+def test_the_next_lower_split_is_used_when_the_content_above_16_hz_is_not_enough():
+    # 11 mm at 12 Hz: (2 pi 12)^2 * 11 mm = 62.5 m/s^2, all of it below the
+    # 16 Hz split's crossover: the 8 Hz split takes it.
+    t, slow, _, d = _slow_plus(12.0, 0.011)
+    out, reports = enforce_drive_limits(d, RIG, "clip")
+    assert [(r.quantity, r.scope) for r in reports] == [("acceleration",
+                                                        "its content above 8 Hz")]
+    validate_drive(RIG, out)
+    assert _amplitude(out["middle_drive"], t, 0.5) == pytest.approx(_amplitude(slow, t, 0.5),
+                                                                    rel=0.01)
 
 
 def test_stop_action_refuses_naming_channel_and_limit():

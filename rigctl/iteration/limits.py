@@ -14,9 +14,11 @@ multiplied by it. A hard clip of the displacement would put steps into the
 velocity; the smooth gain changes velocity and acceleration by no more than
 its own slow slope. A few passes make the result fit all three limits.
 A velocity or acceleration excess is taken out of the drive's content above
-:data:`SPLIT_HZ` only (where it comes from): scaling the whole drive for a
-high-frequency acceleration peak would throw away the body motion that
-carries most of the target.
+16 Hz, or, when that is not enough, above 8 and then 4 Hz (:data:`SPLITS_HZ`):
+scaling the whole drive for a high-frequency acceleration peak would throw
+away the body motion that carries most of the target, and on the default rig
+the acceleration peaks of an LVDT drive come from its 16-25 Hz content
+(80 of 91 m/s^2 on the shipped target) that the target hardly needs.
 """
 
 from __future__ import annotations
@@ -33,13 +35,19 @@ if TYPE_CHECKING:
     from rigctl.config import RigConfig
     from rigctl.signals import TimeHistory
 
-__all__ = ["CLIP_MARGIN", "ClipReport", "drive_peaks", "enforce_drive_limits"]
+__all__ = ["CLIP_MARGIN", "SPLITS_HZ", "ClipReport", "drive_peaks", "enforce_drive_limits"]
 
 #: Fraction of each limit a clipped drive is brought to.
 CLIP_MARGIN = 0.97
-#: Velocity and acceleration excesses are first taken out of the content
-#: above this frequency (Hz): they come from the fast part of a drive.
-SPLIT_HZ = 4.0
+#: Velocity and acceleration excesses are taken out of the content above
+#: these frequencies (Hz), highest first: they come from the fast part of a
+#: drive, and its highest part (above the wheel hop, where an LVDT target
+#: has little content but the inverse FRF a large gain) is the cheapest to
+#: lose. The next, lower, split is used only when the content above a split
+#: cannot be reduced enough.
+SPLITS_HZ = (16.0, 8.0, 4.0)
+#: The lowest split (Hz).
+SPLIT_HZ = SPLITS_HZ[-1]
 #: Width of the local gain's window (s).
 CLIP_WINDOW_S = 0.25
 _PASSES = 12
@@ -197,10 +205,16 @@ def enforce_drive_limits(
         if worst != "displacement":
             # Velocity and acceleration peaks come from the fast content: reduce
             # that first, locally, and leave the slow (large) motion alone.
-            low, high = _split(col, fs, SPLIT_HZ)
-            g = _local_gain(low, high, fs, act, width)
-            new = low + g * high
-            scope = f"its content above {SPLIT_HZ:g} Hz"
+            new = col
+            g = np.ones_like(col)
+            for split in SPLITS_HZ:
+                low, high = _split(new, fs, split)
+                g_split = _local_gain(low, high, fs, act, width)
+                new = low + g_split * high
+                g = g * g_split
+                scope = f"its content above {split:g} Hz"
+                if _ratio(new, fs, act).max() <= 1.0 / CLIP_MARGIN:
+                    break
         if worst == "displacement" or _ratio(new, fs, act).max() > 1.0 / CLIP_MARGIN:
             base = np.full_like(col, act.home_m)
             src = col if worst == "displacement" else new

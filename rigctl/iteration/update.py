@@ -16,7 +16,13 @@ per channel), and proposes the next drive with
     :class:`rigctl.dsp.update.AdaptiveUpdater` (full MIMO model update) is not
     used: with road drives the middle and rear drives are one road delayed,
     their cross-power matrix has rank one at every line and its estimate
-    diverged on the simulated rig.
+    diverged on the simulated rig;
+``describing``
+    the step with the identified model re-fitted at the test level from the
+    current pair, one complex factor per response and fine frequency line
+    (:mod:`rigctl.iteration.describing`; the best measured on the default
+    sim and the shipped target, selectable, not yet the default because it
+    does not reach the 3% goal within 5 iterations either).
 
 Divergence guard: when the worst channel's RMS error is above the best seen
 so far, the iteration goes back to the best drive and its response and takes
@@ -41,9 +47,13 @@ from rigctl.dsp.metrics import tracking_metrics
 from rigctl.dsp.update import initial_drive, update_drive
 from rigctl.errors import InputError
 from rigctl.iteration.adaptive import secant_model_update
+from rigctl.iteration.describing import describing_update
 from rigctl.signals import Channel, TimeHistory
 
-__all__ = ["DriveIterator", "IterationSettings", "StepResult"]
+__all__ = ["UPDATES", "DriveIterator", "IterationSettings", "StepResult"]
+
+#: The drive updates: constant model, Broyden secant, describing function.
+UPDATES = ("classic", "adaptive", "describing")
 
 #: Relative growth of the worst error (over the best) that counts as divergence.
 DIVERGENCE_MARGIN = 0.02
@@ -70,8 +80,9 @@ class IterationSettings:
             (self.tolerance_pct > 0, f"tolerance must be > 0 %, got {self.tolerance_pct}"),
             (self.max_iterations >= 1, f"max iterations must be >= 1, got {self.max_iterations}"),
             (0 < self.gain <= 2, f"gain must be in (0, 2], got {self.gain}"),
-            (self.update in ("classic", "adaptive"),
-             f"update must be 'classic' or 'adaptive', got {self.update!r}"),
+            (self.update in UPDATES,
+             f"update must be one of {', '.join(repr(u) for u in UPDATES)}, got "
+             f"{self.update!r}"),
             (self.initial_drive in ("auto", "frf", "model"),
              f"initial drive must be 'auto', 'frf' or 'model', got {self.initial_drive!r}"),
             (self.drive_limit_action in ("clip", "stop"),
@@ -246,6 +257,11 @@ class DriveIterator:
         g = s.gain * self.scale
         if s.update == "classic":
             return update_drive(b, t, base_r, self.inverse, gain=g)
+        if s.update == "describing":
+            # Stateless: the model is re-fitted from the base pair alone.
+            new = describing_update(self.frf, b.samples, t.samples, base_r.samples,
+                                    t.sample_rate, gain=g, inverse_options=self.inverse_options)
+            return b.replace(samples=new)
         # Broyden: the change between two plays tells the derivative along the
         # change; every pair counts, the diverged one too. The step is taken
         # from the base (the best drive after a divergence).

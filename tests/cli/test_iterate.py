@@ -128,10 +128,14 @@ def test_drive_limit_stop_is_exit_1_and_names_the_channel(tmp_path, capsys, shor
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "the default sim's progressive springs (+36-64% stiffness at the target's 60-80 mm "
-    "peaks) detune its 4.4%-damped body modes by more than their half-power bandwidth: "
-    "the first iteration is 31-37% off and the adaptive update reaches about 6-9% after "
-    "5 iterations, 4.5-6% after 6 (classic: 13-15%); see tools/bench/iterate.py"))
+    "not met yet: the default sim's progressive springs (+36-64% stiffness at the target's "
+    "60-80 mm peaks) detune its 4.4%-damped body modes; the first iteration is 31-37% off "
+    "and after 5 iterations the best update (describing function, --update describing) "
+    "reaches about 4.7-4.9%, the default Broyden secant 5.5-6.5%, classic 10-13%. Around "
+    "1.5-1.65 Hz the response change is ~1.5x the re-fitted model's prediction with a "
+    "30-40 degree lag, which caps the contraction there at ~0.6 per iteration; about 1.5% "
+    "of the error is below 0.3 Hz (damper pumping) and cannot be corrected through the "
+    "LVDTs. See tools/bench/iterate.py"))
 def test_the_shipped_example_converges_to_3_percent_within_5_iterations(tmp_path, capsys):
     code = main(["iterate", str(EXAMPLE_TARGET), "--session", str(tmp_path / "s"),
                  "--max-iterations", "5", "--json", "--no-monitor"])
@@ -139,3 +143,16 @@ def test_the_shipped_example_converges_to_3_percent_within_5_iterations(tmp_path
     assert out["iterations"] <= 5
     assert all(v <= 3.0 for v in out["rms_error_pct"].values()), out["rms_error_pct"]
     assert out["converged"] and code == 0
+
+
+def test_update_describing_is_taken_from_the_command_line(tmp_path, capsys, short_target):
+    session = tmp_path / "s"
+    code = main(["iterate", str(short_target), "--session", str(session), "--max-iterations",
+                 "2", "--update", "describing", "--initial-drive", "frf", "--config",
+                 str(quick_rig_file(tmp_path)), "--json", "--no-monitor"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == (0 if out["converged"] else 1)
+    assert json.loads((session / "session.json").read_text())["settings"]["update"] == \
+        "describing"
+    errors = [max(h["rms_error_pct"].values()) for h in out["history"]]
+    assert len(errors) == 2 and errors[1] < errors[0]

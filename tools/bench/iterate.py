@@ -4,10 +4,12 @@ Everything runs on the default simulated rig (nonlinear, sensor noise) and
 the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
 
 1. one identification (the rig's defaults), shared by every session below;
-2. the classic constant-gain update against the improved (``adaptive``:
-   Broyden secant model update) one, side by side: RMS error per iteration,
-   iterations to reach the tolerance, final (best) error;
-   the same with the correction band narrowed to 0.3-16 Hz;
+2. the classic constant-gain update against the improved ones, side by side
+   (``adaptive``: Broyden secant model update, the default; ``describing``:
+   the model re-fitted at the test level from each iteration's own pair,
+   :mod:`rigctl.iteration.describing`): RMS error per iteration, iterations
+   to reach the tolerance, final (best) error; the same with the correction
+   band narrowed to 0.3-16 Hz;
 3. the same (config band) on the target scaled by 0.5 (a milder excursion of the
    progressive springs), to show where the linear update's reach ends;
 4. the noise floor: the best drive played twice more, the RMS of the two
@@ -45,6 +47,7 @@ from rigctl.io import read_time_history
 from rigctl.io.mcap import write_mcap
 from rigctl.iteration import IterationSettings, identify_rig, run_session, save_identification
 from rigctl.iteration.identify import IdentifySettings
+from rigctl.iteration.update import UPDATES
 from rigctl.signals import Channel, TimeHistory
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -168,6 +171,37 @@ def _secant_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
     return {"median_s": float(np.median(times)), "peak_alloc_mb": peak, "hours": hours}
 
 
+def _describing_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
+    """Time one ``describing`` step (re-fit on the fine grid, inverse, filtering)
+    on H's synthetic 1 h 2x2 record."""
+    import importlib.util
+    import tracemalloc
+
+    from rigctl.dsp.frf import estimate_frf
+    from rigctl.iteration.describing import describing_update
+
+    spec = importlib.util.spec_from_file_location("iterate_dsp", ROOT / "tools" / "bench" /
+                                                  "iterate_dsp.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    x, y = mod._record(2, 2, hours * 3600.0, fs)
+    frf = estimate_frf(x, y, fs, segment_length=round(8 * fs))
+    opts = {"method": "tikhonov", "regularisation": 1e-3, "condition_limit": 1e3,
+            "band_hz": (0.3, 40.0)}
+
+    def step():
+        return describing_update(frf, x, 1.1 * y, y, fs, gain=0.8, inverse_options=opts)
+
+    t0 = time.perf_counter()
+    step()
+    wall = time.perf_counter() - t0
+    tracemalloc.start()
+    step()
+    peak = tracemalloc.get_traced_memory()[1] / 1e6
+    tracemalloc.stop()
+    return {"median_s": wall, "peak_alloc_mb": peak, "hours": hours}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=5)
@@ -192,7 +226,10 @@ def main(argv=None) -> int:
         res_a, w = _session(rig, TARGET, frf, tmp, "adaptive", update="adaptive",
                             max_iterations=n)
         rows.append(_row("shipped target, adaptive", res_a, tol, w))
-        for upd in ("classic", "adaptive"):
+        res_d, w = _session(rig, TARGET, frf, tmp, "describing", update="describing",
+                            max_iterations=n)
+        rows.append(_row("shipped target, describing", res_d, tol, w))
+        for upd in UPDATES:
             res, w = _session(rig, TARGET, frf, tmp, f"band16-{upd}", update=upd,
                               max_iterations=n, band_hz=NARROW_BAND_HZ)
             rows.append(_row(f"band 0.3-16 Hz, {upd}", res, tol, w))
@@ -201,12 +238,12 @@ def main(argv=None) -> int:
         dr = read_time_history(TARGET, "/drive")
         write_mcap(half, {"/target": t.replace(samples=0.5 * t.samples),
                           "/drive": dr.replace(samples=0.5 * dr.samples)})
-        for upd in ("classic", "adaptive"):
+        for upd in UPDATES:
             res, w = _session(rig, half, frf, tmp, f"half-{upd}", update=upd, max_iterations=n)
             rows.append(_row(f"target x 0.5, {upd}", res, tol, w))
         out["updates"] = rows
         out["initial_drive"] = res_a.initial_drive
-        best = min((res_c, res_a), key=lambda r: max(r.rms_error_pct.values()))
+        best = min((res_c, res_a, res_d), key=lambda r: max(r.rms_error_pct.values()))
         out["noise_floor"] = _noise_floor(rig, best)
         if PAVE.exists():
             acc = _accel_target(rig, tmp)
@@ -218,6 +255,7 @@ def main(argv=None) -> int:
                                    "clip_notices": [x for x in res.notices if "clipped" in x]}
     if not args.skip_dsp:
         out["secant_update_1h"] = _secant_timing()
+        out["describing_update_1h"] = _describing_timing()
         p = subprocess.run([sys.executable, str(ROOT / "tools" / "bench" / "iterate_dsp.py"),
                             "--hours", "1", "--configs", "2x2,2x4", "--repeat", "1", "--json"],
                            capture_output=True, text=True, cwd=ROOT, check=False)
@@ -229,12 +267,12 @@ def main(argv=None) -> int:
     print(f"identification: {1e3 * out['identify']['level_used_rms_m']:.2g} mm RMS, "
           f"{out['identify']['band_hz']} Hz, {out['identify']['duration_s']:g} s "
           f"({out['identify']['wall_s']:.1f} s wall)")
-    print(f"{'case':<28}{'to tol':>7}  {'worst RMS error % per iteration':<40}{'best %':>16}")
+    print(f"{'case':<30}{'to tol':>7}  {'worst RMS error % per iteration':<40}{'best %':>16}")
     for r in [*out["updates"], *([out["acceleration"]] if "acceleration" in out else [])]:
         per = " ".join(f"{v:.1f}" for v in r["worst_per_iteration"])
         best_s = "/".join(f"{v:.2f}" for v in r["best_rms_error_pct"].values())
         reach = "-" if r["iterations_to_tolerance"] is None else str(r["iterations_to_tolerance"])
-        print(f"{r['case']:<28}{reach:>7}  {per:<40}{best_s:>16}")
+        print(f"{r['case']:<30}{reach:>7}  {per:<40}{best_s:>16}")
     first = out["initial_drive"]["first_iteration_rms_error_pct"]
     for k, v in first.items():
         print(f"first-iteration RMS error, {k} initial drive: "
@@ -257,6 +295,9 @@ def main(argv=None) -> int:
         sec = out["secant_update_1h"]
         print(f"  2x2 rigctl iterate adaptive step (secant model update + inverse + update): "
               f"{sec['median_s']:.2f} s, peak {sec['peak_alloc_mb']:.0f} MB")
+        des = out["describing_update_1h"]
+        print(f"  2x2 rigctl iterate describing step (re-fit + inverse + update): "
+              f"{des['median_s']:.2f} s, peak {des['peak_alloc_mb']:.0f} MB")
     return 0
 
 
