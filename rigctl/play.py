@@ -133,7 +133,11 @@ class ProgressDisplay(BlockConsumer):
     name = "progress"
 
     def __init__(self, stream: TextIO | None = None, interval_s: float = 0.5) -> None:
-        super().__init__(capacity=64)
+        # In virtual time the loop hands over blocks in bursts (speculative
+        # blocks of up to 0.5 s): room for 5 s of 20 ms blocks keeps a short
+        # run's display complete; a longer burst drops blocks (counted) and the
+        # RMS is then over the last second of what arrived.
+        super().__init__(capacity=256)
         self.stream = stream or sys.stdout
         self.interval_s = float(interval_s)
         self._last = 0.0
@@ -153,11 +157,18 @@ class ProgressDisplay(BlockConsumer):
         self._played = 0.0
 
     def handle_block(self, block: SampleBlock) -> None:
-        x = block.values[:, self._main]
-        for row in x * x:
-            self._sq[self._head] = row
-            self._head = (self._head + 1) % self._sq.shape[0]
-        self._filled = min(self._sq.shape[0], self._filled + block.n)
+        sq = block.values[:, self._main] ** 2
+        m = self._sq.shape[0]
+        # the mean over the ring does not depend on its order: write the
+        # block's squares at the head, wrapping, without a per-row loop
+        if sq.shape[0] >= m:
+            self._sq[:] = sq[-m:]
+            self._head = 0
+        else:
+            idx = (self._head + np.arange(sq.shape[0])) % m
+            self._sq[idx] = sq
+            self._head = (self._head + sq.shape[0]) % m
+        self._filled = min(m, self._filled + block.n)
         self._phase = block.phase
         end = block.start_time + block.n / self._fs
         self._played = min(max(0.0, end - self._drive_start), self._duration)
