@@ -231,8 +231,10 @@ def test_iteration_and_event_api(monitor, client):
     monitor.publish_iteration({"iteration": 2, "iterations": 5, "rms_error": 0.125})
     monitor.publish_event({"type": "warning", "reason": "coherence low", "time_s": None})
     got = {}
+    wanted = {("iteration", None), ("events", "coherence low"), ("state", "activity")}
     deadline = time.monotonic() + 5
-    while len(got) < 3 and time.monotonic() < deadline:
+    # the once-a-second state message may come in between: wait for these three
+    while not wanted <= got.keys() and time.monotonic() < deadline:
         m = drain(client, 0.1)
         if m is not None:
             got.setdefault((m.kind, m.body.get("reason")), m.body)
