@@ -104,7 +104,7 @@ def test_bad_inputs_are_refused():
     with pytest.raises(SignalError, match=r"drive and response lengths differ \(8000, 7999\)"):
         describing_factors(frf, d, d[:-1], FS, (0.5, 8.0))
     with pytest.raises(InputError, match="update must be one of 'classic', 'adaptive', "
-                                         "'describing', got 'newton'"):
+                                         "'describing', 'anderson', got 'newton'"):
         IterationSettings(update="newton")
 
 

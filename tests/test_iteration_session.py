@@ -122,14 +122,17 @@ def test_resume_after_sigkill_gives_the_same_drives_and_errors(tmp_path, short_t
         assert np.array_equal(x, y)
 
 
+@pytest.mark.parametrize("update", ["describing", "anderson"])
 def test_a_describing_session_extended_by_resume_equals_an_uninterrupted_one(tmp_path,
-                                                                             short_target):
+                                                                             short_target,
+                                                                             update):
+    # anderson: the mixing needs the previous pair, rebuilt by the replay.
     from rigctl.iteration import IterationSettings
 
     rig = quick_rig(tmp_path)
 
     def settings(n):
-        return IterationSettings.from_config(rig.iteration, update="describing",
+        return IterationSettings.from_config(rig.iteration, update=update,
                                              max_iterations=n, initial_drive="frf")
 
     opts = {"handle_signals": False}

@@ -148,7 +148,8 @@ def describing_factors(model: FrequencyResponse, drive: np.ndarray, response: np
 
 def describing_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndarray,
                       response: np.ndarray, fs_hz: float, *, gain: float,
-                      inverse_options: dict) -> np.ndarray:
+                      inverse_options: dict,
+                      base: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The next drive ``d + g (diag(a) H0)^-1 (target - response)``.
 
     Parameters
@@ -162,6 +163,11 @@ def describing_update(model: FrequencyResponse, drive: np.ndarray, target: np.nd
     gain : float
     inverse_options : dict
         For :func:`rigctl.dsp.inverse.invert_frf` (``band_hz`` required).
+    base : (numpy.ndarray, numpy.ndarray), optional
+        A drive (n, n_inputs) and its response (n, n_outputs, mean removed)
+        to step from instead of ``drive`` and ``response`` (the model is still
+        fitted from ``drive`` and ``response``): the Anderson-mixed pair of
+        :mod:`rigctl.iteration.anderson`.
 
     Returns
     -------
@@ -185,6 +191,7 @@ def describing_update(model: FrequencyResponse, drive: np.ndarray, target: np.nd
         H_inv[:, :, sl] = invert_frf(block, **inverse_options).H_inv
     del H, coh
     H_inv *= gain
-    e = (target - target.mean(axis=0)) - r
-    return drive + apply_frequency_response(e, fs_hz, H_inv, freq_hz=f)
+    d0, r0 = (drive, r) if base is None else base
+    e = (target - target.mean(axis=0)) - r0
+    return d0 + apply_frequency_response(e, fs_hz, H_inv, freq_hz=f)
 

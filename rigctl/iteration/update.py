@@ -22,7 +22,12 @@ per channel), and proposes the next drive with
     current pair, one complex factor per response and fine frequency line
     (:mod:`rigctl.iteration.describing`; the best measured on the default
     sim and the shipped target, selectable, not yet the default because it
-    does not reach the 3% goal within 5 iterations either).
+    does not reach the 3% goal within 5 iterations either);
+``anderson``
+    the describing step taken from the Anderson-mixed pair of the last two
+    iterations (one complex weight per line, :mod:`rigctl.iteration.anderson`):
+    the best measured (worst channel 3.54% at iteration 5 with gain 1, 3.70%
+    with the default 0.8), selectable, not the default: not the 3% goal.
 
 Divergence guard: when the worst channel's RMS error is above the best seen
 so far, the iteration goes back to the best drive and its response and takes
@@ -47,13 +52,15 @@ from rigctl.dsp.metrics import tracking_metrics
 from rigctl.dsp.update import initial_drive, update_drive
 from rigctl.errors import InputError
 from rigctl.iteration.adaptive import secant_model_update
+from rigctl.iteration.anderson import anderson_update
 from rigctl.iteration.describing import describing_update
 from rigctl.signals import Channel, TimeHistory
 
 __all__ = ["UPDATES", "DriveIterator", "IterationSettings", "StepResult"]
 
-#: The drive updates: constant model, Broyden secant, describing function.
-UPDATES = ("classic", "adaptive", "describing")
+#: The drive updates: constant model, Broyden secant, describing function,
+#: describing function after Anderson mixing.
+UPDATES = ("classic", "adaptive", "describing", "anderson")
 
 #: Relative growth of the worst error (over the best) that counts as divergence.
 DIVERGENCE_MARGIN = 0.02
@@ -257,6 +264,20 @@ class DriveIterator:
         g = s.gain * self.scale
         if s.update == "classic":
             return update_drive(b, t, base_r, self.inverse, gain=g)
+        if s.update == "anderson":
+            # The last played pair and this one, mixed per line; after a
+            # divergence the step is the plain describing one from the best.
+            d_now, r_now = drive.select(names).samples, resp.samples
+            prev, self._previous = self._previous, (d_now, r_now)
+            if prev is None or diverged:
+                new = describing_update(self.frf, b.samples, t.samples, base_r.samples,
+                                        t.sample_rate, gain=g,
+                                        inverse_options=self.inverse_options)
+            else:
+                new = anderson_update(self.frf, d_now, t.samples, r_now, t.sample_rate,
+                                      previous=prev, gain=g,
+                                      inverse_options=self.inverse_options)
+            return b.replace(samples=new)
         if s.update == "describing":
             # Stateless: the model is re-fitted from the base pair alone.
             new = describing_update(self.frf, b.samples, t.samples, base_r.samples,

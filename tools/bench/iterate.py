@@ -7,7 +7,10 @@ the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
 2. the classic constant-gain update against the improved ones, side by side
    (``adaptive``: Broyden secant model update, the default; ``describing``:
    the model re-fitted at the test level from each iteration's own pair,
-   :mod:`rigctl.iteration.describing`): RMS error per iteration, iterations
+   :mod:`rigctl.iteration.describing`; ``anderson``: the describing step
+   from the Anderson-mixed pair of the last two iterations,
+   :mod:`rigctl.iteration.anderson`, at the config gain and at 1.0): RMS error
+   per iteration, iterations
    to reach the tolerance, final (best) error; the same with the correction
    band narrowed to 0.3-16 Hz;
 3. the same (config band) on the target scaled by 0.5 (a milder excursion of the
@@ -229,6 +232,12 @@ def main(argv=None) -> int:
         res_d, w = _session(rig, TARGET, frf, tmp, "describing", update="describing",
                             max_iterations=n)
         rows.append(_row("shipped target, describing", res_d, tol, w))
+        res_n, w = _session(rig, TARGET, frf, tmp, "anderson", update="anderson",
+                            max_iterations=n)
+        rows.append(_row("shipped target, anderson", res_n, tol, w))
+        res_n1, w = _session(rig, TARGET, frf, tmp, "anderson-g1", update="anderson",
+                             max_iterations=n, gain=1.0)
+        rows.append(_row("shipped target, anderson g=1", res_n1, tol, w))
         for upd in UPDATES:
             res, w = _session(rig, TARGET, frf, tmp, f"band16-{upd}", update=upd,
                               max_iterations=n, band_hz=NARROW_BAND_HZ)
@@ -243,7 +252,8 @@ def main(argv=None) -> int:
             rows.append(_row(f"target x 0.5, {upd}", res, tol, w))
         out["updates"] = rows
         out["initial_drive"] = res_a.initial_drive
-        best = min((res_c, res_a, res_d), key=lambda r: max(r.rms_error_pct.values()))
+        best = min((res_c, res_a, res_d, res_n, res_n1),
+                   key=lambda r: max(r.rms_error_pct.values()))
         out["noise_floor"] = _noise_floor(rig, best)
         if PAVE.exists():
             acc = _accel_target(rig, tmp)

@@ -1,0 +1,155 @@
+"""Anderson-accelerated describing update: the last two iterations mixed per
+frequency line before the describing-function step.
+
+Why
+    The describing update (:mod:`rigctl.iteration.describing`) corrects the
+    body band (1.5-1.65 Hz on the default sim and the shipped target) by only
+    ~40% per iteration: there the response change of a step is ~1.5 times
+    the re-fitted model's prediction with a 30-40 degree lag, so the error
+    contracts by a complex factor ``rho`` per iteration instead of vanishing.
+
+What
+    Anderson mixing (type II, depth one) per line. With the errors
+    ``e_{k-1}, e_k`` of the last two drives and ``De = e_k - e_{k-1}``, the
+    complex weight per line
+
+        theta(f) = S[conj(De) . e_k] / (S[|De|^2] + rho ref),
+
+    (``S`` the running mean over :data:`rigctl.iteration.describing.SMOOTH_HZ`
+    summed over the responses, ``ref`` its band median, ``rho`` =
+    :data:`SHRINK`, ``|theta|`` capped at :data:`MAX_THETA`) gives the
+    combination ``d' = d_k - theta (d_k - d_{k-1})``, ``r' = r_k - theta
+    (r_k - r_{k-1})`` whose error is smallest along the last step: on a line
+    where the error contracts as ``e_k = rho e_{k-1}`` the mixed error is
+    zero, whatever ``rho`` is. The describing step is then taken from the
+    mixed pair, with the model still fitted from the pair actually played.
+    The weight is one scalar per line for both responses (the road drive is
+    rank one per line), and uses only the stored pairs, so a resumed session
+    reproduces it exactly.
+
+Measured on the default sim and the shipped target (``tools/bench/iterate.py``)
+    worst RMS error per iteration 36.7, 18.8, 10.6, 5.6, 3.7% at the default
+    gain 0.8 and 36.7, 18.4, 9.5, 5.4, 3.54% at gain 1.0 (3.09/3.70 and
+    2.74/3.54% middle/rear at iteration 5), against 4.9% for the describing
+    update alone: the best measured, not the 3% goal. A depth-2 mixing (the
+    last three iterations) reached 3.41%, not kept. What is left: ~1.3-1.6%
+    below 0.3 Hz (outside the band, rank one at DC), ~2% in 1.5-1.8 Hz, and
+    1.1-1.5% in 3-12 Hz on the rear LVDT, which grows as the body band is
+    corrected (not changed by the mixing weights' shrinkage or cap).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.fft import next_fast_len
+
+from rigctl.dsp.filtering import apply_frequency_response
+from rigctl.dsp.frf import FrequencyResponse
+from rigctl.errors import SignalError
+from rigctl.iteration.describing import SMOOTH_HZ, _smooth, describing_update
+
+__all__ = ["MAX_THETA", "SHRINK", "anderson_update", "mixing_weights"]
+
+#: Shrinkage of the weight toward 0 (the plain step), relative to the band
+#: median of the smoothed error-change power.
+SHRINK = 1e-2
+#: Largest magnitude of the mixing weight: a contraction by 0.67 per
+#: iteration gives 2; lines whose error does not change (nothing to correct
+#: there) would otherwise extrapolate without bound.
+MAX_THETA = 2.0
+
+
+def mixing_weights(e_prev: np.ndarray, e_now: np.ndarray, fs_hz: float,
+                   band_hz: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Per-line Anderson weights ``theta`` (zero outside the band).
+
+    Parameters
+    ----------
+    e_prev, e_now : numpy.ndarray, shape (n, n_outputs)
+        Errors (target - response, means removed, channel units) of the
+        previous and the current drive.
+    fs_hz : float
+        Sample rate (Hz).
+    band_hz : (float, float)
+        Correction band (Hz).
+
+    Returns
+    -------
+    freq_hz : numpy.ndarray, shape (n_f,)
+    theta : numpy.ndarray, shape (n_f,), complex
+
+    Raises
+    ------
+    SignalError
+        When the two errors differ in shape.
+    """
+    if e_prev.shape != e_now.shape:
+        raise SignalError(f"the two errors differ in shape ({e_prev.shape}, {e_now.shape})")
+    n = e_now.shape[0]
+    n_fft = next_fast_len(2 * n, real=True)
+    f = np.fft.rfftfreq(n_fft, 1.0 / fs_hz)
+    E = np.fft.rfft(e_now, n=n_fft, axis=0)
+    dE = E - np.fft.rfft(e_prev, n=n_fft, axis=0)
+    width = max(1, round(SMOOTH_HZ * n_fft / fs_hz))
+    num = _smooth((np.conj(dE) * E).sum(axis=1), width)
+    den = _smooth((np.abs(dE) ** 2).sum(axis=1), width)
+    inband = (f >= band_hz[0]) & (f <= band_hz[1])
+    ref = np.median(den[inband]) if inband.any() else den.max()
+    theta = num / (den + SHRINK * ref)
+    mag = np.abs(theta)
+    theta = np.where(mag > MAX_THETA, theta * (MAX_THETA / np.maximum(mag, 1e-300)), theta)
+    return f, np.where(inband, theta, 0.0)
+
+
+def _mix(now: np.ndarray, prev: np.ndarray, theta: np.ndarray, f: np.ndarray,
+         fs_hz: float) -> np.ndarray:
+    m = now.shape[1]
+    diag = np.zeros((m, m, f.size), dtype=complex)
+    for i in range(m):
+        diag[i, i] = theta
+    return now - apply_frequency_response(now - prev, fs_hz, diag, freq_hz=f)
+
+
+def anderson_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndarray,
+                    response: np.ndarray, fs_hz: float, *,
+                    previous: tuple[np.ndarray, np.ndarray], gain: float,
+                    inverse_options: dict) -> np.ndarray:
+    """The describing step from the Anderson-mixed pair of the last two plays.
+
+    Parameters
+    ----------
+    model : FrequencyResponse
+        The identified ``H0``, responses x drives (outputs in target order).
+    drive : numpy.ndarray, shape (n, n_inputs)
+        The drive just played (m).
+    target, response : numpy.ndarray, shape (n, n_outputs)
+        The target and that drive's response (channel units).
+    fs_hz : float
+        Sample rate (Hz).
+    previous : (numpy.ndarray, numpy.ndarray)
+        The previous drive (n, n_inputs) and its response (n, n_outputs).
+    gain : float
+    inverse_options : dict
+        For :func:`rigctl.dsp.inverse.invert_frf` (``band_hz`` required).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, n_inputs)
+
+    Raises
+    ------
+    SignalError
+        When the previous pair differs in shape from the current one.
+    """
+    d_prev, r_prev = previous
+    if d_prev.shape != drive.shape:
+        raise SignalError(f"the previous drive differs in shape ({d_prev.shape}, "
+                          f"{drive.shape})")
+    t = target - target.mean(axis=0)
+    r_now = response - response.mean(axis=0)
+    r_prev = r_prev - r_prev.mean(axis=0)
+    f, theta = mixing_weights(t - r_prev, t - r_now, fs_hz, tuple(inverse_options["band_hz"]))
+    d_mix = _mix(drive, d_prev, theta, f, fs_hz)
+    r_mix = _mix(r_now, r_prev, theta, f, fs_hz)
+    return describing_update(model, drive, target, r_now, fs_hz, gain=gain,
+                             inverse_options=inverse_options, base=(d_mix, r_mix))
