@@ -81,12 +81,16 @@ def test_response_matches_recording_drive_phase(rig_config, tmp_path):
 
 def test_dropped_blocks_leave_gaps_on_the_grid(rig_config, tmp_path):
     class SlowRecorder(McapRecorder):
+        # Stalls once, early: the loop (per-cycle, with this test double) goes
+        # on for far longer than the stall, so blocks are dropped inside the
+        # record, not only at its end, however the threads are scheduled.
         def handle_block(self, block):
-            time.sleep(0.02)
+            if block.seq == 3:
+                time.sleep(0.1)
             super().handle_block(block)
 
     rec = SlowRecorder(tmp_path / "slow.mcap", capacity=2)
-    res, col, out = _play(rig_config, tmp_path, recorder=rec, drive=sine_drive(2.0))
+    res, col, out = _play(rig_config, tmp_path, recorder=rec, drive=sine_drive(20.0))
     assert rec.dropped > 0 and res.dropped_blocks >= rec.dropped
     th = read_time_history(out, "/samples")
     # gaps inside are NaN-filled, nothing is shifted: every kept row sits at
