@@ -255,7 +255,7 @@ class IterationConfig(_Model):
     tolerance_pct: float = Field(3.0, gt=0, description="RMS error goal per channel (%)")
     max_iterations: int = Field(8, ge=1)
     gain: float = Field(0.8, gt=0, le=2.0)
-    update: Literal["classic", "adaptive", "describing", "anderson"] = "adaptive"
+    update: Literal["classic", "adaptive", "describing", "anderson"] = "anderson"
     inverse: Literal["tikhonov", "tsvd"] = "tikhonov"
     regularisation: float = Field(1e-3, ge=0, description="Tikhonov parameter, relative")
     condition_limit: float = Field(1e3, gt=1, description="TSVD condition-number threshold")

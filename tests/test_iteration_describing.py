@@ -114,5 +114,5 @@ def test_the_rig_configuration_selects_the_describing_update():
 
     rig = load_rig_config(env={}, overrides={"iteration.update": "describing"})
     assert IterationSettings.from_config(rig.iteration).update == "describing"
-    with pytest.raises(ConfigError, match="'classic', 'adaptive' or 'describing'"):
+    with pytest.raises(ConfigError, match="'classic', 'adaptive', 'describing' or 'anderson'"):
         load_rig_config(env={}, overrides={"iteration.update": "newton"})

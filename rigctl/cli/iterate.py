@@ -41,9 +41,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-iterations", type=int, metavar="N")
     p.add_argument("--gain", type=float, metavar="G", help="update gain (0-2]")
     p.add_argument("--update", choices=("classic", "adaptive", "describing", "anderson"),
-                   help="drive update: constant model, Broyden secant (default), the "
+                   help="drive update: constant model, Broyden secant, the "
                         "describing-function model re-fitted each iteration, or that step "
-                        "from the Anderson-mixed last two iterations")
+                        "from the Anderson-mixed last two iterations (default, from the "
+                        "config: iteration.update)")
     p.add_argument("--initial-drive", choices=("frf", "model", "auto"))
     p.add_argument("--band", metavar="LO,HI",
                    help="correction band (Hz; default from the config: iteration.band_hz)")

@@ -20,14 +20,13 @@ per channel), and proposes the next drive with
 ``describing``
     the step with the identified model re-fitted at the test level from the
     current pair, one complex factor per response and fine frequency line
-    (:mod:`rigctl.iteration.describing`; the best measured on the default
-    sim and the shipped target, selectable, not yet the default because it
-    does not reach the 3% goal within 5 iterations either);
+    (:mod:`rigctl.iteration.describing`; worst channel 4.9% at iteration 5
+    on the default sim and the shipped target);
 ``anderson``
     the describing step taken from the Anderson-mixed pair of the last two
     iterations (one complex weight per line, :mod:`rigctl.iteration.anderson`):
-    the best measured (worst channel 3.54% at iteration 5 with gain 1, 3.70%
-    with the default 0.8), selectable, not the default: not the 3% goal.
+    the best measured and the default (worst channel 3.70% at iteration 5
+    with the default gain 0.8, 3.54% with gain 1; short of the 3% goal).
 
 Divergence guard: when the worst channel's RMS error is above the best seen
 so far, the iteration goes back to the best drive and its response and takes
@@ -73,7 +72,7 @@ class IterationSettings:
     tolerance_pct: float = 3.0
     max_iterations: int = 8
     gain: float = 0.8
-    update: str = "adaptive"
+    update: str = "anderson"
     initial_drive: str = "auto"
     inverse: str = "tikhonov"
     regularisation: float = 1e-3
