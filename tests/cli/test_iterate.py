@@ -130,9 +130,9 @@ def test_drive_limit_stop_is_exit_1_and_names_the_channel(tmp_path, capsys, shor
 @pytest.mark.xfail(strict=True, reason=(
     "not met yet: the default sim's progressive springs (+36-64% stiffness at the target's "
     "60-80 mm peaks) detune its 4.4%-damped body modes; the first iteration is 31-37% off "
-    "and after 5 iterations the best update (--update anderson --gain 1: describing step "
-    "from the Anderson-mixed last two iterations) reaches 3.54%, describing alone 4.7-4.9%, "
-    "the default Broyden secant 5.5-6.5%, classic 10-13%. Around 1.5-1.8 Hz ~2% is left "
+    "and after 5 iterations the default update (anderson: describing step from the "
+    "Anderson-mixed last two iterations) reaches 3.70% (3.54% with --gain 1), describing "
+    "alone 4.7-4.9%, the Broyden secant 5.5-6.5%, classic 10-13%. Around 1.5-1.8 Hz ~2% is left "
     "(the response change is ~1.5x the re-fitted model's prediction with a 30-40 degree "
     "lag), 1.1-1.5% in 3-12 Hz on the rear LVDT; about 1.5% "
     "of the error is below 0.3 Hz (damper pumping) and cannot be corrected through the "
