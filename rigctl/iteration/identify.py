@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rigctl.config import IdentifyConfig as _IdentifyConfig
 from rigctl.dsp.excitation import (
     Excitation,
     check_excitation_limits,
@@ -61,6 +62,9 @@ EXCITATION_TOPIC = "/excitation"
 RESPONSE_TOPIC = "/response"
 
 
+_DEFAULTS = _IdentifyConfig()
+
+
 @dataclass(frozen=True)
 class IdentifySettings:
     """How to identify: the rig's :class:`~rigctl.config.IdentifyConfig` plus
@@ -86,14 +90,16 @@ class IdentifySettings:
         :data:`FIT_MARGIN`) instead of refusing it.
     """
 
-    level_rms_m: float = 0.004
-    band_hz: tuple[float, float] = (0.5, 40.0)
-    duration_s: float = 120.0
-    spectrum: str = "pink"
-    signal: str = "random"
-    segment_s: float = 8.0
-    estimator: str = "H1"
-    seed: int = 0
+    # The defaults are the configuration's (rigctl.config.IdentifyConfig), so
+    # that the two cannot disagree.
+    level_rms_m: float = _DEFAULTS.level_rms_m
+    band_hz: tuple[float, float] = tuple(_DEFAULTS.band_hz)
+    duration_s: float = _DEFAULTS.duration_s
+    spectrum: str = _DEFAULTS.spectrum
+    signal: str = _DEFAULTS.signal
+    segment_s: float = _DEFAULTS.segment_s
+    estimator: str = _DEFAULTS.estimator
+    seed: int = _DEFAULTS.seed
     fit_level: bool = False
 
     @classmethod
