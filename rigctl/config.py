@@ -45,6 +45,7 @@ __all__ = [
     "format_validation_error",
     "load_rig_config",
     "load_vehicle_config",
+    "read_toml",
 ]
 
 ENV_PREFIX = "RIGCTL_"
@@ -441,12 +442,21 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
     return "\n".join(lines)
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: Path, *, what: str = "configuration file") -> dict[str, Any]:
+    """Parse a TOML file; every failure is a :class:`ConfigError` naming the file.
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    what : str
+        What the file is, for the not-found message (``"modal-test file"``).
+    """
     try:
         with path.open("rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: configuration file not found") from None
+        raise ConfigError(f"{path}: {what} not found") from None
     except IsADirectoryError:
         raise ConfigError(f"{path}: is a directory, not a TOML file") from None
     except tomllib.TOMLDecodeError as exc:
@@ -466,7 +476,7 @@ def load_vehicle_config(path: str | os.PathLike[str]) -> VehicleConfig:
         Naming the file, the field, the value and what is allowed.
     """
     p = Path(path)
-    data = _read_toml(p)
+    data = read_toml(p)
     if set(data) == {"vehicle"} and isinstance(data["vehicle"], dict):
         data = data["vehicle"]
     data.setdefault("name", p.stem)
@@ -539,7 +549,7 @@ def load_rig_config(
     base = Path.cwd()
     if path is not None:
         p = Path(path)
-        data = _read_toml(p)
+        data = read_toml(p)
         source = str(p)
         base = p.resolve().parent
     vehicle = data.get("vehicle")

@@ -31,13 +31,12 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from rigctl.config import VehicleConfig, format_validation_error
+from rigctl.config import VehicleConfig, format_validation_error, read_toml
 from rigctl.errors import ConfigError, ModelError
 from rigctl.vehicle.estimate import (
     MeasuredMode,
@@ -104,15 +103,7 @@ def load_modal_test(path: str | os.PathLike[str]) -> ModalTestFile:
         Naming the file, the field, the value and what is allowed.
     """
     p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: modal-test file not found") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{p}: is a directory, not a modal-test TOML file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    data = read_toml(p, what="modal-test file")
     data.setdefault("name", p.stem)
     try:
         return ModalTestFile.model_validate(data)
