@@ -13,15 +13,15 @@ from drivers.analog import AnalogDriver
 from drivers.analog.sim_daq import SimDaqBackend, quantise
 from drivers.base import Status, create_driver
 from drivers.sim.plant import SimulatedRig
-from rigctl.config import CalibrationConfig, load_rig_config
+from rigctl.config import CalibrationConfig
 from rigctl.errors import ConfigError, DriverDependencyError
 
 QUIET = {"noise": False, "seed": 3}
 
 
 @pytest.fixture
-def rig():
-    return load_rig_config(env={}, overrides={"driver.name": "analog"})
+def rig(analog_rig):
+    return analog_rig
 
 
 def ramp(n, target=(0.01, -0.01)):
@@ -147,14 +147,6 @@ def test_bad_settings(rig):
         AnalogDriver(rig, {"backend": "labjack"})
     with pytest.raises(ConfigError, match=r"ao: unknown actuator\(s\) \['front'\]"):
         AnalogDriver(rig, {"ao": {"front": "Dev1/ao3"}})
-
-
-@pytest.fixture
-def hw_rig(rig):
-    for c in rig.channels:
-        lo, hi = c.range
-        c.calibration = CalibrationConfig(gain=(hi - lo) / 20.0, offset=(hi + lo) / 2)
-    return rig
 
 
 HW_SETTINGS = {

@@ -11,7 +11,6 @@ import pytest
 
 from drivers.analog import AnalogDriver
 from drivers.base import State, Status
-from rigctl.config import CalibrationConfig, load_rig_config
 from rigctl.errors import ConfigError
 
 nidaqmx = pytest.importorskip("nidaqmx", reason="nidaqmx not installed (pip install nidaqmx)")
@@ -25,16 +24,8 @@ REAL_TASK = nidaqmx.Task
 
 
 @pytest.fixture
-def rig():
-    return load_rig_config(env={}, overrides={"driver.name": "analog"})
-
-
-@pytest.fixture
-def hw_rig(rig):
-    for c in rig.channels:
-        lo, hi = c.range
-        c.calibration = CalibrationConfig(gain=(hi - lo) / 20.0, offset=(hi + lo) / 2)
-    return rig
+def rig(analog_rig):
+    return analog_rig
 
 
 HW = {
