@@ -44,7 +44,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy import ndimage
 
-from rigctl.dsp.filtering import apply_frequency_response
+from rigctl.dsp.filtering import apply_frequency_response, fade_ends
 from rigctl.errors import InputError, ModelError, SignalError
 from rigctl.signals import Channel, TimeHistory
 
@@ -443,19 +443,6 @@ def settling_time(model: Any, speed_m_s: float, level: float = 1e-3) -> float:
     return model.params.wheelbase_m / speed_m_s + math.log(1.0 / level) / decay
 
 
-def _raised_cosine(n: int) -> np.ndarray:
-    """``n`` samples rising from 0 to 1 with zero slope at both ends."""
-    return 0.5 * (1.0 - np.cos(np.pi * np.arange(n) / max(n - 1, 1)))
-
-
-def _fade_ends(x: np.ndarray, n: int) -> np.ndarray:
-    if n > 0:
-        w = _raised_cosine(n)
-        x[:n] *= w[:, None]
-        x[-n:] *= w[::-1, None]
-    return x
-
-
 def target_from_road(
     profile: TimeHistory,
     vehicle: Any,
@@ -541,7 +528,7 @@ def target_from_road(
     if not taper_s >= 0:
         raise InputError(f"taper_s must be >= 0 s, got {taper_s!r}")
     n_taper = min(round(taper_s * fs), road.size // 2)
-    road = _fade_ends(road[:, None].copy(), n_taper)[:, 0]
+    road = fade_ends(road[:, None].copy(), n_taper)[:, 0]
     n_settle = math.ceil(settle_s * fs)
     x = np.concatenate([np.zeros(n_settle), road, np.zeros(n_settle)])
 
@@ -556,7 +543,7 @@ def target_from_road(
     # the lead-in and lead-out were long enough
     n_check = max(n_fade, 1)
     residual = float(max(np.abs(out[:n_check]).max(), np.abs(out[out.shape[0] - n_check :]).max()))
-    out = _fade_ends(out, n_fade)
+    out = fade_ends(out, n_fade)
     meta = {
         "source": str(profile.metadata.get("source", "")),
         "vehicle": model.params.name if hasattr(model.params, "name") else "",

@@ -57,7 +57,9 @@ __all__ = [
     "ImpulseSpan",
     "apply_frequency_response",
     "apply_frequency_response_circular",
+    "fade_ends",
     "impulse_span",
+    "raised_cosine",
 ]
 
 ResponseLike = np.ndarray | Callable[[np.ndarray], Any]
@@ -490,3 +492,24 @@ def apply_frequency_response_circular(
     n = a.shape[0]
     h = resp.at(np.fft.rfftfreq(n, 1.0 / fs))
     return sp_fft.irfft(np.einsum("oif,fi->fo", h, sp_fft.rfft(a, axis=0)), n=n, axis=0)
+
+
+def raised_cosine(n: int) -> np.ndarray:
+    """``n`` samples rising from 0 to 1 with zero slope at both ends."""
+    return 0.5 * (1.0 - np.cos(np.pi * np.arange(n) / max(n - 1, 1)))
+
+
+def fade_ends(x: np.ndarray, n: int) -> np.ndarray:
+    """Fade the first and last ``n`` samples of ``x`` (n, n_channels) to zero,
+    in place, with :func:`raised_cosine` windows; returns ``x``.
+
+    A record faded so starts and ends at exactly 0 with zero slope: a drive
+    made so needs no step (or ramp outside the record) from the rig's rest
+    position.
+    """
+    n = min(int(n), x.shape[0] // 2)
+    if n > 0:
+        w = raised_cosine(n)
+        x[:n] *= w[:, None]
+        x[-n:] *= w[::-1, None]
+    return x
