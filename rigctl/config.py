@@ -255,7 +255,7 @@ class IterationConfig(_Model):
 
     tolerance_pct: float = Field(3.0, gt=0, description="RMS error goal per channel (%)")
     max_iterations: int = Field(8, ge=1)
-    gain: float = Field(0.8, gt=0, le=2.0)
+    gain: float = Field(1.0, gt=0, le=2.0)
     update: Literal["classic", "adaptive", "describing", "anderson"] = "anderson"
     inverse: Literal["tikhonov", "tsvd"] = "tikhonov"
     regularisation: float = Field(1e-3, ge=0, description="Tikhonov parameter, relative")
@@ -263,6 +263,11 @@ class IterationConfig(_Model):
     band_hz: tuple[float, float] = Field((0.3, 40.0), description="correction band (Hz)")
     drive_limit_action: Literal["clip", "stop"] = "clip"
     initial_drive: Literal["auto", "frf", "model"] = "auto"
+    fade_s: float = Field(
+        1.0, ge=0, description="fade of every drive's first and last seconds to rest (s)")
+    liftoff_fraction: float = Field(
+        0.05, ge=0, lt=1, description="a wheel whose load cell reads below this fraction of "
+        "its mean is off its post; those samples are left out of the correction (0: off)")
     identify: IdentifyConfig = Field(default_factory=IdentifyConfig)
 
 

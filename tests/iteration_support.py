@@ -82,7 +82,9 @@ def plant(frf: FrequencyResponse, gain: float = 1.0):
 
 
 def band_limited_target(fs: float = 200.0, seconds: float = 40.0, seed: int = 1) -> TimeHistory:
-    """Smooth random deflections (0.5-8 Hz) with quiet ends, in m."""
+    """Smooth random deflections (0.5-8 Hz) with quiet ends, in m: 1.5 s at rest
+    (a real target's lead-in, where a drive faded to rest loses nothing), then
+    a 2 s rise; the same at the end."""
     rng = np.random.default_rng(seed)
     n = round(fs * seconds)
     spec = np.fft.rfft(rng.standard_normal((n, 2)), axis=0)
@@ -90,8 +92,9 @@ def band_limited_target(fs: float = 200.0, seconds: float = 40.0, seed: int = 1)
     spec[(f < 0.5) | (f > 8.0)] = 0
     x = np.fft.irfft(spec, n=n, axis=0)
     env = np.ones(n)
-    k = round(2 * fs)
-    env[:k] = np.sin(np.linspace(0, np.pi / 2, k)) ** 2
-    env[-k:] = env[:k][::-1]
+    q, k = round(1.5 * fs), round(2 * fs)
+    env[:q] = 0.0
+    env[q:q + k] = np.sin(np.linspace(0, np.pi / 2, k)) ** 2
+    env[-(q + k):] = env[:q + k][::-1]
     x = 0.01 * x * env[:, None] / x.std()
     return TimeHistory(fs, [Channel(n, "m", "lvdt") for n in LVDTS], x)

@@ -3,9 +3,10 @@ shipped example target: what it reaches, measured, not timed.
 
 The shipped target itself does not reach 3% within 5 iterations (the xfail
 in tests/cli/test_iterate.py says why); these tests pin what does hold: the
-same road at half the amplitude converges within 5 iterations, the
-adaptive update is ahead of the classic one on the full target, and the
-describing-function update ahead of the adaptive one.
+same road at half the amplitude converges within 5 iterations; on the full
+target the adaptive and describing-function updates are well ahead of the
+classic one, and the Anderson-mixed describing update (the default) ahead of
+both.
 """
 
 from __future__ import annotations
@@ -54,18 +55,21 @@ def test_half_amplitude_road_meets_3_percent_within_5_iterations(default_rig, fr
     assert all(v <= 3.0 for v in res.rms_error_pct.values()), res.rms_error_pct
 
 
-def test_each_improved_update_beats_the_one_before_on_the_shipped_target(default_rig,
-                                                                        frf_file, tmp_path):
+def test_the_improved_updates_beat_the_classic_one_and_anderson_beats_them_all(
+        default_rig, frf_file, tmp_path):
+    updates = ("classic", "adaptive", "describing", "anderson")
     runs = {u: _run(default_rig, EXAMPLE_TARGET, frf_file, tmp_path / u, update=u,
-                    initial_drive="frf") for u in ("classic", "adaptive", "describing")}
+                    initial_drive="frf") for u in updates}
     # Same first drive, same rig: the first iterations agree exactly.
     firsts = [r.history[0]["rms_error_pct"] for r in runs.values()]
-    assert firsts[0] == firsts[1] == firsts[2]
+    assert all(f == firsts[0] for f in firsts)
     worst = {u: max(r.rms_error_pct.values()) for u, r in runs.items()}
-    assert worst["adaptive"] < 0.75 * worst["classic"], worst
-    assert worst["adaptive"] < 10.0
+    for u in ("adaptive", "describing"):
+        assert worst[u] < 0.75 * worst["classic"] and worst[u] < 6.0, worst
     # The describing re-fit acts from iteration 1's pair on (the secant needs two).
     second = {u: max(runs[u].history[1]["rms_error_pct"].values())
               for u in ("adaptive", "describing")}
     assert second["describing"] < 0.85 * second["adaptive"], second
-    assert worst["describing"] < worst["adaptive"] and worst["describing"] < 6.0, worst
+    # Mixing the last two iterations is ahead of both after five.
+    assert worst["anderson"] < min(worst["adaptive"], worst["describing"]), worst
+    assert worst["anderson"] < 4.0, worst

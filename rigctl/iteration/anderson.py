@@ -28,14 +28,17 @@ What
     reproduces it exactly.
 
 Measured on the default sim and the shipped target (``tools/bench/iterate.py``)
-    worst RMS error per iteration 36.7, 18.8, 10.6, 5.6, 3.7% at the default
-    gain 0.8 and 36.7, 18.4, 9.5, 5.4, 3.54% at gain 1.0 (3.09/3.70 and
-    2.74/3.54% middle/rear at iteration 5), against 4.9% for the describing
-    update alone: the best measured, not the 3% goal. A depth-2 mixing (the
-    last three iterations) reached 3.41%, not kept. What is left: ~1.3-1.6%
-    below 0.3 Hz (outside the band, rank one at DC), ~2% in 1.5-1.8 Hz, and
-    1.1-1.5% in 3-12 Hz on the rear LVDT, which grows as the body band is
-    corrected (not changed by the mixing weights' shrinkage or cap).
+    worst RMS error per iteration 36.7, 18.0, 9.3, 5.2, 3.4, 2.6% at the
+    default gain 1.0 (3% reached at iteration 6; 2.01/2.64% middle/rear) and
+    36.7, 18.7, 10.5, 5.4, 3.7, 2.8% at gain 0.8, against 4.5% (iteration 5)
+    for the describing update alone: the best measured, not the 3%-in-5
+    goal. A depth-2 mixing (the last three iterations) was no better (3.3%
+    at iteration 5), nor a larger cap on the weight: not kept. What is left
+    at iteration 5: ~1.3-1.6% below 0.3 Hz (damper pumping; at low
+    frequency the posts can only shift load between the middle and rear
+    axles, not sag both suspensions), ~2% in 1.4-1.8 Hz, and on the rear
+    LVDT the second around t = 24.5 s where the rear tyre leaves its post
+    (~25% of that channel's squared error).
 """
 
 from __future__ import annotations
@@ -113,7 +116,8 @@ def _mix(now: np.ndarray, prev: np.ndarray, theta: np.ndarray, f: np.ndarray,
 def anderson_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndarray,
                     response: np.ndarray, fs_hz: float, *,
                     previous: tuple[np.ndarray, np.ndarray], gain: float,
-                    inverse_options: dict) -> np.ndarray:
+                    inverse_options: dict,
+                    error_weight: np.ndarray | None = None) -> np.ndarray:
     """The describing step from the Anderson-mixed pair of the last two plays.
 
     Parameters
@@ -131,6 +135,9 @@ def anderson_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndar
     gain : float
     inverse_options : dict
         For :func:`rigctl.dsp.inverse.invert_frf` (``band_hz`` required).
+    error_weight : numpy.ndarray, shape (n,), optional
+        Weight per sample on the mixed pair's error (see
+        :func:`rigctl.iteration.describing.describing_update`).
 
     Returns
     -------
@@ -152,4 +159,5 @@ def anderson_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndar
     d_mix = _mix(drive, d_prev, theta, f, fs_hz)
     r_mix = _mix(r_now, r_prev, theta, f, fs_hz)
     return describing_update(model, drive, target, r_now, fs_hz, gain=gain,
-                             inverse_options=inverse_options, base=(d_mix, r_mix))
+                             inverse_options=inverse_options, base=(d_mix, r_mix),
+                             error_weight=error_weight)

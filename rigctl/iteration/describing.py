@@ -33,10 +33,12 @@ What
     exactly.
 
 Measured on the default sim and the shipped target (``tools/bench/iterate.py``)
-    worst RMS error per iteration 36.7, 18.8, 11.6, 7.0, 4.9%, against 36.7,
-    23.5, 14.2, 8.3, 6.2% for the Broyden secant (``adaptive``) and 12.9% at
-    iteration 5 for the classic update: the best of the three, but not the
-    3% goal. What is left is mostly around 1.5-1.65 Hz, where the response
+    worst RMS error per iteration 36.7, 18.0, 10.1, 6.1, 4.5% at gain 1.0
+    (with the end fades and the lift-off weight of
+    :mod:`rigctl.iteration.update`), against 36.7, 25.5, 13.1, 6.9, 4.3%
+    for the Broyden secant (``adaptive``) and 13.3% at iteration 5 for the
+    classic update: ahead of the secant until iteration 4, level with it at
+    5, and not the 3% goal. What is left is mostly around 1.5-1.65 Hz, where the response
     change of a step is ~1.5 times this model's prediction with a 30-40
     degree lag (the tangent of a hardening spring is not its describing
     function), and ~1.5% below 0.3 Hz that two posts cannot correct through
@@ -149,8 +151,9 @@ def describing_factors(model: FrequencyResponse, drive: np.ndarray, response: np
 def describing_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndarray,
                       response: np.ndarray, fs_hz: float, *, gain: float,
                       inverse_options: dict,
-                      base: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """The next drive ``d + g (diag(a) H0)^-1 (target - response)``.
+                      base: tuple[np.ndarray, np.ndarray] | None = None,
+                      error_weight: np.ndarray | None = None) -> np.ndarray:
+    """The next drive ``d + g (diag(a) H0)^-1 w (target - response)``.
 
     Parameters
     ----------
@@ -168,6 +171,9 @@ def describing_update(model: FrequencyResponse, drive: np.ndarray, target: np.nd
         to step from instead of ``drive`` and ``response`` (the model is still
         fitted from ``drive`` and ``response``): the Anderson-mixed pair of
         :mod:`rigctl.iteration.anderson`.
+    error_weight : numpy.ndarray, shape (n,), optional
+        Weight ``w`` in [0, 1] on the error per sample (the lift-off samples
+        of :func:`rigctl.iteration.liftoff.liftoff_weight` get 0); default 1.
 
     Returns
     -------
@@ -193,5 +199,7 @@ def describing_update(model: FrequencyResponse, drive: np.ndarray, target: np.nd
     H_inv *= gain
     d0, r0 = (drive, r) if base is None else base
     e = (target - target.mean(axis=0)) - r0
+    if error_weight is not None:
+        e = e * error_weight[:, None]
     return d0 + apply_frequency_response(e, fs_hz, H_inv, freq_hz=f)
 

@@ -370,7 +370,8 @@ def _drive(runner: _Runner, driver: RigDriver | None, ident: IdentifySettings,
             ses.restore_driver_state(drv, blob)
         tgt = runner.target.target
         check_target_length(tgt, frf, source=str(runner.target.path))
-        it = DriveIterator(frf, tgt, runner.settings, runner.rig.drive_channels)
+        loads = [c.name for c in runner.rig.channels if c.kind == "load"]
+        it = DriveIterator(frf, tgt, runner.settings, runner.rig.drive_channels, loads)
         drive = None
         for k in completed:  # replay: rebuild the iterator's state from the stored pairs
             d = _read_th(ses.iteration_dir(runner.path, k) / ses.DRIVE_FILE, "/drive")

@@ -20,13 +20,22 @@ per channel), and proposes the next drive with
 ``describing``
     the step with the identified model re-fitted at the test level from the
     current pair, one complex factor per response and fine frequency line
-    (:mod:`rigctl.iteration.describing`; worst channel 4.9% at iteration 5
+    (:mod:`rigctl.iteration.describing`; worst channel 4.5% at iteration 5
     on the default sim and the shipped target);
 ``anderson``
     the describing step taken from the Anderson-mixed pair of the last two
     iterations (one complex weight per line, :mod:`rigctl.iteration.anderson`):
-    the best measured and the default (worst channel 3.70% at iteration 5
-    with the default gain 0.8, 3.54% with gain 1; short of the 3% goal).
+    the best measured and the default (worst channel 3.4% at iteration 5 and
+    2.6% at iteration 6 with the default gain 1.0; short of the 3%-in-5 goal).
+
+Whatever the update, every drive is faded to rest over its first and last
+``fade_s`` seconds (the loop would otherwise ramp to the first sample before
+the record, a transient no iteration sees), and samples where a load cell
+shows a tyre off its post (below ``liftoff_fraction`` of its mean) are left
+out of the error the correction is computed from
+(:mod:`rigctl.iteration.liftoff`); the metrics still count them. Without the
+two, the default update on the shipped target reached 3.5% at iteration 5
+and then grew to 3.7% as each step pushed the lift-off deeper.
 
 Divergence guard: when the worst channel's RMS error is above the best seen
 so far, the iteration goes back to the best drive and its response and takes
@@ -40,11 +49,13 @@ pairs through a new iterator (:mod:`rigctl.iteration.session`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from rigctl.dsp.filtering import fade_ends
 from rigctl.dsp.frf import FrequencyResponse
 from rigctl.dsp.inverse import invert_frf
 from rigctl.dsp.metrics import tracking_metrics
@@ -53,6 +64,7 @@ from rigctl.errors import InputError
 from rigctl.iteration.adaptive import secant_model_update
 from rigctl.iteration.anderson import anderson_update
 from rigctl.iteration.describing import describing_update
+from rigctl.iteration.liftoff import liftoff_weight
 from rigctl.signals import Channel, TimeHistory
 
 __all__ = ["UPDATES", "DriveIterator", "IterationSettings", "StepResult"]
@@ -71,7 +83,7 @@ class IterationSettings:
 
     tolerance_pct: float = 3.0
     max_iterations: int = 8
-    gain: float = 0.8
+    gain: float = 1.0
     update: str = "anderson"
     initial_drive: str = "auto"
     inverse: str = "tikhonov"
@@ -80,6 +92,8 @@ class IterationSettings:
     band_hz: tuple[float, float] = (0.3, 40.0)
     drive_limit_action: str = "clip"
     min_gain: float = 0.05
+    fade_s: float = 1.0
+    liftoff_fraction: float = 0.05
 
     def __post_init__(self) -> None:
         checks = (
@@ -94,6 +108,9 @@ class IterationSettings:
             (self.drive_limit_action in ("clip", "stop"),
              f"drive_limit_action must be 'clip' or 'stop', got {self.drive_limit_action!r}"),
             (0 < self.min_gain <= self.gain, f"min_gain must be in (0, gain], got {self.min_gain}"),
+            (self.fade_s >= 0, f"fade_s must be >= 0 s, got {self.fade_s}"),
+            (0 <= self.liftoff_fraction < 1,
+             f"liftoff_fraction must be in [0, 1), got {self.liftoff_fraction}"),
         )  # fmt: skip
         for ok, msg in checks:
             if not ok:
@@ -103,7 +120,8 @@ class IterationSettings:
     def from_config(cls, config: Any, **changes: Any) -> IterationSettings:
         base = {k: getattr(config, k) for k in (
             "tolerance_pct", "max_iterations", "gain", "update", "initial_drive", "inverse",
-            "regularisation", "condition_limit", "drive_limit_action")}  # fmt: skip
+            "regularisation", "condition_limit", "drive_limit_action", "fade_s",
+            "liftoff_fraction")}  # fmt: skip
         base["band_hz"] = tuple(config.band_hz)
         base.update({k: v for k, v in changes.items() if v is not None})
         return cls(**base)
@@ -113,7 +131,10 @@ class IterationSettings:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> IterationSettings:
-        return cls(**{**data, "band_hz": tuple(data["band_hz"])})
+        # A session recorded before fade_s and liftoff_fraction existed ran
+        # without them: resuming it so gives the result it would have given.
+        return cls(**{"fade_s": 0.0, "liftoff_fraction": 0.0, **data,
+                      "band_hz": tuple(data["band_hz"])})
 
 
 @dataclass
@@ -167,11 +188,17 @@ class DriveIterator:
     settings : IterationSettings
     drive_channels : sequence of str
         The rig's drive channels, in actuator order.
+    load_channels : sequence of str, optional
+        The wheel-force channels watched for tyre lift-off
+        (:mod:`rigctl.iteration.liftoff`); none by default.
     """
 
     def __init__(self, frf: FrequencyResponse, target: TimeHistory, settings: IterationSettings,
-                 drive_channels: list[str]) -> None:
+                 drive_channels: list[str], load_channels: Sequence[str] = ()) -> None:
         self.settings = settings
+        self.load_channels = tuple(load_channels)
+        # Error weight per iteration (None: every sample counts).
+        self._weights: dict[int, np.ndarray | None] = {}
         self.target = target
         self.frf = frf.select(outputs=list(target.names), inputs=list(drive_channels))
         opts = {"method": settings.inverse, "regularisation": settings.regularisation,
@@ -187,12 +214,19 @@ class DriveIterator:
     # -- drives -------------------------------------------------------------------
 
     def frf_initial_drive(self) -> TimeHistory:
-        """``d_1 = H^-1 target`` (setpoint channels in m)."""
+        """``d_1 = H^-1 target`` (setpoint channels in m), ends faded."""
         d = initial_drive(self.target, self.inverse)
         chans = [Channel(n, "m", "setpoint", "drive from the inverse FRF")
                  for n in self.inverse.input_names]
-        return TimeHistory(d.sample_rate, chans, d.samples,
+        return TimeHistory(d.sample_rate, chans, self._fade(d.samples),
                            {"source": "rigctl iterate: H^-1 target"}, start_time=d.start_time)
+
+    def _fade(self, x: np.ndarray) -> np.ndarray:
+        # The inverse filter spreads drive into the record's first and last
+        # seconds; a drive that does not start at rest makes the loop ramp to
+        # its first sample before the record, a transient no iteration sees.
+        return fade_ends(np.array(x, dtype=float), round(self.settings.fade_s *
+                                                          self.target.sample_rate))
 
     def metrics(self, response: TimeHistory) -> dict[str, dict[str, float]]:
         """Per-channel acceptance figures of a response against the target.
@@ -219,7 +253,10 @@ class DriveIterator:
         m = self.metrics(resp)
         worst = max(v["rms_error_pct"] for v in m.values())
         used_gain = s.gain * self.scale
-        notices: list[str] = []
+        weight, lifted = liftoff_weight(response, self.load_channels,
+                                        fraction=s.liftoff_fraction)
+        self._weights[k] = weight
+        notices: list[str] = [ev.message(k) for ev in lifted]
         converged = worst <= s.tolerance_pct
         diverged = self.best is not None and worst > self.best[1] * (1 + DIVERGENCE_MARGIN)
         if self.best is None or worst < self.best[1]:
@@ -247,22 +284,23 @@ class DriveIterator:
                 self.history.append(result)
                 return result
         base_k, _, base_d, base_r = self.best if diverged else (k, worst, drive, resp)
-        nxt = self._next(drive, resp, base_d, base_r, diverged)
-        nxt = nxt.replace(metadata={"source": f"rigctl iterate: update of iteration {base_k}",
-                                    "iteration": k + 1, "gain": s.gain * self.scale})
+        nxt = self._next(drive, resp, base_d, base_r, diverged=diverged,
+                         weight=self._weights[base_k])
+        meta = {"source": f"rigctl iterate: update of iteration {base_k}",
+                "iteration": k + 1, "gain": s.gain * self.scale}
+        nxt = nxt.replace(samples=self._fade(nxt.samples), metadata=meta)
         result = StepResult(k, m, worst, False, used_gain, s.gain * self.scale, self.best[0],
                             nxt, notices)
         self.history.append(result)
         return result
 
     def _next(self, drive: TimeHistory, resp: TimeHistory, base_d: TimeHistory,
-              base_r: TimeHistory, diverged: bool) -> TimeHistory:
+              base_r: TimeHistory, *, diverged: bool,
+              weight: np.ndarray | None) -> TimeHistory:
         s, t = self.settings, self.target
         names = list(self.inverse.input_names)
         b = base_d.select(names)
         g = s.gain * self.scale
-        if s.update == "classic":
-            return update_drive(b, t, base_r, self.inverse, gain=g)
         if s.update == "anderson":
             # The last played pair and this one, mixed per line; after a
             # divergence the step is the plain describing one from the best.
@@ -271,28 +309,40 @@ class DriveIterator:
             if prev is None or diverged:
                 new = describing_update(self.frf, b.samples, t.samples, base_r.samples,
                                         t.sample_rate, gain=g,
-                                        inverse_options=self.inverse_options)
+                                        inverse_options=self.inverse_options,
+                                        error_weight=weight)
             else:
                 new = anderson_update(self.frf, d_now, t.samples, r_now, t.sample_rate,
                                       previous=prev, gain=g,
-                                      inverse_options=self.inverse_options)
+                                      inverse_options=self.inverse_options, error_weight=weight)
             return b.replace(samples=new)
         if s.update == "describing":
             # Stateless: the model is re-fitted from the base pair alone.
             new = describing_update(self.frf, b.samples, t.samples, base_r.samples,
-                                    t.sample_rate, gain=g, inverse_options=self.inverse_options)
+                                    t.sample_rate, gain=g, inverse_options=self.inverse_options,
+                                    error_weight=weight)
             return b.replace(samples=new)
-        # Broyden: the change between two plays tells the derivative along the
-        # change; every pair counts, the diverged one too. The step is taken
-        # from the base (the best drive after a divergence).
-        d_now, r_now = drive.select(names).samples, resp.samples
-        if self._previous is not None:
-            d_prev, r_prev = self._previous
-            self.model = secant_model_update(self.model, d_now - d_prev, r_now - r_prev,
-                                             t.sample_rate, s.band_hz)
-            self.inverse = invert_frf(self.model, **self.inverse_options)
-        self._previous = (d_now, r_now)
-        return update_drive(b, t, base_r, self.inverse, gain=g)
+        if s.update == "adaptive":
+            # Broyden: the change between two plays tells the derivative along
+            # the change; every pair counts, the diverged one too. The step is
+            # taken from the base (the best drive after a divergence).
+            d_now, r_now = drive.select(names).samples, resp.samples
+            if self._previous is not None:
+                d_prev, r_prev = self._previous
+                self.model = secant_model_update(self.model, d_now - d_prev, r_now - r_prev,
+                                                 t.sample_rate, s.band_hz)
+                self.inverse = invert_frf(self.model, **self.inverse_options)
+            self._previous = (d_now, r_now)
+        return update_drive(b, t, self._weighted(base_r, weight), self.inverse, gain=g)
+
+    def _weighted(self, response: TimeHistory, weight: np.ndarray | None) -> TimeHistory:
+        """The response whose error against the target is ``w (t - r)``
+        (both about their means), for the updates that take a response."""
+        if weight is None:
+            return response
+        t, r = self.target.samples, response.samples
+        e = (t - t.mean(axis=0)) - (r - r.mean(axis=0))
+        return response.replace(samples=t - weight[:, None] * e)
 
     def worst_channel_errors(self) -> np.ndarray:
         return np.array([r.worst_rms_error_pct for r in self.history])

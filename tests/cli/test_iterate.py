@@ -85,7 +85,9 @@ def test_json_output_and_exit_code(tmp_path, capsys, short_target):
     assert out["session"] == str(session)
     h = out["history"][0]
     assert h["iteration"] == 1 and set(h["rms_error_pct"]) == {"middle_lvdt", "rear_lvdt"}
-    assert h["gain"] == pytest.approx(0.8)
+    from rigctl.config import IterationConfig
+
+    assert h["gain"] == pytest.approx(IterationConfig().gain)
     best = read_time_history(out["best_drive"], "/drive")
     assert best.names == ("middle_drive", "rear_drive")
     assert out["rms_error_pct"] == out["history"][out["best_iteration"] - 1]["rms_error_pct"]
@@ -128,15 +130,12 @@ def test_drive_limit_stop_is_exit_1_and_names_the_channel(tmp_path, capsys, shor
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "not met yet: the default sim's progressive springs (+36-64% stiffness at the target's "
-    "60-80 mm peaks) detune its 4.4%-damped body modes; the first iteration is 31-37% off "
-    "and after 5 iterations the default update (anderson: describing step from the "
-    "Anderson-mixed last two iterations) reaches 3.70% (3.54% with --gain 1), describing "
-    "alone 4.7-4.9%, the Broyden secant 5.5-6.5%, classic 10-13%. Around 1.5-1.8 Hz ~2% is left "
-    "(the response change is ~1.5x the re-fitted model's prediction with a 30-40 degree "
-    "lag), 1.1-1.5% in 3-12 Hz on the rear LVDT; about 1.5% "
-    "of the error is below 0.3 Hz (damper pumping) and cannot be corrected through the "
-    "LVDTs. See tools/bench/iterate.py"))
+    "not met yet: after 5 iterations the default update reaches 2.6/3.4% (middle/rear LVDT), "
+    "3% at iteration 6. The default sim's progressive springs detune its 4.4%-damped body "
+    "modes (first iteration 31-37% off; ~2% left at 1.4-1.8 Hz after 5), the rear tyre "
+    "leaves its post for ~0.1 s at t = 24.5 s (unreachable: ~1.6% of the rear's RMS error "
+    "sits in that second), and ~1.3-1.6% below 0.3 Hz is damper pumping that two posts "
+    "cannot undo through the LVDTs. See tools/bench/iterate.py"))
 def test_the_shipped_example_converges_to_3_percent_within_5_iterations(tmp_path, capsys):
     code = main(["iterate", str(EXAMPLE_TARGET), "--session", str(tmp_path / "s"),
                  "--max-iterations", "5", "--json", "--no-monitor"])
@@ -144,6 +143,19 @@ def test_the_shipped_example_converges_to_3_percent_within_5_iterations(tmp_path
     assert out["iterations"] <= 5
     assert all(v <= 3.0 for v in out["rms_error_pct"].values()), out["rms_error_pct"]
     assert out["converged"] and code == 0
+
+
+@pytest.mark.slow
+def test_the_shipped_example_converges_within_the_default_iterations(tmp_path, capsys):
+    # The README's first command: on the default sim it converges (exit 0) at
+    # iteration 6 of the default 8 (tools/bench/iterate.py).
+    code = main(["iterate", str(EXAMPLE_TARGET), "--session", str(tmp_path / "s"), "--json",
+                 "--no-monitor"])
+    out = json.loads(capsys.readouterr().out)
+    assert out["converged"] and code == 0, out["rms_error_pct"]
+    assert out["iterations"] <= 8
+    assert all(v <= 3.0 for v in out["rms_error_pct"].values()), out["rms_error_pct"]
+    assert len(out["history"]) == out["iterations"]
 
 
 def test_update_describing_is_taken_from_the_command_line(tmp_path, capsys, short_target):

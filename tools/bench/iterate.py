@@ -5,12 +5,13 @@ the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
 
 1. one identification (the rig's defaults), shared by every session below;
 2. the classic constant-gain update against the improved ones, side by side
-   (``adaptive``: Broyden secant model update, the default; ``describing``:
+   (``adaptive``: Broyden secant model update; ``describing``:
    the model re-fitted at the test level from each iteration's own pair,
    :mod:`rigctl.iteration.describing`; ``anderson``: the describing step
-   from the Anderson-mixed pair of the last two iterations,
-   :mod:`rigctl.iteration.anderson`, at the config gain and at 1.0): RMS error
-   per iteration, iterations
+   from the Anderson-mixed pair of the last two iterations, the default,
+   :mod:`rigctl.iteration.anderson`, at the config gain (1.0) and at 0.8, and
+   without the end fades and the tyre lift-off weight,
+   :mod:`rigctl.iteration.liftoff`): RMS error per iteration, iterations
    to reach the tolerance, final (best) error; the same with the correction
    band narrowed to 0.3-16 Hz;
 3. the same (config band) on the target scaled by 0.5 (a milder excursion of the
@@ -235,9 +236,13 @@ def main(argv=None) -> int:
         res_n, w = _session(rig, TARGET, frf, tmp, "anderson", update="anderson",
                             max_iterations=n)
         rows.append(_row("shipped target, anderson", res_n, tol, w))
-        res_n1, w = _session(rig, TARGET, frf, tmp, "anderson-g1", update="anderson",
-                             max_iterations=n, gain=1.0)
-        rows.append(_row("shipped target, anderson g=1", res_n1, tol, w))
+        res_n1, w = _session(rig, TARGET, frf, tmp, "anderson-g08", update="anderson",
+                             max_iterations=n, gain=0.8)
+        rows.append(_row("shipped target, anderson g=0.8", res_n1, tol, w))
+        # The same without the end fades and the lift-off weight (before they were added).
+        res_n0, w = _session(rig, TARGET, frf, tmp, "anderson-bare", update="anderson",
+                             max_iterations=n, fade_s=0.0, liftoff_fraction=0.0)
+        rows.append(_row("anderson, no fade/lift-off", res_n0, tol, w))
         for upd in UPDATES:
             res, w = _session(rig, TARGET, frf, tmp, f"band16-{upd}", update=upd,
                               max_iterations=n, band_hz=NARROW_BAND_HZ)
