@@ -197,7 +197,7 @@ class DriveIterator:
                  drive_channels: list[str], load_channels: Sequence[str] = ()) -> None:
         self.settings = settings
         self.load_channels = tuple(load_channels)
-        # Error weight per iteration (None: every sample counts).
+        # Error weight of the current and the best pair (None: all samples count).
         self._weights: dict[int, np.ndarray | None] = {}
         self.target = target
         self.frf = frf.select(outputs=list(target.names), inputs=list(drive_channels))
@@ -261,6 +261,9 @@ class DriveIterator:
         diverged = self.best is not None and worst > self.best[1] * (1 + DIVERGENCE_MARGIN)
         if self.best is None or worst < self.best[1]:
             self.best = (k, worst, drive, resp)
+        # A step is taken from this pair or the best one: the other weights
+        # (a record's length each) are not needed again.
+        self._weights = {j: w for j, w in self._weights.items() if j in (k, self.best[0])}
         if converged:
             result = StepResult(k, m, worst, True, used_gain, used_gain, self.best[0], None,
                                 notices, "converged")

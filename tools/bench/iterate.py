@@ -15,7 +15,10 @@ the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
    to reach the tolerance, final (best) error; the same with the correction
    band narrowed to 0.3-16 Hz;
 3. the same (config band) on the target scaled by 0.5 (a milder excursion of the
-   progressive springs), to show where the linear update's reach ends;
+   progressive springs), to show where the linear update's reach ends, and
+   the classic and default updates on two other class C roads made the same
+   way (:data:`OTHER_ROADS`), to show how far the shipped target's figures
+   carry;
 4. the noise floor: the best drive played twice more, the RMS of the two
    responses' difference / sqrt(2), and the sensor-noise estimate
    ``noise_std / rms(target)`` (:func:`rigctl.dsp.metrics.noise_floor_pct`);
@@ -36,6 +39,8 @@ Prints a table (``--json``: one JSON object). Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -62,6 +67,9 @@ LVDT_NOISE_STD_M = 2e-5  # the sim's default LVDT noise (drivers/sim/sensors.py)
 ACCEL_BAND_HZ = (2.0, 25.0)
 NARROW_BAND_HZ = (0.3, 16.0)
 ACCEL_SECONDS = (60.0, 120.0)
+#: Other roads made like the shipped target (seed, speed km/h, length m): how
+#: far its figures carry to roads the defaults were not chosen on.
+OTHER_ROADS = ((5, 85, 1280), (7, 70, 1100))
 
 
 def _session(rig, target, frf, tmp, name, **changes):
@@ -137,6 +145,20 @@ def _accel_target(rig, tmp: Path) -> Path:
                       {"source": str(PAVE), "band_hz": list(ACCEL_BAND_HZ)})
     p = tmp / "pave-accel.mcap"
     write_mcap(p, {"/target": out})
+    return p
+
+
+def _other_road(tmp: Path, seed: int, speed_kmh: float, length_m: float) -> Path:
+    """A target made as the shipped one, from another ISO 8608 class C road."""
+    from rigctl.cli import main as cli
+
+    p = tmp / f"road-{seed}-{speed_kmh:g}kmh.mcap"
+    with contextlib.redirect_stdout(io.StringIO()):  # its --json summary is not ours
+        rc = cli(["target", "from-road", "iso8608:C", "--speed-kmh", str(speed_kmh),
+                  "--length-m", str(length_m), "--seed", str(seed), "--settle-s", "3",
+                  "--wavelength-m", "1.2,100", "-o", str(p), "--json"])
+    if rc != 0:
+        raise RuntimeError(f"target from-road failed for seed {seed}")
     return p
 
 
@@ -255,6 +277,12 @@ def main(argv=None) -> int:
         for upd in UPDATES:
             res, w = _session(rig, half, frf, tmp, f"half-{upd}", update=upd, max_iterations=n)
             rows.append(_row(f"target x 0.5, {upd}", res, tol, w))
+        for seed, v, length in OTHER_ROADS:
+            road = _other_road(tmp, seed, v, length)
+            for upd in ("classic", "anderson"):
+                res, w = _session(rig, road, frf, tmp, f"road{seed}-{upd}", update=upd,
+                                  max_iterations=n)
+                rows.append(_row(f"road seed {seed} {v} km/h, {upd}", res, tol, w))
         out["updates"] = rows
         out["initial_drive"] = res_a.initial_drive
         best = min((res_c, res_a, res_d, res_n, res_n1),
