@@ -131,11 +131,11 @@ def test_drive_limit_stop_is_exit_1_and_names_the_channel(tmp_path, capsys, shor
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
     "not met yet: after 5 iterations the default update reaches 2.6/3.4% (middle/rear LVDT), "
-    "3% at iteration 6. The default sim's progressive springs detune its 4.4%-damped body "
-    "modes (first iteration 31-37% off; ~2% left at 1.4-1.8 Hz after 5), the rear tyre "
-    "leaves its post for ~0.1 s at t = 24.5 s (unreachable: ~1.6% of the rear's RMS error "
-    "sits in that second), and ~1.3-1.6% below 0.3 Hz is damper pumping that two posts "
-    "cannot undo through the LVDTs. See tools/bench/iterate.py"))
+    "3% at iteration 6. The limit is the sim's progressive air springs: with progression 0 "
+    "the same update reaches 3% at iteration 3, with symmetric dampers it still needs 6. The "
+    "rear tyre also leaves its post for ~0.1 s at t = 24.5 s (unreachable: ~1.6% of the rear's "
+    "RMS error sits there), and ~1.3-1.6% below 0.3 Hz is damper pumping that two posts cannot "
+    "undo through the LVDTs. See tools/bench/iterate.py"))
 def test_the_shipped_example_converges_to_3_percent_within_5_iterations(tmp_path, capsys):
     code = main(["iterate", str(EXAMPLE_TARGET), "--session", str(tmp_path / "s"),
                  "--max-iterations", "5", "--json", "--no-monitor"])

@@ -18,7 +18,8 @@ the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
    progressive springs), to show where the linear update's reach ends, and
    the classic and default updates on two other class C roads made the same
    way (:data:`OTHER_ROADS`), to show how far the shipped target's figures
-   carry;
+   carry; and the default update on the sim with one nonlinearity taken
+   away at a time (:data:`SIM_VARIANTS`), to show which one limits it;
 4. the noise floor: the best drive played twice more, the RMS of the two
    responses' difference / sqrt(2), and the sensor-noise estimate
    ``noise_std / rms(target)`` (:func:`rigctl.dsp.metrics.noise_floor_pct`);
@@ -67,6 +68,10 @@ LVDT_NOISE_STD_M = 2e-5  # the sim's default LVDT noise (drivers/sim/sensors.py)
 ACCEL_BAND_HZ = (2.0, 25.0)
 NARROW_BAND_HZ = (0.3, 16.0)
 ACCEL_SECONDS = (60.0, 120.0)
+#: Sim variants (driver.settings.suspension) that take one nonlinearity away,
+#: each identified afresh: which of them limits the iteration.
+SIM_VARIANTS = (("linear springs (progression 0)", {"progression": 0.0}),
+                ("symmetric dampers (rebound 1)", {"rebound_ratio": 1.0}))
 #: Other roads made like the shipped target (seed, speed km/h, length m): how
 #: far its figures carry to roads the defaults were not chosen on.
 OTHER_ROADS = ((5, 85, 1280), (7, 70, 1100))
@@ -283,6 +288,14 @@ def main(argv=None) -> int:
                 res, w = _session(rig, road, frf, tmp, f"road{seed}-{upd}", update=upd,
                                   max_iterations=n)
                 rows.append(_row(f"road seed {seed} {v} km/h, {upd}", res, tol, w))
+        for label, sus in SIM_VARIANTS:
+            variant = rig.model_validate({**rig.model_dump(), "driver": {
+                "name": rig.driver.name, "settings": {**rig.driver.settings, "suspension": sus}}})
+            s_v = IterationSettings.from_config(variant.iteration, max_iterations=n)
+            t0 = time.perf_counter()
+            res = run_session(variant, TARGET, tmp / f"sim-{len(rows)}", settings=s_v,
+                              play_options={"handle_signals": False})
+            rows.append(_row(f"sim {label}", res, tol, time.perf_counter() - t0))
         out["updates"] = rows
         out["initial_drive"] = res_a.initial_drive
         best = min((res_c, res_a, res_d, res_n, res_n1),
@@ -310,12 +323,12 @@ def main(argv=None) -> int:
     print(f"identification: {1e3 * out['identify']['level_used_rms_m']:.2g} mm RMS, "
           f"{out['identify']['band_hz']} Hz, {out['identify']['duration_s']:g} s "
           f"({out['identify']['wall_s']:.1f} s wall)")
-    print(f"{'case':<30}{'to tol':>7}  {'worst RMS error % per iteration':<40}{'best %':>16}")
+    print(f"{'case':<38}{'to tol':>7}  {'worst RMS error % per iteration':<40}{'best %':>16}")
     for r in [*out["updates"], *([out["acceleration"]] if "acceleration" in out else [])]:
         per = " ".join(f"{v:.1f}" for v in r["worst_per_iteration"])
         best_s = "/".join(f"{v:.2f}" for v in r["best_rms_error_pct"].values())
         reach = "-" if r["iterations_to_tolerance"] is None else str(r["iterations_to_tolerance"])
-        print(f"{r['case']:<30}{reach:>7}  {per:<40}{best_s:>16}")
+        print(f"{r['case']:<38}{reach:>7}  {per:<40}{best_s:>16}")
     first = out["initial_drive"]["first_iteration_rms_error_pct"]
     for k, v in first.items():
         print(f"first-iteration RMS error, {k} initial drive: "
