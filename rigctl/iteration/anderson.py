@@ -91,11 +91,17 @@ def mixing_weights(e_prev: np.ndarray, e_now: np.ndarray, fs_hz: float,
     n = e_now.shape[0]
     n_fft = next_fast_len(2 * n, real=True)
     f = np.fft.rfftfreq(n_fft, 1.0 / fs_hz)
-    E = np.fft.rfft(e_now, n=n_fft, axis=0)
-    dE = E - np.fft.rfft(e_prev, n=n_fft, axis=0)
+    num = np.zeros(f.size, dtype=complex)
+    den = np.zeros(f.size)
+    for i in range(e_now.shape[1]):  # one response at a time: a fine grid each
+        E = np.fft.rfft(e_now[:, i], n=n_fft)
+        dE = E - np.fft.rfft(e_prev[:, i], n=n_fft)
+        num += np.conj(dE) * E
+        den += np.abs(dE) ** 2
+    del E, dE
     width = max(1, round(SMOOTH_HZ * n_fft / fs_hz))
-    num = _smooth((np.conj(dE) * E).sum(axis=1), width)
-    den = _smooth((np.abs(dE) ** 2).sum(axis=1), width)
+    num = _smooth(num, width)
+    den = _smooth(den, width)
     inband = (f >= band_hz[0]) & (f <= band_hz[1])
     ref = np.median(den[inband]) if inband.any() else den.max()
     theta = num / (den + SHRINK * ref)
@@ -106,11 +112,14 @@ def mixing_weights(e_prev: np.ndarray, e_now: np.ndarray, fs_hz: float,
 
 def _mix(now: np.ndarray, prev: np.ndarray, theta: np.ndarray, f: np.ndarray,
          fs_hz: float) -> np.ndarray:
-    m = now.shape[1]
-    diag = np.zeros((m, m, f.size), dtype=complex)
-    for i in range(m):
-        diag[i, i] = theta
-    return now - apply_frequency_response(now - prev, fs_hz, diag, freq_hz=f)
+    # The same weight on every channel: filtered one channel at a time, so no
+    # (m, m, n_f) diagonal response is made (460 MB for two channels of 1 h).
+    out = np.empty_like(now, dtype=float)
+    w = theta[None, None, :]
+    for i in range(now.shape[1]):
+        step = now[:, i:i + 1] - prev[:, i:i + 1]
+        out[:, i] = now[:, i] - apply_frequency_response(step, fs_hz, w, freq_hz=f)[:, 0]
+    return out
 
 
 def anderson_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndarray,
@@ -158,6 +167,7 @@ def anderson_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndar
     f, theta = mixing_weights(t - r_prev, t - r_now, fs_hz, tuple(inverse_options["band_hz"]))
     d_mix = _mix(drive, d_prev, theta, f, fs_hz)
     r_mix = _mix(r_now, r_prev, theta, f, fs_hz)
+    del f, theta  # one fine grid each (58 and 115 MB on 1 h) while the re-fit makes its own
     return describing_update(model, drive, target, r_now, fs_hz, gain=gain,
                              inverse_options=inverse_options, base=(d_mix, r_mix),
                              error_weight=error_weight)

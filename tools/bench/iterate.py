@@ -202,13 +202,15 @@ def _secant_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
     return {"median_s": float(np.median(times)), "peak_alloc_mb": peak, "hours": hours}
 
 
-def _describing_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
-    """Time one ``describing`` step (re-fit on the fine grid, inverse, filtering)
-    on H's synthetic 1 h 2x2 record."""
+def _step_timing(kind: str, hours: float = 1.0, fs: float = 1000.0, repeat: int = 3) -> dict:
+    """Time one ``describing`` or ``anderson`` step (re-fit on the fine grid,
+    mixing, inverse, filtering) on H's synthetic 1 h 2x2 record: median of
+    ``repeat`` runs, and the peak traced allocation of one more."""
     import importlib.util
     import tracemalloc
 
     from rigctl.dsp.frf import estimate_frf
+    from rigctl.iteration.anderson import anderson_update
     from rigctl.iteration.describing import describing_update
 
     spec = importlib.util.spec_from_file_location("iterate_dsp", ROOT / "tools" / "bench" /
@@ -219,18 +221,25 @@ def _describing_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
     frf = estimate_frf(x, y, fs, segment_length=round(8 * fs))
     opts = {"method": "tikhonov", "regularisation": 1e-3, "condition_limit": 1e3,
             "band_hz": (0.3, 40.0)}
+    weight = np.ones(x.shape[0])
 
     def step():
-        return describing_update(frf, x, 1.1 * y, y, fs, gain=0.8, inverse_options=opts)
+        if kind == "anderson":
+            return anderson_update(frf, x, 1.1 * y, y, fs, previous=(0.9 * x, 0.95 * y),
+                                   gain=1.0, inverse_options=opts, error_weight=weight)
+        return describing_update(frf, x, 1.1 * y, y, fs, gain=1.0, inverse_options=opts,
+                                 error_weight=weight)
 
-    t0 = time.perf_counter()
-    step()
-    wall = time.perf_counter() - t0
+    walls = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        step()
+        walls.append(time.perf_counter() - t0)
     tracemalloc.start()
     step()
     peak = tracemalloc.get_traced_memory()[1] / 1e6
     tracemalloc.stop()
-    return {"median_s": wall, "peak_alloc_mb": peak, "hours": hours}
+    return {"median_s": float(np.median(walls)), "peak_alloc_mb": peak, "hours": hours}
 
 
 def main(argv=None) -> int:
@@ -311,7 +320,8 @@ def main(argv=None) -> int:
                                    "clip_notices": [x for x in res.notices if "clipped" in x]}
     if not args.skip_dsp:
         out["secant_update_1h"] = _secant_timing()
-        out["describing_update_1h"] = _describing_timing()
+        out["describing_update_1h"] = _step_timing("describing")
+        out["anderson_update_1h"] = _step_timing("anderson")
         p = subprocess.run([sys.executable, str(ROOT / "tools" / "bench" / "iterate_dsp.py"),
                             "--hours", "1", "--configs", "2x2,2x4", "--repeat", "1", "--json"],
                            capture_output=True, text=True, cwd=ROOT, check=False)
@@ -351,9 +361,11 @@ def main(argv=None) -> int:
         sec = out["secant_update_1h"]
         print(f"  2x2 rigctl iterate adaptive step (secant model update + inverse + update): "
               f"{sec['median_s']:.2f} s, peak {sec['peak_alloc_mb']:.0f} MB")
-        des = out["describing_update_1h"]
-        print(f"  2x2 rigctl iterate describing step (re-fit + inverse + update): "
-              f"{des['median_s']:.2f} s, peak {des['peak_alloc_mb']:.0f} MB")
+        for kind, what in (("describing", "re-fit + inverse + update"),
+                           ("anderson", "mixing + re-fit + inverse + update")):
+            st = out[f"{kind}_update_1h"]
+            print(f"  2x2 rigctl iterate {kind} step ({what}): "
+                  f"{st['median_s']:.2f} s, peak {st['peak_alloc_mb']:.0f} MB")
     return 0
 
 
