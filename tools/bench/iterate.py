@@ -167,68 +167,23 @@ def _other_road(tmp: Path, seed: int, speed_kmh: float, length_m: float) -> Path
     return p
 
 
-def _secant_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
-    """Time the adaptive step of :class:`rigctl.iteration.update.DriveIterator`
-    (secant model update, inverse, drive update) on H's synthetic 1 h 2x2 record."""
+def _h_record(hours: float, fs: float):
+    """H's synthetic 2x2 record (tools/bench/iterate_dsp.py) and its FRF."""
     import importlib.util
-    import tracemalloc
 
     from rigctl.dsp.frf import estimate_frf
-    from rigctl.dsp.inverse import invert_frf
-    from rigctl.dsp.update import update_drive
-    from rigctl.iteration.adaptive import secant_model_update
 
     spec = importlib.util.spec_from_file_location("iterate_dsp", ROOT / "tools" / "bench" /
                                                   "iterate_dsp.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     x, y = mod._record(2, 2, hours * 3600.0, fs)
-    frf = estimate_frf(x, y, fs, segment_length=round(8 * fs))
-
-    def step():
-        model = secant_model_update(frf, 0.1 * x, 0.1 * y, fs, (0.3, 40.0))
-        inv = invert_frf(model, band_hz=(0.3, 40.0))
-        return update_drive(x, 1.1 * y, y, inv, fs_hz=fs)
-
-    times = []
-    for _ in range(2):
-        t0 = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t0)
-    tracemalloc.start()
-    step()
-    peak = tracemalloc.get_traced_memory()[1] / 1e6
-    tracemalloc.stop()
-    return {"median_s": float(np.median(times)), "peak_alloc_mb": peak, "hours": hours}
+    return x, y, estimate_frf(x, y, fs, segment_length=round(8 * fs))
 
 
-def _step_timing(kind: str, hours: float = 1.0, fs: float = 1000.0, repeat: int = 3) -> dict:
-    """Time one ``describing`` or ``anderson`` step (re-fit on the fine grid,
-    mixing, inverse, filtering) on H's synthetic 1 h 2x2 record: median of
-    ``repeat`` runs, and the peak traced allocation of one more."""
-    import importlib.util
+def _timed(step, hours: float, repeat: int) -> dict:
+    """Median wall time of ``repeat`` calls, and the peak traced allocation of one more."""
     import tracemalloc
-
-    from rigctl.dsp.frf import estimate_frf
-    from rigctl.iteration.anderson import anderson_update
-    from rigctl.iteration.describing import describing_update
-
-    spec = importlib.util.spec_from_file_location("iterate_dsp", ROOT / "tools" / "bench" /
-                                                  "iterate_dsp.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    x, y = mod._record(2, 2, hours * 3600.0, fs)
-    frf = estimate_frf(x, y, fs, segment_length=round(8 * fs))
-    opts = {"method": "tikhonov", "regularisation": 1e-3, "condition_limit": 1e3,
-            "band_hz": (0.3, 40.0)}
-    weight = np.ones(x.shape[0])
-
-    def step():
-        if kind == "anderson":
-            return anderson_update(frf, x, 1.1 * y, y, fs, previous=(0.9 * x, 0.95 * y),
-                                   gain=1.0, inverse_options=opts, error_weight=weight)
-        return describing_update(frf, x, 1.1 * y, y, fs, gain=1.0, inverse_options=opts,
-                                 error_weight=weight)
 
     walls = []
     for _ in range(repeat):
@@ -240,6 +195,44 @@ def _step_timing(kind: str, hours: float = 1.0, fs: float = 1000.0, repeat: int 
     peak = tracemalloc.get_traced_memory()[1] / 1e6
     tracemalloc.stop()
     return {"median_s": float(np.median(walls)), "peak_alloc_mb": peak, "hours": hours}
+
+
+def _secant_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
+    """Time the adaptive step of :class:`rigctl.iteration.update.DriveIterator`
+    (secant model update, inverse, drive update) on H's synthetic 1 h 2x2 record."""
+    from rigctl.dsp.inverse import invert_frf
+    from rigctl.dsp.update import update_drive
+    from rigctl.iteration.adaptive import secant_model_update
+
+    x, y, frf = _h_record(hours, fs)
+
+    def step():
+        model = secant_model_update(frf, 0.1 * x, 0.1 * y, fs, (0.3, 40.0))
+        inv = invert_frf(model, band_hz=(0.3, 40.0))
+        return update_drive(x, 1.1 * y, y, inv, fs_hz=fs)
+
+    return _timed(step, hours, repeat=2)
+
+
+def _step_timing(kind: str, hours: float = 1.0, fs: float = 1000.0, repeat: int = 3) -> dict:
+    """Time one ``describing`` or ``anderson`` step (re-fit on the fine grid,
+    mixing, inverse, filtering) on H's synthetic 1 h 2x2 record."""
+    from rigctl.iteration.anderson import anderson_update
+    from rigctl.iteration.describing import describing_update
+
+    x, y, frf = _h_record(hours, fs)
+    opts = {"method": "tikhonov", "regularisation": 1e-3, "condition_limit": 1e3,
+            "band_hz": (0.3, 40.0)}
+    weight = np.ones(x.shape[0])
+
+    def step():
+        if kind == "anderson":
+            return anderson_update(frf, x, 1.1 * y, y, fs, previous=(0.9 * x, 0.95 * y),
+                                   gain=1.0, inverse_options=opts, error_weight=weight)
+        return describing_update(frf, x, 1.1 * y, y, fs, gain=1.0, inverse_options=opts,
+                                 error_weight=weight)
+
+    return _timed(step, hours, repeat)
 
 
 def main(argv=None) -> int:
