@@ -65,6 +65,8 @@ POST_INPUTS = slice(0, 2)
 TENSION_INPUTS = slice(2, 5)
 #: Fixed-point passes for the front deflection the step predicts.
 FRONT_PASSES = 2
+#: Frequencies (Hz) where the exact and the identified FRF are compared.
+CHECK_HZ = np.array([0.5, 2.5, 3.0, 5.0])
 
 
 class ExactModel:
@@ -213,6 +215,14 @@ def main(argv=None) -> int:
                              handle_signals=False)
         frf = tmp / "frf.mcap"
         save_identification(frf, ident)
+        # Sanity check of the exact model against the rig: away from the
+        # lightly damped body modes (where the 8 s identification smears) the
+        # identified FRF must agree with it to within its random error.
+        h_exact, _ = model.frf(CHECK_HZ)
+        h_ident = ident.frf.interpolate(CHECK_HZ).select(
+            outputs=list(LVDTS[1:]), inputs=rig.drive_channels).H
+        check = np.abs(h_ident - h_exact[1:]).max(axis=(0, 1)) / np.abs(h_exact[1:]).max(
+            axis=(0, 1))
         settings = IterationSettings.from_config(rig.iteration, max_iterations=args.iterations)
         for i, (label, options) in enumerate(CASES):
             t0 = time.perf_counter()
@@ -226,12 +236,15 @@ def main(argv=None) -> int:
                             if max(h["rms_error_pct"].values()) <= tol), None)
             rows.append({"case": label, "per_iteration": per, "iterations_to_tolerance": reached,
                          "stopped": res.stopped, "wall_s": time.perf_counter() - t0})
+    frf_check = dict(zip(CHECK_HZ.tolist(), (100 * check).tolist(), strict=True))
     if args.json:
         print(json.dumps({"target": str(TARGET.relative_to(ROOT)), "tolerance_pct": tol,
-                          "cases": rows}))
+                          "exact_vs_identified_frf_pct": frf_check, "cases": rows}))
         return 0
     print(f"target {TARGET.relative_to(ROOT)}, tolerance {tol:g}% RMS; "
           f"middle/rear LVDT RMS error % per iteration")
+    print("exact vs identified FRF (middle/rear LVDT rows), largest difference / |H|: "
+          + ", ".join(f"{f:g} Hz {v:.1f}%" for f, v in frf_check.items()))
     for r in rows:
         reach = "-" if r["iterations_to_tolerance"] is None else r["iterations_to_tolerance"]
         per = "  ".join("/".join(f"{v:.2f}" for v in p.values()) for p in r["per_iteration"])
