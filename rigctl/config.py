@@ -256,7 +256,7 @@ class IterationConfig(_Model):
     tolerance_pct: float = Field(3.0, gt=0, description="RMS error goal per channel (%)")
     max_iterations: int = Field(8, ge=1)
     gain: float = Field(1.0, gt=0, le=2.0)
-    update: Literal["classic", "adaptive", "describing", "anderson"] = "anderson"
+    update: Literal["classic", "adaptive", "describing", "anderson", "newton"] = "newton"
     inverse: Literal["tikhonov", "tsvd"] = "tikhonov"
     regularisation: float = Field(1e-3, ge=0, description="Tikhonov parameter, relative")
     condition_limit: float = Field(1e3, gt=1, description="TSVD condition-number threshold")
@@ -268,6 +268,9 @@ class IterationConfig(_Model):
     liftoff_fraction: float = Field(
         0.05, ge=0, lt=1, description="a wheel whose load cell reads below this fraction of "
         "its mean is off its post; those samples are left out of the correction (0: off)")
+    model_steps: int = Field(
+        2, ge=0, description="newton update: steps on the calibrated vehicle model before the "
+        "Anderson step takes over")
     identify: IdentifyConfig = Field(default_factory=IdentifyConfig)
 
 

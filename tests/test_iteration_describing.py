@@ -104,8 +104,8 @@ def test_bad_inputs_are_refused():
     with pytest.raises(SignalError, match=r"drive and response lengths differ \(8000, 7999\)"):
         describing_factors(frf, d, d[:-1], FS, (0.5, 8.0))
     with pytest.raises(InputError, match="update must be one of 'classic', 'adaptive', "
-                                         "'describing', 'anderson', got 'newton'"):
-        IterationSettings(update="newton")
+                                         "'describing', 'anderson', 'newton', got 'secant'"):
+        IterationSettings(update="secant")
 
 
 def test_the_rig_configuration_selects_the_describing_update():
@@ -114,5 +114,6 @@ def test_the_rig_configuration_selects_the_describing_update():
 
     rig = load_rig_config(env={}, overrides={"iteration.update": "describing"})
     assert IterationSettings.from_config(rig.iteration).update == "describing"
-    with pytest.raises(ConfigError, match="'classic', 'adaptive', 'describing' or 'anderson'"):
-        load_rig_config(env={}, overrides={"iteration.update": "newton"})
+    with pytest.raises(ConfigError, match="'classic', 'adaptive', 'describing', 'anderson' or "
+                                          "'newton'"):
+        load_rig_config(env={}, overrides={"iteration.update": "secant"})

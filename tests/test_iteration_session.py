@@ -122,17 +122,19 @@ def test_resume_after_sigkill_gives_the_same_drives_and_errors(tmp_path, short_t
         assert np.array_equal(x, y)
 
 
-@pytest.mark.parametrize("update", ["describing", "anderson"])
+@pytest.mark.parametrize("update", ["describing", "anderson", "newton"])
 def test_a_describing_session_extended_by_resume_equals_an_uninterrupted_one(tmp_path,
                                                                              short_target,
                                                                              update):
-    # anderson: the mixing needs the previous pair, rebuilt by the replay.
+    # anderson: the mixing needs the previous pair, rebuilt by the replay;
+    # newton: the calibrations too (a model step from iteration 2's pair).
     from rigctl.iteration import IterationSettings
 
     rig = quick_rig(tmp_path)
 
     def settings(n):
-        return IterationSettings.from_config(rig.iteration, update=update,
+        # A tight tolerance: newton reaches 3% at iteration 2 on this rig.
+        return IterationSettings.from_config(rig.iteration, update=update, tolerance_pct=0.5,
                                              max_iterations=n, initial_drive="frf")
 
     opts = {"handle_signals": False}

@@ -128,8 +128,9 @@ def test_secant_update_learns_a_gain_error_along_the_step_only():
     ("field", "value", "match"),
     [("tolerance_pct", 0.0, "tolerance must be > 0"),
      ("gain", 3.0, r"gain must be in \(0, 2\]"),
-     ("update", "newton",
-      "update must be one of 'classic', 'adaptive', 'describing', 'anderson', got 'newton'"),
+     ("update", "secant",
+      "update must be one of 'classic', 'adaptive', 'describing', 'anderson', 'newton', "
+      "got 'secant'"),
      ("initial_drive", "zero", "initial drive must be"),
      ("drive_limit_action", "ignore", "drive_limit_action must be 'clip' or 'stop'")],
 )

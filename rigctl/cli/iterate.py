@@ -40,11 +40,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="RMS error goal per channel (%%, default from the config: 3)")
     p.add_argument("--max-iterations", type=int, metavar="N")
     p.add_argument("--gain", type=float, metavar="G", help="update gain (0-2]")
-    p.add_argument("--update", choices=("classic", "adaptive", "describing", "anderson"),
+    p.add_argument("--update", choices=("classic", "adaptive", "describing", "anderson", "newton"),
                    help="drive update: constant model, Broyden secant, the "
-                        "describing-function model re-fitted each iteration, or that step "
-                        "from the Anderson-mixed last two iterations (default, from the "
-                        "config: iteration.update)")
+                        "describing-function model re-fitted each iteration, that step "
+                        "from the Anderson-mixed last two iterations, or Newton steps on the "
+                        "vehicle model calibrated from the iterations, then Anderson "
+                        "(default from the config: iteration.update)")
+    p.add_argument("--model-steps", type=int, metavar="N",
+                   help="newton update: model steps before Anderson takes over (default from "
+                        "the config: 2)")
     p.add_argument("--initial-drive", choices=("frf", "model", "auto"))
     p.add_argument("--band", metavar="LO,HI",
                    help="correction band (Hz; default from the config: iteration.band_hz)")
@@ -161,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
         settings = IterationSettings.from_config(
             rig.iteration, tolerance_pct=args.tolerance_pct, max_iterations=args.max_iterations,
             gain=args.gain, update=args.update, initial_drive=args.initial_drive,
-            band_hz=parse_band(args.band),
+            band_hz=parse_band(args.band), model_steps=args.model_steps,
         )  # fmt: skip
         session = Path(args.session) if args.session else default_session_dir()
         with open_monitor_for(rig, args, "iterate") as monitor:

@@ -282,6 +282,22 @@ def _prepare_frf(runner: _Runner, driver: RigDriver, ident: IdentifySettings,
     return result.frf
 
 
+def _iterator(rig: RigConfig, frf, target, settings: IterationSettings) -> DriveIterator:
+    """The drive iterator with what the rig configuration tells about the rig."""
+    from rigctl.errors import ModelError
+    from rigctl.vehicle.onrig import RigVehicleModel
+
+    try:
+        vehicle = RigVehicleModel.from_config(rig.vehicle)
+    except ModelError:
+        vehicle = None  # the newton update says so and takes the Anderson step
+    return DriveIterator(
+        frf, target, settings, rig.drive_channels,
+        [c.name for c in rig.channels if c.kind == "load"], vehicle=vehicle,
+        lvdt_channels=[c.name for c in rig.channels if c.kind == "lvdt"],
+        actuator_channels=[a.position_channel for a in rig.actuators])
+
+
 def run_session(
     rig: RigConfig,
     target_path: str | Path,
@@ -370,8 +386,7 @@ def _drive(runner: _Runner, driver: RigDriver | None, ident: IdentifySettings,
             ses.restore_driver_state(drv, blob)
         tgt = runner.target.target
         check_target_length(tgt, frf, source=str(runner.target.path))
-        loads = [c.name for c in runner.rig.channels if c.kind == "load"]
-        it = DriveIterator(frf, tgt, runner.settings, runner.rig.drive_channels, loads)
+        it = _iterator(runner.rig, frf, tgt, runner.settings)
         drive = None
         for k in completed:  # replay: rebuild the iterator's state from the stored pairs
             d = _read_th(ses.iteration_dir(runner.path, k) / ses.DRIVE_FILE, "/drive")

@@ -65,13 +65,16 @@ from rigctl.iteration.adaptive import secant_model_update
 from rigctl.iteration.anderson import anderson_update
 from rigctl.iteration.describing import describing_update
 from rigctl.iteration.liftoff import liftoff_weight
+from rigctl.iteration.newton import DEFAULT_MODEL_STEPS, NewtonModel, suspension_lvdts
 from rigctl.signals import Channel, TimeHistory
+from rigctl.vehicle.onrig import RigVehicleModel
 
 __all__ = ["UPDATES", "DriveIterator", "IterationSettings", "StepResult"]
 
 #: The drive updates: constant model, Broyden secant, describing function,
-#: describing function after Anderson mixing.
-UPDATES = ("classic", "adaptive", "describing", "anderson")
+#: describing function after Anderson mixing, Newton steps on the calibrated
+#: vehicle model then Anderson.
+UPDATES = ("classic", "adaptive", "describing", "anderson", "newton")
 
 #: Relative growth of the worst error (over the best) that counts as divergence.
 DIVERGENCE_MARGIN = 0.02
@@ -84,7 +87,7 @@ class IterationSettings:
     tolerance_pct: float = 3.0
     max_iterations: int = 8
     gain: float = 1.0
-    update: str = "anderson"
+    update: str = "newton"
     initial_drive: str = "auto"
     inverse: str = "tikhonov"
     regularisation: float = 1e-3
@@ -94,6 +97,7 @@ class IterationSettings:
     min_gain: float = 0.05
     fade_s: float = 1.0
     liftoff_fraction: float = 0.05
+    model_steps: int = DEFAULT_MODEL_STEPS
 
     def __post_init__(self) -> None:
         checks = (
@@ -111,6 +115,7 @@ class IterationSettings:
             (self.fade_s >= 0, f"fade_s must be >= 0 s, got {self.fade_s}"),
             (0 <= self.liftoff_fraction < 1,
              f"liftoff_fraction must be in [0, 1), got {self.liftoff_fraction}"),
+            (self.model_steps >= 0, f"model_steps must be >= 0, got {self.model_steps}"),
         )  # fmt: skip
         for ok, msg in checks:
             if not ok:
@@ -121,7 +126,7 @@ class IterationSettings:
         base = {k: getattr(config, k) for k in (
             "tolerance_pct", "max_iterations", "gain", "update", "initial_drive", "inverse",
             "regularisation", "condition_limit", "drive_limit_action", "fade_s",
-            "liftoff_fraction")}  # fmt: skip
+            "liftoff_fraction", "model_steps")}  # fmt: skip
         base["band_hz"] = tuple(config.band_hz)
         base.update({k: v for k, v in changes.items() if v is not None})
         return cls(**base)
@@ -191,10 +196,20 @@ class DriveIterator:
     load_channels : sequence of str, optional
         The wheel-force channels watched for tyre lift-off
         (:mod:`rigctl.iteration.liftoff`); none by default.
+    vehicle : RigVehicleModel, optional
+        The trailer on the rig, for the ``newton`` update's model.
+    lvdt_channels, actuator_channels : sequence of str, optional
+        The rig's LVDT channels (one per suspension) and the posts' position
+        channels (actuator order), for the ``newton`` update. Without them,
+        or when the target is not the middle and rear LVDTs, ``newton``
+        takes the Anderson step from the start and says why in the first
+        iteration's notices.
     """
 
     def __init__(self, frf: FrequencyResponse, target: TimeHistory, settings: IterationSettings,
-                 drive_channels: list[str], load_channels: Sequence[str] = ()) -> None:
+                 drive_channels: list[str], load_channels: Sequence[str] = (), *,
+                 vehicle: RigVehicleModel | None = None, lvdt_channels: Sequence[str] = (),
+                 actuator_channels: Sequence[str] = ()) -> None:
         self.settings = settings
         self.load_channels = tuple(load_channels)
         # Error weight of the current and the best pair (None: all samples count).
@@ -210,6 +225,34 @@ class DriveIterator:
         self.scale = 1.0  # the divergence guard's factor on the gain
         self.best: tuple[int, float, TimeHistory, TimeHistory] | None = None
         self.history: list[StepResult] = []
+        self._k = 0
+        self.newton: NewtonModel | None = None
+        self._newton_notices: list[str] = []
+        self._lvdts: dict[int, np.ndarray] = {}
+        if settings.update == "newton" and settings.model_steps > 0:
+            self._start_newton(frf, list(drive_channels), vehicle, lvdt_channels,
+                               actuator_channels)
+
+    def _start_newton(self, frf: FrequencyResponse, drive_channels: list[str],
+                      vehicle: RigVehicleModel | None, lvdt_channels: Sequence[str],
+                      actuator_channels: Sequence[str]) -> None:
+        why = None
+        if vehicle is None:
+            why = "no model of the vehicle on the rig (unsprung masses and tyres) was given"
+        elif len(actuator_channels) != len(drive_channels):
+            why = "the posts' position channels were not given"
+        else:
+            try:
+                self.newton = NewtonModel(
+                    vehicle, frf, drive_channels=drive_channels,
+                    actuator_channels=actuator_channels, lvdts=suspension_lvdts(lvdt_channels),
+                    target_channels=self.target.names, fs_hz=self.target.sample_rate,
+                    inverse_options=self.inverse_options)
+            except InputError as exc:
+                why = str(exc)
+        if why is not None:
+            self._newton_notices.append(f"newton update: {why}; taking the Anderson step "
+                                        f"from the start")
 
     # -- drives -------------------------------------------------------------------
 
@@ -256,7 +299,15 @@ class DriveIterator:
         weight, lifted = liftoff_weight(response, self.load_channels,
                                         fraction=s.liftoff_fraction)
         self._weights[k] = weight
-        notices: list[str] = [ev.message(k) for ev in lifted]
+        notices: list[str] = [*self._newton_notices, *(ev.message(k) for ev in lifted)]
+        self._newton_notices = []
+        self._k = k
+        if self.newton is not None and k <= s.model_steps:
+            # This pair makes a model step: calibrate on it and every earlier one.
+            lv = response.select(list(self.newton.lvdts)).samples
+            self.newton.add_pair(drive.select(list(self.newton.drives)).samples, lv)
+            self._lvdts[k] = lv
+            notices.append(self.newton.calibrate().message(k))
         converged = worst <= s.tolerance_pct
         diverged = self.best is not None and worst > self.best[1] * (1 + DIVERGENCE_MARGIN)
         if self.best is None or worst < self.best[1]:
@@ -272,6 +323,10 @@ class DriveIterator:
         if diverged:
             self.scale *= 0.5
             b = self.best
+            if self.newton is not None and s.update == "newton":
+                notices.append(f"iteration {k}: no more model steps (the error grew); "
+                               f"continuing with the Anderson step")
+                self.newton = None
             notices.append(
                 f"iteration {k}: the worst RMS error grew to {worst:.2f}% (best {b[1]:.2f}% at "
                 f"iteration {b[0]}): gain reduced to {s.gain * self.scale:.3g}, going back to "
@@ -304,7 +359,15 @@ class DriveIterator:
         names = list(self.inverse.input_names)
         b = base_d.select(names)
         g = s.gain * self.scale
-        if s.update == "anderson":
+        if s.update == "newton" and self.newton is not None and self._k in self._lvdts:
+            # A model step from this pair; it is also the pair the Anderson
+            # step after the model steps mixes with.
+            d_now = drive.select(names).samples
+            self._previous = (d_now, resp.samples)
+            new = self.newton.step(d_now, self._lvdts.pop(self._k), t.samples, resp.samples,
+                                   gain=g, error_weight=weight)
+            return b.replace(samples=new)
+        if s.update in ("anderson", "newton"):
             # The last played pair and this one, mixed per line; after a
             # divergence the step is the plain describing one from the best.
             d_now, r_now = drive.select(names).samples, resp.samples

@@ -129,14 +129,10 @@ def test_drive_limit_stop_is_exit_1_and_names_the_channel(tmp_path, capsys, shor
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "not met yet: after 5 iterations the default update reaches 2.6/3.4% (middle/rear LVDT), "
-    "3% at iteration 6. The limit is the sim's progressive air springs: with progression 0 "
-    "the same update reaches 3% at iteration 3, with symmetric dampers it still needs 6. The "
-    "rear tyre also leaves its post for ~0.1 s at t = 24.5 s (unreachable: ~1.6% of the rear's "
-    "RMS error sits there), and ~1.3-1.6% below 0.3 Hz is damper pumping that two posts cannot "
-    "undo through the LVDTs. See tools/bench/iterate.py"))
 def test_the_shipped_example_converges_to_3_percent_within_5_iterations(tmp_path, capsys):
+    # The goal, on the default sim (nonlinear, sensor noise) with the
+    # default update (newton: two steps on the calibrated vehicle model, then
+    # Anderson); tools/bench/iterate.py prints the figures.
     code = main(["iterate", str(EXAMPLE_TARGET), "--session", str(tmp_path / "s"),
                  "--max-iterations", "5", "--json", "--no-monitor"])
     out = json.loads(capsys.readouterr().out)
@@ -148,7 +144,7 @@ def test_the_shipped_example_converges_to_3_percent_within_5_iterations(tmp_path
 @pytest.mark.slow
 def test_the_shipped_example_converges_within_the_default_iterations(tmp_path, capsys):
     # The README's first command: on the default sim it converges (exit 0) at
-    # iteration 6 of the default 8 (tools/bench/iterate.py).
+    # iteration 5 of the default 8 (tools/bench/iterate.py).
     code = main(["iterate", str(EXAMPLE_TARGET), "--session", str(tmp_path / "s"), "--json",
                  "--no-monitor"])
     out = json.loads(capsys.readouterr().out)
