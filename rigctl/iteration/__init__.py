@@ -5,7 +5,10 @@
 - :mod:`rigctl.iteration.target`: loading and checking targets;
 - :mod:`rigctl.iteration.limits`: drive limits enforced before each play;
 - :mod:`rigctl.iteration.update`: the iteration itself, pure numerics, with
-  the divergence guard;
+  the divergence guard; its updates in :mod:`~rigctl.iteration.adaptive`,
+  :mod:`~rigctl.iteration.describing`, :mod:`~rigctl.iteration.anderson`
+  and :mod:`~rigctl.iteration.newton` (the default);
+- :mod:`rigctl.iteration.liftoff`: tyre lift-off found on the load cells;
 - :mod:`rigctl.iteration.session`: the crash-safe session directory;
 - :mod:`rigctl.iteration.run`: a whole session on a rig, new or resumed.
 

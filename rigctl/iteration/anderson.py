@@ -27,6 +27,9 @@ What
     rank one per line), and uses only the stored pairs, so a resumed session
     reproduces it exactly.
 
+After its model steps the default ``newton`` update takes this step
+(:mod:`rigctl.iteration.newton`).
+
 Measured on the default sim and the shipped target (``tools/bench/iterate.py``)
     worst RMS error per iteration 36.7, 18.0, 9.3, 5.2, 3.4, 2.6% at the
     default gain 1.0 (3% reached at iteration 6; 2.01/2.64% middle/rear) and

@@ -24,9 +24,16 @@ per channel), and proposes the next drive with
     on the default sim and the shipped target);
 ``anderson``
     the describing step taken from the Anderson-mixed pair of the last two
-    iterations (one complex weight per line, :mod:`rigctl.iteration.anderson`):
-    the best measured and the default (worst channel 3.4% at iteration 5 and
-    2.6% at iteration 6 with the default gain 1.0; short of the 3%-in-5 goal).
+    iterations (one complex weight per line, :mod:`rigctl.iteration.anderson`;
+    worst channel 3.4% at iteration 5 and 2.6% at iteration 6);
+``newton``
+    the default: ``model_steps`` (2) Newton steps on the trailer's physical
+    model calibrated from the pairs (vehicle factors and hardening springs,
+    :mod:`rigctl.iteration.newton`), then the Anderson step (worst channel
+    2.4% at iteration 5: the 3%-in-5 goal). It needs the middle and rear
+    LVDTs as the target, an LVDT per suspension, the posts' positions in
+    the FRF and a vehicle with tyres; otherwise it takes the Anderson step
+    and says why.
 
 Whatever the update, every drive is faded to rest over its first and last
 ``fade_s`` seconds (the loop would otherwise ramp to the first sample before

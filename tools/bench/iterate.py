@@ -8,18 +8,22 @@ the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
    (``adaptive``: Broyden secant model update; ``describing``:
    the model re-fitted at the test level from each iteration's own pair,
    :mod:`rigctl.iteration.describing`; ``anderson``: the describing step
-   from the Anderson-mixed pair of the last two iterations, the default,
+   from the Anderson-mixed pair of the last two iterations,
    :mod:`rigctl.iteration.anderson`, at the config gain (1.0) and at 0.8, and
    without the end fades and the tyre lift-off weight,
-   :mod:`rigctl.iteration.liftoff`): RMS error per iteration, iterations
-   to reach the tolerance, final (best) error; the same with the correction
-   band narrowed to 0.3-16 Hz;
+   :mod:`rigctl.iteration.liftoff`; ``newton``, the default: Newton steps on
+   the vehicle model calibrated from the iterations, then Anderson,
+   :mod:`rigctl.iteration.newton`, with 2 (the default), 1 and 3 model
+   steps, and with rigctl's vehicle data 15-20% off): RMS error per
+   iteration, iterations to reach the tolerance, final (best) error; the
+   same with the correction band narrowed to 0.3-16 Hz;
 3. the same (config band) on the target scaled by 0.5 (a milder excursion of the
    progressive springs), to show where the linear update's reach ends, and
-   the classic and default updates on two other class C roads made the same
-   way (:data:`OTHER_ROADS`), to show how far the shipped target's figures
-   carry; and the default update on the sim with one nonlinearity taken
-   away at a time (:data:`SIM_VARIANTS`), to show which one limits it;
+   the classic, anderson and newton updates on two other class C roads made
+   the same way (:data:`OTHER_ROADS`), to show how far the shipped target's
+   figures carry; and anderson and newton on the sim with one nonlinearity
+   taken away at a time (:data:`SIM_VARIANTS`), to show which one limits
+   them;
 4. the noise floor: the best drive played twice more, the RMS of the two
    responses' difference / sqrt(2), and the sensor-noise estimate
    ``noise_std / rms(target)`` (:func:`rigctl.dsp.metrics.noise_floor_pct`);
@@ -30,7 +34,8 @@ the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
    2 and 3, g -> m/s^2, 256 Hz -> 1000 Hz, band-limited), iterated on the
    sim's ``middle_accel``/``rear_accel``;
 7. the compute time and peak memory of identify + update on a 1 hour,
-   1 kHz record, by calling ``tools/bench/iterate_dsp.py`` (H's benchmark).
+   1 kHz record, by calling ``tools/bench/iterate_dsp.py`` (H's benchmark),
+   and of one step of each of rigctl iterate's updates on such a record.
 
 Prints a table (``--json``: one JSON object). Usage::
 
@@ -119,6 +124,32 @@ def _noise_floor(rig, res):
     sensor = noise_floor_pct(target, LVDT_NOISE_STD_M)
     return {"repeat_pct": dict(zip(target.names, repeat.tolist(), strict=True)),
             "sensor_noise_pct": dict(zip(target.names, sensor.tolist(), strict=True))}
+
+
+@contextlib.contextmanager
+def _vehicle_data_off():
+    """rigctl's vehicle model built from data 15-20% off (the sim keeps the
+    true vehicle): stiffnesses +15%, I_r -15%, lambda -30%, tyres +20%,
+    unsprung masses +20% (the one factor the calibration does not fit)."""
+    from rigctl.iteration import run as run_module
+
+    real = run_module._iterator
+
+    def off(rig, frf, target, settings):
+        v = rig.vehicle
+        wrong = v.model_copy(update={
+            "stiffness_per_mass": [1.15 * k for k in v.stiffness_per_mass],
+            "inertia_ratio": 0.85 * v.inertia_ratio,
+            "damping_lambda_s": 0.7 * v.damping_lambda_s,
+            "tyre_stiffness_n_m": [1.2 * k for k in v.tyre_stiffness_n_m],
+            "unsprung_mass_kg": [1.2 * m for m in v.unsprung_mass_kg]})
+        return real(rig.model_copy(update={"vehicle": wrong}), frf, target, settings)
+
+    run_module._iterator = off
+    try:
+        yield
+    finally:
+        run_module._iterator = real
 
 
 def _accel_target(rig, tmp: Path) -> Path:
@@ -235,6 +266,43 @@ def _step_timing(kind: str, hours: float = 1.0, fs: float = 1000.0, repeat: int 
     return _timed(step, hours, repeat)
 
 
+def _newton_timing(hours: float = 1.0, fs: float = 1000.0, repeat: int = 2) -> dict:
+    """Time one model step of the ``newton`` update (the model built, the pair's
+    spectra, the calibration with its grid start, the step) on a 1 h record:
+    H's synthetic drives, and the default vehicle's linear deflections for them
+    through a 30 Hz servo (what the calibration fits)."""
+    from rigctl.dsp.filtering import apply_frequency_response
+    from rigctl.dsp.frf import FrequencyResponse
+    from rigctl.iteration.newton import NewtonModel
+    from rigctl.vehicle.onrig import RigVehicleModel
+
+    rig = load_rig_config(env={})
+    vehicle = RigVehicleModel.from_config(rig.vehicle)
+    x, _, _ = _h_record(hours, fs)
+    x = 0.01 * x / x.std(axis=0)
+    f = np.arange(0.0, fs / 2 + 1e-9, 0.125)
+    a = np.zeros((2, 2, f.size), dtype=complex)
+    a[0, 0] = a[1, 1] = np.exp(-2j * np.pi * f * 0.002) / (1 + 1j * f / 30.0)
+    h = np.einsum("oaf,aif->oif", vehicle.post_response(f), a)
+    lvdts = ("front_lvdt", "middle_lvdt", "rear_lvdt")
+    posts = ("middle_actuator", "rear_actuator")
+    frf = FrequencyResponse(f, np.concatenate([h, a]), np.ones((5, f.size)),
+                            ("middle_drive", "rear_drive"), (*lvdts, *posts))
+    r3 = apply_frequency_response(x, fs, h, freq_hz=f)
+    opts = {"method": "tikhonov", "regularisation": 1e-3, "condition_limit": 1e3,
+            "band_hz": (0.3, 40.0)}
+
+    def step():
+        model = NewtonModel(vehicle, frf, drive_channels=("middle_drive", "rear_drive"),
+                            actuator_channels=posts, lvdts=lvdts,
+                            target_channels=lvdts[1:], fs_hz=fs, inverse_options=opts)
+        model.add_pair(x, r3)
+        model.calibrate()
+        return model.step(x, r3, 1.1 * r3[:, 1:], r3[:, 1:], gain=1.0)
+
+    return _timed(step, hours, repeat)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=5)
@@ -265,6 +333,18 @@ def main(argv=None) -> int:
         res_n, w = _session(rig, TARGET, frf, tmp, "anderson", update="anderson",
                             max_iterations=n)
         rows.append(_row("shipped target, anderson", res_n, tol, w))
+        res_m, w = _session(rig, TARGET, frf, tmp, "newton", update="newton", max_iterations=n)
+        rows.append(_row("shipped target, newton (default)", res_m, tol, w))
+        res_m1, w = _session(rig, TARGET, frf, tmp, "newton-1", update="newton",
+                             max_iterations=n, model_steps=1)
+        rows.append(_row("newton, 1 model step", res_m1, tol, w))
+        res_m3, w = _session(rig, TARGET, frf, tmp, "newton-3", update="newton",
+                             max_iterations=n, model_steps=3)
+        rows.append(_row("newton, 3 model steps", res_m3, tol, w))
+        with _vehicle_data_off():
+            res_mo, w = _session(rig, TARGET, frf, tmp, "newton-off", update="newton",
+                                 max_iterations=n)
+        rows.append(_row("newton, vehicle data 15-20% off", res_mo, tol, w))
         res_n1, w = _session(rig, TARGET, frf, tmp, "anderson-g08", update="anderson",
                              max_iterations=n, gain=0.8)
         rows.append(_row("shipped target, anderson g=0.8", res_n1, tol, w))
@@ -286,21 +366,23 @@ def main(argv=None) -> int:
             rows.append(_row(f"target x 0.5, {upd}", res, tol, w))
         for seed, v, length in OTHER_ROADS:
             road = _other_road(tmp, seed, v, length)
-            for upd in ("classic", "anderson"):
+            for upd in ("classic", "anderson", "newton"):
                 res, w = _session(rig, road, frf, tmp, f"road{seed}-{upd}", update=upd,
                                   max_iterations=n)
                 rows.append(_row(f"road seed {seed} {v} km/h, {upd}", res, tol, w))
         for label, sus in SIM_VARIANTS:
             variant = rig.model_validate({**rig.model_dump(), "driver": {
                 "name": rig.driver.name, "settings": {**rig.driver.settings, "suspension": sus}}})
-            s_v = IterationSettings.from_config(variant.iteration, max_iterations=n)
-            t0 = time.perf_counter()
-            res = run_session(variant, TARGET, tmp / f"sim-{len(rows)}", settings=s_v,
-                              play_options={"handle_signals": False})
-            rows.append(_row(f"sim {label}", res, tol, time.perf_counter() - t0))
+            for upd in ("anderson", "newton"):
+                s_v = IterationSettings.from_config(variant.iteration, max_iterations=n,
+                                                    update=upd)
+                t0 = time.perf_counter()
+                res = run_session(variant, TARGET, tmp / f"sim-{len(rows)}", settings=s_v,
+                                  play_options={"handle_signals": False})
+                rows.append(_row(f"sim {label}, {upd}", res, tol, time.perf_counter() - t0))
         out["updates"] = rows
         out["initial_drive"] = res_a.initial_drive
-        best = min((res_c, res_a, res_d, res_n, res_n1),
+        best = min((res_c, res_a, res_d, res_n, res_n1, res_m),
                    key=lambda r: max(r.rms_error_pct.values()))
         out["noise_floor"] = _noise_floor(rig, best)
         if PAVE.exists():
@@ -315,6 +397,7 @@ def main(argv=None) -> int:
         out["secant_update_1h"] = _secant_timing()
         out["describing_update_1h"] = _step_timing("describing")
         out["anderson_update_1h"] = _step_timing("anderson")
+        out["newton_update_1h"] = _newton_timing()
         p = subprocess.run([sys.executable, str(ROOT / "tools" / "bench" / "iterate_dsp.py"),
                             "--hours", "1", "--configs", "2x2,2x4", "--repeat", "1", "--json"],
                            capture_output=True, text=True, cwd=ROOT, check=False)
@@ -326,12 +409,12 @@ def main(argv=None) -> int:
     print(f"identification: {1e3 * out['identify']['level_used_rms_m']:.2g} mm RMS, "
           f"{out['identify']['band_hz']} Hz, {out['identify']['duration_s']:g} s "
           f"({out['identify']['wall_s']:.1f} s wall)")
-    print(f"{'case':<38}{'to tol':>7}  {'worst RMS error % per iteration':<40}{'best %':>16}")
+    print(f"{'case':<46}{'to tol':>7}  {'worst RMS error % per iteration':<40}{'best %':>16}")
     for r in [*out["updates"], *([out["acceleration"]] if "acceleration" in out else [])]:
         per = " ".join(f"{v:.1f}" for v in r["worst_per_iteration"])
         best_s = "/".join(f"{v:.2f}" for v in r["best_rms_error_pct"].values())
         reach = "-" if r["iterations_to_tolerance"] is None else str(r["iterations_to_tolerance"])
-        print(f"{r['case']:<38}{reach:>7}  {per:<40}{best_s:>16}")
+        print(f"{r['case']:<46}{reach:>7}  {per:<40}{best_s:>16}")
     first = out["initial_drive"]["first_iteration_rms_error_pct"]
     for k, v in first.items():
         print(f"first-iteration RMS error, {k} initial drive: "
@@ -355,7 +438,8 @@ def main(argv=None) -> int:
         print(f"  2x2 rigctl iterate adaptive step (secant model update + inverse + update): "
               f"{sec['median_s']:.2f} s, peak {sec['peak_alloc_mb']:.0f} MB")
         for kind, what in (("describing", "re-fit + inverse + update"),
-                           ("anderson", "mixing + re-fit + inverse + update")):
+                           ("anderson", "mixing + re-fit + inverse + update"),
+                           ("newton", "model + calibration + step")):
             st = out[f"{kind}_update_1h"]
             print(f"  2x2 rigctl iterate {kind} step ({what}): "
                   f"{st['median_s']:.2f} s, peak {st['peak_alloc_mb']:.0f} MB")

@@ -23,12 +23,15 @@ of :mod:`rigctl.iteration.liftoff`. The first drive, the fades, the drive
 limits, the divergence guard and the session are rigctl's own
 (``rigctl.iteration.run``), so the rows differ only in the update.
 
-Rows: the default update (Anderson) for reference; the exact linear model
-alone; the exact model with the exact spring law (cubic progression); the
-same with the asymmetric dampers too; and the spring-law row without the
-lift-off weight. What the exact model leaves is what no model-based update
-can remove in this setting: the tyre lift-offs, the damper sag below the
-correction band, the valve-flow limit and the noise.
+Rows: the default update (``newton``: two steps on rigctl's calibrated
+vehicle model, then Anderson) for reference; the exact linear model alone;
+the exact model with the exact spring law (cubic progression); the same with
+the asymmetric dampers too; and the spring-law row without the lift-off
+weight. Model steps alone stall at ~3.5% from the third on even with exact
+knowledge: what they leave (the tyre lift-offs and what follows them, the
+damper sag below the correction band, the valve-flow limit, the noise) is
+not in the model, which is why ``newton`` hands over to the data-driven
+Anderson step after two.
 
 This uses the simulator's internals on purpose and is a benchmark only:
 nothing in ``rigctl/`` may know the simulator's equations. Usage::
@@ -190,7 +193,7 @@ def exact_update(**options):
 
 
 CASES = (
-    ("default update (anderson)", None),
+    ("default update (newton)", None),
     ("exact linear model", {"nonlinear": False, "dampers": False, "liftoff_weight": True}),
     ("exact model + spring law", {"nonlinear": True, "dampers": False, "liftoff_weight": True}),
     ("exact model + springs + dampers",
