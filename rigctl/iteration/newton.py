@@ -46,10 +46,10 @@ Step
 
     with ``x*`` the middle and rear deflections of the target and the front
     deflection the step itself predicts (:data:`FRONT_PASSES` fixed-point
-    passes), ``w`` the tyre lift-off weight. The cubes put the target's
-    0.5-8 Hz content up to 24 Hz: ``G`` acts over the whole correction
-    band (cut at 8 Hz, a synthetic rig's one-step error was 5.8% instead of
-    1.4%). The model cannot see what it does not contain
+    passes), ``w`` the tyre lift-off weight, over the correction band up to
+    :data:`MODEL_TOP_HZ`. The cubes put the target's 0.5-8 Hz content up to
+    24 Hz: ``G`` acts over all of it (cut at 8 Hz, a synthetic rig's
+    one-step error was 5.8% instead of 1.4%). The model cannot see what it does not contain
     (tyre lift-off, the valve-flow limit, the noise): on the default sim
     and the shipped target its steps stall at ~3.5% from the third on,
     where the data-driven Anderson update keeps going. So the ``newton``
@@ -76,6 +76,7 @@ from rigctl.vehicle.params import AXLES
 __all__ = [
     "DEFAULT_MODEL_STEPS",
     "FACTOR_NAMES",
+    "MODEL_TOP_HZ",
     "Calibration",
     "NewtonModel",
     "suspension_lvdts",
@@ -86,6 +87,13 @@ DEFAULT_MODEL_STEPS = 2
 #: Band of the calibration fit (Hz): above it the wheel hop and the
 #: actuator's own limits make the residual the model's least reliable part.
 FIT_BAND_HZ = (0.3, 8.0)
+#: Top of the model step's correction (Hz). Above it lies the wheel hop,
+#: where the model's tyre data are the least certain and its inverse gain is
+#: large, and the LVDT target has little content: with the whole 40 Hz band
+#: the model steps asked for 240-300 m/s^2 of post acceleration (60 allowed,
+#: 80% of the content above 16 Hz clipped), with 16 Hz for 60-66 m/s^2, and
+#: reached the same error. Anderson, after the model steps, corrects the rest.
+MODEL_TOP_HZ = 16.0
 #: Lines of the fit band used by the calibration (evenly strided).
 MAX_FIT_LINES = 8192
 #: Spacing of the model's FRF grid for the inverse (Hz): the body modes'
@@ -225,9 +233,10 @@ class NewtonModel:
         # Rows of the target in model order (middle, rear) -> target column.
         self._target_cols = [list(target_channels).index(n) for n in lvdts[1:]]
         self.fs = float(fs_hz)
-        self.inverse_options = dict(inverse_options)
+        lo, hi = inverse_options["band_hz"]
+        self.inverse_options = {**inverse_options, "band_hz": (lo, min(hi, MODEL_TOP_HZ))}
         self._actuator = frf.select(outputs=list(actuator_channels), inputs=list(drive_channels))
-        top = float(inverse_options["band_hz"][1]) * 1.25
+        top = float(self.inverse_options["band_hz"][1]) * 1.25
         self.grid_hz = np.arange(0.0, top + GRID_HZ, GRID_HZ)
         self._a_grid = self._actuator.interpolate(self.grid_hz, outside="edge").H
         self.factors = np.ones(len(FACTOR_NAMES))
