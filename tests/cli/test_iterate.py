@@ -165,3 +165,32 @@ def test_update_describing_is_taken_from_the_command_line(tmp_path, capsys, shor
         "describing"
     errors = [max(h["rms_error_pct"].values()) for h in out["history"]]
     assert len(errors) == 2 and errors[1] < errors[0]
+
+
+def test_newton_and_its_model_steps_are_taken_from_the_command_line(tmp_path, capsys,
+                                                                    short_target):
+    session = tmp_path / "s"
+    code = main(["iterate", str(short_target), "--session", str(session), "--max-iterations",
+                 "3", "--update", "newton", "--model-steps", "1", "--tolerance-pct", "0.5",
+                 "--initial-drive", "frf", "--config", str(quick_rig_file(tmp_path)), "--json",
+                 "--no-monitor"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == (0 if out["converged"] else 1)
+    settings = json.loads((session / "session.json").read_text())["settings"]
+    assert settings["update"] == "newton" and settings["model_steps"] == 1
+    notes = [json.loads((session / f"iter-{k:03d}" / "metrics.json").read_text())["notices"]
+             for k in range(1, out["iterations"] + 1)]
+    calibrated = [k for k, n in enumerate(notes, 1)
+                  if any("vehicle model calibrated on 1 pair(s)" in m for m in n)]
+    assert calibrated == [1]  # one model step, then Anderson
+    errors = [max(h["rms_error_pct"].values()) for h in out["history"]]
+    assert errors[1] < 0.5 * errors[0]
+
+
+def test_a_negative_model_step_count_is_refused(tmp_path, capsys, short_target):
+    code = main(["iterate", str(short_target), "--session", str(tmp_path / "s"),
+                 "--model-steps", "-1", "--config", str(quick_rig_file(tmp_path)),
+                 "--no-monitor"])
+    assert code == 2
+    assert "model_steps must be >= 0, got -1" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
