@@ -34,9 +34,9 @@ Calibration
     no segments, no leakage across the body modes). The first fit starts
     from the best point of a coarse grid over the stiffness scale and
     ``I_r`` (a resonant model's least-squares cost has local minima).
-    On the default sim it recovers the vehicle to 2% and ``c`` to 100 / 126
-    / 87 m^-2 (the sim's is 100) from the first pair, also from parameters
-    20% off.
+    On the default sim the first pair gives the vehicle within 1% and
+    ``c`` = 99 / 105 / 97 m^-2 (the sim's is 100 for all three); started
+    from vehicle data 15-20% off, the same.
 
 Step
     For the drive that plays the target, ``H d = T - G n(T)``; from the
@@ -55,6 +55,14 @@ Step
     where the data-driven Anderson update keeps going. So the ``newton``
     update takes :data:`DEFAULT_MODEL_STEPS` model steps, then the Anderson
     step (:mod:`rigctl.iteration.anderson`).
+
+Measured (``tools/bench/iterate.py``, default sim, shipped target)
+    worst RMS error 36.7, 17.7, 7.2, 3.6, 2.4% (2.09 / 2.39% middle / rear,
+    converged at iteration 5), against 3.4% at iteration 5 for Anderson
+    alone; with 1 or 3 model steps 3.2 and 2.5% at iteration 5. A
+    prediction-misfit rule for the hand-over was tried and not kept: the
+    model predicted each step's response change to within 6-10% up to the
+    step that stalled.
 """
 
 from __future__ import annotations
