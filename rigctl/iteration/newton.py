@@ -62,7 +62,8 @@ Measured (``tools/bench/iterate.py``, default sim, shipped target)
     alone; with 1 or 3 model steps 3.2 and 2.5% at iteration 5. A
     prediction-misfit rule for the hand-over was tried and not kept: the
     model predicted each step's response change to within 6-10% up to the
-    step that stalled.
+    step that stalled, and to 26% on that one, which is known only after
+    playing it.
 """
 
 from __future__ import annotations
