@@ -47,12 +47,13 @@ Step
     with ``x*`` the middle and rear deflections of the target and the front
     deflection the step itself predicts (:data:`FRONT_PASSES` fixed-point
     passes), ``w`` the tyre lift-off weight, over the correction band up to
-    :data:`MODEL_TOP_HZ`. The cubes put the target's 0.5-8 Hz content up to
-    24 Hz: ``G`` acts over all of it (cut at 8 Hz, a synthetic rig's
-    one-step error was 5.8% instead of 1.4%). The model cannot see what it does not contain
-    (tyre lift-off, the valve-flow limit, the noise): on the default sim
-    and the shipped target its steps stall at ~3.5% from the third on,
-    where the data-driven Anderson update keeps going. So the ``newton``
+    :data:`MODEL_TOP_HZ`. The cubes put the target's 0.5-8 Hz content up
+    to 24 Hz, so ``G`` is not cut at the calibration band's 8 Hz (a
+    synthetic rig's one-step error was then 5.8% instead of 1.4%). The
+    model cannot see what it does not contain (tyre lift-off, the
+    valve-flow limit, the noise): even with the sim's exact equations
+    (``tools/bench/iterate_oracle.py``) model steps stall at ~3.5% from the
+    third on, where the data-driven Anderson update keeps going. So the ``newton``
     update takes :data:`DEFAULT_MODEL_STEPS` model steps, then the Anderson
     step (:mod:`rigctl.iteration.anderson`).
 
