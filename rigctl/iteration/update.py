@@ -309,14 +309,14 @@ class DriveIterator:
         notices: list[str] = [*self._newton_notices, *(ev.message(k) for ev in lifted)]
         self._newton_notices = []
         self._k = k
-        if self.newton is not None and k <= s.model_steps:
+        converged = worst <= s.tolerance_pct
+        diverged = self.best is not None and worst > self.best[1] * (1 + DIVERGENCE_MARGIN)
+        if self.newton is not None and k <= s.model_steps and not (converged or diverged):
             # This pair makes a model step: calibrate on it and every earlier one.
             lv = response.select(list(self.newton.lvdts)).samples
             self.newton.add_pair(drive.select(list(self.newton.drives)).samples, lv)
             self._lvdts[k] = lv
             notices.append(self.newton.calibrate().message(k))
-        converged = worst <= s.tolerance_pct
-        diverged = self.best is not None and worst > self.best[1] * (1 + DIVERGENCE_MARGIN)
         if self.best is None or worst < self.best[1]:
             self.best = (k, worst, drive, resp)
         # A step is taken from this pair or the best one: the other weights
