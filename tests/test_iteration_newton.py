@@ -221,7 +221,7 @@ def test_without_a_vehicle_model_newton_says_so_and_takes_the_anderson_step(frf,
                            list(DRIVES))
         runs[update] = _iterate(it, truth, 3)
     (steps, last), (_, last_a) = runs["newton"], runs["anderson"]
-    assert any("newton update: no model of the vehicle on the rig" in m and
+    assert any("the newton update needs a model of the vehicle on the rig" in m and
                "taking the Anderson step from the start" in m for m in steps[0].notices)
     assert not any("newton" in m for st in steps[1:] for m in st.notices)
     assert np.array_equal(last, last_a)

@@ -245,9 +245,10 @@ class DriveIterator:
                       actuator_channels: Sequence[str]) -> None:
         why = None
         if vehicle is None:
-            why = "no model of the vehicle on the rig (unsprung masses and tyres) was given"
+            why = ("the newton update needs a model of the vehicle on the rig (unsprung masses "
+                   "and tyres); none was given")
         elif len(actuator_channels) != len(drive_channels):
-            why = "the posts' position channels were not given"
+            why = "the newton update needs the posts' position channels; none were given"
         else:
             try:
                 self.newton = NewtonModel(
@@ -258,8 +259,7 @@ class DriveIterator:
             except InputError as exc:
                 why = str(exc)
         if why is not None:
-            self._newton_notices.append(f"newton update: {why}; taking the Anderson step "
-                                        f"from the start")
+            self._newton_notices.append(f"{why}: taking the Anderson step from the start")
 
     # -- drives -------------------------------------------------------------------
 
