@@ -81,16 +81,23 @@ def plant(frf: FrequencyResponse, gain: float = 1.0):
     return play
 
 
-def band_limited_target(fs: float = 200.0, seconds: float = 40.0, seed: int = 1) -> TimeHistory:
-    """Smooth random deflections (0.5-8 Hz) with quiet ends, in m: 1.5 s at rest
-    (a real target's lead-in, where a drive faded to rest loses nothing), then
-    a 2 s rise; the same at the end."""
+def band_limited_noise(fs: float, seconds: float, band_hz: tuple[float, float],
+                       seed: int) -> np.ndarray:
+    """Two columns of seeded Gaussian noise with only ``band_hz`` content (unscaled)."""
     rng = np.random.default_rng(seed)
     n = round(fs * seconds)
     spec = np.fft.rfft(rng.standard_normal((n, 2)), axis=0)
     f = np.fft.rfftfreq(n, 1 / fs)
-    spec[(f < 0.5) | (f > 8.0)] = 0
-    x = np.fft.irfft(spec, n=n, axis=0)
+    spec[(f < band_hz[0]) | (f > band_hz[1])] = 0
+    return np.fft.irfft(spec, n=n, axis=0)
+
+
+def band_limited_target(fs: float = 200.0, seconds: float = 40.0, seed: int = 1) -> TimeHistory:
+    """Smooth random deflections (0.5-8 Hz) with quiet ends, in m: 1.5 s at rest
+    (a real target's lead-in, where a drive faded to rest loses nothing), then
+    a 2 s rise; the same at the end."""
+    x = band_limited_noise(fs, seconds, (0.5, 8.0), seed)
+    n = x.shape[0]
     env = np.ones(n)
     q, k = round(1.5 * fs), round(2 * fs)
     env[:q] = 0.0

@@ -17,7 +17,7 @@ from rigctl.iteration.newton import FACTOR_NAMES, NewtonModel, suspension_lvdts
 from rigctl.iteration.update import DriveIterator, IterationSettings
 from rigctl.signals import Channel, TimeHistory
 from rigctl.vehicle.onrig import RigVehicleModel
-from tests.iteration_support import DRIVES, band_limited_target
+from tests.iteration_support import DRIVES, band_limited_noise, band_limited_target
 
 FS = 200.0
 LVDTS3 = ("front_lvdt", "middle_lvdt", "rear_lvdt")
@@ -80,12 +80,7 @@ def _play(truth, drive: np.ndarray, hardening=TRUE_HARDENING) -> np.ndarray:
 
 
 def _noise_drive(rms_m: float, seconds: float = 32.0, seed: int = 3) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    n = round(seconds * FS)
-    spec = np.fft.rfft(rng.standard_normal((n, 2)), axis=0)
-    f = np.fft.rfftfreq(n, 1 / FS)
-    spec[(f < 0.3) | (f > 20.0)] = 0
-    x = np.fft.irfft(spec, n=n, axis=0)
+    x = band_limited_noise(FS, seconds, (0.3, 20.0), seed)
     # Faded to rest, then 4 s at rest at each end (a target's lead-in and
     # lead-out): the response rings down inside the record.
     x = fade_ends(rms_m * x / x.std(axis=0), round(FS))
