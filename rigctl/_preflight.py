@@ -21,10 +21,10 @@ import numpy as np
 from rigctl.errors import DriveLimitError
 
 if TYPE_CHECKING:
-    from rigctl.config import RigConfig
+    from rigctl.config import ActuatorConfig, RigConfig
     from rigctl.signals import TimeHistory
 
-__all__ = ["ramp", "ramp_duration_s", "validate_drive"]
+__all__ = ["LIMIT_RTOL", "limit_violation", "ramp", "ramp_duration_s", "validate_drive"]
 
 # Peak velocity and acceleration of the minimum-jerk profile
 # s(u) = 10u^3 - 15u^4 + 6u^5 over a distance D in a time T.
@@ -37,6 +37,50 @@ _MJ_PEAK_ACCELERATION = 10.0 / math.sqrt(3.0)  # * D / T^2
 
 def _time_s(drive: TimeHistory, row: int) -> float:
     return drive.start_time + row / drive.sample_rate
+
+_UNITS = {"stroke": "m", "velocity": "m/s", "acceleration": "m/s^2"}
+#: Relative tolerance on the velocity and acceleration limits: a sequence
+#: built to meet a limit exactly must not be refused for a rounding error.
+LIMIT_RTOL = 1e-9
+
+
+def limit_violation(
+    col: np.ndarray, act: ActuatorConfig, fs: float
+) -> tuple[str, int, float, float] | None:
+    """The first sample of one actuator's setpoints ``col`` (m) that breaks
+    a limit, or None.
+
+    The definitions every pre-flight check shares: stroke ``|x - home| <=
+    stroke_m``; velocity the first difference ``(x[i] - x[i-1]) * fs``,
+    reported at sample ``i``; acceleration the second difference
+    ``(x[i+1] - 2 x[i] + x[i-1]) * fs^2``, reported at sample ``i``; both
+    within ``LIMIT_RTOL`` of the limit. Checked in that order, and the first
+    offending sample of a check is reported (where the operator has to
+    look, not the worst one).
+
+    Returns
+    -------
+    (quantity, index, value, limit) or None
+        ``quantity`` is ``"stroke"``, ``"velocity"`` or ``"acceleration"``;
+        ``value`` the position (m), velocity (m/s) or acceleration (m/s^2).
+    """
+    excursion = np.abs(col - act.home_m)
+    i = int(np.argmax(excursion > act.stroke_m))
+    if excursion[i] > act.stroke_m:
+        return "stroke", i, float(col[i]), float(act.stroke_m)
+    for quantity, order, limit in (
+        ("velocity", 1, act.velocity_m_s), ("acceleration", 2, act.acceleration_m_s2)
+    ):
+        if col.size <= order:
+            break
+        rate = np.diff(col, order) * fs**order
+        over = np.abs(rate) > limit * (1 + LIMIT_RTOL)
+        i = int(np.argmax(over))
+        if over[i]:
+            # a first difference belongs to its later sample, a second to its middle one
+            return quantity, i + 1, float(rate[i]), float(limit)
+    return None
+
 
 
 def validate_drive(rig: RigConfig, drive: TimeHistory) -> np.ndarray:
@@ -102,39 +146,23 @@ def validate_drive(rig: RigConfig, drive: TimeHistory) -> np.ndarray:
                 f"t = {_time_s(drive, i):.6g} s",
                 channel=name, time_s=_time_s(drive, i), value=float(col[i]),
             )
-        # Each check reports the first offending sample: where the operator
-        # has to look, not the worst one.
-        excursion = np.abs(col - act.home_m)
-        i = int(np.argmax(excursion > act.stroke_m))
-        if excursion[i] > act.stroke_m:
+        found = limit_violation(col, act, fs)
+        if found is None:
+            continue
+        quantity, i, value, limit = found
+        t = _time_s(drive, i)
+        if quantity == "stroke":
             raise DriveLimitError(
-                f"drive channel {name!r} leaves the stroke at t = {_time_s(drive, i):.6g} s: "
-                f"{col[i]:.6g} m is {excursion[i]:.6g} m from home {act.home_m:g} m, limit "
-                f"+/-{act.stroke_m:g} m",
-                channel=name, time_s=_time_s(drive, i), value=float(col[i]), limit=act.stroke_m,
+                f"drive channel {name!r} leaves the stroke at t = {t:.6g} s: "
+                f"{value:.6g} m is {abs(value - act.home_m):.6g} m from home {act.home_m:g} m, "
+                f"limit +/-{limit:g} m",
+                channel=name, time_s=t, value=value, limit=limit,
             )
-        if col.size >= 2:
-            velocity = np.diff(col) * fs
-            i = int(np.argmax(np.abs(velocity) > act.velocity_m_s * (1 + 1e-9)))
-            if abs(velocity[i]) > act.velocity_m_s * (1 + 1e-9):
-                raise DriveLimitError(
-                    f"drive channel {name!r} exceeds the velocity limit at "
-                    f"t = {_time_s(drive, i + 1):.6g} s: {velocity[i]:.6g} m/s, limit "
-                    f"+/-{act.velocity_m_s:g} m/s",
-                    channel=name, time_s=_time_s(drive, i + 1), value=float(velocity[i]),
-                    limit=act.velocity_m_s,
-                )
-        if col.size >= 3:
-            acceleration = np.diff(col, 2) * fs * fs
-            i = int(np.argmax(np.abs(acceleration) > act.acceleration_m_s2 * (1 + 1e-9)))
-            if abs(acceleration[i]) > act.acceleration_m_s2 * (1 + 1e-9):
-                raise DriveLimitError(
-                    f"drive channel {name!r} exceeds the acceleration limit at "
-                    f"t = {_time_s(drive, i + 1):.6g} s: {acceleration[i]:.6g} m/s^2, limit "
-                    f"+/-{act.acceleration_m_s2:g} m/s^2",
-                    channel=name, time_s=_time_s(drive, i + 1), value=float(acceleration[i]),
-                    limit=act.acceleration_m_s2,
-                )
+        raise DriveLimitError(
+            f"drive channel {name!r} exceeds the {quantity} limit at t = {t:.6g} s: "
+            f"{value:.6g} {_UNITS[quantity]}, limit +/-{limit:g} {_UNITS[quantity]}",
+            channel=name, time_s=t, value=value, limit=limit,
+        )
     return x
 
 
