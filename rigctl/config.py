@@ -226,6 +226,11 @@ class SafetyConfig(_Model):
     )
     heartbeat_timeout_s: float = Field(0.05, gt=0, description="driver silence that trips (s)")
     trip_on_warning: bool = False
+    join: Literal["refuse", "ramp"] = Field(
+        "refuse",
+        description="a drive end that is not at rest: refuse the drive, or join it to rest "
+        "with a ramp within the limits (rigctl play --join)",
+    )
 
 
 class IdentifyConfig(_Model):

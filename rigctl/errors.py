@@ -16,6 +16,7 @@ from __future__ import annotations
 
 __all__ = [
     "ConfigError",
+    "DriveJoinError",
     "DriveLimitError",
     "DriverDependencyError",
     "DriverError",
@@ -96,6 +97,26 @@ class DriveLimitError(InputError):
         self.value = value
         self.limit = limit
         super().__init__(message)
+
+
+class DriveJoinError(DriveLimitError):
+    """A drive refused because an end of it is not at rest: the ramp in
+    ends, and the ramp out starts, at rest, so joining them to a moving
+    drive sample would exceed the acceleration limit (or, with the ``"ramp"``
+    join policy, bringing that end to rest would leave the stroke).
+
+    Attributes
+    ----------
+    end : str
+        ``"start"`` or ``"end"``.
+    velocity_m_s : float
+        The drive's velocity at that end (m/s).
+    """
+
+    def __init__(self, message: str, *, end: str, velocity_m_s: float, **kw: object) -> None:
+        self.end = end
+        self.velocity_m_s = velocity_m_s
+        super().__init__(message, **kw)  # type: ignore[arg-type]
 
 
 class SafetyError(RigctlError, RuntimeError):

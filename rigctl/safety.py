@@ -14,7 +14,48 @@ The rig carries a 20-tonne vehicle, so three rules hold everywhere here:
   and never shorter than ``ramp_min_time_s``.
 * **Trip fast, stop smoothly.** :meth:`Supervisor.check` runs every cycle in
   the real-time loop and returns a :class:`TripRecord` on the first violated
-  limit; the loop then ramps to home from the last commanded position.
+  limit; the loop then brings the setpoints to rest from the last commanded
+  position and velocity and ramps to home (:func:`trip_ramp`).
+* **The sequence as played is checked, not only the drive.**
+  :func:`build_program` assembles what the loop commands (ramp in from the
+  measured start position, drive, ramp out) and :func:`check_program`
+  checks every sample of it with the drive's own definitions, joins
+  included, before the driver is activated.
+
+Joins
+    A ramp starts and ends at rest, so the sample where it meets the drive
+    carries a velocity step equal to the drive's velocity at that end ``v``:
+    an acceleration of about ``v * fs`` (0.5 m/s at 1 kHz: 500 m/s^2). The
+    rule is that of the whole sequence: a drive end is *at rest* exactly when
+    the commanded sequence across its join stays within the velocity and
+    acceleration limits, in the pre-flight definitions (first and second
+    differences), which in practice means ``|v| <= acceleration_m_s2 / fs``
+    (0.06 m/s on the default rig). Drives faded to rest (iteration,
+    identification, road drives) always are. An end that is not is handled
+    by the join policy (``join=``, ``rigctl play --join``, config
+    ``safety.join``): ``"refuse"`` (default) raises
+    :class:`~rigctl.errors.DriveJoinError` naming the channel, the end, its
+    velocity, the join acceleration and the limit; ``"ramp"`` adds a
+    segment (:func:`stop_segment`) that continues from the drive's last
+    sample with its velocity (and its acceleration, where the limits allow)
+    and brings every actuator to rest within its velocity and acceleration
+    limits, before the usual minimum-jerk ramp home; at the start, the time
+    reverse: a segment from rest that arrives at the first drive sample with
+    its velocity. Such a segment travels about ``0.94 v^2 / a_max`` beyond
+    the drive end (``v^2 / 2 a_max`` when the smooth one does not fit); one
+    that would leave the stroke is refused. The segments belong to the ramps:
+    the response stays aligned to drive sample 0.
+Trip ramp
+    On a trip or an abort the loop continues from the last commanded position
+    *and velocity* (its difference with the one before): each actuator stops
+    along :func:`stop_segment` within its velocity and acceleration limits
+    (not matching the acceleration: a trip stops as soon as the limits
+    allow), then ramps home. Where the smooth stop would leave the stroke,
+    the stop at the acceleration limit is taken: it goes no further than the
+    checked program itself would have before coming to rest, so it stays
+    within the stroke. Computed once, when the trip happens (about 0.1 ms);
+    the speculative blocks of the loop replay cycle by cycle up to a trip, so
+    the ramp starts from the same cycle either way.
 
 Choices documented here because they are safety decisions:
 
@@ -64,17 +105,33 @@ import numpy as np
 
 from drivers.base import Status
 from rigctl._preflight import ramp, ramp_duration_s, validate_drive
+from rigctl._program import (
+    JOIN_POLICIES,
+    Program,
+    build_program,
+    check_program,
+    longest_trip_rows,
+    stop_segment,
+    trip_ramp,
+)
 
 if TYPE_CHECKING:
     from rigctl.config import RigConfig
 
 __all__ = [
+    "JOIN_POLICIES",
     "VELOCITY_TRIP_MARGIN",
+    "Program",
     "Supervisor",
     "TripRecord",
     "abort_on_signals",
+    "build_program",
+    "check_program",
+    "longest_trip_rows",
     "ramp",
     "ramp_duration_s",
+    "stop_segment",
+    "trip_ramp",
     "validate_drive",
 ]
 
