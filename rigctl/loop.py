@@ -67,7 +67,14 @@ from drivers.base import State, Status
 from rigctl._blocks import BlockConsumer, RunInfo, SampleBlock
 from rigctl._clock import Clock, RealTimeClock, VirtualClock, enter_realtime, leave_realtime
 from rigctl.errors import DriveLimitError, DriverStateError, SafetyError
-from rigctl.safety import Supervisor, TripRecord, ramp, validate_drive
+from rigctl.safety import (
+    Supervisor,
+    TripRecord,
+    build_program,
+    longest_trip_rows,
+    trip_ramp,
+    validate_drive,
+)
 from rigctl.signals import TimeHistory
 
 if TYPE_CHECKING:
@@ -168,7 +175,12 @@ class LoopResult:
         Blocks dropped by all consumers together.
     ramp_in_samples, ramp_out_samples : int
         Cycles of ramp before and after the drive (ramp out: the trip ramp
-        after a trip).
+        after a trip), joining segments included.
+    join : str
+        The join policy of the run (``"refuse"`` or ``"ramp"``).
+    join_in_samples, join_out_samples : int
+        Rows of the segments that join a moving drive start and end to rest
+        (part of the ramp in and out; 0 where the drive end is at rest).
     start_position_m, static_load_n : numpy.ndarray, shape (n_actuators,)
         Mean actuator positions and load-cell forces measured before motion.
     consumer_errors : dict
@@ -185,6 +197,9 @@ class LoopResult:
     start_position_m: np.ndarray
     static_load_n: np.ndarray
     consumer_errors: dict[str, str]
+    join: str = "refuse"
+    join_in_samples: int = 0
+    join_out_samples: int = 0
 
 
 # ------------------------------------------------------------------------ loop
@@ -324,15 +339,20 @@ class DriveLoop:
 
     # -- the run ----------------------------------------------------------------------
 
-    def run(self, drive: np.ndarray) -> LoopResult:
+    def run(self, drive: np.ndarray, *, join: str | None = None) -> LoopResult:
         """Ramp in, play ``drive``, ramp out (or ramp home after a trip).
 
         Parameters
         ----------
         drive : numpy.ndarray, shape (n_samples, n_actuators)
             Setpoints (m) in the order of ``rig.actuators``, at the rig's rate.
-            They are checked again by :func:`rigctl.safety.validate_drive`
-            (whoever calls the loop, nothing moves on a bad drive).
+            They are checked again by :func:`rigctl.safety.validate_drive`,
+            and the whole commanded sequence from the measured start position
+            by :func:`rigctl.safety.build_program` (whoever calls the loop,
+            nothing moves on a bad drive or a join that breaks a limit).
+        join : {"refuse", "ramp"}, optional
+            Join policy for a drive end that is not at rest; default
+            ``rig.safety.join``.
 
         Raises
         ------
@@ -365,12 +385,12 @@ class DriveLoop:
         last_values, last_ts, start_pos, static = self._pre_motion(home)
         sup.static_load_n[:] = static
 
-        ramp_in = ramp(rig, start_pos, drive[0])[:-1]
-        ramp_out = ramp(rig, drive[-1], home)[1:]
-        program = np.concatenate([ramp_in, drive, ramp_out])
-        drive_start, drive_end = len(ramp_in), len(ramp_in) + len(drive)
-        longest_trip = len(ramp(rig, home + np.array([a.stroke_m for a in rig.actuators]), home))
-        n_max = len(program) + longest_trip
+        # The whole commanded sequence from where the actuators are, checked
+        # before activation: a refusal here moves nothing.
+        prog = build_program(rig, drive, start_pos, join=join or rig.safety.join)
+        program = prog.setpoints
+        drive_start, drive_end = prog.drive_start, prog.drive_end
+        n_max = len(program) + longest_trip_rows(rig)
         lateness = np.zeros(n_max)
         compute = np.zeros(n_max)
         response = np.full((len(drive), len(driver.channels)), np.nan)
@@ -491,8 +511,13 @@ class DriveLoop:
                     trip = check(values, frame.timestamp, frame.status, sp, cycle * period,
                                  cycle=cycle, now_s=now())
                     if trip is not None:
-                        # From the last commanded position, smoothly home.
-                        source = ramp(rig, sp, home)[1:]
+                        # From the last commanded position and velocity: stop within
+                        # the limits, then smoothly home (rigctl.safety, "Trip ramp").
+                        source = trip_ramp(rig, sp, source[k - 1] if k else sp)
+                        if cycle + 1 + len(source) > n_max:  # not for a checked program
+                            n_max = cycle + 1 + len(source)
+                            lateness = np.resize(lateness, n_max)
+                            compute = np.resize(compute, n_max)
                         k = -1
                         self._flush(blk)
                         phase_i = 3
@@ -546,7 +571,7 @@ class DriveLoop:
             "samples": played, "cycles": cycle, "tripped": trip is not None,
             "trip": None if trip is None else trip.to_event(), "timing": timing.to_dict(),
             "drive_start_s": drive_start * period, "static_load_n": static.tolist(),
-            "start_position_m": start_pos.tolist(),
+            "start_position_m": start_pos.tolist(), "join": prog.join_summary(fs),
             "dropped_blocks": sum(c.dropped for c in self.consumers),
         }
         for c in self.consumers:
@@ -558,8 +583,11 @@ class DriveLoop:
             timing=timing,
             dropped_blocks=sum(c.dropped for c in self.consumers),
             ramp_in_samples=min(drive_start, cycle),
-            ramp_out_samples=max(0, cycle - trip.cycle - 1) if trip else len(ramp_out),
+            ramp_out_samples=max(0, cycle - trip.cycle - 1) if trip else prog.ramp_out_rows,
             start_position_m=start_pos,
             static_load_n=static,
             consumer_errors={c.name: repr(c.error) for c in self.consumers if c.error},
+            join=prog.join,
+            join_in_samples=prog.join_in_rows,
+            join_out_samples=prog.join_out_rows,
         )

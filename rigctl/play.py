@@ -26,7 +26,7 @@ from drivers.base import State, create_driver
 from rigctl.errors import DriverStateError, InputError
 from rigctl.loop import BlockConsumer, Clock, DriveLoop, RealTimeClock, RunInfo, VirtualClock
 from rigctl.record import McapRecorder
-from rigctl.safety import Supervisor, TripRecord, abort_on_signals, validate_drive
+from rigctl.safety import Supervisor, TripRecord, abort_on_signals, build_program, validate_drive
 from rigctl.signals import TimeHistory
 
 if TYPE_CHECKING:
@@ -35,8 +35,11 @@ if TYPE_CHECKING:
     from drivers.base import RigDriver
     from rigctl.config import RigConfig
     from rigctl.loop import SampleBlock, TimingStats
+    from rigctl.safety import Program
 
-__all__ = ["PlayResult", "ProgressDisplay", "default_clock", "make_clock", "play_drive"]
+__all__ = [
+    "PlayResult", "ProgressDisplay", "default_clock", "make_clock", "play_drive", "preflight",
+]
 
 
 @dataclass(frozen=True)
@@ -60,11 +63,17 @@ class PlayResult:
     samples : int
         Drive samples played.
     ramp_in_s, ramp_out_s : float
-        Ramp durations (s); after a trip ``ramp_out_s`` is the trip ramp.
+        Ramp durations (s), joining segments included; after a trip
+        ``ramp_out_s`` is the trip ramp.
     clock : str
         ``"virtual"`` or ``"realtime"``.
     consumer_errors : dict
         Consumer name -> error, for consumers that failed (the run went on).
+    join : str
+        The join policy (``"refuse"`` or ``"ramp"``).
+    join_in_s, join_out_s : float
+        Durations (s) of the segments added to join a moving drive start
+        and end to rest (within the ramps; 0 where the end is at rest).
     """
 
     response: TimeHistory
@@ -78,6 +87,9 @@ class PlayResult:
     ramp_out_s: float
     clock: str
     consumer_errors: dict[str, str]
+    join: str = "refuse"
+    join_in_s: float = 0.0
+    join_out_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """The ``rigctl play --json`` object."""
@@ -95,6 +107,9 @@ class PlayResult:
             "dropped_blocks": self.dropped_blocks,
             "ramp_in_s": self.ramp_in_s,
             "ramp_out_s": self.ramp_out_s,
+            "join": self.join,
+            "join_in_s": self.join_in_s,
+            "join_out_s": self.join_out_s,
             "clock": self.clock,
             "output": None if self.recording is None else str(self.recording),
             "consumer_errors": dict(self.consumer_errors),
@@ -193,6 +208,36 @@ class ProgressDisplay(BlockConsumer):
             self._show(final=True)
 
 
+def preflight(
+    rig: RigConfig, drive: TimeHistory, *, join: str | None = None
+) -> tuple[np.ndarray, Program]:
+    """Everything that can be checked before a driver is configured.
+
+    :func:`~rigctl.safety.validate_drive`, then the whole commanded sequence
+    as the loop will build it (:func:`~rigctl.safety.build_program`) from
+    home, where a rig normally rests: the joins of the drive's ends with the
+    ramps do not depend on where the ramp in starts. The loop builds and
+    checks it again from the measured start position before activation.
+
+    Returns
+    -------
+    setpoints : numpy.ndarray, shape (n_samples, n_actuators)
+        The drive in the order of ``rig.actuators`` (m).
+    program : Program
+        The sequence from home.
+
+    Raises
+    ------
+    DriveLimitError
+        As :func:`play_drive`.
+    """
+    setpoints = validate_drive(rig, drive)
+    home = [a.home_m for a in rig.actuators]
+    program = build_program(rig, setpoints, home, join=join or rig.safety.join,
+                            start_time=drive.start_time)
+    return setpoints, program
+
+
 def play_drive(
     rig: RigConfig,
     drive: TimeHistory,
@@ -205,6 +250,7 @@ def play_drive(
     supervisor: Supervisor | None = None,
     handle_signals: bool = True,
     metadata: dict[str, Any] | None = None,
+    join: str | None = None,
 ) -> PlayResult:
     """Validate, ramp in, play, ramp out; record; return the response.
 
@@ -229,17 +275,22 @@ def play_drive(
     handle_signals : bool
         Turn SIGINT/SIGTERM into a controlled abort while playing (main
         thread only).
+    join : {"refuse", "ramp"}, optional
+        What to do with a drive end that is not at rest (see
+        :mod:`rigctl.safety`, "Joins"); default ``rig.safety.join``.
 
     Raises
     ------
     DriveLimitError
-        Pre-flight refused the drive; the driver was not activated.
+        Pre-flight refused the drive (:class:`~rigctl.errors.DriveJoinError`
+        for an end that is not at rest); the driver was not activated.
     DriverStateError
         A reused driver in FAULT (reset it first) or ACTIVE.
     SafetyError
         The driver reported a fault before motion; nothing moved.
     """
-    setpoints = validate_drive(rig, drive)
+    join = join or rig.safety.join
+    setpoints, _ = preflight(rig, drive, join=join)
     own = driver is None
     if driver is not None and driver.state in (State.FAULT, State.ACTIVE):
         raise DriverStateError(
@@ -273,9 +324,9 @@ def play_drive(
                          metadata=meta)
         if handle_signals:
             with abort_on_signals(loop.supervisor):
-                result = loop.run(setpoints)
+                result = loop.run(setpoints, join=join)
         else:
-            result = loop.run(setpoints)
+            result = loop.run(setpoints, join=join)
     finally:
         if own:
             driver.close()
@@ -297,4 +348,7 @@ def play_drive(
         ramp_out_s=result.ramp_out_samples / fs,
         clock="realtime" if clock_obj.realtime else "virtual",
         consumer_errors=result.consumer_errors,
+        join=result.join,
+        join_in_s=result.join_in_samples / fs,
+        join_out_s=result.join_out_samples / fs,
     )

@@ -18,6 +18,7 @@ from rig_double import LagRig
 from scipy.signal import lfilter
 
 from drivers.base import State, Status
+from rigctl.dsp.filtering import fade_ends
 from rigctl.errors import DriveLimitError, DriverStateError, SafetyError
 from rigctl.loop import BlockConsumer, DriveLoop, RealTimeClock, VirtualClock
 from rigctl.play import play_drive
@@ -61,8 +62,10 @@ class Collect(BlockConsumer):
 
 
 def sine_drive(duration_s=2.0, amp=0.01, f=2.0, offset=(0.0, 0.0)):
+    """A sine faded to rest over its first and last 0.1 s (a drive that starts
+    moving is refused: see test_joins.py)."""
     t = np.arange(round(duration_s * FS)) / FS
-    x = amp * np.sin(2 * np.pi * f * t)
+    x = fade_ends(amp * np.sin(2 * np.pi * f * t)[:, None], round(0.1 * FS))[:, 0]
     return TimeHistory(FS, ["middle_drive", "rear_drive"], np.c_[x + offset[0], -x + offset[1]])
 
 

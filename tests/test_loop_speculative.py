@@ -13,6 +13,7 @@ import pytest
 
 from drivers.sim import SimDriver
 from rigctl._clock import RealTimeClock, VirtualClock
+from rigctl.dsp.filtering import fade_ends
 from rigctl.loop import PRE_MOTION_S, SPECULATIVE_ROWS, BlockConsumer, DriveLoop
 from rigctl.safety import Supervisor
 
@@ -36,7 +37,7 @@ class Collect(BlockConsumer):
 
 def _drive(seconds=2.0, amp=0.02):
     t = np.arange(round(seconds * FS)) / FS
-    x = amp * np.sin(2 * np.pi * 2.0 * t)
+    x = fade_ends(amp * np.sin(2 * np.pi * 2.0 * t)[:, None], round(0.1 * FS))[:, 0]
     return np.c_[x, 0.5 * x]
 
 

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from rigctl.dsp.filtering import fade_ends
 from rigctl.io.mcap import read_records, read_time_history, write_mcap
 from rigctl.monitoring.client import MonitorClient, drain
 from rigctl.monitoring.session import KeyExpressions, build_zenoh_config
@@ -44,7 +45,7 @@ def ep(port: int) -> str:
 
 def write_drive(path: Path, duration_s: float, amp: float = 0.01, f: float = 2.0) -> Path:
     t = np.arange(round(duration_s * FS)) / FS
-    x = amp * np.sin(2 * np.pi * f * t)
+    x = fade_ends(amp * np.sin(2 * np.pi * f * t)[:, None], round(0.1 * FS))[:, 0]
     chans = [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")]
     write_mcap(path, {"/drive": TimeHistory(FS, chans, np.c_[x, -x])})
     return path
@@ -243,7 +244,8 @@ def test_through_a_router_with_a_remote_abort(tmp_path):
     assert aborts[0]["source"] == "zenoh:operator-e2e@control-room"
     assert "strap loose" in aborts[0]["message"]
     sp = read_time_history(rec, "/samples").select(["middle_drive", "rear_drive"]).samples
-    assert np.abs(np.diff(sp, axis=0)).max() <= 0.02 * 2 * np.pi / FS * 1.01  # no step
+    played = read_time_history(drive, "/drive").samples
+    assert np.abs(np.diff(sp, axis=0)).max() <= np.abs(np.diff(played, axis=0)).max() * 1.01
     np.testing.assert_allclose(sp[-1], [0.0, 0.0], atol=1e-12)  # home
     for name in ("mon_a", "mon_b"):
         objs = monitor_lines(procs, name)

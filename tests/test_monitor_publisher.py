@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from rigctl.config import RigConfig
+from rigctl.dsp.filtering import fade_ends
 from rigctl.io.mcap import read_records, read_time_history
 from rigctl.loop import BlockConsumer
 from rigctl.monitor import open_monitor
@@ -33,7 +34,7 @@ def free_port() -> int:
 
 def drive(duration_s: float, amp: float = 0.01, f: float = 2.0) -> TimeHistory:
     t = np.arange(round(duration_s * FS)) / FS
-    x = amp * np.sin(2 * np.pi * f * t)
+    x = fade_ends(amp * np.sin(2 * np.pi * f * t)[:, None], round(0.1 * FS))[:, 0]
     chans = [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")]
     return TimeHistory(FS, chans, np.c_[x, -x], {"source": "test"})
 
@@ -135,7 +136,8 @@ def test_remote_abort_ramps_home_and_is_recorded_with_the_sender(rig, monitor, c
     monitor.attach(sup)
     trigger = AbortAt(client, seq=80)
     # 20 s of drive in virtual time: the abort arrives long before its end.
-    result = play_drive(rig, drive(20.0, amp=0.02, f=1.0), clock="virtual", output=rec,
+    played = drive(20.0, amp=0.02, f=1.0)
+    result = play_drive(rig, played, clock="virtual", output=rec,
                         supervisor=sup, consumers=(*monitor.consumers, trigger),
                         handle_signals=False)
     assert trigger.sent_at_s is not None
@@ -148,7 +150,7 @@ def test_remote_abort_ramps_home_and_is_recorded_with_the_sender(rig, monitor, c
     assert len(aborts) == 1 and aborts[0]["source"] == "zenoh:bob@control-room"
     sp = read_time_history(rec, "/samples").select(["middle_drive", "rear_drive"]).samples
     # the ramp to home: no step larger than the drive's own, ending at home
-    max_drive_step = 0.02 * 2 * np.pi * 1.0 / FS
+    max_drive_step = np.abs(np.diff(played.samples, axis=0)).max()
     assert np.abs(np.diff(sp, axis=0)).max() <= max_drive_step * 1.01
     np.testing.assert_allclose(sp[-1], [0.0, 0.0], atol=1e-12)
     msgs = collect_until_run_end(client)

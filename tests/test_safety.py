@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from drivers.base import State, Status
+from rigctl.dsp.filtering import fade_ends
 from rigctl.errors import DriveLimitError
 from rigctl.safety import (
     VELOCITY_TRIP_MARGIN,
@@ -428,7 +429,7 @@ def _sim_run(rig, tmp_path, kind, **fault):
     at_s = 1.25
     drv.inject_fault(kind, at_s=at_s, **fault)
     t = np.arange(1000) / FS
-    x = 0.02 * np.sin(2 * np.pi * 2.0 * t)
+    x = fade_ends(0.02 * np.sin(2 * np.pi * 2.0 * t)[:, None], round(0.1 * FS))[:, 0]
     drive = TimeHistory(FS, ["middle_drive", "rear_drive"], np.c_[x, 0.5 * x])
     out = tmp_path / f"{kind}.mcap"
     try:
@@ -447,8 +448,12 @@ def _check_stream(rig, res, rec):
     assert len(sp) == res.timing.cycles
     steps = np.abs(np.diff(sp, axis=0)) * FS
     assert steps.max() <= 1.0 + 1e-9  # the velocity limit, over the whole stream
+    # the acceleration limit too, through the trip and the ramp home
+    assert (np.abs(np.diff(sp, 2, axis=0)) * FS * FS).max() <= 60.0 * (1 + 1e-9)
+    # the trip ramp: no faster than the ramps or the commanded speed at the trip
     frac = rig.safety.ramp_velocity_fraction
-    assert steps[res.trip.cycle :].max() <= frac * 1.0 + 1e-9  # the trip ramp
+    at_trip = steps[res.trip.cycle - 1]
+    assert (steps[res.trip.cycle :] <= np.maximum(frac * 1.0, at_trip) + 1e-9).all()
     np.testing.assert_array_equal(sp[-1], [0.0, 0.0])  # home
 
 

@@ -1,8 +1,10 @@
 """``rigctl play``: play a drive file on the rig.
 
 Validates the drive against the rig (nothing moves on a bad one, exit 2),
-ramps in from the actuators' positions, plays, ramps out to home, records the
-whole run to MCAP with ``-o`` and prints a summary. Exit 0 after a clean run,
+and the whole commanded sequence with it: a drive that starts or ends moving
+is refused, or with ``--join ramp`` joined to rest by a ramp within the
+limits. Ramps in from the actuators' positions, plays, ramps out to home,
+records the whole run to MCAP with ``-o`` and prints a summary. Exit 0 after a clean run,
 1 after a trip or an abort, 2 on bad input or configuration.
 """
 
@@ -68,6 +70,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="run in virtual time, as fast as possible (default for the sim)")
     p.add_argument("--no-monitor", action="store_true",
                    help="do not publish live data over Zenoh")
+    p.add_argument("--join", choices=("refuse", "ramp"), default=None,
+                   help="a drive that starts or ends moving: refuse it, or join it to rest "
+                   "with a ramp within the limits (default: config safety.join, 'refuse')")
     add_config_option(p)
     add_json_option(p)
     p.set_defaults(func=run, clock=None)
@@ -82,6 +87,10 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
         f"ramp in {result.ramp_in_s:.2f} s, ramp out {result.ramp_out_s:.2f} s, "
         f"{t.cycles} cycles",
     ]
+    joins = [f"{what} {s * 1e3:.0f} ms" for what, s in
+             (("the moving start", result.join_in_s), ("the moving end", result.join_out_s)) if s]
+    if joins:
+        lines.append(f"join ramps added (within the ramps): {', '.join(joins)}")
     if result.clock == "realtime":
         lines.append(
             f"lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, p99.9 {lat['p999']:.0f} "
@@ -107,11 +116,14 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from rigctl.monitor import open_monitor
-    from rigctl.play import ProgressDisplay, play_drive
+    from rigctl.play import ProgressDisplay, play_drive, preflight
     from rigctl.safety import Supervisor
 
     rig = load_config(args)
     drive = read_drive(args.drive)
+    # Refuse a bad drive (or join) before the monitoring session opens or a
+    # driver is made: exit 2, nothing touched.
+    preflight(rig, drive, join=args.join)
     progress = None
     if not args.json and sys.stdout.isatty():
         progress = ProgressDisplay(sys.stdout)
@@ -125,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"rigctl play: WARNING: {monitor.error}", file=sys.stderr)
         result = play_drive(
             rig, drive, clock=args.clock, output=args.output, progress=progress,
-            consumers=monitor.consumers, supervisor=supervisor,
+            consumers=monitor.consumers, supervisor=supervisor, join=args.join,
             metadata={"command": "rigctl play", "drive_file": str(args.drive)},
         )
     failed = result.tripped or (args.output is not None and "recorder" in result.consumer_errors)

@@ -13,6 +13,7 @@ import pytest
 
 from rigctl.cli import main
 from rigctl.config import RigConfig
+from rigctl.dsp.filtering import fade_ends
 from rigctl.io.mcap import write_mcap
 from rigctl.monitor import open_monitor
 from rigctl.monitoring.client import MonitorClient, drain
@@ -33,7 +34,7 @@ def free_port() -> int:
 
 def drive(duration_s: float) -> TimeHistory:
     t = np.arange(round(duration_s * FS)) / FS
-    x = 0.01 * np.sin(2 * np.pi * 2 * t)
+    x = fade_ends(0.01 * np.sin(2 * np.pi * 2 * t)[:, None], round(0.1 * FS))[:, 0]
     chans = [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")]
     return TimeHistory(FS, chans, np.c_[x, -x])
 
