@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from rigctl.cli import main
+from rigctl.dsp.filtering import fade_ends
 from rigctl.io import write_time_history
 from rigctl.io.mcap import read_records, read_time_history, recover, write_mcap
 from rigctl.signals import Channel, TimeHistory
@@ -24,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def _drive(duration_s=0.5, amp=0.01, f=2.0, rate=FS):
     t = np.arange(round(duration_s * rate)) / rate
-    x = amp * np.sin(2 * np.pi * f * t)
+    x = fade_ends(amp * np.sin(2 * np.pi * f * t)[:, None], round(0.1 * rate))[:, 0]
     chans = [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")]
     return TimeHistory(rate, chans, np.c_[x, -x], {"source": "test"})
 
@@ -119,6 +120,55 @@ def test_play_bad_drive_exits_2(tmp_path, capsys, drive, match):
     captured = capsys.readouterr()
     assert captured.out == ""
     assert match in captured.err and "Traceback" not in captured.err
+
+
+def _moving_drive(v=0.5, amp=0.01):
+    """Within every per-sample limit, but starting and ending at ~v m/s: a
+    sine of 32 half periods from one zero crossing to the next."""
+    w = v / amp
+    t = np.arange(round(32 * np.pi / w * FS) + 1) / FS
+    x = amp * np.sin(w * t)
+    chans = [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")]
+    return TimeHistory(FS, chans, np.c_[x, -0.5 * x], {"source": "test"})
+
+
+def test_play_moving_drive_refused_exits_2_nothing_recorded(tmp_path, capsys):
+    p = tmp_path / "moving.mcap"
+    write_mcap(p, {"/drive": _moving_drive()})
+    out = tmp_path / "rec.mcap"
+    assert main(["play", str(p), "-o", str(out), "--json", "--no-monitor"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "Traceback" not in captured.err
+    err = captured.err
+    assert "'middle_drive' starts moving at 0.5 m/s" in err
+    assert "500 m/s^2, limit +/-60 m/s^2" in err and "--join ramp" in err
+    assert not out.exists()  # refused before a driver or a recorder existed
+
+
+def test_play_join_ramp_plays_within_the_limits(tmp_path, capsys):
+    p = tmp_path / "moving.mcap"
+    d = _moving_drive()
+    write_mcap(p, {"/drive": d})
+    out = tmp_path / "rec.mcap"
+    code = main(["play", str(p), "--join", "ramp", "-o", str(out), "--json", "--no-monitor"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    res = json.loads(captured.out)
+    assert res["tripped"] is False and res["samples"] == d.n_samples
+    assert res["join"] == "ramp" and 0.01 <= res["join_in_s"] <= 0.02
+    assert 0.01 <= res["join_out_s"] <= 0.02
+    rec = read_time_history(out, "/samples")
+    sp = rec.samples[:, [rec.index("middle_drive"), rec.index("rear_drive")]]
+    assert (np.abs(np.diff(sp, axis=0)) * FS).max() <= 1.0 * (1 + 1e-9)
+    assert (np.abs(np.diff(sp, 2, axis=0)) * FS * FS).max() <= 60.0 * (1 + 1e-9)
+    n_in = round(res["ramp_in_s"] * FS)
+    np.testing.assert_array_equal(sp[n_in : n_in + d.n_samples], d.samples)
+    # the human summary says so; the config can make it the default
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text('[safety]\njoin = "ramp"\n')
+    assert main(["play", str(p), "--config", str(cfg), "--no-monitor"]) == 0
+    assert "join ramps added" in capsys.readouterr().out
+    assert main(["play", str(p), "--config", str(cfg), "--join", "refuse", "--no-monitor"]) == 2
 
 
 def test_play_missing_file_exits_2(tmp_path, capsys):
