@@ -3,6 +3,7 @@
 from drivers.base import (
     BUILTIN_DRIVERS,
     ENTRY_POINT_GROUP,
+    Capabilities,
     Frame,
     RigDriver,
     State,
@@ -14,6 +15,7 @@ from drivers.base import (
 __all__ = [
     "BUILTIN_DRIVERS",
     "ENTRY_POINT_GROUP",
+    "Capabilities",
     "Frame",
     "RigDriver",
     "State",

@@ -22,6 +22,12 @@ is a template method (after python-can's ``recv``/``_recv_internal``): it
 checks the state, calls the backend's ``_exchange`` and turns any exception
 into a FAULT status; nothing is raised through the real-time cycle.
 
+Beyond the exchange a driver declares what it can do in
+:attr:`RigDriver.capabilities` (:class:`Capabilities`: virtual time,
+rewinding speculative blocks, hardware-timed I/O, state save/restore); the
+optional methods behind them have safe defaults here, and the runtime uses
+only what is declared, never the driver's name.
+
 Backends are found by name in :data:`BUILTIN_DRIVERS`, in the entry-point
 group ``rigctl.drivers``, or by an import path ``package.module:Class``.
 """
@@ -37,7 +43,9 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from drivers.capabilities import Capabilities, check_declaration
 from rigctl.errors import (
+    CapabilityError,
     DriverDependencyError,
     DriverError,
     DriverNotFoundError,
@@ -51,6 +59,7 @@ if TYPE_CHECKING:
 __all__ = [
     "BUILTIN_DRIVERS",
     "ENTRY_POINT_GROUP",
+    "Capabilities",
     "Frame",
     "RigDriver",
     "State",
@@ -146,17 +155,29 @@ class RigDriver:
     Notes
     -----
     A backend implements ``_exchange`` and whichever lifecycle hooks it
-    needs; it may also override ``_exchange_block`` when its hardware is
+    needs; it may also override ``exchange_block`` when its hardware is
     clocked in blocks. Backends must not raise from ``_exchange`` for
     conditions the loop can act on; they set status bits instead. An
     exception escaping ``_exchange`` is still caught and becomes a FAULT.
+
+    A backend declares its :attr:`capabilities`; declaring ``rewind`` or
+    ``state_snapshot`` needs the methods behind it (checked when the class
+    is defined and again on :meth:`configure`, raising :class:`DriverError`).
     """
 
-    #: Name used in the registry and in messages.
+    #: Name used in the registry and in messages (a subclass that sets none
+    #: is known by its class name).
     driver_name: ClassVar[str] = "base"
-    #: True when the backend's own hardware clock paces the exchange (the
-    #: loop then does not sleep between cycles).
-    hardware_timed: ClassVar[bool] = False
+    #: What the driver can do (see :class:`Capabilities`); nothing by default.
+    #: A backend whose abilities depend on its settings sets
+    #: ``self.capabilities`` in ``__init__``.
+    capabilities: Capabilities = Capabilities()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "driver_name" not in cls.__dict__ and cls.driver_name == RigDriver.driver_name:
+            cls.driver_name = cls.__name__
+        check_declaration(cls, cls.capabilities, cls.driver_name)
 
     def __init__(self, rig: RigConfig, settings: Mapping[str, Any] | None = None) -> None:
         self.rig = rig
@@ -177,6 +198,7 @@ class RigDriver:
         descriptions the recording and monitoring use)."""
         return {
             "driver": self.driver_name,
+            "capabilities": self.capabilities.to_dict(),
             "sample_rate_hz": self.sample_rate,
             "channels": [c.to_dict() for c in self.channels],
             "actuators": list(self.actuator_names),
@@ -205,8 +227,27 @@ class RigDriver:
             raise DriverError(f"{self.driver_name}: {hook[4:]} failed: {exc}") from exc
         self.state = target
 
+    def check_capabilities(self) -> Capabilities:
+        """This driver's :attr:`capabilities`, checked against its methods.
+
+        Raises
+        ------
+        DriverError
+            An unsound declaration (see :func:`drivers.capabilities.check_declaration`).
+        """
+        return check_declaration(type(self), self.capabilities, self.driver_name)
+
     def configure(self) -> None:
-        """UNCONFIGURED -> INACTIVE: open I/O, start reading sensors."""
+        """UNCONFIGURED -> INACTIVE: open I/O, start reading sensors.
+
+        Raises
+        ------
+        DriverError
+            The I/O could not be opened, or the driver's capabilities are
+            unsound (checked before any I/O).
+        """
+        if self.state is State.UNCONFIGURED:
+            self.check_capabilities()
         self._closed = False
         self._transition((State.UNCONFIGURED,), State.INACTIVE, "_on_configure")
 
@@ -369,6 +410,75 @@ class RigDriver:
         """Backend hook: honour ``setpoints`` if ``active`` (else hold), fill
         ``frame.values`` and ``frame.timestamp``, return the status bits."""
         raise NotImplementedError(f"driver {self.driver_name!r} does not implement _exchange")
+
+    # -- optional hooks (declared in capabilities) ---------------------------------
+
+    def _lacks(self, capability: str, what: str) -> CapabilityError:
+        return CapabilityError(
+            f"driver {self.driver_name!r} cannot {what}: it does not declare the "
+            f"{capability!r} capability (drivers.base.Capabilities)"
+        )
+
+    def exchange_block_speculative(
+        self, setpoints: np.ndarray, values: np.ndarray, timestamps: np.ndarray,
+        statuses: np.ndarray,
+    ) -> object | None:
+        """Exchange ``n`` cycles that :meth:`rewind` can take back (``rewind``
+        capability; virtual time only). Called in the drive loop.
+
+        Parameters
+        ----------
+        setpoints : numpy.ndarray, shape (n, n_actuators)
+            Setpoints (m), finite.
+        values : numpy.ndarray, shape (n, n_channels)
+            Filled with the readings, exactly as ``n`` calls of :meth:`exchange`
+            would give them.
+        timestamps : numpy.ndarray, shape (n,)
+            Filled with the frame times (s).
+        statuses : numpy.ndarray of int, shape (n,)
+            Filled with each frame's status word.
+
+        Returns
+        -------
+        object or None
+            A snapshot to pass to :meth:`rewind`, or None when nothing was
+            exchanged (the caller then takes the per-cycle path). The default
+            exchanges nothing and returns None.
+        """
+        return None
+
+    def rewind(self, snapshot: object) -> None:
+        """Undo the cycles since :meth:`exchange_block_speculative` returned
+        ``snapshot`` (``rewind`` capability).
+
+        Raises
+        ------
+        CapabilityError
+            The driver does not declare ``rewind`` (the default).
+        """
+        raise self._lacks("rewind", "rewind exchanged cycles")
+
+    def snapshot_state(self) -> bytes:
+        """The rig's whole internal state as bytes (``state_snapshot``
+        capability), for an iteration session to save after each play.
+
+        Raises
+        ------
+        CapabilityError
+            The driver does not declare ``state_snapshot`` (the default).
+        """
+        raise self._lacks("state_snapshot", "save its state")
+
+    def restore_state(self, state: bytes) -> None:
+        """Put back a state from :meth:`snapshot_state` (``state_snapshot``
+        capability; the driver configured).
+
+        Raises
+        ------
+        CapabilityError
+            The driver does not declare ``state_snapshot`` (the default).
+        """
+        raise self._lacks("state_snapshot", "restore a saved state")
 
 
 # ------------------------------------------------------------------------ registry

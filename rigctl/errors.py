@@ -15,6 +15,7 @@ them into a trip.
 from __future__ import annotations
 
 __all__ = [
+    "CapabilityError",
     "ConfigError",
     "DriveLimitError",
     "DriverDependencyError",
@@ -127,3 +128,14 @@ class DriverDependencyError(DriverError, ImportError):
 class DriverStateError(DriverError):
     """A lifecycle transition that is not allowed from the current state
     (for example ``activate()`` on an UNCONFIGURED driver)."""
+
+
+class CapabilityError(InputError, DriverError):
+    """A request the driver cannot honour because it does not declare the
+    capability (see :class:`drivers.base.Capabilities`); raised before the
+    driver is activated, so nothing has moved. The CLI exits 2.
+
+    Examples: ``rigctl play --virtual`` on the CAN driver (its rig runs on the
+    wall clock: a loop that does not sleep would play the drive faster than
+    real time); ``rewind()`` on a driver that cannot take cycles back.
+    """

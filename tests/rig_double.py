@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.base import Frame, RigDriver, State, Status
+from drivers.base import Capabilities, Frame, RigDriver, State, Status
 
 
 class LagRig(RigDriver):
     driver_name = "lagrig"
+    # It advances one period per exchange and nothing else moves it: a simulation.
+    capabilities = Capabilities(virtual_time=True)
 
     def __init__(self, rig, settings=None, *, tau_s=0.002, start_position=None, noise=1e-6, seed=0):
         super().__init__(rig, settings or {})

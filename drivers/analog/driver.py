@@ -5,10 +5,13 @@ Backends (``[driver.settings] backend``):
 
 ``sim`` (default)
     :class:`drivers.analog.sim_daq.SimDaqBackend`, the simulated rig behind a
-    pretend card with quantising converters.
+    pretend card with quantising converters; virtual time.
 ``nidaqmx``
     :class:`drivers.analog.nidaqmx_backend.NidaqmxBackend`, hardware-timed
     NI-DAQmx tasks (optional dependency ``rigctl[nidaqmx]``).
+
+A backend declares ``virtual_time`` and ``hardware_timed`` (class
+attributes); the driver's :class:`~drivers.base.Capabilities` are those.
 
 Calibrations: each measured channel's ``calibration`` (volts -> units) from
 the rig file, each actuator's from ``ao_calibration`` (volts -> m). For the
@@ -33,7 +36,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from drivers.analog.calibration import Calibration, CalibrationSet, default_calibration
-from drivers.base import Frame, RigDriver, State, Status
+from drivers.base import Capabilities, Frame, RigDriver, State, Status
 from rigctl.config import CalibrationConfig, RigConfig, format_validation_error
 from rigctl.errors import ConfigError
 
@@ -111,7 +114,12 @@ class AnalogDriver(RigDriver):
         self._rail_lo = ai_ranges[:, 0] + 0.5 * lsb
         self._rail_hi = ai_ranges[:, 1] - 0.5 * lsb
         self.backend = backend if backend is not None else self._make_backend()
-        self.hardware_timed = bool(getattr(self.backend, "hardware_timed", False))
+        # The backend says how it is clocked (a backend that declares neither
+        # is taken for software-timed hardware: paced by the loop's wall clock).
+        self.capabilities = Capabilities(
+            virtual_time=bool(getattr(self.backend, "virtual_time", False)),
+            hardware_timed=bool(getattr(self.backend, "hardware_timed", False)),
+        )
         self._hold = np.array([a.home_m for a in rig.actuators], dtype=float)
         self._last_setpoints = self._hold.copy()
         self._alloc(1)

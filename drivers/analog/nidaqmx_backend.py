@@ -73,7 +73,9 @@ class NidaqmxBackend:
         Read and write timeout (s).
     """
 
+    #: The card's sample clock paces the exchange (the loop must not sleep).
     hardware_timed = True
+    virtual_time = False
     name = "nidaqmx"
 
     def __init__(

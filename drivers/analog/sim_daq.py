@@ -66,6 +66,8 @@ class SimDaqBackend:
         A plant with the SimulatedRig interface (tests).
     """
 
+    #: The plant advances only when exchanged: the driver may run in virtual time.
+    virtual_time = True
     hardware_timed = False
     name = "sim"
 

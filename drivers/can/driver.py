@@ -36,7 +36,7 @@ from typing import Any
 import can
 import numpy as np
 
-from drivers.base import Frame, RigDriver, State, Status
+from drivers.base import Capabilities, Frame, RigDriver, State, Status
 from drivers.can.codec import RIG_STATE_FAULT, RigCanCodec
 from drivers.can.settings import open_bus, parse_can_settings
 from rigctl.errors import DriverError, DriverStateError
@@ -100,8 +100,11 @@ class CanDriver(RigDriver):
         self.heartbeat_timeout_s = s.heartbeat_timeout_s or rig.safety.heartbeat_timeout_s
         self.rx_timeout_s = s.rx_timeout_s or max(2.0 * self.period_s, 0.005)
         # A rig on its own clock answers each setpoint at its next tick, so
-        # waiting for the echo paces the loop by the rig's clock.
-        self.hardware_timed = s.rig_clock
+        # waiting for the echo paces the loop by the rig's clock. Never
+        # virtual time: even a lock-step rig (or the emulator) is a rig that
+        # moves on the wall clock, so a loop that does not sleep would play
+        # the drive faster than real time.
+        self.capabilities = Capabilities(hardware_timed=s.rig_clock)
         self.codec = RigCanCodec(
             s.dbc_path(),
             [c.address or c.name for c in rig.channels],

@@ -4,17 +4,21 @@ registered as ``"sim"`` in :data:`drivers.base.BUILTIN_DRIVERS`.
 It runs on virtual time: an exchange advances the plant by one sample
 period and returns at once, so a loop on the virtual clock runs as fast as
 the machine allows, and a loop on the real-time clock paces it; the frame's
-timestamp is always the plant's time.
+timestamp is always the plant's time. It declares the capabilities a
+simulation has (:class:`~drivers.base.Capabilities`): virtual time,
+speculative blocks it can rewind, and its whole state (the plant: state
+vector, delay lines, noise generator, faults) as bytes for iteration sessions.
 """
 
 from __future__ import annotations
 
+import pickle
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
 
-from drivers.base import Frame, RigDriver, State, Status
+from drivers.base import Capabilities, Frame, RigDriver, State, Status
 from drivers.sim.faults import Fault
 from drivers.sim.plant import SimulatedRig
 from drivers.sim.settings import parse_settings
@@ -46,7 +50,7 @@ class SimDriver(RigDriver):
     """
 
     driver_name: ClassVar[str] = "sim"
-    hardware_timed: ClassVar[bool] = False
+    capabilities = Capabilities(virtual_time=True, rewind=True, state_snapshot=True)
 
     def __init__(self, rig: RigConfig, settings: Mapping[str, Any] | None = None) -> None:
         super().__init__(rig, settings)
@@ -157,17 +161,7 @@ class SimDriver(RigDriver):
         The drive loop in virtual time runs a block ahead, lets the supervisor
         judge it, and rewinds when a cycle of it needs the per-cycle path (a
         trip, an abort): a simulation can undo what a real rig cannot.
-
-        Parameters
-        ----------
-        setpoints : numpy.ndarray, shape (n, n_actuators)
-            Setpoints (m), finite.
-        values : numpy.ndarray, shape (n, n_channels)
-            Filled with the readings, as ``n`` calls of :meth:`exchange` give them.
-        timestamps : numpy.ndarray, shape (n,)
-            Filled with the frame times (s).
-        statuses : numpy.ndarray of int, shape (n,)
-            Filled with each frame's status word.
+        Parameters as :meth:`drivers.base.RigDriver.exchange_block_speculative`.
 
         Returns
         -------
@@ -197,6 +191,50 @@ class SimDriver(RigDriver):
     def rewind(self, snapshot: tuple) -> None:
         """Undo the cycles since :meth:`exchange_block_speculative` returned ``snapshot``."""
         self._require_plant().restore(snapshot)
+
+    # -- state for iteration sessions -------------------------------------------------
+
+    def snapshot_state(self) -> bytes:
+        """The plant (state vector, delay lines, noise generator, faults) as a pickle.
+
+        Raises
+        ------
+        DriverStateError
+            When the driver is not configured.
+        """
+        return pickle.dumps(self._require_plant(), protocol=pickle.HIGHEST_PROTOCOL)
+
+    def restore_state(self, state: bytes) -> None:
+        """Replace the plant by one from :meth:`snapshot_state` (driver configured).
+
+        The state is a pickle: load only states you saved yourself.
+
+        Raises
+        ------
+        DriverStateError
+            When the driver is not configured.
+        DriverError
+            When ``state`` is not a saved plant of a rig with these channels.
+        """
+        self._require_plant()
+        try:
+            plant = pickle.loads(state)
+        except Exception as exc:
+            raise DriverError(
+                f"{self.driver_name}: cannot read the saved rig state: {exc}"
+            ) from exc
+        if not isinstance(plant, SimulatedRig):
+            raise DriverError(
+                f"{self.driver_name}: the saved rig state holds a {type(plant).__name__}, "
+                f"not a simulated rig"
+            )
+        saved = [c.name for c in plant.rig.channels]
+        if saved != [c.name for c in self.rig.channels]:
+            raise DriverError(
+                f"{self.driver_name}: the saved rig state has channels {saved}, this rig "
+                f"{[c.name for c in self.rig.channels]}"
+            )
+        self.plant = plant
 
     def _exchange_block(self, setpoints: np.ndarray, values: np.ndarray,
                         timestamps: np.ndarray, active: bool) -> Status:

@@ -32,7 +32,10 @@ means). A third-party driver package copies this file (or puts rigctl's
             b.close()
 
 and runs pytest. Every test only uses the public :class:`drivers.base.RigDriver`
-interface, exchanging one frame per cycle, the way the drive loop does.
+interface, exchanging one frame per cycle, the way the drive loop does. What
+the driver declares in its :class:`drivers.base.Capabilities` is checked too
+(virtual time, rewind, hardware timing, state snapshots); a capability it does
+not declare is skipped.
 
 Expectations on the rig: actuators are position-controlled around their
 ``home_m``; a command of a few mm arrives at the actuator's
@@ -46,6 +49,7 @@ from __future__ import annotations
 
 import gc
 import math
+import time
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -307,6 +311,87 @@ class DriverConformance:
         d.reset()
         assert d.state is State.INACTIVE, d.state
         assert d.fault_reason == "", d.fault_reason
+
+    # -- declared capabilities --------------------------------------------------------
+    # What a driver declares in drivers.base.Capabilities is what the runtime
+    # relies on (virtual time, rewinding, pacing, saved state): each declared
+    # capability is checked here; an undeclared one is skipped.
+
+    def test_capabilities_are_sound_and_described(self, backend: Backend) -> None:
+        d = backend.driver
+        caps = d.check_capabilities()
+        assert d.describe()["capabilities"] == caps.to_dict()
+
+    def test_virtual_time_advances_only_when_exchanged(self, backend: Backend) -> None:
+        d = backend.driver
+        if not d.capabilities.virtual_time:
+            pytest.skip(f"{backend.name}: does not declare virtual_time")
+        d.configure()
+        d.activate()
+        home = np.tile(_home(d), (20, 1))
+        _, before, _ = run_cycles(d, home)
+        time.sleep(0.05)  # 50 periods of wall time: a virtual-time rig must not notice
+        _, after, _ = run_cycles(d, home)
+        steps = np.diff(np.concatenate([before, after]))
+        np.testing.assert_allclose(steps, d.period_s, rtol=1e-6, err_msg=(
+            "a virtual-time driver's frames must be one period apart per exchange, whatever "
+            "the wall clock did"))
+
+    def test_a_hardware_timed_driver_paces_the_exchange(self, backend: Backend) -> None:
+        d = backend.driver
+        if not d.capabilities.hardware_timed:
+            pytest.skip(f"{backend.name}: does not declare hardware_timed")
+        d.configure()
+        n = max(20, int(0.2 * d.sample_rate))
+        run_cycles(d, np.tile(_home(d), (5, 1)))
+        t0 = time.perf_counter()
+        run_cycles(d, np.tile(_home(d), (n, 1)))
+        elapsed = time.perf_counter() - t0
+        # The loop does not sleep for such a driver: its exchange must wait for
+        # the hardware, or the rig would be driven faster than real time.
+        assert elapsed >= 0.5 * n * d.period_s, (
+            f"{n} exchanges took {elapsed:.4f} s, under half of {n} periods: not paced")
+
+    def test_rewind_takes_a_speculative_block_back(self, backend: Backend) -> None:
+        d = backend.driver
+        if not d.capabilities.rewind:
+            pytest.skip(f"{backend.name}: does not declare rewind")
+        d.configure()
+        d.activate()
+        run_cycles(d, np.tile(_home(d), (10, 1)))
+        n = max(10, int(0.1 * d.sample_rate))
+        sp = np.tile(_home(d), (n, 1))
+        sp[:, 0] += _smooth_step(n, n // 2, backend.step_m)
+        values = np.empty((n, len(d.channels)))
+        stamps = np.empty(n)
+        statuses = np.zeros(n, dtype=np.int64)
+        snap = d.exchange_block_speculative(sp, values, stamps, statuses)
+        assert snap is not None, "an ACTIVE driver that declares rewind exchanged nothing"
+        d.rewind(snap)
+        again, again_stamps, again_status = run_cycles(d, sp)
+        # After the rewind the same cycles, one by one, read exactly what the
+        # block read: the loop's speculative blocks are then the per-cycle run.
+        np.testing.assert_array_equal(values, again)
+        np.testing.assert_array_equal(stamps, again_stamps)
+        assert [int(s) for s in statuses] == [int(s) for s in again_status]
+
+    def test_state_snapshot_restores_the_readings(self, backend: Backend) -> None:
+        d = backend.driver
+        if not d.capabilities.state_snapshot:
+            pytest.skip(f"{backend.name}: does not declare state_snapshot")
+        d.configure()
+        d.activate()
+        run_cycles(d, np.tile(_home(d), (20, 1)))
+        saved = d.snapshot_state()
+        assert isinstance(saved, bytes), f"snapshot_state() gave {type(saved).__name__}"
+        n = max(10, int(0.1 * d.sample_rate))
+        sp = np.tile(_home(d), (n, 1))
+        sp[:, -1] += _smooth_step(n, n // 2, backend.step_m)
+        first, first_stamps, _ = run_cycles(d, sp)
+        d.restore_state(saved)
+        again, again_stamps, _ = run_cycles(d, sp)
+        np.testing.assert_array_equal(first, again)
+        np.testing.assert_array_equal(first_stamps, again_stamps)
 
     # -- close ------------------------------------------------------------------------
 

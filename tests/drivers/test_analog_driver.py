@@ -11,7 +11,7 @@ import pytest
 
 from drivers.analog import AnalogDriver
 from drivers.analog.sim_daq import SimDaqBackend, quantise
-from drivers.base import Status, create_driver
+from drivers.base import Capabilities, Status, create_driver
 from drivers.sim.plant import SimulatedRig
 from rigctl.config import CalibrationConfig
 from rigctl.errors import ConfigError, DriverDependencyError
@@ -32,7 +32,9 @@ def ramp(n, target=(0.01, -0.01)):
 def test_registry_builds_the_analog_driver_on_the_sim_daq(rig):
     drv = create_driver(rig)
     assert isinstance(drv, AnalogDriver) and isinstance(drv.backend, SimDaqBackend)
-    assert not drv.hardware_timed
+    # the simulated DAQ is a simulation: virtual time, not clocked by hardware
+    assert drv.capabilities == Capabilities(virtual_time=True)
+    assert drv.describe()["capabilities"]["virtual_time"]
     drv.close()
 
 

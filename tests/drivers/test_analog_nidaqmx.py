@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from drivers.analog import AnalogDriver
-from drivers.base import State, Status
+from drivers.base import Capabilities, State, Status
 from rigctl.errors import ConfigError
 
 nidaqmx = pytest.importorskip("nidaqmx", reason="nidaqmx not installed (pip install nidaqmx)")
@@ -91,7 +91,7 @@ def card():
 
 def test_nidaqmx_tasks_are_hardware_timed_without_regeneration(hw_rig, card):
     with AnalogDriver(hw_rig, HW) as drv:
-        assert drv.hardware_timed
+        assert drv.capabilities == Capabilities(hardware_timed=True)  # the card's clock
         drv.configure()
         ai, ao = card.named("rigctl-ai"), card.named("rigctl-ao")
         const = nidaqmx.constants

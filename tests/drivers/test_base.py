@@ -10,6 +10,7 @@ import pytest
 
 from drivers.base import (
     BUILTIN_DRIVERS,
+    Capabilities,
     RigDriver,
     State,
     Status,
@@ -17,6 +18,7 @@ from drivers.base import (
     load_driver_class,
 )
 from rigctl.errors import (
+    CapabilityError,
     DriverDependencyError,
     DriverError,
     DriverNotFoundError,
@@ -231,3 +233,95 @@ def test_hook_failure_during_configure_is_a_driver_error(rig_config):
         d.configure()
     assert d.state is State.FAULT
     d.close()
+
+
+# ---------------------------------------------------------------- capabilities
+
+
+def test_capabilities_default_to_none_and_are_described(rig_config):
+    assert RigDriver.capabilities == Capabilities()
+    assert Capabilities().declared() == ()
+    d = EchoDriver(rig_config)
+    assert d.capabilities.to_dict() == {"virtual_time": False, "rewind": False,
+                                        "hardware_timed": False, "state_snapshot": False}
+    assert d.describe()["capabilities"] == d.capabilities.to_dict()
+    assert Capabilities(virtual_time=True, rewind=True).declared() == ("virtual_time", "rewind")
+    with pytest.raises(TypeError, match=r"Capabilities\.rewind must be True or False, got 1"):
+        Capabilities(rewind=1)
+
+
+def test_optional_hooks_have_safe_defaults_that_name_the_capability(rig_config):
+    d = EchoDriver(rig_config)
+    d.configure()
+    d.activate()
+    n = 3
+    sp = np.zeros((n, 2))
+    assert d.exchange_block_speculative(sp, np.zeros((n, len(d.channels))), np.zeros(n),
+                                        np.zeros(n, dtype=np.int64)) is None
+    assert d.t == 0.0  # nothing exchanged
+    for call, cap in ((lambda: d.rewind(None), "rewind"),
+                      (d.snapshot_state, "state_snapshot"),
+                      (lambda: d.restore_state(b""), "state_snapshot")):
+        with pytest.raises(CapabilityError, match=rf"driver 'echo' cannot .*: it does not "
+                           rf"declare the '{cap}' capability"):
+            call()
+    d.close()
+
+
+@pytest.mark.parametrize(
+    ("caps", "methods", "match"),
+    [(Capabilities(rewind=True), {}, r"'rewind' capability but does not implement "
+      r"exchange_block_speculative\(\), rewind\(\)"),
+     (Capabilities(rewind=True), {"rewind": lambda self, s: None},
+      r"does not implement exchange_block_speculative\(\)$"),
+     (Capabilities(rewind=True), {"rewind": None, "exchange_block_speculative": None},
+      r"does not implement exchange_block_speculative\(\), rewind\(\)"),
+     (Capabilities(state_snapshot=True), {"snapshot_state": lambda self: b""},
+      r"'state_snapshot' capability but does not implement restore_state\(\)"),
+     (Capabilities(virtual_time=True, hardware_timed=True), {},
+      "declares both virtual_time .* and hardware_timed"),
+     ({"virtual_time": True}, {}, "capabilities must be a drivers.base.Capabilities, got dict")],
+)
+def test_an_unsound_declaration_fails_when_the_class_is_defined(caps, methods, match):
+    with pytest.raises(DriverError, match=rf"^driver 'Lab'\W.*{match}"):
+        type("Lab", (EchoDriver,), {"driver_name": "Lab", "capabilities": caps, **methods})
+
+
+def test_a_sound_declaration_with_its_methods_is_accepted(rig_config):
+    class Rewinding(EchoDriver):
+        capabilities = Capabilities(virtual_time=True, rewind=True, state_snapshot=True)
+
+        def exchange_block_speculative(self, setpoints, values, timestamps, statuses):
+            return None
+
+        def rewind(self, snapshot):
+            pass
+
+        def snapshot_state(self):
+            return b"state"
+
+        def restore_state(self, state):
+            self.restored = state
+
+    d = Rewinding(rig_config)
+    assert d.check_capabilities() is Rewinding.capabilities
+    d.configure()
+    assert d.snapshot_state() == b"state"
+    d.close()
+
+
+def test_a_declaration_set_per_instance_is_checked_before_any_io(rig_config):
+    d = EchoDriver(rig_config)
+    d.capabilities = Capabilities(state_snapshot=True)  # e.g. from a setting, without methods
+    with pytest.raises(DriverError, match="'echo' declares the 'state_snapshot' capability"):
+        d.configure()
+    assert d.calls == [] and d.state is State.UNCONFIGURED
+
+
+def test_a_driver_without_a_name_is_known_by_its_class_name():
+    class MyLabRig(RigDriver):
+        pass
+
+    assert MyLabRig.driver_name == "MyLabRig"
+    assert EchoDriver.driver_name == "echo"
+    assert type("Sub", (EchoDriver,), {}).driver_name == "echo"  # inherits a chosen name

@@ -12,7 +12,7 @@ import can.interfaces.virtual
 import numpy as np
 import pytest
 
-from drivers.base import State, Status, create_driver
+from drivers.base import Capabilities, State, Status, create_driver
 from drivers.can import CanDriver
 from drivers.can.emulator import CanRigEmulator
 from drivers.sim.plant import SimulatedRig
@@ -290,7 +290,9 @@ def test_sample_index_unwraps_past_16_bits(rig, channel):
 
 def test_paced_rig_runs_on_its_own_clock(rig, channel):
     with link(rig, channel, mode="paced", rig_clock=True) as (emu, drv):
-        assert drv.hardware_timed and not CanDriver(rig).hardware_timed
+        # rig_clock makes the driver hardware-timed; never virtual time, paced or not
+        assert drv.capabilities == Capabilities(hardware_timed=True)
+        assert CanDriver(rig).capabilities == Capabilities()
         drv.activate()
         stamps = []
         t0 = time.monotonic()

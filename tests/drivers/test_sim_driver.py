@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.base import State, Status, create_driver
+from drivers.base import Capabilities, State, Status, create_driver
 from drivers.sim import SimDriver, SimulatedRig
 from rigctl.config import load_rig_config
-from rigctl.errors import ConfigError, DriverStateError
+from rigctl.errors import ConfigError, DriverError, DriverStateError
 
 
 @pytest.fixture
@@ -258,3 +258,49 @@ def test_non_finite_setpoint_faults_without_touching_the_plant(rig, block):
         d.reset()
         v, _, _ = per_sample(d, np.zeros((3, 2)))
         assert np.all(np.isfinite(v))
+
+
+def test_declares_the_capabilities_of_a_simulation(rig):
+    caps = SimDriver(rig).capabilities
+    assert caps == Capabilities(virtual_time=True, rewind=True, state_snapshot=True)
+
+
+def test_state_snapshot_restores_the_run_bit_for_bit(rig):
+    """The saved state holds everything that shapes later readings (state
+    vector, delay line, noise generator, faults): after a restore the same
+    setpoints give the same readings, noise included, as after the snapshot."""
+    sp = drive(600)
+    d = SimDriver(rig)
+    d.configure()
+    d.activate()
+    per_sample(d, sp[:300])
+    d.inject_fault("dropout", "rear_lvdt", at_s=0.45)
+    saved = d.snapshot_state()
+    assert isinstance(saved, bytes)
+    first, t1, s1 = per_sample(d, sp[300:])
+    d.restore_state(saved)
+    again, t2, s2 = per_sample(d, sp[300:])
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(t1, t2)
+    assert s1 == s2 and Status.SENSOR_FAULT in s1  # the fault came back with the state
+    other = SimDriver(rig)  # a fresh rig does not give these readings: the test can fail
+    other.configure()
+    other.activate()
+    fresh, _, _ = per_sample(other, sp[300:])
+    assert not np.array_equal(fresh, first)
+    d.close()
+    other.close()
+
+
+def test_restore_state_refuses_what_is_not_a_saved_sim(rig):
+    import pickle
+
+    d = SimDriver(rig)
+    with pytest.raises(DriverStateError, match="not configured"):
+        d.restore_state(b"")
+    d.configure()
+    with pytest.raises(DriverError, match="cannot read the saved rig state"):
+        d.restore_state(b"not a pickle")
+    with pytest.raises(DriverError, match="holds a dict, not a simulated rig"):
+        d.restore_state(pickle.dumps({"x": 1}))
+    d.close()
