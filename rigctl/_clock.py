@@ -1,12 +1,17 @@
-"""Clocks of the drive loop and the real-time scheduling set-up.
+"""Clocks of the drive loop, the choice of one from the driver's
+capabilities, and the real-time scheduling set-up.
 
 :class:`RealTimeClock` sleeps to absolute deadlines (``next += period``),
 wakes early and spins the last ~200 us; a cycle that starts a whole period
 late counts the missed deadlines as overruns and skips them (no burst to
-catch up). :class:`VirtualClock` never sleeps (the simulated rig in virtual
-time). :func:`enter_realtime` pins the loop's thread to one CPU and asks for
-SCHED_FIFO, quietly doing without what the system does not permit.
-Re-exported by :mod:`rigctl.loop`.
+catch up). :class:`HardwareClock` never sleeps: a hardware-timed driver's
+exchange blocks until its own next sample, so the driver paces the loop.
+:class:`VirtualClock` never sleeps either (a simulation in virtual time).
+:func:`clock_for` is the one place a clock is chosen, from the driver's
+declared :class:`~drivers.base.Capabilities` (never its name), and refuses a
+clock the driver cannot run on. :func:`enter_realtime` pins the loop's
+thread to one CPU and asks for SCHED_FIFO, quietly doing without what the
+system does not permit. Re-exported by :mod:`rigctl.loop`.
 """
 
 from __future__ import annotations
@@ -14,16 +19,50 @@ from __future__ import annotations
 import contextlib
 import os
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["Clock", "RealTimeClock", "VirtualClock", "enter_realtime", "leave_realtime"]
+from rigctl.errors import CapabilityError, InputError
+
+if TYPE_CHECKING:
+    from drivers.base import RigDriver
+
+__all__ = [
+    "CLOCK_KINDS",
+    "Clock",
+    "HardwareClock",
+    "RealTimeClock",
+    "VirtualClock",
+    "clock_for",
+    "enter_realtime",
+    "leave_realtime",
+]
+
+#: The clocks a caller may ask for by name.
+CLOCK_KINDS = ("virtual", "realtime")
 
 
 class Clock:
     """Paces the loop. ``wait()`` returns when the next cycle may start and
-    gives its lateness (s); ``now()`` is the run time (s) since ``start()``."""
+    gives its lateness (s); ``now()`` is the run time (s) since ``start()``.
 
+    Attributes
+    ----------
+    kind : str
+        ``"virtual"``, ``"realtime"`` or ``"hardware"`` (what a run reports).
+    realtime : bool
+        The run is bound to the wall clock: the loop prepares for it (a
+        garbage collection before the schedule starts, CPU pinning,
+        SCHED_FIFO, a short GIL switch interval).
+    requires : str or None
+        The :class:`~drivers.base.Capabilities` field a driver must declare to
+        run on this clock. A clock that does not sleep needs a driver that
+        either is a simulation or paces itself; a clock of unknown kind is
+        taken for virtual time (the safe assumption).
+    """
+
+    kind = "virtual"
     realtime = False
+    requires: str | None = "virtual_time"
 
     def __init__(self) -> None:
         self.period_s = 1e-3
@@ -42,6 +81,9 @@ class Clock:
 
 class VirtualClock(Clock):
     """Virtual time: no sleeping, cycle ``n`` starts at ``n * period``."""
+
+    kind = "virtual"
+    requires = "virtual_time"
 
     def start(self, period_s: float) -> None:
         super().start(period_s)
@@ -73,7 +115,9 @@ class RealTimeClock(Clock):
         overshoots by tens of microseconds, the spin does not.
     """
 
+    kind = "realtime"
     realtime = True
+    requires = None
 
     def __init__(self, spin_s: float = 200e-6) -> None:
         super().__init__()
@@ -104,6 +148,99 @@ class RealTimeClock(Clock):
 
     def now(self) -> float:
         return time.perf_counter() - self._t0
+
+
+class HardwareClock(Clock):
+    """The driver's clock paces the loop: ``wait()`` never sleeps, the
+    hardware-timed driver's exchange blocks until its next sample.
+
+    The hardware's oscillator drifts from ``time.perf_counter`` (tens of ppm),
+    so an absolute wall-clock schedule would report a growing lateness on a
+    rig that keeps perfect time. Lateness is therefore measured from the
+    previous cycle's start: how much longer than one period the loop took to
+    come back for the next sample (0 when it was back in time; a buffered
+    backend that returns early does not make the next cycle "early").
+    Whole periods beyond that count as overruns, the samples the hardware
+    clocked while the loop was away.
+    """
+
+    kind = "hardware"
+    realtime = True
+    requires = "hardware_timed"
+
+    def start(self, period_s: float) -> None:
+        super().start(period_s)
+        self._t0 = time.perf_counter()
+        self._prev = None
+
+    def wait(self) -> float:
+        now = time.perf_counter()
+        prev, self._prev = self._prev, now
+        if prev is None:
+            return 0.0
+        late = now - prev - self.period_s
+        if late <= 0.0:
+            return 0.0
+        self.overruns += int(late / self.period_s)
+        return late
+
+    def now(self) -> float:
+        return time.perf_counter() - self._t0
+
+
+def clock_for(driver: RigDriver, requested: str | Clock | None = None) -> Clock:
+    """The clock to run ``driver`` on, from its declared capabilities.
+
+    Call it before the driver is configured: a refusal then leaves the rig
+    untouched.
+
+    Parameters
+    ----------
+    driver : RigDriver
+    requested : {"virtual", "realtime"} or Clock, optional
+        None: virtual time for a driver that declares ``virtual_time``, the
+        driver's own clock for one that declares ``hardware_timed``, the wall
+        clock otherwise. ``"realtime"`` paces any driver by the wall clock (a
+        simulation too), through its own clock when it is hardware-timed.
+        ``"virtual"`` needs ``virtual_time``. A :class:`Clock` is used as
+        given once the driver is known to be able to run on it.
+
+    Raises
+    ------
+    CapabilityError
+        The driver cannot run on the requested clock (nothing has moved).
+    InputError
+        An unknown clock name.
+    DriverError
+        The driver's capabilities are unsound.
+    """
+    caps = driver.check_capabilities()
+    if isinstance(requested, Clock):
+        clock = requested
+    elif requested is None:
+        clock = (VirtualClock() if caps.virtual_time
+                 else HardwareClock() if caps.hardware_timed else RealTimeClock())
+    elif requested == "virtual":
+        clock = VirtualClock()
+    elif requested == "realtime":
+        clock = HardwareClock() if caps.hardware_timed else RealTimeClock()
+    else:
+        raise InputError(f"clock must be 'virtual' or 'realtime', got {requested!r}")
+    need = clock.requires
+    if need is not None and not getattr(caps, need):
+        name = driver.driver_name
+        if need == "virtual_time":
+            raise CapabilityError(
+                f"driver {name!r} cannot run in virtual time: it does not declare the "
+                f"virtual_time capability, so its rig moves on the wall clock and a loop that "
+                f"does not sleep would play the drive faster than real time; nothing moved "
+                f"(use the real-time clock: --realtime or no clock option)"
+            )
+        raise CapabilityError(
+            f"driver {name!r} cannot run on a {clock.kind} clock: it does not declare the "
+            f"{need} capability; nothing moved"
+        )
+    return clock
 
 
 def enter_realtime(priority: int) -> tuple[Any, Any, str]:

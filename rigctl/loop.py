@@ -9,12 +9,16 @@ Design (after ros2_control's controller manager):
   starts a whole period late counts the missed deadlines as overruns and
   skips them (no burst to catch up: each executed cycle sends the next
   setpoint, so the drive stretches in time rather than jumping).
-  :class:`VirtualClock` never sleeps: the simulated rig runs in virtual time
-  as fast as the machine allows.
+  :class:`VirtualClock` never sleeps: a simulation runs in virtual time as
+  fast as the machine allows. :class:`HardwareClock` never sleeps either: a
+  hardware-timed driver's exchange waits for its own clock. The clock is
+  chosen by :func:`clock_for` from the driver's declared
+  :class:`~drivers.base.Capabilities`; virtual time on a driver that does not
+  declare it is refused before anything moves.
 * **Speculative blocks (virtual time only).** One exchange and one
   supervisor check per cycle cost ~25 us of Python per cycle, ten times the
-  simulated physics. So in virtual time, with a driver that can rewind (the
-  simulated rig: ``exchange_block_speculative`` / ``rewind``), the loop
+  simulated physics. So in virtual time, with a driver that declares the
+  ``rewind`` capability (``exchange_block_speculative`` / ``rewind``), the loop
   exchanges up to :data:`SPECULATIVE_ROWS` cycles of the program in one call,
   and :meth:`Supervisor.check_block <rigctl.safety.Supervisor.check_block>`
   judges them all at once. When every cycle passes, the block stands: the
@@ -32,7 +36,7 @@ Design (after ros2_control's controller manager):
   trip, a step away from the ramp home.) An abort request is applied at the
   first cycle of the block in which it is seen: in virtual time an abort from
   another thread has no defined cycle anyway. Real hardware cannot rewind, so
-  the real-time clock, and any driver without these methods, take the
+  the wall clock, and any driver that does not declare ``rewind``, take the
   per-cycle path.
 * **No allocation or locks in the cycle.** The whole program of setpoints
   (ramp in, drive, ramp out) and all result buffers are built before the
@@ -65,7 +69,15 @@ import numpy as np
 
 from drivers.base import State, Status
 from rigctl._blocks import BlockConsumer, RunInfo, SampleBlock
-from rigctl._clock import Clock, RealTimeClock, VirtualClock, enter_realtime, leave_realtime
+from rigctl._clock import (
+    Clock,
+    HardwareClock,
+    RealTimeClock,
+    VirtualClock,
+    clock_for,
+    enter_realtime,
+    leave_realtime,
+)
 from rigctl.errors import DriveLimitError, DriverStateError, SafetyError
 from rigctl.safety import Supervisor, TripRecord, ramp, validate_drive
 from rigctl.signals import TimeHistory
@@ -80,12 +92,14 @@ __all__ = [
     "BlockConsumer",
     "Clock",
     "DriveLoop",
+    "HardwareClock",
     "LoopResult",
     "RealTimeClock",
     "RunInfo",
     "SampleBlock",
     "TimingStats",
     "VirtualClock",
+    "clock_for",
 ]
 
 #: Frames read with the actuators held before motion (s): the start position
@@ -117,7 +131,9 @@ class TimingStats:
 
     ``lateness_us`` and ``compute_us`` hold ``p50``, ``p99``, ``p999`` and
     ``max`` in microseconds: lateness is how long after its deadline a cycle
-    started, compute the time from that start to the end of the cycle's work.
+    started (on a hardware-timed driver's clock: how much more than one
+    period after the previous cycle's start, see :class:`HardwareClock`),
+    compute the time from that start to the end of the cycle's work.
     ``late_over_1ms`` counts cycles that started more than 1 ms late.
     """
 
@@ -202,9 +218,10 @@ class DriveLoop:
         next run). After an abort it is left INACTIVE.
     supervisor : Supervisor, optional
         Default: a new one for ``rig``.
-    clock : Clock, optional
-        Default :class:`VirtualClock` for the simulated rig (driver name
-        ``"sim"``), :class:`RealTimeClock` for everything else.
+    clock : {"virtual", "realtime"} or Clock, optional
+        Chosen from the driver's capabilities by :func:`clock_for` (default:
+        virtual time for a driver that declares ``virtual_time``, its own
+        clock for a hardware-timed one, the wall clock otherwise).
     consumers : sequence of BlockConsumer
     block_period_s : float, optional
         Time per block handed to consumers (s); default ``rig.monitoring.block_period_s``.
@@ -213,10 +230,16 @@ class DriveLoop:
     metadata : dict, optional
         Passed to the consumers in :class:`RunInfo`.
     speculative_rows : int, optional
-        Cycles per speculative block in virtual time with a driver that can
-        rewind (the simulated rig); default :data:`SPECULATIVE_ROWS`, 0 or 1
+        Cycles per speculative block in virtual time with a driver that
+        declares ``rewind``; default :data:`SPECULATIVE_ROWS`, 0 or 1
         for one exchange per cycle. Ignored otherwise. The run is the same
         bit for bit either way (see "Speculative blocks" in the module notes).
+
+    Raises
+    ------
+    CapabilityError
+        The driver cannot run on the requested clock (raised here, before the
+        driver is touched: nothing moved).
     """
 
     def __init__(
@@ -235,16 +258,13 @@ class DriveLoop:
         self.rig = rig
         self.driver = driver
         self.supervisor = supervisor or Supervisor(rig)
-        if clock is None:
-            clock = VirtualClock() if driver.driver_name == "sim" else RealTimeClock()
-        self.clock = clock
+        self.clock = clock = clock_for(driver, clock)
         self.consumers = tuple(consumers)
         period = rig.monitoring.block_period_s if block_period_s is None else block_period_s
         self.block_rows = max(1, round(period * rig.sample_rate_hz))
         self.realtime_priority = realtime_priority
         self.metadata = dict(metadata or {})
-        rewindable = (not clock.realtime and callable(getattr(clock, "advance", None))
-                      and callable(getattr(driver, "exchange_block_speculative", None)))
+        rewindable = driver.capabilities.rewind and isinstance(clock, VirtualClock)
         rows = SPECULATIVE_ROWS if speculative_rows is None else int(speculative_rows)
         #: Cycles per speculative block (0: one exchange per cycle), see the module notes.
         self.speculative_rows = rows if rewindable and rows >= 2 else 0

@@ -10,6 +10,11 @@ It can create and close its own driver (a one-shot command) or reuse one the
 caller owns (``driver=...``, a long-running service): a reused driver is left
 INACTIVE after a clean run or an abort, and in FAULT after a trip (the caller
 decides when to ``reset()`` it).
+
+The clock comes from the driver's declared capabilities
+(:func:`rigctl.loop.clock_for`), chosen before a driver made here is even
+configured: asking virtual time of a driver that cannot run in it raises
+:class:`~rigctl.errors.CapabilityError` with the rig untouched.
 """
 
 from __future__ import annotations
@@ -23,8 +28,8 @@ from typing import TYPE_CHECKING, Any, TextIO
 import numpy as np
 
 from drivers.base import State, create_driver
-from rigctl.errors import DriverStateError, InputError
-from rigctl.loop import BlockConsumer, Clock, DriveLoop, RealTimeClock, RunInfo, VirtualClock
+from rigctl.errors import DriverStateError
+from rigctl.loop import BlockConsumer, Clock, DriveLoop, RunInfo, clock_for
 from rigctl.record import McapRecorder
 from rigctl.safety import Supervisor, TripRecord, abort_on_signals, validate_drive
 from rigctl.signals import TimeHistory
@@ -36,7 +41,7 @@ if TYPE_CHECKING:
     from rigctl.config import RigConfig
     from rigctl.loop import SampleBlock, TimingStats
 
-__all__ = ["PlayResult", "ProgressDisplay", "default_clock", "make_clock", "play_drive"]
+__all__ = ["PlayResult", "ProgressDisplay", "play_drive"]
 
 
 @dataclass(frozen=True)
@@ -62,7 +67,8 @@ class PlayResult:
     ramp_in_s, ramp_out_s : float
         Ramp durations (s); after a trip ``ramp_out_s`` is the trip ramp.
     clock : str
-        ``"virtual"`` or ``"realtime"``.
+        ``"virtual"``, ``"realtime"`` (the loop slept to wall-clock deadlines)
+        or ``"hardware"`` (a hardware-timed driver paced the loop).
     consumer_errors : dict
         Consumer name -> error, for consumers that failed (the run went on).
     """
@@ -99,23 +105,6 @@ class PlayResult:
             "output": None if self.recording is None else str(self.recording),
             "consumer_errors": dict(self.consumer_errors),
         }
-
-
-def default_clock(rig: RigConfig, driver: RigDriver | None = None) -> str:
-    """``"virtual"`` for the simulated rig, ``"realtime"`` for everything else."""
-    name = driver.driver_name if driver is not None else rig.driver.name
-    return "virtual" if name == "sim" else "realtime"
-
-
-def make_clock(kind: str | Clock) -> Clock:
-    """A :class:`~rigctl.loop.Clock` from ``"virtual"`` / ``"realtime"`` (or pass one)."""
-    if isinstance(kind, Clock):
-        return kind
-    if kind == "virtual":
-        return VirtualClock()
-    if kind == "realtime":
-        return RealTimeClock()
-    raise InputError(f"clock must be 'virtual' or 'realtime', got {kind!r}")
 
 
 class ProgressDisplay(BlockConsumer):
@@ -217,7 +206,9 @@ def play_drive(
         A driver to reuse (UNCONFIGURED ones are configured; it is not
         closed). Default: one made from ``rig.driver``, closed afterwards.
     clock : {"virtual", "realtime"} or Clock, optional
-        Default: :func:`default_clock`.
+        See :func:`rigctl.loop.clock_for`; default: virtual time for a driver
+        that declares it, the driver's own clock for a hardware-timed one, the
+        wall clock otherwise.
     output : path, optional
         MCAP file to record the whole run to.
     consumers : sequence of BlockConsumer
@@ -232,6 +223,9 @@ def play_drive(
 
     Raises
     ------
+    CapabilityError
+        The driver cannot run on the requested clock; a driver made here was
+        not configured, a reused one not activated.
     DriveLimitError
         Pre-flight refused the drive; the driver was not activated.
     DriverStateError
@@ -247,10 +241,10 @@ def play_drive(
             + (f" ({driver.fault_reason})" if driver.fault_reason else "")
             + "; reset() it to INACTIVE before playing a drive"
         )
-    clock_obj = make_clock(clock or default_clock(rig, driver))
     if driver is None:
-        driver = create_driver(rig)
+        driver = create_driver(rig)  # no I/O until configured
     try:
+        clock_obj = clock_for(driver, clock)
         if driver.state is State.UNCONFIGURED:
             driver.configure()
         sinks: list[BlockConsumer] = []
@@ -295,6 +289,6 @@ def play_drive(
         samples=result.drive_samples_played,
         ramp_in_s=result.ramp_in_samples / fs,
         ramp_out_s=result.ramp_out_samples / fs,
-        clock="realtime" if clock_obj.realtime else "virtual",
+        clock=clock_obj.kind,
         consumer_errors=result.consumer_errors,
     )

@@ -177,3 +177,36 @@ def test_an_abort_between_plays_stops_the_session(tmp_path, short_target):
     assert res.iterations == 1
     assert "aborted before iteration 2" in res.notices
     assert not (tmp_path / "s" / "iter-002").exists()
+
+
+def test_resume_on_a_driver_without_state_snapshot_continues_from_the_stored_drives(
+    tmp_path, short_target
+):
+    """The rig state goes through the declared capability only: a driver
+    without state_snapshot saves none, and one resumed over a saved state
+    continues from the stored drives (as hardware does) and says so."""
+    import dataclasses
+
+    from drivers.sim import SimDriver
+
+    class NoState(SimDriver):  # the same physics, declaring no saved state
+        capabilities = dataclasses.replace(SimDriver.capabilities, state_snapshot=False)
+
+    from rigctl.iteration import IterationSettings
+
+    rig = quick_rig(tmp_path)
+    opts = {"handle_signals": False}
+    first = run_session(rig, short_target, tmp_path / "s", play_options=dict(opts),
+                        settings=IterationSettings.from_config(rig.iteration, max_iterations=1))
+    assert first.iterations == 1 and first.clock == "virtual"
+    assert (ses.iteration_dir(tmp_path / "s", 1) / ses.STATE_FILE).exists()  # the sim saved it
+    drv = NoState(rig)
+    resumed = resume_session(tmp_path / "s", driver=drv, play_options=dict(opts),
+                             max_iterations=2)
+    drv.close()
+    assert resumed.iterations == 2
+    assert any("cannot restore the saved rig state (no state_snapshot capability): "
+               "continuing from the stored drives" in n for n in resumed.notices)
+    # nothing saved for the iteration played by the driver without the capability
+    assert not (ses.iteration_dir(tmp_path / "s", 2) / ses.STATE_FILE).exists()
+    assert ses.snapshot_driver_state(NoState(rig)) is None

@@ -498,17 +498,6 @@ def test_realtime_run_reports_timing(rig_config):
     assert t.wall_s >= 0.9 * t.cycles / FS
 
 
-def test_default_clock_virtual_only_for_the_sim(rig_config):
-    from rigctl.errors import InputError
-    from rigctl.play import default_clock, make_clock
-
-    assert default_clock(rig_config) == "virtual"  # driver.name = "sim"
-    assert default_clock(rig_config, LagRig(rig_config)) == "realtime"
-    assert isinstance(DriveLoop(rig_config, LagRig(rig_config)).clock, RealTimeClock)
-    with pytest.raises(InputError, match="clock must be 'virtual' or 'realtime', got 'fast'"):
-        make_clock("fast")
-
-
 def test_abort_pending_before_the_run_moves_nothing(rig_config):
     from rigctl.safety import Supervisor
 

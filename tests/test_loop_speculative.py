@@ -7,6 +7,7 @@ exchange per cycle: the same readings, setpoints, blocks, events and trips.
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -76,8 +77,8 @@ def test_speculation_is_on_only_for_virtual_time_and_a_rewindable_driver(rig_con
     assert DriveLoop(rig_config, drv, clock=VirtualClock(), speculative_rows=1
                      ).speculative_rows == 0
 
-    class Plain(SimDriver):
-        exchange_block_speculative = None
+    class Plain(SimDriver):  # the same sim, declaring it cannot rewind
+        capabilities = dataclasses.replace(SimDriver.capabilities, rewind=False)
 
     assert DriveLoop(rig_config, Plain(rig_config), clock=VirtualClock()).speculative_rows == 0
     drv.close()

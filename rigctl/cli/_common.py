@@ -11,11 +11,33 @@ from typing import Any
 from rigctl.config import RigConfig, load_rig_config
 from rigctl.jsonsafe import to_jsonable
 
-__all__ = ["add_config_option", "add_json_option", "emit_json", "load_config", "to_jsonable"]
+__all__ = [
+    "add_clock_options",
+    "add_config_option",
+    "add_json_option",
+    "emit_json",
+    "load_config",
+    "to_jsonable",
+]
 
 
 def add_json_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def add_clock_options(group: argparse._ActionsContainer) -> None:
+    """``--realtime`` / ``--virtual`` (``args.clock``, None for the driver's default);
+    pass a mutually exclusive group."""
+    group.add_argument(
+        "--realtime", dest="clock", action="store_const", const="realtime",
+        help="pace the loop by the wall clock, or by a hardware-timed driver's own clock "
+             "(the default for a driver that does not declare virtual time)",
+    )
+    group.add_argument(
+        "--virtual", dest="clock", action="store_const", const="virtual",
+        help="run in virtual time, as fast as possible (the default for a driver that "
+             "declares it, such as the sim; refused, exit 2, for any other)",
+    )
 
 
 def add_config_option(p: argparse.ArgumentParser) -> None:

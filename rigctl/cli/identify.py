@@ -17,7 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from rigctl.cli._common import add_config_option, add_json_option, emit_json, load_config
+from rigctl.cli._common import (
+    add_clock_options,
+    add_config_option,
+    add_json_option,
+    emit_json,
+    load_config,
+)
 from rigctl.errors import InputError
 
 __all__ = ["parse_band", "register", "run"]
@@ -57,9 +63,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help="seed of the excitation")
     p.add_argument("--plot", metavar="OUT.png", help="plot magnitude, phase and coherence")
     p.add_argument("--no-monitor", action="store_true", help="do not publish over Zenoh")
+    add_clock_options(p.add_mutually_exclusive_group())
     add_config_option(p)
     add_json_option(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, clock=None)
 
 
 def _summary(ident, output: Path) -> dict:
@@ -75,7 +82,7 @@ def _summary(ident, output: Path) -> dict:
         "estimator": frf.estimator, "level_rms_m": ident.settings["level_used_rms_m"],
         "band_hz": band, "duration_s": ident.excitation.duration,
         "coherence_min_in_band": coh, "coherence_mean_in_band": mean,
-        "notices": list(ident.notices), "settings": ident.settings,
+        "notices": list(ident.notices), "settings": ident.settings, "clock": ident.clock,
     }  # fmt: skip
 
 
@@ -106,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     with open_monitor_for(rig, args, "identify") as monitor:
         opts: dict = {}
         attach_supervisor(monitor, rig, opts)
-        ident = identify_rig(rig, settings, progress=progress, **opts)
+        ident = identify_rig(rig, settings, progress=progress, clock=args.clock, **opts)
     save_identification(output, ident)
     summary = _summary(ident, output)
     if args.plot:
@@ -123,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
           f"drives, {summary['n_frequencies']} lines at {summary['resolution_hz']:.4g} Hz, "
           f"{summary['n_averages']} averages ({summary['estimator']})")
     print(f"excitation {1e3 * summary['level_rms_m']:.3g} mm RMS, {band_text(summary['band_hz'])}, "
-          f"{summary['duration_s']:.0f} s")
+          f"{summary['duration_s']:.0f} s [{summary['clock']} clock]")
     print(f"{'response':<16}{'coherence min':>14}{'mean':>8}")
     for n in summary["outputs"]:
         print(f"{n:<16}{summary['coherence_min_in_band'][n]:>14.3f}"

@@ -7,7 +7,9 @@ then plays, compares and updates until every target channel's RMS error is
 within ``--tolerance-pct`` or ``--max-iterations`` is reached. Everything is
 written to a session directory (``--session``, default
 ``./sessions/<timestamp>/``) that ``--resume SESSION`` continues after a crash.
-Exit 0 converged, 1 not converged or tripped, 2 bad input.
+The clock follows the driver's declared capabilities (``--realtime`` /
+``--virtual`` as for ``rigctl play``). Exit 0 converged, 1 not converged or
+tripped, 2 bad input.
 """
 
 from __future__ import annotations
@@ -18,7 +20,13 @@ from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
-from rigctl.cli._common import add_config_option, add_json_option, emit_json, load_config
+from rigctl.cli._common import (
+    add_clock_options,
+    add_config_option,
+    add_json_option,
+    emit_json,
+    load_config,
+)
 from rigctl.errors import InputError
 
 __all__ = ["attach_supervisor", "open_monitor_for", "register", "run"]
@@ -56,9 +64,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="session directory (default ./sessions/<UTC timestamp>/)")
     p.add_argument("--resume", metavar="SESSION", help="continue a session after a crash")
     p.add_argument("--no-monitor", action="store_true", help="do not publish over Zenoh")
+    add_clock_options(p.add_mutually_exclusive_group())
     add_config_option(p)
     add_json_option(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, clock=None)
 
 
 def open_monitor_for(rig: Any, args: argparse.Namespace, activity: str):
@@ -144,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--{name.replace('_', '-')} must be > 0, got {v:g}")
     if args.max_iterations is not None and args.max_iterations < 1:
         raise InputError(f"--max-iterations must be >= 1, got {args.max_iterations}")
-    play_options: dict[str, Any] = {}
+    play_options: dict[str, Any] = {"clock": args.clock}
     if not args.json and sys.stdout.isatty():
         play_options["progress"] = ProgressDisplay(sys.stdout)
     if args.resume is not None:
@@ -178,7 +187,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         print("\n".join(_table(result)))
         word = "converged" if result.converged else f"NOT converged ({result.stopped})"
-        print(f"{word} after {result.iterations} iterations; session {result.session}")
+        print(f"{word} after {result.iterations} iterations [{result.clock} clock]; "
+              f"session {result.session}")
         if result.best_drive is not None:
             print(f"best drive: {result.best_drive} (iteration {result.best_iteration})")
     return 0 if result.converged else 1

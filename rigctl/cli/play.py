@@ -2,7 +2,9 @@
 
 Validates the drive against the rig (nothing moves on a bad one, exit 2),
 ramps in from the actuators' positions, plays, ramps out to home, records the
-whole run to MCAP with ``-o`` and prints a summary. Exit 0 after a clean run,
+whole run to MCAP with ``-o`` and prints a summary. The clock follows the
+driver's declared capabilities; ``--virtual`` on a driver that cannot run in
+virtual time exits 2 before anything moves. Exit 0 after a clean run,
 1 after a trip or an abort, 2 on bad input or configuration.
 """
 
@@ -12,7 +14,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from rigctl.cli._common import add_config_option, add_json_option, emit_json, load_config
+from rigctl.cli._common import (
+    add_clock_options,
+    add_config_option,
+    add_json_option,
+    emit_json,
+    load_config,
+)
 from rigctl.errors import InputError
 from rigctl.signals import TimeHistory
 
@@ -62,10 +70,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", metavar="RESPONSE.mcap",
                    help="record the run to this MCAP file")
     clock = p.add_mutually_exclusive_group()
-    clock.add_argument("--realtime", dest="clock", action="store_const", const="realtime",
-                       help="pace the loop by the wall clock (default for hardware drivers)")
-    clock.add_argument("--virtual", dest="clock", action="store_const", const="virtual",
-                       help="run in virtual time, as fast as possible (default for the sim)")
+    add_clock_options(clock)
     p.add_argument("--no-monitor", action="store_true",
                    help="do not publish live data over Zenoh")
     add_config_option(p)
@@ -82,7 +87,7 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
         f"ramp in {result.ramp_in_s:.2f} s, ramp out {result.ramp_out_s:.2f} s, "
         f"{t.cycles} cycles",
     ]
-    if result.clock == "realtime":
+    if result.clock != "virtual":
         lines.append(
             f"lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, p99.9 {lat['p999']:.0f} "
             f"us, max {lat['max']:.0f} us; {t.overruns} overruns"

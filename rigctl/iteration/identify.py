@@ -139,6 +139,9 @@ class Identification:
         :meth:`IdentifySettings.to_dict` plus the level actually used.
     notices : list of str
         What the operator should know (a level scaled down to fit).
+    clock : str
+        The clock the excitation was played on (``"virtual"``, ``"realtime"``
+        or ``"hardware"``, see :class:`rigctl.play.PlayResult`).
     """
 
     frf: FrequencyResponse
@@ -146,6 +149,7 @@ class Identification:
     response: TimeHistory
     settings: dict[str, Any]
     notices: list[str] = field(default_factory=list)
+    clock: str = ""
 
 
 def _generate(rig: RigConfig, s: IdentifySettings, level: float) -> Excitation:
@@ -224,6 +228,7 @@ def identify_rig(
     consumers: tuple = (),
     handle_signals: bool = True,
     supervisor: Any = None,
+    clock: Any = None,
 ) -> Identification:
     """Play an identification excitation and estimate the FRF.
 
@@ -236,11 +241,14 @@ def identify_rig(
         A configured driver to reuse (left INACTIVE), else one is made.
     outputs : list of str, optional
         Response channels (default every measured channel).
-    progress, consumers, handle_signals, supervisor
-        Passed to :func:`rigctl.play.play_drive`.
+    progress, consumers, handle_signals, supervisor, clock
+        Passed to :func:`rigctl.play.play_drive` (``clock``: see
+        :func:`rigctl.loop.clock_for`).
 
     Raises
     ------
+    CapabilityError
+        The driver cannot run on the requested clock (nothing moved).
     DriveLimitError
         Refused before anything moved (see :func:`plan_excitation`).
     SafetyError
@@ -252,7 +260,7 @@ def identify_rig(
     ex, notices = plan_excitation(rig, s)
     result = play_drive(
         rig, ex.drive, driver=driver, progress=progress, consumers=consumers,
-        handle_signals=handle_signals, supervisor=supervisor,
+        handle_signals=handle_signals, supervisor=supervisor, clock=clock,
         metadata={"command": "rigctl identify"},
     )  # fmt: skip
     if result.tripped:
@@ -280,7 +288,7 @@ def identify_rig(
         {**frf.settings, "identification": used}, frf.n_averages,
         frf.ordinary_coherence, frf.partial_coherence,
     )  # fmt: skip
-    return Identification(frf, ex.drive, response, used, notices)
+    return Identification(frf, ex.drive, response, used, notices, clock=result.clock)
 
 
 def save_identification(path: str | Path, ident: Identification) -> Path:

@@ -10,9 +10,10 @@ brought within the actuator limits first (:mod:`rigctl.iteration.limits`).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -48,6 +49,8 @@ class SessionResult:
     stopped: str | None = None
     notices: list[str] = field(default_factory=list)
     initial_drive: dict[str, Any] | None = None
+    #: The clock the plays ran on ("virtual", "realtime", "hardware").
+    clock: str | None = None
 
     @property
     def best_drive(self) -> Path | None:
@@ -71,7 +74,7 @@ class SessionResult:
             "best_drive": None if self.best_drive is None else str(self.best_drive),
             "best_iteration": self.best_iteration, "tripped": self.tripped,
             "stopped": self.stopped, "notices": list(self.notices),
-            "initial_drive": self.initial_drive,
+            "initial_drive": self.initial_drive, "clock": self.clock,
         }  # fmt: skip
 
 
@@ -121,6 +124,7 @@ class _Runner:
         self.history: list[dict[str, Any]] = []
         self.notices: list[str] = []
         self.initial_info: dict[str, Any] | None = None
+        self.clock: str | None = None
 
     def emit(self, kind: str, **data: Any) -> None:
         if kind == "notice":
@@ -147,7 +151,7 @@ class _Runner:
         best = it.best[0] if it is not None and it.best is not None else None
         converged = bool(self.history) and stopped == "converged"
         res = SessionResult(self.path, converged, len(self.history), self.history, best,
-                            tripped, stopped, list(self.notices), self.initial_info)
+                            tripped, stopped, list(self.notices), self.initial_info, self.clock)
         ses.write_json_atomic(self.path / ses.SUMMARY_FILE,
                               {**res.to_dict(), "finished": done, "updated": time.time()})
         return res
@@ -336,6 +340,8 @@ def run_session(
 
     Raises
     ------
+    CapabilityError
+        The driver cannot run on the requested clock (nothing moved).
     InputError
         A bad target (unknown channel, wrong rate, NaN, too short), a bad FRF
         file, a session directory already in use.
@@ -351,61 +357,80 @@ def run_session(
         check_target_length(target.target, load_frf(frf_file), source=str(target_path))
     else:
         check_target_length(target.target, segment_s=ident.segment_s, source=str(target_path))
-    path.mkdir(parents=True, exist_ok=True)
-    from rigctl.io.mcap import write_mcap
+    options = dict(play_options or {})
+    with _session_driver(rig, driver, options) as drv:
+        path.mkdir(parents=True, exist_ok=True)
+        from rigctl.io.mcap import write_mcap
 
-    topics = {"/target": target.target}
-    if target.model_drive is not None:
-        topics["/drive"] = target.model_drive
-    with ses.atomic_path(path / ses.TARGET_FILE) as tmp:
-        write_mcap(tmp, topics, metadata={"source": str(target_path)})
-    ses.write_json_atomic(path / ses.SESSION_FILE, _session_record(
-        rig, settings, ident, Path(target_path), None if frf_file is None else str(frf_file)))
-    runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
-                     play_options=dict(play_options or {}))
-    return _drive(runner, driver, ident, frf_file, completed=[])
+        topics = {"/target": target.target}
+        if target.model_drive is not None:
+            topics["/drive"] = target.model_drive
+        with ses.atomic_path(path / ses.TARGET_FILE) as tmp:
+            write_mcap(tmp, topics, metadata={"source": str(target_path)})
+        ses.write_json_atomic(path / ses.SESSION_FILE, _session_record(
+            rig, settings, ident, Path(target_path), None if frf_file is None else str(frf_file)))
+        runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
+                         play_options=options)
+        return _drive(runner, drv, ident, frf_file, completed=[])
 
 
-def _drive(runner: _Runner, driver: RigDriver | None, ident: IdentifySettings,
-           frf_path: Path | None, completed: list[int]) -> SessionResult:
-    from drivers.base import State, create_driver
+@contextlib.contextmanager
+def _session_driver(rig: RigConfig, driver: RigDriver | None,
+                    play_options: dict[str, Any]) -> Iterator[RigDriver]:
+    """The session's driver, made here (and closed after) unless given, with
+    one clock for the whole session chosen into ``play_options["clock"]``:
+    a driver that cannot run on the clock asked for is refused before
+    anything is written, configured or moved."""
+    from drivers.base import create_driver
+    from rigctl.loop import clock_for
 
     own = driver is None
-    drv = create_driver(runner.rig) if driver is None else driver
+    drv = create_driver(rig) if own else driver
     try:
-        if drv.state is State.UNCONFIGURED:
-            drv.configure()
-        if completed:
-            blob = ses.read_state(ses.iteration_dir(runner.path, completed[-1]) / ses.STATE_FILE)
-        elif (runner.path / ses.FRF_FILE).exists():
-            blob = ses.read_state(runner.path / "rig-state-0.pkl")
-        else:
-            blob = None
-        frf = _prepare_frf(runner, drv, ident, frf_path)
-        if blob is not None:
-            ses.restore_driver_state(drv, blob)
-        tgt = runner.target.target
-        check_target_length(tgt, frf, source=str(runner.target.path))
-        it = _iterator(runner.rig, frf, tgt, runner.settings)
-        drive = None
-        for k in completed:  # replay: rebuild the iterator's state from the stored pairs
-            d = _read_th(ses.iteration_dir(runner.path, k) / ses.DRIVE_FILE, "/drive")
-            r = _read_th(ses.iteration_dir(runner.path, k) / ses.RESPONSE_FILE, "/response")
-            step = it.step(k, d, r)
-            rec = ses.read_json(ses.iteration_dir(runner.path, k) / ses.METRICS_FILE)
-            runner.history.append(rec)
-            runner.notices.extend(n for n in rec.get("notices", []))
-            if k == 1 and rec.get("initial_drive"):
-                runner.initial_info = rec["initial_drive"]
-            drive = step.next_drive
-            if drive is None or k == runner.settings.max_iterations:
-                return runner.summary(it, True, step.stopped or "max_iterations")
-        if completed:
-            runner.emit("notice", message=f"resumed after iteration {completed[-1]}")
-        return runner.iterate(drv, it, len(completed) + 1, drive)
+        play_options["clock"] = clock_for(drv, play_options.get("clock"))
+        yield drv
     finally:
         if own:
             drv.close()
+
+
+def _drive(runner: _Runner, drv: RigDriver, ident: IdentifySettings,
+           frf_path: Path | None, completed: list[int]) -> SessionResult:
+    from drivers.base import State
+
+    runner.clock = runner.play_options["clock"].kind
+    if drv.state is State.UNCONFIGURED:
+        drv.configure()
+    if completed:
+        blob = ses.read_state(ses.iteration_dir(runner.path, completed[-1]) / ses.STATE_FILE)
+    elif (runner.path / ses.FRF_FILE).exists():
+        blob = ses.read_state(runner.path / "rig-state-0.pkl")
+    else:
+        blob = None
+    frf = _prepare_frf(runner, drv, ident, frf_path)
+    if blob is not None and not ses.restore_driver_state(drv, blob):
+        runner.emit("notice", message=f"driver {drv.driver_name!r} cannot restore the "
+                    "saved rig state (no state_snapshot capability): continuing from the "
+                    "stored drives")
+    tgt = runner.target.target
+    check_target_length(tgt, frf, source=str(runner.target.path))
+    it = _iterator(runner.rig, frf, tgt, runner.settings)
+    drive = None
+    for k in completed:  # replay: rebuild the iterator's state from the stored pairs
+        d = _read_th(ses.iteration_dir(runner.path, k) / ses.DRIVE_FILE, "/drive")
+        r = _read_th(ses.iteration_dir(runner.path, k) / ses.RESPONSE_FILE, "/response")
+        step = it.step(k, d, r)
+        rec = ses.read_json(ses.iteration_dir(runner.path, k) / ses.METRICS_FILE)
+        runner.history.append(rec)
+        runner.notices.extend(n for n in rec.get("notices", []))
+        if k == 1 and rec.get("initial_drive"):
+            runner.initial_info = rec["initial_drive"]
+        drive = step.next_drive
+        if drive is None or k == runner.settings.max_iterations:
+            return runner.summary(it, True, step.stopped or "max_iterations")
+    if completed:
+        runner.emit("notice", message=f"resumed after iteration {completed[-1]}")
+    return runner.iterate(drv, it, len(completed) + 1, drive)
 
 
 def resume_session(
@@ -420,10 +445,15 @@ def resume_session(
 
     The rig configuration, settings and target stored in the session are
     used (not the current ones), so the result is the one an uninterrupted
-    run gives. ``max_iterations`` may extend a finished session.
+    run gives. ``max_iterations`` may extend a finished session. The rig's
+    state saved after the last play is restored when the driver declares
+    ``state_snapshot``; otherwise the session continues from the stored
+    drives (with a notice).
 
     Raises
     ------
+    CapabilityError
+        The driver cannot run on the requested clock (nothing moved).
     InputError
         When ``session_dir`` holds no session or its files are damaged.
     """
@@ -449,8 +479,10 @@ def resume_session(
         settings = IterationSettings.from_dict({**settings.to_dict(),
                                                 "max_iterations": max_iterations})
     target = load_target(path / ses.TARGET_FILE, rig)
-    runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
-                     play_options=dict(play_options or {}))
-    frf_src = rec.get("frf_source")
-    return _drive(runner, driver, ident, None if frf_src is None else Path(frf_src),
-                  completed=ses.completed_iterations(path))
+    options = dict(play_options or {})
+    with _session_driver(rig, driver, options) as drv:
+        runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
+                         play_options=options)
+        frf_src = rec.get("frf_source")
+        return _drive(runner, drv, ident, None if frf_src is None else Path(frf_src),
+                      completed=ses.completed_iterations(path))

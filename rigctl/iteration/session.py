@@ -5,12 +5,12 @@ Layout (``SESSION/``)::
     session.json        settings, seeds, the rig configuration, the target's checksum
     target.mcap         copy of the target file (the session is self-contained)
     frf.mcap            the FRF used (identification or --frf), with its raw data
-    rig-state-0.pkl     the simulated rig's state after identification (sim only)
+    rig-state-0.pkl     the rig's state after identification (drivers with state_snapshot)
     iter-001/           one directory per completed iteration:
         drive.mcap        the drive played (/drive)
         response.mcap     the response, aligned to the drive (/response)
         metrics.json      per-channel metrics, gain, notices, clipping
-        rig-state.pkl     the simulated rig's state after the play (sim only)
+        rig-state.pkl     the rig's state after the play (drivers with state_snapshot)
     summary.json        the latest summary, rewritten after every iteration
 
 Crash safety: every file is written to a temporary name, flushed with
@@ -20,13 +20,13 @@ summary. A SIGKILL at any moment therefore loses at most the iteration in
 progress, and :func:`completed_iterations` never sees half an iteration.
 
 Determinism: resuming replays the stored drive/response pairs through the
-(pure, deterministic) update to rebuild its state, and restores the
-simulated rig's state (plant, noise generator) saved after the last
-completed play, so a resumed session gives the same drives and errors as
-an uninterrupted one. A driver may offer ``snapshot_state() -> bytes`` and
-``restore_state(bytes)``; the sim driver's plant is pickled otherwise.
-Hardware has no such state: a resumed session on a real rig continues from
-the stored drives, which is what an operator expects.
+(pure, deterministic) update to rebuild its state, and, for a driver that
+declares the ``state_snapshot`` capability (``snapshot_state() -> bytes`` /
+``restore_state(bytes)``, e.g. a simulation's plant and noise generator),
+restores the rig's state saved after the last completed play, so a resumed
+session gives the same drives and errors as an uninterrupted one. Hardware
+has no such state: a resumed session on a real rig continues from the
+stored drives, which is what an operator expects.
 """
 
 from __future__ import annotations
@@ -34,7 +34,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import pickle
 import shutil
 import time
 from collections.abc import Iterator
@@ -185,34 +184,30 @@ def commit_iteration(session: Path, k: int) -> Path:
 
 
 def snapshot_driver_state(driver: RigDriver) -> bytes | None:
-    """The driver's internal state as bytes, or None when it has none to give.
-
-    Uses ``driver.snapshot_state()`` if the driver defines it; for the
-    simulated rig, the pickled plant (state vector, delay line, noise
-    generator, faults).
-    """
-    snap = getattr(driver, "snapshot_state", None)
-    if callable(snap):
-        return snap()
-    plant = getattr(driver, "plant", None)
-    if driver.driver_name == "sim" and plant is not None:
-        return pickle.dumps(plant, protocol=pickle.HIGHEST_PROTOCOL)
-    return None
+    """The driver's internal state as bytes (its ``snapshot_state()``), or
+    None when it does not declare the ``state_snapshot`` capability."""
+    if not driver.capabilities.state_snapshot:
+        return None
+    return driver.snapshot_state()
 
 
-def restore_driver_state(driver: RigDriver, blob: bytes) -> None:
+def restore_driver_state(driver: RigDriver, blob: bytes) -> bool:
     """Put back a state from :func:`snapshot_driver_state` (driver configured).
 
-    Only load states from sessions you made: the sim's state is a pickle.
+    Only load states from sessions you made: a driver's state may be a
+    pickle (the sim's is).
+
+    Returns
+    -------
+    bool
+        False, with the driver untouched, when it does not declare the
+        ``state_snapshot`` capability (the session then continues from its
+        stored drives, as on hardware).
     """
-    restore = getattr(driver, "restore_state", None)
-    if callable(restore):
-        restore(blob)
-        return
-    if driver.driver_name == "sim" and getattr(driver, "plant", None) is not None:
-        driver.plant = pickle.loads(blob)
-        return
-    raise InputError(f"driver {driver.driver_name!r} cannot restore a saved rig state")
+    if not driver.capabilities.state_snapshot:
+        return False
+    driver.restore_state(blob)
+    return True
 
 
 def write_state(path: Path, blob: bytes | None) -> None:
