@@ -46,6 +46,15 @@ Design (after ros2_control's controller manager):
   so for a real-time run the switch interval is cut to 100 us and the
   consumers' worker threads ask for a SCHED_FIFO priority just below the
   loop's (they sleep nearly all the time).
+* **Start-up before the schedule.** Cycle 0 must be on time: a stall where
+  motion begins outlasted the CAN heartbeat timeout. So the garbage
+  collection of a real-time run (tens to hundreds of ms in a big process,
+  holding the GIL) and the response buffer come before the pre-motion reads
+  start their schedule; after the reads (the rig held) the ramp in is built
+  and the consumers start (they are told where the drive begins: opening a
+  recording the first time costs up to hundreds of ms), and only then does
+  the motion schedule start, with nothing between it and cycle 0.
+  :attr:`LoopResult.lateness_s` records every cycle's lateness.
 * **Consumers.** A :class:`BlockConsumer` owns a bounded queue and a worker
   thread. Every ``block_period_s`` the loop calls :meth:`BlockConsumer.offer`,
   which copies the block into one of the consumer's preallocated slots and
@@ -189,6 +198,9 @@ class LoopResult:
         Mean actuator positions and load-cell forces measured before motion.
     consumer_errors : dict
         Consumer name -> message, for consumers whose handler raised.
+    lateness_s : numpy.ndarray, shape (cycles,)
+        How late each cycle started (s), cycle 0 the first of the ramp in
+        (see :class:`TimingStats`).
     """
 
     response: np.ndarray
@@ -201,6 +213,7 @@ class LoopResult:
     start_position_m: np.ndarray
     static_load_n: np.ndarray
     consumer_errors: dict[str, str]
+    lateness_s: np.ndarray
 
 
 # ------------------------------------------------------------------------ loop
@@ -381,7 +394,14 @@ class DriveLoop:
         fs = float(rig.sample_rate_hz)
         period = 1.0 / fs
         home = np.array([a.home_m for a in rig.actuators])
-        clock.start(period)
+        response = np.full((len(drive), len(driver.channels)), np.nan)
+        if clock.realtime:
+            # A full collection costs tens of ms or more in a big process and
+            # holds the GIL throughout: before any schedule starts (see
+            # "Start-up before the schedule"); not in virtual time, where no
+            # deadline is at stake. Nothing is collected during the run (below).
+            gc.collect()
+        clock.start(period)  # the pre-motion reads' schedule
         last_values, last_ts, start_pos, static = self._pre_motion(home)
         sup.static_load_n[:] = static
 
@@ -393,7 +413,6 @@ class DriveLoop:
         n_max = len(program) + longest_trip
         lateness = np.zeros(n_max)
         compute = np.zeros(n_max)
-        response = np.full((len(drive), len(driver.channels)), np.nan)
         blk = SampleBlock(self.block_rows, len(driver.channels), len(rig.actuators), fs)
         info = RunInfo(
             rig.name, fs, tuple(rig.measured_channels()), tuple(rig.setpoint_channels()),
@@ -418,12 +437,6 @@ class DriveLoop:
         bounds = (drive_start, drive_end, len(program))
         phase_i = 0  # ramp() has >= 2 rows, so the ramp in has >= 1
         k = cycle = 0
-        wall0, cpu0 = time.perf_counter(), time.process_time()
-        if clock.realtime:
-            # A full collection costs tens of ms in a big process: worth it
-            # before a real-time run (nothing left to collect mid-run), not
-            # in virtual time, where no deadline is at stake.
-            gc.collect()
         gc.freeze()
         gc_was_enabled = gc.isenabled()
         gc.disable()
@@ -437,6 +450,11 @@ class DriveLoop:
             # A consumer thread keeps the GIL up to the switch interval (5 ms by
             # default) after the loop asks for it: shorten it for the run.
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+        # The motion schedule starts here, with nothing left between it and
+        # cycle 0: the start-up above (the consumers' start, a module imported
+        # or a file opened the first time) never makes the first cycles late.
+        clock.start(period)
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         try:
             sup.arm(last_values, program[0], clock.now(), last_ts)
             if sup.abort_requested:
@@ -582,4 +600,5 @@ class DriveLoop:
             start_position_m=start_pos,
             static_load_n=static,
             consumer_errors={c.name: repr(c.error) for c in self.consumers if c.error},
+            lateness_s=lateness[:cycle].copy(),
         )

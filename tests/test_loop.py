@@ -498,6 +498,36 @@ def test_realtime_run_reports_timing(rig_config):
     assert t.wall_s >= 0.9 * t.cycles / FS
 
 
+class SlowStart(BlockConsumer):
+    """A consumer whose start costs what opening a recording costs the first
+    time in a fresh process (an import, a file): tens of ms."""
+
+    name = "slow-start"
+
+    def on_start(self, info):
+        time.sleep(0.04)
+
+
+def test_cycle_0_is_on_time_after_a_costly_start_up(rig_config):
+    """Issue 12 item 7: the collection and the consumers' start came after the
+    schedule had started, so every real-time play began tens of ms late (more
+    than the CAN heartbeat timeout). With a heap worth collecting and a slow
+    consumer start, the first cycles must still start on time."""
+    junk = [[{}] for _ in range(300_000)]  # ~0.6 M tracked objects: a collection costs ms
+    rig = rig_config.model_copy(deep=True)
+    rig.safety.ramp_min_time_s = 0.05
+    drv = LagRig(rig)
+    drv.configure()
+    res = DriveLoop(rig, drv, clock=RealTimeClock(), consumers=[SlowStart()]).run(
+        sine_drive(0.1).samples)
+    del junk
+    assert res.trip is None and res.timing.realtime
+    assert res.lateness_s.shape == (res.timing.cycles,)
+    # Before the fix the first cycle was >= 40 ms late (the consumer's start
+    # alone); a generous bound for a noisy machine still tells the two apart.
+    assert res.lateness_s[:10].max() < 0.015, res.lateness_s[:10]
+
+
 def test_abort_pending_before_the_run_moves_nothing(rig_config):
     from rigctl.safety import Supervisor
 
