@@ -4,7 +4,9 @@ Validates the drive against the rig (nothing moves on a bad one, exit 2),
 and the whole commanded sequence with it: a drive that starts or ends moving
 is refused, or with ``--join ramp`` joined to rest by a ramp within the
 limits. Ramps in from the actuators' positions, plays, ramps out to home,
-records the whole run to MCAP with ``-o`` and prints a summary. Exit 0 after a clean run,
+records the whole run to MCAP with ``-o`` and prints a summary. The clock
+follows the driver's declared capabilities; ``--virtual`` on a driver that
+cannot run in virtual time exits 2 before anything moves. Exit 0 after a clean run,
 1 after a trip or an abort, 2 on bad input or configuration.
 """
 
@@ -14,7 +16,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from rigctl.cli._common import add_config_option, add_json_option, emit_json, load_config
+from rigctl.cli._common import (
+    add_clock_options,
+    add_config_option,
+    add_json_option,
+    emit_json,
+    load_config,
+)
 from rigctl.errors import InputError
 from rigctl.signals import TimeHistory
 
@@ -64,10 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", metavar="RESPONSE.mcap",
                    help="record the run to this MCAP file")
     clock = p.add_mutually_exclusive_group()
-    clock.add_argument("--realtime", dest="clock", action="store_const", const="realtime",
-                       help="pace the loop by the wall clock (default for hardware drivers)")
-    clock.add_argument("--virtual", dest="clock", action="store_const", const="virtual",
-                       help="run in virtual time, as fast as possible (default for the sim)")
+    add_clock_options(clock)
     p.add_argument("--no-monitor", action="store_true",
                    help="do not publish live data over Zenoh")
     p.add_argument("--join", choices=("refuse", "ramp"), default=None,
@@ -91,7 +96,7 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
              (("the moving start", result.join_in_s), ("the moving end", result.join_out_s)) if s]
     if joins:
         lines.append(f"join ramps added (within the ramps): {', '.join(joins)}")
-    if result.clock == "realtime":
+    if result.clock != "virtual":
         lines.append(
             f"lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, p99.9 {lat['p999']:.0f} "
             f"us, max {lat['max']:.0f} us; {t.overruns} overruns"
