@@ -7,10 +7,12 @@ and :mod:`drivers.sim.actuator`):
 ``[x, L*theta, w2, w3, x', (L*theta)', w2', w3', a2, a3, vq2, vq3, vq2', vq3']``
 (body bounce and pitch times wheelbase, axle positions, post positions
 relative to home, valve flow velocities). Inputs:
-``[r2, r3, n1, n2, n3, t2, t3, dv2, dv3]``: the delayed post commands
-relative to home, and the nonlinear corrections the plant adds (suspension
-tension beyond ``k*d + c*dd``, tyre force removed by lift-off, post velocity
-beyond the linear valve flow). The equations, per unit of each quantity:
+``[r2, r3, n1, n2, n3, t2, t3, dv2, dv3, pa2, pa3]``: the delayed post
+commands relative to home, and the nonlinear corrections the plant adds
+(suspension tension beyond ``k*d + c*dd``, tyre force removed by lift-off,
+post velocity beyond the linear valve flow), and the posts' mean
+acceleration over the step just ended, ``pa_j``, which moves nothing: it is
+there for the sensors. The equations, per unit of each quantity:
 
 ``m x'' = -sum T_i``, ``m I_r (L theta)'' = -sum s_i T_i``,
 ``m_j w_j'' = T_j + F_tj``, ``a_j' = vq_j + dv_j``,
@@ -18,6 +20,20 @@ beyond the linear valve flow). The equations, per unit of each quantity:
 
 with ``T_i = k_i d_i + c_i d_i' + n_i`` and
 ``F_tj = kt_j (a_j - w_j) + ct_j (a_j' - w_j') + t_j``.
+
+The post's acceleration as its sensors see it is the mean over the step,
+``pa_j = (a_j'(t) - a_j'(t - h))/h``: the command is a staircase, so the
+instantaneous acceleration carries a sawtooth at the step rate (each step
+of the command kicks the valve) that a sample at the step's start would
+alias; an accelerometer behind its anti-alias filter sees the mean. It
+includes the velocity corrections (load-flow, limits, end stops). A load
+cell sits between the actuator rod and the platen, so it carries the tyre
+force and accelerates the platen (mass ``mp_j``): it reads
+``F_tj + mp_j pa_j`` (compression positive, acceleration up positive; the
+platen's weight is tared, as a lab zeroes the cells before the vehicle is
+driven on). The valve's load-flow relation sees the platen's inertia with
+the flow's rate ``vq_j'`` instead (a state, so no loop through the
+correction).
 
 The discretisation holds the inputs over a step (zero-order hold) and is
 exact for that: ``[s_next; u] = expm([[A, B], [0, 0]] h) [s; u]``.
@@ -46,12 +62,13 @@ __all__ = [
 
 STATE_NAMES = ("x", "pitch_l", "w2", "w3", "x_dot", "pitch_l_dot", "w2_dot", "w3_dot",
                "a2", "a3", "vq2", "vq3", "vq2_dot", "vq3_dot")
-INPUT_NAMES = ("r2", "r3", "n1", "n2", "n3", "t2", "t3", "dv2", "dv3")
+INPUT_NAMES = ("r2", "r3", "n1", "n2", "n3", "t2", "t3", "dv2", "dv3", "pa2", "pa3")
 #: Index of the middle post's position in the state (the rear one follows).
 POST_STATE = STATE_NAMES.index("a2")
 #: Quantities the nonlinear corrections need after each step: deflections,
-#: their rates, linear dynamic tyre forces, post positions, valve flows.
-N_QUANTITIES = 12
+#: their rates, linear dynamic tyre forces, post positions, valve flows and
+#: their rates (the platen's acceleration that the valve works against).
+N_QUANTITIES = 14
 _NS, _NU = len(STATE_NAMES), len(INPUT_NAMES)
 
 
@@ -62,11 +79,12 @@ class LinearRig:
     Attributes
     ----------
     a, b : numpy.ndarray
-        Continuous model ``s' = a s + b u``, shapes (14, 14) and (14, 9).
-    step : numpy.ndarray, shape (26, 23)
+        Continuous model ``s' = a s + b u``, shapes (14, 14) and (14, 11)
+        (the columns of ``pa2, pa3`` are zero).
+    step : numpy.ndarray, shape (28, 25)
         Maps the work row ``[u, s]`` to ``[s_next, q_next]`` over one step,
         ``q`` being the :data:`N_QUANTITIES` quantities.
-    readings : numpy.ndarray, shape (n_channels, 23)
+    readings : numpy.ndarray, shape (n_channels, 25)
         True readings of a recorded row ``[u, s]``: ``readings @ row + static``.
     static : numpy.ndarray, shape (n_channels,)
         Reading at rest (static wheel loads, home positions); NaN for a
@@ -84,7 +102,7 @@ def _derivative(tp: TrailerParameters, act: ActuatorSettings, kv: float,
                 s: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Linear state derivative for states ``s`` (14, n) and inputs ``u`` (9, n)."""
     x, p, w2, w3, xd, pd, w2d, w3d, a2, a3, q2, q3, q2d, q3d = s
-    r2, r3, n1, n2, n3, t2, t3, dv2, dv3 = u
+    r2, r3, n1, n2, n3, t2, t3, dv2, dv3, _pa2, _pa3 = u
     lev, k, c = tp.lever, tp.spring_n_m, tp.damper_n_s_m
     d = (x + lev[0] * p, x + lev[1] * p - w2, x + lev[2] * p - w3)
     dd = (xd + lev[0] * pd, xd + lev[1] * pd - w2d, xd + lev[2] * pd - w3d)
@@ -120,11 +138,13 @@ def _quantity_matrices(tp: TrailerParameters) -> tuple[np.ndarray, np.ndarray]:
         dq[6 + j, 7 + j] = ct
         cq[8 + j, 8 + j] = 1.0
         cq[10 + j, 10 + j] = 1.0
+        cq[12 + j, 12 + j] = 1.0
     return cq, dq
 
 
 def linear_rig(tp: TrailerParameters, act: ActuatorSettings, *, loop_gain: float,
-               step_s: float, quantities: list[Quantity], home_m: np.ndarray) -> LinearRig:
+               step_s: float, quantities: list[Quantity], home_m: np.ndarray,
+               platen_kg: tuple[float, float] = (0.0, 0.0)) -> LinearRig:
     """Build the linear part for an integration step of ``step_s`` (s).
 
     Parameters
@@ -141,6 +161,8 @@ def linear_rig(tp: TrailerParameters, act: ActuatorSettings, *, loop_gain: float
         What each channel measures.
     home_m : numpy.ndarray, shape (2,)
         Post home positions (m).
+    platen_kg : tuple of 2 float
+        Platen mass of each post (kg), above its load cell.
     """
     a = _derivative(tp, act, loop_gain, np.eye(_NS), np.zeros((_NU, _NS)))
     b = _derivative(tp, act, loop_gain, np.zeros((_NS, _NU)), np.eye(_NU))
@@ -160,6 +182,9 @@ def linear_rig(tp: TrailerParameters, act: ActuatorSettings, *, loop_gain: float
     readings = np.zeros((n, _NU + _NS))
     static = np.full(n, np.nan)
     q_of_row = np.hstack([dq, cq])  # quantities of a row [u, s]
+    post_accel = np.zeros((2, _NU + _NS))  # the mean acceleration pa_j of a row [u, s]
+    for j in range(2):
+        post_accel[j, INPUT_NAMES.index("pa2") + j] = 1.0
     for i, qty in enumerate(quantities):
         j = qty.index
         if qty.kind == "lvdt":
@@ -168,10 +193,15 @@ def linear_rig(tp: TrailerParameters, act: ActuatorSettings, *, loop_gain: float
         elif qty.kind == "actuator":
             readings[i, _NU + POST_STATE + j] = 1.0
             static[i] = home_m[j]
-        elif qty.kind == "load":
+        elif qty.kind in ("load", "tyre_force"):
             readings[i] = q_of_row[6 + j]
             readings[i, 5 + j] += 1.0  # the lift-off correction t_j
+            if qty.kind == "load":  # the cell also accelerates the platen
+                readings[i] += platen_kg[j] * post_accel[j]
             static[i] = tp.static_tyre_n[j]
+        elif qty.kind == "post_accel":
+            readings[i] = post_accel[j]
+            static[i] = 0.0
         elif qty.kind == "accel":
             row = 6 + j  # w_j'' is the derivative of the state w_j'
             readings[i, :_NU] = b[row]

@@ -18,6 +18,19 @@ is the exact sampled response of the linear system (up to the hard
 actuator limits, which small motions never reach). The step is the sample
 period, subdivided when the loop runs slower than ``internal_rate_hz``.
 
+The spring laws are evaluated at the deflection predicted for the middle of
+the step, ``d + h/2*d'``, rather than at its start: a spring force held
+over a step from its start lags the motion by half a step, which pumps
+energy into a stiff spring (a negative damping ``dk*h/2`` for a local
+stiffness ``dk``, as large as the tyre's damping on a bump stop); from the
+mid-step prediction the held force neither adds nor removes energy (for a
+mass on a held spring the step's determinant is exactly one), stable up to
+``w*h = 2``. The settings' stops and tyres are checked against a quarter of
+that (:mod:`drivers.sim.corrections`).
+
+The vehicle simulated is the sim's truth (:func:`drivers.sim.suspension.truth_vehicle`):
+the rig's configured vehicle unless ``driver.settings.vehicle`` changes it.
+
 The state, the inputs and the equations are in :mod:`drivers.sim.linear`.
 Speed: about 2.5 us per step on one core (a few hundred times real time at
 1 kHz in blocks; see ``tools/bench/sim_speed.py``).
@@ -40,13 +53,14 @@ import numpy as np
 
 from drivers.base import Status
 from drivers.sim.actuator import loop_gain_for_bandwidth
+from drivers.sim.corrections import check_corrections, loop_constants, stop_tension
 from drivers.sim.faults import Fault, FaultSet
 from drivers.sim.linear import INPUT_NAMES, N_QUANTITIES, POST_STATE, STATE_NAMES, linear_rig
 from drivers.sim.sensors import SensorChain, resolve_quantities
 from drivers.sim.settings import SimSettings, parse_settings
-from drivers.sim.suspension import trailer_parameters
+from drivers.sim.suspension import trailer_parameters, truth_vehicle
 from rigctl.config import RigConfig
-from rigctl.errors import ConfigError, DriverError
+from rigctl.errors import DriverError
 
 __all__ = ["INPUT_NAMES", "STATE_NAMES", "SimulatedRig"]
 
@@ -77,8 +91,13 @@ class SimulatedRig:
 
     Attributes
     ----------
+    vehicle : VehicleConfig
+        The sim's truth: ``rig.vehicle`` unless ``settings.vehicle`` changes it.
     trailer : TrailerParameters
-        Masses, stiffnesses and the static equilibrium (static wheel loads).
+        Masses, stiffnesses (the damping scale applied) and the static
+        equilibrium (static wheel loads) of the truth.
+    platen_kg : tuple of 2 float
+        Platen mass of the middle and rear post (kg).
     loop_gain : float
         Position-loop gain of the posts (1/s), from the bandwidth.
     a_cont, b_cont : numpy.ndarray
@@ -102,14 +121,17 @@ class SimulatedRig:
                  ) -> None:
         self.rig = rig
         self.settings = parse_settings(rig.driver.settings if settings is None else settings)
-        self.quantities = resolve_quantities(rig)
+        self.quantities = resolve_quantities(rig, self.settings)
         self.sample_rate = float(rig.sample_rate_hz)
         self.period_s = 1.0 / self.sample_rate
         self.substeps = max(1, math.ceil(self.settings.internal_rate_hz / self.sample_rate - 1e-9))
         self.step_s = self.period_s / self.substeps
         self.n_channels = len(rig.channels)
-        self.trailer = trailer_parameters(rig.vehicle)
+        sus = self.settings.suspension
+        self.vehicle = truth_vehicle(rig.vehicle, self.settings.vehicle)
+        self.trailer = trailer_parameters(self.vehicle, damping_scale=sus.damping_scale)
         act = self.settings.actuator
+        self.platen_kg = act.platen_masses_kg
         self.loop_gain = loop_gain_for_bandwidth(act)
         self.home_m = np.array([a.home_m for a in rig.actuators])
         self.end_stop_m = np.array([a.stroke_m + act.end_stop_margin_m for a in rig.actuators])
@@ -117,58 +139,17 @@ class SimulatedRig:
         self.delay_steps = round(act.delay_s / self.step_s)
         self.linear = linear_rig(self.trailer, act, loop_gain=self.loop_gain,
                                  step_s=self.step_s, quantities=self.quantities,
-                                 home_m=self.home_m)
+                                 home_m=self.home_m, platen_kg=self.platen_kg)
         self.a_cont, self.b_cont = self.linear.a, self.linear.b
         self._g = self.linear.step
         self._cy = self.linear.readings
         self._y0 = self.linear.static
-        self._check_friction()
-        self._consts = self._loop_constants()
+        check_corrections(self.settings, self.trailer, self.step_s)
+        self._consts = loop_constants(self.settings, self.trailer, platen_kg=self.platen_kg,
+                                      step_s=self.step_s,
+                                      velocity_limit_m_s=self.velocity_limit_m_s,
+                                      end_stop_m=self.end_stop_m)
         self.reset()
-
-    def _loop_constants(self) -> tuple:
-        """The floats the inner loop needs, computed once (see :meth:`_advance`)."""
-        tp = self.trailer
-        sus = self.settings.suspension
-        nonlinear = self.settings.nonlinear
-        k, c = tp.spring_n_m, tp.damper_n_s_m
-        r = sus.rebound_ratio
-        reb, com = 2.0 * r / (1.0 + r) - 1.0, 2.0 / (1.0 + r) - 1.0
-        f02, f03 = tp.static_tyre_n.tolist()
-        cap0 = self.settings.actuator.force_capacity_n
-        if cap0 <= max(f02, f03):
-            raise ConfigError(
-                f"driver.settings.actuator.force_capacity_n={cap0} N cannot carry the static "
-                f"wheel loads {round(f02)} N and {round(f03)} N"
-            )
-        return (
-            nonlinear,
-            *(k * sus.progression / sus.reference_m**2).tolist(),
-            *(c * reb).tolist(),
-            *(c * com).tolist(),
-            sus.friction_n if nonlinear else 0.0,
-            1.0 / sus.friction_velocity_m_s,
-            f02, f03, *tp.tyre_n_m.tolist(), *tp.tyre_n_s_m.tolist(), cap0,
-            1.0 / (cap0 - f02), 1.0 / (cap0 - f03), 1.0 / (cap0 + f02), 1.0 / (cap0 + f03),
-            *self.velocity_limit_m_s.tolist(),
-            *self.end_stop_m.tolist(),
-        )
-
-    def _check_friction(self) -> None:
-        sus = self.settings.suspension
-        if self.settings.nonlinear and sus.friction_n > 0:
-            # The explicit friction correction is a damper of slope F/v_f; it must
-            # stay well inside the explicit stability bound on the lightest axle.
-            lightest = float(self.trailer.unsprung_kg.min())
-            slope = sus.friction_n / sus.friction_velocity_m_s
-            if slope * self.step_s / lightest > 0.5:
-                needed = sus.friction_n * self.step_s / (0.5 * lightest)
-                raise ConfigError(
-                    f"driver.settings.suspension: friction_n={sus.friction_n} N over "
-                    f"friction_velocity_m_s={sus.friction_velocity_m_s} m/s is too abrupt for "
-                    f"a {self.step_s * 1e3:.3g} ms step; raise friction_velocity_m_s to at least "
-                    f"{needed:.3g} m/s or internal_rate_hz"
-                )
 
     # -- state ----------------------------------------------------------------------
 
@@ -177,8 +158,8 @@ class SimulatedRig:
         posts at home, the settings' faults re-armed, injected ones removed,
         the noise generator re-seeded."""
         self._s = (0.0,) * _NS  # the state, as plain floats between calls
-        self._nl = [0.0] * 7
-        self._q = [0.0] * 12
+        self._nl = [0.0] * 11
+        self._q = [0.0] * 14
         self._queued = [(0.0, 0.0)] * self.delay_steps
         self._hold = (0.0, 0.0)
         self._was_held = True
@@ -382,21 +363,24 @@ class SimulatedRig:
 
     def _advance(self, cmds: list | None, n: int, stalled: tuple[bool, ...],
                  capacity: tuple[float, ...], rows: bool = True) -> np.ndarray | None:
-        """The inner loop: ``n`` samples of ``substeps`` steps each.
+        """The inner loop: ``n`` samples of ``substeps`` steps each (the
+        constants in the order :func:`drivers.sim.corrections.loop_constants` gives them).
 
         Steps run in one flat buffer of rows ``[u_j, s_j]``: the product for
         step ``j`` writes ``s_(j+1)`` straight into row ``j+1`` and the
         quantities ``q_(j+1)`` just after it (where row ``j+2`` will be
         written later), so recording costs nothing and no product overlaps its
-        input. Returns the rows at the start of each sample, shape (n, 23)
+        input. Returns the rows at the start of each sample, shape (n, 25)
         (a view of the buffer, valid until the next call), unless ``rows`` is false.
         """
-        (nonlinear, kp1, kp2, kp3, cr1, cr2, cr3, cc1, cc2, cc3, fric, ivf, f02, f03, kt2, kt3,
-         ct2, ct3, cap0, iu2, iu3, id2, id3, vmax2, vmax3, amax2, amax3) = self._consts
+        (nonlinear, law, stops, hh, ih, kl1, kl2, kl3, k1, k2, k3, iha, negn, xt,
+         ta1, ta2, ta3, tb1, tb2, tb3, stop, cr1, cr2, cr3, cc1, cc2, cc3, fric, ivf,
+         f02, f03, kt2, kt3, ct2, ct3, cap0, iu2, iu3, id2, id3, mp2, mp3, mg2, mg3,
+         vmax2, vmax3, amax2, amax3) = self._consts
         nsub = self.substeps
         m = n * nsub
         row = _NU + _NS
-        size = row * (m + 2) + 12
+        size = row * (m + 2) + N_QUANTITIES
         if self._flat.shape[0] < size:
             self._flat = np.zeros(max(size, 2 * self._flat.shape[0]))
         flat = self._flat
@@ -409,8 +393,9 @@ class SimulatedRig:
         lim2, lim3 = vmax2 * h, vmax3 * h
         st2, st3 = stalled
         a2s, a3s = self._s[_A2 : _A2 + 2]
-        n1, n2, n3, t2, t3, dv2, dv3 = self._nl
-        d1, d2, d3, e1, e2, e3, f2, f3, a2, a3, q2, q3 = self._q
+        lo, hi = stop[0], stop[1]
+        n1, n2, n3, t2, t3, dv2, dv3, pa2, pa3, vt2, vt3 = self._nl
+        d1, d2, d3, e1, e2, e3, f2, f3, a2, a3, q2, q3, g2, g3 = self._q
         # the transport delay: commands reach the valves delay_steps steps late
         if cmds is None:
             steps = [self._hold] * m
@@ -426,11 +411,12 @@ class SimulatedRig:
         put_inputs, get_quantities = _PUT_INPUTS, _GET_QUANTITIES
         o = 0
         for r2, r3 in steps:
-            put_inputs(buf, o * 8, r2, r3, n1, n2, n3, t2, t3, dv2, dv3)
+            put_inputs(buf, o * 8, r2, r3, n1, n2, n3, t2, t3, dv2, dv3, pa2, pa3)
             a2p, a3p = a2, a3
-            gdot(flat[o : o + row], out=flat[o + row + _NU : o + 2 * row + 12])
+            gdot(flat[o : o + row], out=flat[o + row + _NU : o + 2 * row + N_QUANTITIES])
             o += row
-            d1, d2, d3, e1, e2, e3, f2, f3, a2, a3, q2, q3 = get_quantities(buf, (o + row) * 8)
+            (d1, d2, d3, e1, e2, e3, f2, f3, a2, a3, q2, q3, g2, g3
+             ) = get_quantities(buf, (o + row) * 8)
             # hard limits of the posts: speed over the step, end stops, stall
             # (the tyre force follows the corrected position)
             if st2 or not (-lim2 < a2 - a2p < lim2 and -amax2 < a2 < amax2):
@@ -442,17 +428,38 @@ class SimulatedRig:
                 f3 += kt3 * (x - a3)
                 a3 = flat[o + _NU + _A2 + 1] = x
             if nonlinear:
-                n1 = kp1 * d1 * d1 * d1 + (cr1 if e1 > 0.0 else cc1) * e1
-                n2 = kp2 * d2 * d2 * d2 + (cr2 if e2 > 0.0 else cc2) * e2
-                n3 = kp3 * d3 * d3 * d3 + (cr3 if e3 > 0.0 else cc3) * e3
+                # the springs at the deflection predicted for mid-step (see the module notes)
+                m1, m2, m3 = d1 + hh * e1, d2 + hh * e2, d3 + hh * e3
+                if law == 1:  # cubic
+                    n1, n2, n3 = kl1 * m1 * m1 * m1, kl2 * m2 * m2 * m2, kl3 * m3 * m3 * m3
+                elif law == 2:  # air: P0*(1 - (1 + d/h)^-n) - k*d, tangent when deep
+                    x = 1.0 + m1 * iha
+                    n1 = kl1 * (1.0 - x**negn) - k1 * m1 if x >= xt else ta1 + tb1 * m1
+                    x = 1.0 + m2 * iha
+                    n2 = kl2 * (1.0 - x**negn) - k2 * m2 if x >= xt else ta2 + tb2 * m2
+                    x = 1.0 + m3 * iha
+                    n3 = kl3 * (1.0 - x**negn) - k3 * m3 if x >= xt else ta3 + tb3 * m3
+                else:
+                    n1 = n2 = n3 = 0.0
+                if stops:
+                    if not lo < m1 < hi:
+                        n1 += stop_tension(m1, stop)
+                    if not lo < m2 < hi:
+                        n2 += stop_tension(m2, stop)
+                    if not lo < m3 < hi:
+                        n3 += stop_tension(m3, stop)
+                n1 += (cr1 if e1 > 0.0 else cc1) * e1
+                n2 += (cr2 if e2 > 0.0 else cc2) * e2
+                n3 += (cr3 if e3 > 0.0 else cc3) * e3
                 if fric:
                     n1 += fric * tanh(e1 * ivf)
                     n2 += fric * tanh(e2 * ivf)
                     n3 += fric * tanh(e3 * ivf)
-                # the load on each post: the wheel force, zero when airborne
+                # the load on each piston: the wheel force (zero when airborne) and
+                # the platen's weight and inertia
                 ft2, ft3 = f02 + f2, f03 + f3
-                ft2 = ft2 if ft2 > 0.0 else 0.0
-                ft3 = ft3 if ft3 > 0.0 else 0.0
+                ft2 = (ft2 if ft2 > 0.0 else 0.0) + mg2 + mp2 * g2
+                ft3 = (ft3 if ft3 > 0.0 else 0.0) + mg3 + mp3 * g3
                 # load-flow relation of the valve (actuator.load_flow_factor)
                 if q2 > 0.0:
                     x = cap2 - ft2
@@ -481,6 +488,9 @@ class SimulatedRig:
                 v2 = 0.0
             if st3:
                 v3 = 0.0
+            # the posts' mean acceleration over the step just ended (for the sensors)
+            pa2, pa3 = (v2 - vt2) * ih, (v3 - vt3) * ih
+            vt2, vt3 = v2, v3
             v2 -= q2
             v3 -= q3
             if nonlinear:
@@ -492,9 +502,10 @@ class SimulatedRig:
                 t3 = -ft3 if ft3 < 0.0 else 0.0
             dv2, dv3 = v2, v3
         self._s = _GET_STATE(buf, (o + _NU) * 8)
-        self._nl = [n1, n2, n3, t2, t3, dv2, dv3]
-        self._q = [d1, d2, d3, e1, e2, e3, f2, f3, a2, a3, q2, q3]
+        self._nl = [n1, n2, n3, t2, t3, dv2, dv3, pa2, pa3, vt2, vt3]
+        self._q = [d1, d2, d3, e1, e2, e3, f2, f3, a2, a3, q2, q3, g2, g3]
         if not rows:
             return None
         hist = flat[: row * m].reshape(m, row)
         return hist if nsub == 1 else hist[::nsub]
+

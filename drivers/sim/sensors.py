@@ -6,12 +6,16 @@ range).
 Channel -> quantity: an actuator's ``position_channel`` and ``force_channel``
 (from the rig's actuator table) read that post's position and load cell;
 channels of kind ``lvdt`` read the front/middle/rear suspension deflection
-and channels of kind ``accel`` the middle/rear axle acceleration, by the axle
+and channels of kind ``accel`` the middle/rear axle acceleration, or the
+post's (platen's) when the name says ``post`` or ``platen``, by the axle
 named in the channel name (``front``, ``middle``, ``rear``) or else by their
-order. Any other channel reads NaN (the sim has nothing to measure there).
-LVDTs read the deflection from the static ride height (zeroed at rest, as a
-lab zeroes them); accelerometers read the axle's motion without gravity;
-load cells read the static plus dynamic wheel force.
+order. A channel's ``measures`` setting names its quantity explicitly
+(``axle_accel``, ``post_accel``, or ``tyre_force``: the true tyre force, a
+test's truth). Any other channel reads NaN (the sim has nothing to measure
+there). LVDTs read the deflection from the static ride height (zeroed at
+rest, as a lab zeroes them); accelerometers read the motion without gravity;
+load cells read the static plus dynamic wheel force and the platen's inertia
+(see :mod:`drivers.sim.linear`).
 
 The noise comes from one seeded generator in fixed chunks, consumed row by
 row, so a run gives bit-identical readings whether it is exchanged sample by
@@ -25,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.sim.settings import SimSettings
-from rigctl.config import RigConfig
+from rigctl.config import ChannelConfig, RigConfig
 from rigctl.errors import ConfigError
 
 __all__ = ["DEFAULT_NOISE_STD", "NoiseStream", "Quantity", "SensorChain", "resolve_quantities"]
@@ -36,12 +40,17 @@ __all__ = ["DEFAULT_NOISE_STD", "NoiseStream", "Quantity", "SensorChain", "resol
 DEFAULT_NOISE_STD = {"lvdt": 2e-5, "load": 50.0, "actuator": 5e-6, "accel": 0.05}
 
 _AXLES = ("front", "middle", "rear")
+#: An accelerometer whose name holds one of these is on a post (its platen).
+_ON_POST = ("post", "platen")
+#: ``measures`` settings -> Quantity kind.
+_MEASURES = {"axle_accel": "accel", "post_accel": "post_accel", "tyre_force": "tyre_force"}
 
 
 @dataclass(frozen=True)
 class Quantity:
     """What a channel measures: ``kind`` in ``lvdt`` (index = axle 0..2),
-    ``actuator``, ``load``, ``accel`` (index = post 0..1), or ``none``."""
+    ``actuator``, ``load``, ``accel`` (axle), ``post_accel``, ``tyre_force``
+    (index = post 0..1), or ``none``."""
 
     kind: str
     index: int = 0
@@ -68,8 +77,9 @@ def _by_axle(names: list[str], axles: tuple[str, ...], kind: str) -> dict[str, i
     return out
 
 
-def resolve_quantities(rig: RigConfig) -> list[Quantity]:
-    """The quantity behind every measured channel of ``rig``, in channel order.
+def resolve_quantities(rig: RigConfig, settings: SimSettings | None = None) -> list[Quantity]:
+    """The quantity behind every measured channel of ``rig``, in channel order
+    (``settings.sensors[...].measures`` overriding what kind and name say).
 
     Raises
     ------
@@ -86,20 +96,35 @@ def resolve_quantities(rig: RigConfig) -> list[Quantity]:
     position = {a.position_channel: j for j, a in enumerate(rig.actuators)}
     force = {a.force_channel: j for j, a in enumerate(rig.actuators)}
     lvdt = _by_axle([c.name for c in rig.channels if c.kind == "lvdt"], _AXLES, "lvdt")
-    accel = _by_axle(
-        [c.name for c in rig.channels if c.kind == "accel" and c.name not in position],
-        _AXLES[1:], "accel",
-    )
+    told = {n: s.measures for n, s in (settings.sensors if settings else {}).items()
+            if s.measures is not None}
+    fixed = sorted(set(told) & (set(position) | set(force)))
+    if fixed:
+        raise ConfigError(
+            f"driver.settings.sensors: {', '.join(fixed)} is an actuator's position or force "
+            f"channel; its quantity is fixed (measures applies to other channels)"
+        )
+
+    def says(c: ChannelConfig) -> str | None:
+        if c.name in told:
+            return told[c.name]
+        if c.kind == "accel" and c.name not in position and c.name not in force:
+            return "post_accel" if any(w in c.name.lower() for w in _ON_POST) else "axle_accel"
+        return None
+
+    measured = {m: _by_axle([c.name for c in rig.channels if says(c) == m], _AXLES[1:], m)
+                for m in _MEASURES}
     out = []
     for c in rig.channels:
-        if c.name in position:
+        m = says(c)
+        if m is not None:
+            out.append(Quantity(_MEASURES[m], measured[m][c.name]))
+        elif c.name in position:
             out.append(Quantity("actuator", position[c.name]))
         elif c.name in force:
             out.append(Quantity("load", force[c.name]))
         elif c.name in lvdt:
             out.append(Quantity("lvdt", lvdt[c.name]))
-        elif c.name in accel:
-            out.append(Quantity("accel", accel[c.name]))
         else:
             out.append(Quantity("none"))
     return out

@@ -18,10 +18,14 @@ where a sensor sees them (the load cells) or a nonlinearity needs them
 The nonlinear suspension force, as a *tension* (pulls body down, axle up)
 added to the linear ``k*d + c*dd``, is
 
-``k*progression*d^3/reference^2 + (c_side - c)*dd + friction*tanh(dd/v_f)``
+``(T(d) - k*d) + (c_side - c)*dd + friction*tanh(dd/v_f)``
 
-with ``c_side = 2*r/(1+r)*c`` in rebound (``dd > 0``) and ``2/(1+r)*c`` in
+with ``T`` the spring law and its stops (:mod:`drivers.sim.springs`),
+``c_side = 2*r/(1+r)*c`` in rebound (``dd > 0``) and ``2/(1+r)*c`` in
 compression, so the mean of the two equals the linear damper.
+
+The vehicle here is the sim's truth (:func:`truth_vehicle`): the rig's
+configured vehicle, or what ``driver.settings.vehicle`` makes of it.
 """
 
 from __future__ import annotations
@@ -30,7 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.sim.settings import SuspensionSettings
+from drivers.sim.settings import SuspensionSettings, VehicleTruthSettings
+from drivers.sim.springs import spring_tension_deviation
 from rigctl.config import VehicleConfig
 from rigctl.errors import ConfigError
 
@@ -39,6 +44,7 @@ __all__ = [
     "TrailerParameters",
     "suspension_tension_deviation",
     "trailer_parameters",
+    "truth_vehicle",
 ]
 
 #: Standard gravity (m/s^2).
@@ -85,8 +91,49 @@ class TrailerParameters:
     static_stand_n: float
 
 
-def trailer_parameters(vehicle: VehicleConfig) -> TrailerParameters:
+def truth_vehicle(configured: VehicleConfig, truth: VehicleTruthSettings) -> VehicleConfig:
+    """The vehicle the simulated rig carries: ``truth.override`` or the
+    configured vehicle, with the truth's scale factors applied (see
+    :class:`drivers.sim.settings.VehicleTruthSettings`).
+
+    Raises
+    ------
+    ConfigError
+        When the scaled vehicle is not a valid vehicle.
+    """
+    base = truth.override if truth.override is not None else configured
+    if truth.is_identity:
+        return base
+    ks = np.asarray(truth.stiffness_scales)
+    data = base.model_dump()
+    data.update(
+        name=f"{base.name} (sim truth)",
+        mass_kg=base.mass_kg * truth.mass_scale,
+        inertia_ratio=base.inertia_ratio * truth.inertia_ratio_scale,
+        # k_i = m * (k_i/m): the stiffness scale on k_i, the mass scale on m
+        stiffness_per_mass=tuple(
+            (np.asarray(base.stiffness_per_mass) * ks / truth.mass_scale).tolist()
+        ),
+        damping_lambda_s=base.damping_lambda_s * truth.damping_lambda_scale,
+    )
+    if base.unsprung_mass_kg is not None:
+        data["unsprung_mass_kg"] = tuple(x * truth.unsprung_mass_scale
+                                         for x in base.unsprung_mass_kg)
+    if base.tyre_stiffness_n_m is not None:
+        data["tyre_stiffness_n_m"] = tuple(x * truth.tyre_stiffness_scale
+                                           for x in base.tyre_stiffness_n_m)
+    try:
+        return VehicleConfig.model_validate(data)
+    except ValueError as exc:  # pydantic's ValidationError is a ValueError
+        raise ConfigError(f"driver.settings.vehicle (sim): the scaled vehicle is invalid: {exc}"
+                          ) from None
+
+
+def trailer_parameters(vehicle: VehicleConfig, damping_scale: float = 1.0) -> TrailerParameters:
     """Physical parameters and static equilibrium of ``vehicle`` on the rig.
+
+    ``damping_scale`` multiplies the suspension dampers ``c_i = lambda*k_i``
+    (the dampers' condition; 0: disconnected); it does not touch the statics.
 
     The static problem is statically indeterminate (three supports under a
     rigid body), so the axle loads follow from the stiffnesses: the body
@@ -117,7 +164,7 @@ def trailer_parameters(vehicle: VehicleConfig) -> TrailerParameters:
     m = vehicle.mass_kg
     lever = np.array([-vehicle.alpha, vehicle.beta, vehicle.gamma])
     k = m * np.asarray(vehicle.stiffness_per_mass, dtype=float)
-    c = vehicle.damping_lambda_s * k
+    c = damping_scale * vehicle.damping_lambda_s * k
 
     # Absolute static solve from unstretched springs: unknowns x, L*theta, w2, w3
     # (up positive); stand and posts at zero. Rows: body bounce, body pitch,
@@ -172,7 +219,9 @@ def suspension_tension_deviation(
     """Nonlinear part of the suspension tension (N), beyond ``k*d + c*dd``.
 
     The reference (vectorised) form of what the plant's inner loop computes
-    with plain floats; the tests compare the two.
+    with plain floats; the tests compare the two. (The plant evaluates the
+    spring at the deflection predicted for the middle of its step, see
+    :mod:`drivers.sim.plant`.)
 
     Parameters
     ----------
@@ -180,17 +229,16 @@ def suspension_tension_deviation(
         Deflection from static (m, extension positive) and its rate (m/s),
         broadcasting against ``spring_n_m`` and ``damper_n_s_m``.
     spring_n_m, damper_n_s_m : array_like
-        Linear stiffness (N/m) and damping (N s/m).
+        Linear stiffness (N/m) and damping (N s/m), the damping scale included.
     settings : SuspensionSettings
-        Progression, damping asymmetry and friction.
+        Spring law and stops, damping asymmetry and friction.
     """
     d = np.asarray(deflection_m, dtype=float)
     v = np.asarray(velocity_m_s, dtype=float)
-    k = np.asarray(spring_n_m, dtype=float)
     c = np.asarray(damper_n_s_m, dtype=float)
     r = settings.rebound_ratio
     c_side = np.where(v > 0, 2.0 * r / (1.0 + r), 2.0 / (1.0 + r)) * c
-    out = k * settings.progression * d**3 / settings.reference_m**2 + (c_side - c) * v
+    out = spring_tension_deviation(d, spring_n_m, settings) + (c_side - c) * v
     if settings.friction_n > 0:
         out = out + settings.friction_n * np.tanh(v / settings.friction_velocity_m_s)
     return out

@@ -13,7 +13,7 @@ from scipy.optimize import brentq
 
 from drivers.sim.plant import SimulatedRig
 from drivers.sim.suspension import GRAVITY_M_S2
-from rigctl.config import load_rig_config
+from rigctl.config import ChannelConfig, load_rig_config
 
 QUIET = {"noise": False, "default_bits": 0}
 
@@ -63,8 +63,9 @@ def vehicle_matrices(v):
     return mass, stiff, damp, conn, kt[1:], ct[1:]
 
 
-def analytic_response(v, loop_gain, act, f_hz):
-    """Complex readings per unit command on each post: dict channel -> (2, n_f)."""
+def analytic_response(v, loop_gain, act, f_hz, fs):
+    """Complex readings per unit command on each post: dict channel -> (2, n_f);
+    ``fs`` (Hz) for the load cells' platen term (a mean over a sample)."""
     mass, stiff, damp, conn, kt, ct = vehicle_matrices(v)
     w = 2 * np.pi * np.asarray(f_hz)
     s = 1j * w
@@ -95,7 +96,11 @@ def analytic_response(v, loop_gain, act, f_hz):
             for jj, axle in enumerate(("middle", "rear")):
                 a = post[n] if jj == j else 0.0
                 out[f"{axle}_actuator"][j, n] = a
-                out[f"{axle}_load"][j, n] = (kt[jj] + sn * ct[jj]) * (a - x[2 + jj])
+                # the load cell under the platen also accelerates the platen, with
+                # the post's mean acceleration over the sample just ended
+                mean = (1 - np.exp(-sn / fs)) * fs / sn
+                out[f"{axle}_load"][j, n] = ((kt[jj] + sn * ct[jj]) * (a - x[2 + jj])
+                                             + act.platen_masses_kg[jj] * sn**2 * mean * a)
                 out[f"{axle}_accel"][j, n] = sn**2 * x[2 + jj]
     return out
 
@@ -182,7 +187,7 @@ def test_linear_sim_matches_analytic_response(rig):
     values = run(plant, sp)[n_settle:]
     act = plant.settings.actuator
     for j, fl in enumerate((f_mid, f_rear)):
-        ref = analytic_response(rig.vehicle, plant.loop_gain, act, fl)
+        ref = analytic_response(rig.vehicle, plant.loop_gain, act, fl, fs)
         for i, f in enumerate(fl):
             w = 2 * np.pi * f
             zoh = np.sinc(f / fs) * np.exp(-1j * w / fs / 2)
@@ -309,9 +314,20 @@ def test_stable_and_consistent_across_loop_rates(rig):
 # ----------------------------------------------------------------------- nonlinearity
 
 
+def with_tyre_channels(rig):
+    """The rig with a true tyre-force channel per post, and their settings."""
+    extra = [ChannelConfig(name=f"{axle}_tyre", unit="N", kind="load", range=(-5e5, 5e5))
+             for axle in ("middle", "rear")]
+    rig = rig.model_copy(update={"channels": [*rig.channels, *extra]})
+    return rig, {"middle_tyre": {"measures": "tyre_force"},
+                 "rear_tyre": {"measures": "tyre_force"}}
+
+
 def test_tyre_cannot_pull(rig):
-    """Shaking at wheel hop lifts the wheel: the nonlinear load cell never reads
-    below zero, the linear one does."""
+    """Shaking at wheel hop lifts the wheel: the nonlinear tyre force never reads
+    below zero, the linear one does (the load cells read the platen's inertia
+    on top, which can be negative when airborne)."""
+    rig, truth = with_tyre_channels(rig)
     fs = rig.sample_rate_hz
     n = int(2 * fs)
     t = np.arange(n) / fs
@@ -319,8 +335,8 @@ def test_tyre_cannot_pull(rig):
     sp[:, 0] = 0.012 * np.sin(2 * np.pi * 12.0 * t) * np.minimum(t / 0.5, 1)
     loads = {}
     for nl in (True, False):
-        plant = SimulatedRig(rig, {**QUIET, "nonlinear": nl})
-        loads[nl] = run(plant, sp)[:, col(rig, "middle_load")]
+        plant = SimulatedRig(rig, {**QUIET, "nonlinear": nl, "sensors": truth})
+        loads[nl] = run(plant, sp)[:, col(rig, "middle_tyre")]
     assert loads[False].min() < -1e4
     assert loads[True].min() == pytest.approx(0.0, abs=1e-6)  # rounding of ~1e5 N sums
     assert np.mean(np.abs(loads[True]) < 1e-6) > 0.05  # airborne for part of each cycle
@@ -374,39 +390,47 @@ def test_friction_resists_slow_motion(rig):
 
 def test_inner_loop_matches_the_reference_nonlinearities(rig):
     """The plain-float corrections of the inner loop equal the vectorised
-    reference functions (suspension tension, load-flow with velocity limit)
-    evaluated on the recorded states."""
+    reference functions (suspension tension with the spring at the mid-step
+    deflection, load-flow at the wheel and platen load with velocity limit)
+    evaluated on the recorded states, and the recorded post acceleration is
+    the post velocity's change over the step."""
     from drivers.sim.actuator import load_flow_factor
-    from drivers.sim.suspension import suspension_tension_deviation
+    from drivers.sim.suspension import GRAVITY_M_S2, suspension_tension_deviation
 
     settings = {**QUIET, "suspension": {"friction_n": 1500.0, "rebound_ratio": 2.5,
                                         "progression": 2.0}}
     plant = SimulatedRig(rig, settings)
     n = 3000
-    t = np.arange(n) / rig.sample_rate_hz
+    h = 1.0 / rig.sample_rate_hz
+    t = np.arange(n) * h
     cmds = np.column_stack([0.02 * np.sin(2 * np.pi * 3.1 * t), 0.015 * np.sin(2 * np.pi * 9 * t)])
     rows = plant._advance(cmds.tolist(), n, (False, False), (1.0, 1.0)).copy()
-    u, s = rows[:, :9], rows[:, 9:]
+    u, s = rows[:, :11], rows[:, 11:]
     tp = plant.trailer
-    x, p, w2, w3, xd, pd, w2d, w3d, a2, a3, q2, q3 = s[:, :12].T
+    x, p, w2, w3, xd, pd, w2d, w3d, a2, a3, q2, q3, g2, g3 = s.T
     lev = tp.lever
     d = np.column_stack([x + lev[0] * p, x + lev[1] * p - w2, x + lev[2] * p - w3])
     dd = np.column_stack([xd + lev[0] * pd, xd + lev[1] * pd - w2d, xd + lev[2] * pd - w3d])
-    expected = suspension_tension_deviation(d, dd, tp.spring_n_m, tp.damper_n_s_m,
-                                            plant.settings.suspension)
+    expected = suspension_tension_deviation(d + 0.5 * h * dd, dd, tp.spring_n_m,
+                                            tp.damper_n_s_m, plant.settings.suspension)
     np.testing.assert_allclose(u[1:, 2:5], expected[1:], rtol=1e-9, atol=1e-6)
     # post velocity: valve flow times the load-flow factor at the wheel force
-    # (with the previous step's correction in the tyre damper), then limited
+    # (with the previous step's correction in the tyre damper) plus the platen's
+    # weight and inertia (the valve flow's rate), then limited
     cap = plant.settings.actuator.force_capacity_n
-    for j, (a, w, wd, q) in enumerate(((a2, w2, w2d, q2), (a3, w3, w3d, q3))):
+    platen = plant.settings.actuator.platen_masses_kg
+    for j, (a, w, wd, q, g) in enumerate(((a2, w2, w2d, q2, g2), (a3, w3, w3d, q3, g3))):
         dv_prev = u[:-1, 7 + j]
         wheel = (tp.static_tyre_n[j] + tp.tyre_n_m[j] * (a[1:] - w[1:])
                  + tp.tyre_n_s_m[j] * (q[1:] + dv_prev - wd[1:]))
-        v = q[1:] * load_flow_factor(q[1:], np.maximum(wheel, 0.0), cap,
-                                     tp.static_tyre_n[j], cap)
+        piston = np.maximum(wheel, 0.0) + platen[j] * (GRAVITY_M_S2 + g[1:])
+        static = tp.static_tyre_n[j] + platen[j] * GRAVITY_M_S2
+        v = q[1:] * load_flow_factor(q[1:], piston, cap, static, cap)
         v = np.clip(v, -plant.velocity_limit_m_s[j], plant.velocity_limit_m_s[j])
         np.testing.assert_allclose(q[1:] + u[1:, 7 + j], v, rtol=1e-9, atol=1e-12)
         assert np.abs(u[1:, 7 + j]).max() > 1e-4  # the load really changed the flow
+        velocity = q + u[:, 7 + j]
+        np.testing.assert_allclose(u[1:, 9 + j], np.diff(velocity) / h, rtol=1e-9, atol=1e-9)
     assert np.abs(expected).max() > 1e3  # and the suspension was really nonlinear
 
 
@@ -437,7 +461,8 @@ def test_transport_delay(rig, delay_s):
 
 def test_wheel_force_never_pulls_when_the_velocity_limit_clips(rig):
     """Regression: with the post clipped by its velocity limit, the tyre force
-    used for lift-off must follow the clipped position (it read -900 N)."""
+    used for lift-off must follow the clipped position (the load cell read -900 N
+    before the platen's inertia was in it; the true tyre force is checked now)."""
     fs = 256.0
     r = rig.model_copy(update={"sample_rate_hz": fs})
     rng = np.random.default_rng(5)
@@ -447,9 +472,10 @@ def test_wheel_force_never_pulls_when_the_velocity_limit_clips(rig):
     spec[(f < 0.5) | (f > 40.0)] = 0.0
     sp = np.fft.irfft(spec, n, axis=0)
     sp *= 0.012 / sp.std(axis=0)
-    plant = SimulatedRig(r, QUIET)
+    r, truth = with_tyre_channels(r)
+    plant = SimulatedRig(r, {**QUIET, "sensors": truth})
     values = run(plant, sp)
     speed = np.abs(np.diff(values[:, col(r, "middle_actuator")])) * fs
     assert speed.max() == pytest.approx(r.actuators[0].velocity_m_s, rel=1e-6)  # it clipped
-    for name in ("middle_load", "rear_load"):
+    for name in ("middle_tyre", "rear_tyre"):
         assert values[:, col(r, name)].min() > -1e-6
