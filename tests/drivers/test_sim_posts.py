@@ -224,7 +224,7 @@ def gain_db(plant: SimulatedRig, rig, f: float) -> tuple[float, complex]:
     ],
 )
 def test_closed_loop_bandwidth_and_delay_over_the_range(rig, bandwidth_hz, delay_s, fs):
-    """The loaded, nonlinear post: -3 dB at the set bandwidth (0.3 dB: the
+    """The loaded, nonlinear post: -3 dB at the set bandwidth (0.15 dB: the
     load-flow factor under the wheel and platen forces of a 1 mm motion) once
     the hold of the sampled command is accounted for (sinc(f/fs): 0.35 dB at
     40 Hz of a 256 Hz loop), and the phase at a third of it that of the
@@ -234,7 +234,7 @@ def test_closed_loop_bandwidth_and_delay_over_the_range(rig, bandwidth_hz, delay
     plant = SimulatedRig(r, {"actuator": act})
     db, _ = gain_db(plant, r, bandwidth_hz)
     hold_db = 20 * math.log10(np.sinc(bandwidth_hz / fs))
-    assert db - hold_db == pytest.approx(-3.0, abs=0.3)
+    assert db - hold_db == pytest.approx(-3.0, abs=0.15)
     f = bandwidth_hz / 3
     _, ratio = gain_db(plant, r, f)
     # the delay is whole integration steps
