@@ -18,6 +18,23 @@ Kinds and what the rig does (the status bit the driver reports):
 ``pressure_drop``
     The actuator's force capacity falls to ``fraction`` of nominal
     (default 0.3): the post slows and stalls under load (``PRESSURE_LOW``).
+``runaway``
+    The servo-valve sticks open (a stuck spool, a broken feedback wire): the
+    post moves at ``velocity_m_s`` (signed; default +1.5 x the actuator's
+    velocity limit) whatever its command, past the velocity clamp of a
+    healthy post (a valve's full flow exceeds the configured limit), until
+    its end stop. No bit until the end stop (``ACTUATOR_FAULT`` there): the
+    supervisor must see it by its velocity and acceleration estimates.
+``stale``
+    The driver keeps delivering its last frame: every reading and the
+    timestamp stop updating, with no status bit, while the rig goes on
+    following the setpoints (a dead receive path). Only the supervisor's
+    heartbeat can see it.
+``out_of_range``
+    The channel reads ``value`` (default: 10 % of its range's span above
+    the range), not clamped and with no status bit (a converter or a
+    scaling that does not saturate): the supervisor's range check must see
+    it. ``value`` must lie outside the channel's range.
 
 A fault starts at ``at_s`` (plant time, s; default now) and lasts
 ``duration_s`` (default: until :meth:`FaultSet.clear`).
@@ -35,10 +52,11 @@ from drivers.sim.settings import FAULT_KINDS
 from rigctl.config import RigConfig
 from rigctl.errors import ConfigError
 
-__all__ = ["Fault", "FaultSet", "PlantFaultState"]
+__all__ = ["RUNAWAY_VELOCITY_FACTOR", "Fault", "FaultSet", "PlantFaultState"]
 
-_SENSOR_KINDS = ("nan", "stuck", "dropout")
-_ACTUATOR_KINDS = ("stall", "pressure_drop")
+_SENSOR_KINDS = ("nan", "stuck", "dropout", "out_of_range")
+_ACTUATOR_KINDS = ("stall", "pressure_drop", "runaway")
+_PHYSICAL_KINDS = ("stall", "pressure_drop", "comm_loss", "runaway")
 _PARAMS = {
     "nan": {"duration_s"},
     "stuck": {"duration_s"},
@@ -46,7 +64,12 @@ _PARAMS = {
     "comm_loss": {"duration_s"},
     "stall": {"duration_s", "flagged"},
     "pressure_drop": {"duration_s", "fraction"},
+    "runaway": {"duration_s", "velocity_m_s"},
+    "stale": {"duration_s"},
+    "out_of_range": {"duration_s", "value"},
 }
+#: A run-away post's default speed, times its actuator's velocity limit.
+RUNAWAY_VELOCITY_FACTOR = 1.5
 
 
 @dataclass
@@ -61,6 +84,10 @@ class Fault:
     flagged: bool = False
     label: str = ""
     frozen: np.ndarray | None = field(default=None, repr=False)
+    #: ``runaway``: each target post's velocity (m/s).
+    velocities: tuple[float, ...] = ()
+    #: ``out_of_range``: each target channel's reading (channel unit).
+    readings: tuple[float, ...] = ()
 
     def active(self, step: int) -> bool:
         return self.start_step <= step < self.end_step
@@ -74,6 +101,8 @@ class PlantFaultState:
     capacity_fraction: tuple[float, ...]
     comm_lost: bool
     status: Status
+    #: Velocity (m/s) each post runs away at, 0.0 for a healthy one.
+    runaway: tuple[float, ...] = ()
 
 
 class FaultSet:
@@ -89,6 +118,8 @@ class FaultSet:
 
     def __init__(self, rig: RigConfig, sample_rate_hz: float) -> None:
         self._channels = [c.name for c in rig.channels]
+        self._ranges = [c.range for c in rig.channels]
+        self._velocity_limits = [a.velocity_m_s for a in rig.actuators]
         self._actuators = {}
         for j, a in enumerate(rig.actuators):
             for alias in (a.name, a.drive_channel, a.position_channel, a.force_channel):
@@ -139,7 +170,7 @@ class FaultSet:
                 )
         else:
             if channel is not None:
-                raise ConfigError(f"sim: fault 'comm_loss' affects the whole rig; got channel "
+                raise ConfigError(f"sim: fault {kind!r} affects the whole rig; got channel "
                                   f"{channel!r}")
             targets = ()
         if at_s is not None and not (math.isfinite(at_s) and at_s >= 0):
@@ -156,10 +187,49 @@ class FaultSet:
                 f"0 <= fraction < 1, got {fraction!r}"
             )
         flagged = bool(params.get("flagged", False))
+        velocities = self._runaway_velocities(targets, params) if kind == "runaway" else ()
+        readings = self._out_of_range_readings(targets, params) if kind == "out_of_range" else ()
         fault = Fault(kind, targets, start, end, float(fraction), flagged,
-                      label=f"{kind}:{channel or 'all'}")
+                      label=f"{kind}:{channel or 'all'}", velocities=velocities,
+                      readings=readings)
         self.faults.append(fault)
         return fault
+
+    def _runaway_velocities(self, targets: tuple[int, ...], params: dict) -> tuple[float, ...]:
+        v = params.get("velocity_m_s")
+        if v is None:
+            return tuple(RUNAWAY_VELOCITY_FACTOR * self._velocity_limits[j] for j in targets)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v != 0):
+            raise ConfigError(
+                f"sim: fault 'runaway': velocity_m_s is the post's signed speed, finite and "
+                f"not 0 m/s, got {v!r}"
+            )
+        return (float(v),) * len(targets)
+
+    def _out_of_range_readings(self, targets: tuple[int, ...], params: dict,
+                               ) -> tuple[float, ...]:
+        value = params.get("value")
+        if value is not None and not (isinstance(value, int | float) and math.isfinite(value)):
+            raise ConfigError(f"sim: fault 'out_of_range': value must be a finite reading, "
+                              f"got {value!r}")
+        out = []
+        for i in targets:
+            rng, name = self._ranges[i], self._channels[i]
+            if rng is None:
+                raise ConfigError(
+                    f"sim: fault 'out_of_range': channel {name!r} has no range to be out of"
+                )
+            lo, hi = rng
+            if value is None:
+                out.append(hi + 0.1 * (hi - lo))
+            elif lo <= value <= hi:
+                raise ConfigError(
+                    f"sim: fault 'out_of_range': value {value:g} is inside the range "
+                    f"[{lo:g}, {hi:g}] of channel {name!r}"
+                )
+            else:
+                out.append(float(value))
+        return tuple(out)
 
     def prune(self, step: int) -> bool:
         """Forget the faults that ended before ``step``; True if any remain."""
@@ -176,7 +246,7 @@ class FaultSet:
         """Sample indices in ``(k0, k1)`` where a physical fault starts or ends."""
         pts = set()
         for f in self.faults:
-            if f.kind in ("stall", "pressure_drop", "comm_loss"):
+            if f.kind in _PHYSICAL_KINDS:
                 for k in (f.start_step, f.end_step):
                     if k0 < k < k1:
                         pts.add(int(k))
@@ -186,6 +256,7 @@ class FaultSet:
         """Physical faults active at ``step``."""
         stalled = [False] * self._n_act
         capacity = [1.0] * self._n_act
+        runaway = [0.0] * self._n_act
         comm = False
         status = Status.OK
         for f in self.faults:
@@ -203,7 +274,21 @@ class FaultSet:
             elif f.kind == "comm_loss":
                 comm = True
                 status |= Status.COMM_LOST
-        return PlantFaultState(tuple(stalled), tuple(capacity), comm, status)
+            elif f.kind == "runaway":
+                for j, v in zip(f.targets, f.velocities, strict=True):
+                    runaway[j] = v
+        return PlantFaultState(tuple(stalled), tuple(capacity), comm, status, tuple(runaway))
+
+    def stale_rows(self, k0: int, n: int) -> np.ndarray | None:
+        """Which of samples ``k0 .. k0+n-1`` a ``stale`` fault repeats the
+        last frame for (bool, shape (n,)), or None when none does."""
+        mask = None
+        for f in self.faults:
+            if f.kind == "stale" and f.start_step < k0 + n and f.end_step > k0:
+                steps = np.arange(k0, k0 + n)
+                hit = (steps >= f.start_step) & (steps < f.end_step)
+                mask = hit if mask is None else mask | hit
+        return mask
 
     # -- sensors ------------------------------------------------------------------
 
@@ -224,6 +309,8 @@ class FaultSet:
             elif f.kind == "dropout":
                 values[np.ix_(mask, cols)] = 0.0
                 status[mask] |= int(Status.SENSOR_FAULT)
+            elif f.kind == "out_of_range":  # after the sensor chain's clamp: raw, no bit
+                values[np.ix_(mask, cols)] = f.readings
             else:  # stuck: the reading just before the fault started
                 if f.frozen is None:
                     i0 = f.start_step - k0

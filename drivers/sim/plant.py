@@ -194,6 +194,10 @@ class SimulatedRig:
                 params["fraction"] = spec.fraction
             if spec.flagged is not None:
                 params["flagged"] = spec.flagged
+            if spec.velocity_m_s is not None:
+                params["velocity_m_s"] = spec.velocity_m_s
+            if spec.value is not None:
+                params["value"] = spec.value
             self.faults.add(spec.kind, spec.channel, spec.at_s, 0, **params)
         self._last_values = np.full(self.n_channels, np.nan)
         self._last_time = 0.0
@@ -313,7 +317,8 @@ class SimulatedRig:
             held = (not active) or fstate.comm_lost
             self._update_hold(held)
             cmds = None if held else (setpoints[lo - k0 : hi - k0] - self.home_m).tolist()
-            hist = self._advance(cmds, hi - lo, fstate.stalled, fstate.capacity_fraction)
+            hist = self._advance(cmds, hi - lo, fstate.stalled, fstate.capacity_fraction,
+                                 runaway=fstate.runaway)
             np.matmul(hist, self._cy.T, out=values[lo - k0 : hi - k0])
             status[lo - k0 : hi - k0] |= int(fstate.status)
             on_stop = np.abs(hist[:, _NU + _A2 : _NU + _A2 + 2]) >= self.end_stop_m
@@ -325,6 +330,9 @@ class SimulatedRig:
         status[saturated] |= int(Status.OUT_OF_RANGE)
         self.faults.apply_sensors(values, k0, self._last_values, status)
         timestamps[:] = np.arange(k0, k0 + n) * self.period_s
+        stale = self.faults.stale_rows(k0, n)
+        if stale is not None:
+            comm |= stale  # the last frame again, with no bit
         if comm.any():
             for i in np.flatnonzero(comm):
                 values[i] = self._last_values if i == 0 else values[i - 1]
@@ -381,7 +389,8 @@ class SimulatedRig:
         return status, t
 
     def _advance(self, cmds: list | None, n: int, stalled: tuple[bool, ...],
-                 capacity: tuple[float, ...], rows: bool = True) -> np.ndarray | None:
+                 capacity: tuple[float, ...], rows: bool = True, *,
+                 runaway: tuple[float, ...] = (0.0, 0.0)) -> np.ndarray | None:
         """The inner loop: ``n`` samples of ``substeps`` steps each.
 
         Steps run in one flat buffer of rows ``[u_j, s_j]``: the product for
@@ -390,6 +399,8 @@ class SimulatedRig:
         written later), so recording costs nothing and no product overlaps its
         input. Returns the rows at the start of each sample, shape (n, 23)
         (a view of the buffer, valid until the next call), unless ``rows`` is false.
+        A post with a non-zero ``runaway`` velocity (m/s) moves at it whatever
+        its command (a valve stuck open), up to its end stop.
         """
         (nonlinear, kp1, kp2, kp3, cr1, cr2, cr3, cc1, cc2, cc3, fric, ivf, f02, f03, kt2, kt3,
          ct2, ct3, cap0, iu2, iu3, id2, id3, vmax2, vmax3, amax2, amax3) = self._consts
@@ -408,6 +419,10 @@ class SimulatedRig:
         h = self.step_s
         lim2, lim3 = vmax2 * h, vmax3 * h
         st2, st3 = stalled
+        u2, u3 = runaway  # run-away velocities (m/s)
+        rv2, rv3 = u2 * h, u3 * h  # and travel per step (m)
+        # a post whose motion a fault dictates: one flag, so a healthy step tests one bool
+        fx2, fx3 = st2 or u2 != 0.0, st3 or u3 != 0.0
         a2s, a3s = self._s[_A2 : _A2 + 2]
         n1, n2, n3, t2, t3, dv2, dv3 = self._nl
         d1, d2, d3, e1, e2, e3, f2, f3, a2, a3, q2, q3 = self._q
@@ -433,12 +448,22 @@ class SimulatedRig:
             d1, d2, d3, e1, e2, e3, f2, f3, a2, a3, q2, q3 = get_quantities(buf, (o + row) * 8)
             # hard limits of the posts: speed over the step, end stops, stall
             # (the tyre force follows the corrected position)
-            if st2 or not (-lim2 < a2 - a2p < lim2 and -amax2 < a2 < amax2):
-                x = a2s if st2 else min(max(a2, a2p - lim2, -amax2), a2p + lim2, amax2)
+            if fx2 or not (-lim2 < a2 - a2p < lim2 and -amax2 < a2 < amax2):
+                if st2:
+                    x = a2s
+                elif fx2:
+                    x = min(max(a2p + rv2, -amax2), amax2)
+                else:
+                    x = min(max(a2, a2p - lim2, -amax2), a2p + lim2, amax2)
                 f2 += kt2 * (x - a2)
                 a2 = flat[o + _NU + _A2] = x
-            if st3 or not (-lim3 < a3 - a3p < lim3 and -amax3 < a3 < amax3):
-                x = a3s if st3 else min(max(a3, a3p - lim3, -amax3), a3p + lim3, amax3)
+            if fx3 or not (-lim3 < a3 - a3p < lim3 and -amax3 < a3 < amax3):
+                if st3:
+                    x = a3s
+                elif fx3:
+                    x = min(max(a3p + rv3, -amax3), amax3)
+                else:
+                    x = min(max(a3, a3p - lim3, -amax3), a3p + lim3, amax3)
                 f3 += kt3 * (x - a3)
                 a3 = flat[o + _NU + _A2 + 1] = x
             if nonlinear:
@@ -477,10 +502,10 @@ class SimulatedRig:
                 v2 = 0.0
             if not -amax3 < a3 < amax3 and (a3 > 0.0) == (v3 > 0.0):
                 v3 = 0.0
-            if st2:
-                v2 = 0.0
-            if st3:
-                v3 = 0.0
+            if fx2:  # stalled, on its end stop, or running away at u2
+                v2 = 0.0 if st2 or not -amax2 < a2 < amax2 else u2
+            if fx3:
+                v3 = 0.0 if st3 or not -amax3 < a3 < amax3 else u3
             v2 -= q2
             v3 -= q3
             if nonlinear:

@@ -57,7 +57,8 @@ __all__ = [
 ]
 
 #: Kinds of fault the simulated rig can inject.
-FAULT_KINDS = ("nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop")
+FAULT_KINDS = ("nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop", "runaway",
+               "stale", "out_of_range")
 
 
 class _Model(BaseModel):
@@ -117,7 +118,8 @@ class SensorSettings(_Model):
 class FaultSpec(_Model):
     """A fault from the settings' ``faults`` list (see :mod:`drivers.sim.faults`)."""
 
-    kind: Literal["nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop"]
+    kind: Literal["nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop", "runaway",
+                  "stale", "out_of_range"]
     channel: str | None = None
     at_s: float | None = Field(None, ge=0, description="plant time when it starts (s)")
     duration_s: float | None = Field(None, gt=0, description="how long it lasts (s); None: ever")
@@ -125,6 +127,13 @@ class FaultSpec(_Model):
         None, ge=0, lt=1, description="pressure_drop: remaining force capacity fraction"
     )
     flagged: bool | None = Field(None, description="stall: also set ACTUATOR_FAULT")
+    velocity_m_s: float | None = Field(
+        None, description="runaway: the post's signed speed (m/s); default 1.5 x its limit"
+    )
+    value: float | None = Field(
+        None, description="out_of_range: the raw reading, outside the channel's range "
+        "(channel unit); default 10 % of the span above the range"
+    )
 
 
 class SimSettings(_Model):

@@ -149,6 +149,91 @@ def test_pressure_drop_slows_and_flags(rig):
     assert mid[-1, c] == pytest.approx(0.004, rel=0.02)
 
 
+def test_runaway_moves_the_post_past_its_limit_to_the_end_stop(rig):
+    fs = rig.sample_rate_hz
+    plant = SimulatedRig(rig, {"noise": False})
+    plant.inject_fault("runaway", "middle", at_s=0.1)  # default: 1.5 x the 1 m/s limit
+    sp = sine(300)
+    values, _, status, _ = run(plant, sp)
+    pos = values[:, col(rig, "middle_actuator")]
+    lsb = 0.3 / 2**16  # 16-bit over the channel's +/-0.15 m
+    speed = np.diff(pos) * fs
+    # from the first reading after the onset, 1.5 mm per cycle whatever the command
+    np.testing.assert_allclose(speed[101:165], 1.5, atol=lsb * fs)
+    stop = rig.actuators[0].stroke_m + plant.settings.actuator.end_stop_margin_m
+    on_stop = np.abs(plant.actuator_positions[0]) >= stop - 1e-12
+    assert on_stop and abs(pos[-1] - stop) <= lsb
+    # no bit until the end stop: the supervisor must see it by its estimates
+    flagged = bits(status, Status.ACTUATOR_FAULT)
+    first_flag = int(np.argmax(flagged))
+    assert not flagged[:first_flag].any() and flagged[first_flag:].all()
+    assert abs(pos[first_flag] - stop) <= 2e-3
+    assert status[:first_flag].max() == 0
+    # the other post follows its command
+    rear = values[:, col(rig, "rear_actuator")]
+    assert np.abs(rear[100:] - sp[100:, 1]).max() < 1e-3
+
+
+def test_runaway_at_a_given_velocity_for_a_while(rig):
+    fs = rig.sample_rate_hz
+    plant = SimulatedRig(rig, {"noise": False})
+    plant.inject_fault("runaway", "rear_actuator", at_s=0.05, duration_s=0.02,
+                       velocity_m_s=-0.8)
+    values, *_ = run(plant, np.zeros((200, 2)))
+    pos = values[:, col(rig, "rear_actuator")]
+    np.testing.assert_allclose(np.diff(pos)[51:69] * fs, -0.8, atol=0.3 / 2**16 * fs)
+    assert pos[70] == pytest.approx(-0.016, abs=2e-4)  # 20 ms at 0.8 m/s
+    assert abs(pos[-1]) < 0.5 * abs(pos[70])  # the loop brings it back afterwards
+
+
+def test_stale_repeats_the_last_frame_while_the_rig_moves_on(rig):
+    plant = SimulatedRig(rig)
+    plant.inject_fault("stale", at_s=0.1, duration_s=0.05)
+    sp = sine(300, amp=0.005, f=3.0)
+    values, times, status, total = run(plant, sp)
+    assert np.all(values[100:150] == values[99])
+    assert np.all(times[100:150] == times[99])
+    assert times[150] == pytest.approx(0.150)
+    assert total == Status.OK and not status.any()  # no bit: only the heartbeat sees it
+    # unlike comm_loss, the rig kept following its setpoints meanwhile
+    reference = SimulatedRig(rig)
+    ref, *_ = run(reference, sp)
+    np.testing.assert_array_equal(values[150:], ref[150:])
+
+
+def test_out_of_range_reads_past_the_range_unclamped(rig):
+    plant = SimulatedRig(rig)
+    plant.inject_fault("out_of_range", "rear_actuator", at_s=0.05)
+    plant.inject_fault("out_of_range", "middle_load", at_s=0.07, duration_s=0.01, value=-7e5)
+    values, _, status, total = run(plant, sine(100))
+    c, f = col(rig, "rear_actuator"), col(rig, "middle_load")
+    assert np.all(values[50:, c] == 0.15 + 0.1 * 0.3) and np.all(np.abs(values[:50, c]) < 0.01)
+    assert np.all(values[70:80, f] == -7e5)
+    assert np.all(values[:70, f] > 6e4) and np.all(values[80:, f] > 6e4)
+    assert total == Status.OK and not status.any()  # no OUT_OF_RANGE bit, no clamp
+
+
+def test_out_of_range_needs_a_range(rig):
+    rig = rig.model_copy(deep=True)
+    rig.channels[0].range = None
+    with pytest.raises(ConfigError, match="channel 'front_lvdt' has no range to be out of"):
+        SimulatedRig(rig).inject_fault("out_of_range", "front_lvdt")
+
+
+def test_new_faults_from_settings(rig):
+    settings = {"noise": False, "faults": [
+        {"kind": "runaway", "channel": "middle", "at_s": 0.02, "velocity_m_s": 1.2},
+        {"kind": "out_of_range", "channel": "rear_accel", "at_s": 0.01, "value": 501.0},
+        {"kind": "stale", "at_s": 0.03},
+    ]}
+    plant = SimulatedRig(rig, settings)
+    values, times, status, _ = run(plant, np.zeros((40, 2)))
+    pos = values[:, col(rig, "middle_actuator")]
+    assert pos[29] - pos[21] == pytest.approx(8 * 1.2e-3, abs=1e-5)
+    assert np.all(values[10:, col(rig, "rear_accel")] == 501.0)
+    assert np.all(times[30:] == times[29]) and not status.any()
+
+
 def test_faults_from_settings_and_reset_rearms(rig):
     settings = {"faults": [{"kind": "dropout", "channel": "rear_lvdt", "at_s": 0.02}]}
     plant = SimulatedRig(rig, settings)
@@ -180,6 +265,14 @@ def test_clear_faults_recovers(rig):
         ("nan", None, {"fraction": 0.5}, "fault 'nan' takes no parameter fraction"),
         ("pressure_drop", None, {"fraction": 1.5}, "0 <= fraction < 1, got 1.5"),
         ("dropout", None, {"duration_s": -1.0}, "duration_s must be > 0 s, got -1.0"),
+        ("runaway", "middle", {"velocity_m_s": 0.0}, "finite and not 0 m/s, got 0.0"),
+        ("runaway", None, {"velocity_m_s": float("inf")}, "finite and not 0 m/s, got inf"),
+        ("runaway", "middle_lvdt", {}, "names 'middle_lvdt', which is no actuator"),
+        ("stale", "rear_load", {}, "fault 'stale' affects the whole rig"),
+        ("stale", None, {"value": 1.0}, "fault 'stale' takes no parameter value"),
+        ("out_of_range", "middle_load", {"value": 1e5},
+         r"value 100000 is inside the range \[-500000, 500000\] of channel 'middle_load'"),
+        ("out_of_range", "middle_load", {"value": float("nan")}, "value must be a finite reading"),
     ],
 )
 def test_bad_fault_requests(rig, kind, channel, params, match):

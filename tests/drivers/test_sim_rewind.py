@@ -38,6 +38,9 @@ FAULT_SETS = {
         {"kind": "stuck", "channel": "middle_load", "at_s": 5.01, "duration_s": 1.0},
         {"kind": "stall", "channel": "rear", "at_s": 6.2, "duration_s": 0.3},
         {"kind": "comm_loss", "at_s": 7.1, "duration_s": 0.2},
+        {"kind": "runaway", "channel": "middle", "at_s": 1.1, "duration_s": 0.01},
+        {"kind": "stale", "at_s": 2.2, "duration_s": 0.3},
+        {"kind": "out_of_range", "channel": "rear_accel", "at_s": 4.0, "duration_s": 0.4},
     ],
 }
 
