@@ -226,6 +226,12 @@ class SafetyConfig(_Model):
     )
     heartbeat_timeout_s: float = Field(0.05, gt=0, description="driver silence that trips (s)")
     trip_on_warning: bool = False
+    motion_filter_hz: float = Field(
+        60.0, gt=0, le=200.0,
+        description="corner frequency of the estimator of actuator velocity and acceleration "
+        "that the velocity and acceleration trips check (Hz): every pole of the critically "
+        "damped filter at 2 pi x this; below the Nyquist frequency of the rig's sample rate",
+    )
 
 
 class IdentifyConfig(_Model):
@@ -367,6 +373,17 @@ class RigConfig(_Model):
     iteration: IterationConfig = Field(default_factory=IterationConfig)
     monitoring: MonitoringConfig = Field(default_factory=MonitoringConfig)
     recording: RecordingConfig = Field(default_factory=RecordingConfig)
+
+    @model_validator(mode="after")
+    def _motion_filter_below_nyquist(self) -> RigConfig:
+        fc, fs = self.safety.motion_filter_hz, self.sample_rate_hz
+        if not fc < fs / 2:
+            raise ValueError(
+                f"safety.motion_filter_hz ({fc:g} Hz) must be below the Nyquist frequency of "
+                f"sample_rate_hz ({fs / 2:g} Hz); lower it (a servohydraulic post needs 40-80 Hz) "
+                f"or raise sample_rate_hz"
+            )
+        return self
 
     @model_validator(mode="after")
     def _consistent(self) -> RigConfig:

@@ -418,7 +418,7 @@ class DriveLoop:
             # default) after the loop asks for it: shorten it for the run.
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
         try:
-            sup.arm(last_values, program[0], clock.now(), last_ts)
+            sup.arm(last_values, program[0], clock.now(), last_ts, rest_position=start_pos)
             if sup.abort_requested:
                 # An abort that came before motion (e.g. a remote abort between
                 # jobs) stops the run here: the driver is never activated.

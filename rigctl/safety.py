@@ -31,11 +31,28 @@ Tracking error
     over the last ``tracking_lag_s``: any response that lags by less than the
     window and does not overshoot stays inside it, whatever the exact delay,
     while a stalled or run-away actuator leaves it at once.
-Measured velocity
-    Tripped at :data:`VELOCITY_TRIP_MARGIN` times the limit: commanded
-    velocity is already held to the limit by pre-flight, and a servo that
-    follows a drive at the limit overshoots it slightly; the run-time check
-    is there to catch a run-away actuator.
+Velocity and acceleration
+    Checked on an *estimate* from the measured position (:mod:`rigctl._motion`:
+    a critically damped tracking filter with its poles at
+    ``safety.motion_filter_hz``, 60 Hz by default: 5 ms of delay in velocity,
+    8 ms in acceleration, 0.1 mm of position noise read as 0.011 m/s and
+    3.7 m/s^2 RMS), never on a raw difference, which turns transducer noise
+    into trips (0.1 mm RMS is 0.14 m/s RMS in a first difference at 1 kHz).
+    Without noise the estimate never exceeds the largest difference of the
+    motion. The velocity trips at :data:`VELOCITY_TRIP_MARGIN` (1.2) times the
+    actuator's ``velocity_m_s``, the acceleration at
+    :data:`ACCELERATION_TRIP_MARGIN` (1.5) times its ``acceleration_m_s2``:
+    pre-flight already holds the commanded motion to the limits, and a post
+    following a drive at its limits stays below the margins (the simulated
+    30 Hz post under an acceleration square wave of +/- the limit reaches
+    1.07 x the limit in its own second difference, 0.95 x in the estimate),
+    so the run-time checks catch a post that moves on its own: a run-away (a
+    velocity step to 1.5 x the limit trips in 8 cycles on velocity; a sudden
+    one from a standstill trips sooner on acceleration), an unstable servo
+    (an oscillation the velocity estimate attenuates has a large
+    acceleration: 1.2 m/s at 30 Hz reads 0.96 m/s and 162 m/s^2). The
+    estimator starts at the mean position measured at rest before motion,
+    at zero velocity and acceleration, so no transient follows the start.
 Driver status
     Any fault bit of the frame's status word trips. ``HELD`` alone is no
     fault, but while the supervisor expects motion it trips too: a driver
@@ -63,12 +80,15 @@ from typing import TYPE_CHECKING, Any, TextIO
 import numpy as np
 
 from drivers.base import Status
+from rigctl._motion import MotionFilter
 from rigctl._preflight import ramp, ramp_duration_s, validate_drive
+from rigctl.errors import ConfigError
 
 if TYPE_CHECKING:
     from rigctl.config import RigConfig
 
 __all__ = [
+    "ACCELERATION_TRIP_MARGIN",
     "VELOCITY_TRIP_MARGIN",
     "Supervisor",
     "TripRecord",
@@ -78,8 +98,10 @@ __all__ = [
     "validate_drive",
 ]
 
-#: Measured actuator velocity trips at this multiple of the velocity limit.
+#: The estimated actuator velocity trips at this multiple of the velocity limit.
 VELOCITY_TRIP_MARGIN = 1.2
+#: The estimated actuator acceleration trips at this multiple of the acceleration limit.
+ACCELERATION_TRIP_MARGIN = 1.5
 _FAULT_MASK = int(~Status.HELD & 0xFFFF)
 _HELD = int(Status.HELD)
 
@@ -159,6 +181,14 @@ class Supervisor:
         self._velocity_trip = VELOCITY_TRIP_MARGIN * np.array(
             [a.velocity_m_s for a in rig.actuators]
         )
+        self._accel_trip = ACCELERATION_TRIP_MARGIN * np.array(
+            [a.acceleration_m_s2 for a in rig.actuators]
+        )
+        try:
+            #: The velocity and acceleration estimator (see :mod:`rigctl._motion`).
+            self.motion_filter = MotionFilter(cfg.motion_filter_hz, self.sample_rate)
+        except ValueError as exc:  # a rig built without validation (model_copy)
+            raise ConfigError(f"safety.motion_filter_hz: {exc}") from None
         self._range_lo = np.array([c.range[0] if c.range else -np.inf for c in rig.channels])
         self._range_hi = np.array([c.range[1] if c.range else np.inf for c in rig.channels])
         self._stuck_limit = cfg.stuck_samples - 1  # n identical readings = n - 1 repeats
@@ -175,7 +205,11 @@ class Supervisor:
         self._sp_prev = [0.0] * n_act
         self._prev_values = [math.nan] * n_ch
         self._repeats = [0] * n_ch
-        self._prev_pos = [0.0] * n_act
+        # estimator state per actuator: position (m), velocity (m/s), acceleration (m/s^2)
+        self._est_x = [0.0] * n_act
+        self._est_v = [0.0] * n_act
+        self._est_a = [0.0] * n_act
+        self._motion_coeffs = self.motion_filter.coefficients()
         self._ranges = tuple(zip(self._range_lo.tolist(), self._range_hi.tolist(), strict=True))
         self._lo_list, self._hi_list = self._range_lo.tolist(), self._range_hi.tolist()
         self._zero_repeats = [0] * n_ch
@@ -184,6 +218,7 @@ class Supervisor:
         self._home_list = tuple(self._home.tolist())
         self._stroke_list = tuple(self._stroke.tolist())
         self._velocity_list = tuple(self._velocity_trip.tolist())
+        self._accel_list = tuple(self._accel_trip.tolist())
         self._force_limit_list = tuple(self._force_limit.tolist())
         self._last_timestamp = math.nan
         self._last_fresh_s = 0.0
@@ -228,7 +263,7 @@ class Supervisor:
 
     def arm(
         self, values: np.ndarray, setpoints: np.ndarray, t_s: float, timestamp: float, *,
-        expect_active: bool = True,
+        expect_active: bool = True, rest_position: np.ndarray | None = None,
     ) -> None:
         """Reset the per-cycle state from the last frame read before motion.
 
@@ -245,6 +280,11 @@ class Supervisor:
         expect_active : bool
             The driver is ACTIVE for motion: a frame marked ``HELD`` trips
             (False for a rig held at rest, e.g. between jobs of a service).
+        rest_position : numpy.ndarray, shape (n_actuators,), optional
+            Where the actuators stand at rest (m): the mean of the frames read
+            before motion, the start of the velocity and acceleration
+            estimates (at zero velocity and acceleration). Default: the
+            positions of ``values``.
         """
         sp = [float(x) for x in setpoints]
         self._sp_cols = [[x] * self._lag_n for x in sp]
@@ -252,7 +292,12 @@ class Supervisor:
         self._sp_prev = sp
         self._prev_values = [float(x) for x in values]
         self._repeats = [0] * len(self._prev_values)
-        self._prev_pos = [self._prev_values[i] for i in self._pos_list]
+        if rest_position is None:
+            self._est_x = [self._prev_values[i] for i in self._pos_list]
+        else:
+            self._est_x = [float(x) for x in rest_position]
+        self._est_v = [0.0] * len(self._est_x)
+        self._est_a = [0.0] * len(self._est_x)
         self._last_timestamp = float(timestamp)
         self._last_fresh_s = float(t_s)
         self.expect_active = expect_active
@@ -367,19 +412,24 @@ class Supervisor:
                 f"{self._home[j]:g} +/- {self._stroke[j]:g} m",
                 t_s, cycle, self.rig.actuators[j].position_channel, pos[j], self._stroke[j],
             )
-        fs = self.sample_rate
-        speed = [abs(p - q) * fs for p, q in zip(pos, self._prev_pos, strict=True)]
-        self._prev_pos = pos
-        excess = [v - lim for v, lim in zip(speed, self._velocity_list, strict=True)]
-        j = excess.index(max(excess))
-        if speed[j] > self._velocity_list[j]:
-            return self._trip(
-                "velocity",
-                f"actuator {self.rig.actuators[j].name!r} moves at {speed[j]:.6g} m/s, over "
-                f"{self._velocity_trip[j]:.6g} m/s ({VELOCITY_TRIP_MARGIN:g} x the limit)",
-                t_s, cycle, self.rig.actuators[j].position_channel, speed[j],
-                self._velocity_trip[j],
-            )
+        # Velocity and acceleration estimates (rigctl._motion). MotionFilter.run
+        # repeats these operations in this order for check_block: keep them paired.
+        t, al, bf, pole, g = self._motion_coeffs
+        ex, ev, ea = self._est_x, self._est_v, self._est_a
+        vlim, alim = self._velocity_list, self._accel_list
+        over = False
+        for j, z in enumerate(pos):
+            v = ev[j]
+            xp = ex[j] + v * t
+            r = z - xp
+            ex[j] = xp + al * r
+            vn = v + bf * r
+            a = ea[j] = pole * ea[j] + g * (vn - v)
+            ev[j] = vn
+            if not (-vlim[j] <= vn <= vlim[j] and -alim[j] <= a <= alim[j]):
+                over = True
+        if over:
+            return self._motion_trip(t_s, cycle)
         force = [vals[i] for i in self._force_list]
         excess = [abs(f) - lim for f, lim in zip(force, self._force_limit_list, strict=True)]
         j = excess.index(max(excess))
@@ -412,6 +462,31 @@ class Supervisor:
                 t_s, cycle, act.position_channel, outside[j], self._tracking_m,
             )
         return None
+
+    def _motion_trip(self, t_s: float, cycle: int) -> TripRecord:
+        """The trip for the worst velocity estimate over its level, else the
+        worst acceleration estimate (one of them is over)."""
+        ev, ea = self._est_v, self._est_a
+        excess = [abs(v) - lim for v, lim in zip(ev, self._velocity_list, strict=True)]
+        j = excess.index(max(excess))
+        if abs(ev[j]) > self._velocity_list[j]:
+            return self._trip(
+                "velocity",
+                f"actuator {self.rig.actuators[j].name!r} moves at {ev[j]:.6g} m/s "
+                f"(estimated), over +/-{self._velocity_trip[j]:.6g} m/s "
+                f"({VELOCITY_TRIP_MARGIN:g} x the limit)",
+                t_s, cycle, self.rig.actuators[j].position_channel, ev[j],
+                self._velocity_trip[j],
+            )
+        excess = [abs(a) - lim for a, lim in zip(ea, self._accel_list, strict=True)]
+        j = excess.index(max(excess))
+        return self._trip(
+            "acceleration",
+            f"actuator {self.rig.actuators[j].name!r} accelerates at {ea[j]:.6g} m/s^2 "
+            f"(estimated), over +/-{self._accel_trip[j]:.6g} m/s^2 "
+            f"({ACCELERATION_TRIP_MARGIN:g} x the limit)",
+            t_s, cycle, self.rig.actuators[j].position_channel, ea[j], self._accel_trip[j],
+        )
 
     def _sensor_trip(self, vals: list[float], t_s: float, cycle: int) -> TripRecord:
         """The trip for a NaN (first NaN channel) or else the first out-of-range one."""
@@ -489,9 +564,16 @@ class Supervisor:
         pos = values[:, self._pos_idx]
         if (np.abs(pos - self._home) > self._stroke).any():
             return False
-        prev_pos = np.vstack((self._prev_pos, pos[:-1]))
-        if (np.abs(pos - prev_pos) * self.sample_rate > self._velocity_trip).any():
-            return False
+        # Velocity and acceleration: the estimator's recursion, in Python floats
+        # like check() (a numpy filter would round differently).
+        motion = []
+        run = self.motion_filter.run
+        for j, col in enumerate(pos.T.tolist()):
+            state = run(col, (self._est_x[j], self._est_v[j], self._est_a[j]),
+                        self._velocity_list[j], self._accel_list[j])
+            if state is None:
+                return False
+            motion.append(state)
         if (np.abs(values[:, self._force_idx]) > self._force_limit).any():
             return False
         # Tracking: each cycle's window is its setpoint and the lag_n - 1 before.
@@ -512,7 +594,9 @@ class Supervisor:
         self._sp_prev = setpoints[-1].tolist()
         self._prev_values = values[-1].tolist()
         self._repeats = repeats[-1].tolist()
-        self._prev_pos = pos[-1].tolist()
+        self._est_x = [s[0] for s in motion]
+        self._est_v = [s[1] for s in motion]
+        self._est_a = [s[2] for s in motion]
         self._last_timestamp = float(timestamps[-1])
         self._last_fresh_s = now_s
         return True

@@ -80,6 +80,12 @@ def _write(tmp_path: Path, text: str, name: str = "rig.toml") -> Path:
         ("[vehicle]\nalpha = 0.5\n", ["vehicle", "alpha + gamma must equal 1"]),
         ("[iteration.identify]\nband_hz = [40.0, 1.0]\n",
          ["iteration.identify.band_hz", "0 <= low < high", "[40.0, 1.0]"]),
+        ("[safety]\nmotion_filter_hz = 0\n", ["safety.motion_filter_hz", "greater than 0"]),
+        ("[safety]\nmotion_filter_hz = 300\n",
+         ["safety.motion_filter_hz", "less than or equal to 200", "300"]),
+        ("sample_rate_hz = 200\n[safety]\nmotion_filter_hz = 120\n",
+         ["safety.motion_filter_hz (120 Hz) must be below the Nyquist frequency",
+          "sample_rate_hz (100 Hz)"]),
     ],
 )
 def test_invalid_file_names_file_field_and_value(tmp_path: Path, text: str, pieces) -> None:

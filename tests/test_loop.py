@@ -217,7 +217,8 @@ FAULTS = [
     ("status", None, Status.COMM_LOST, "driver_status", 0),
     ("status", None, Status.ACTUATOR_FAULT, "driver_status", 0),
     ("status", None, Status.SENSOR_FAULT, "driver_status", 0),
-    ("runaway", None, 2.0, "velocity", 0),
+    # a sudden run-away reads as a large acceleration first (rigctl._motion)
+    ("runaway", None, 2.0, "acceleration", 0),
     ("force", "middle_load", 300e3, "force", 0),
     ("refuse", None, None, "driver_status", 0),
     ("interlock", None, None, "driver_held", 0),

@@ -118,6 +118,10 @@ FAULTS = [
     {"kind": "stall", "channel": "rear", "at_s": 1.3},
     {"kind": "stuck", "channel": "front_lvdt", "at_s": 1.2},
     {"kind": "nan", "channel": "middle_load", "at_s": 0.5},  # during the ramp in
+    {"kind": "runaway", "channel": "middle", "at_s": 1.3},  # the motion estimates
+    {"kind": "runaway", "channel": "rear", "at_s": 1.6, "velocity_m_s": -1.1},
+    {"kind": "stale", "at_s": 1.3},  # the heartbeat
+    {"kind": "out_of_range", "channel": "rear_actuator", "at_s": 1.33},
 ]
 
 
@@ -128,6 +132,22 @@ def test_trip_identical_to_per_cycle(rig_config, fault):
     assert per_cycle[0].trip is not None and per_cycle[0].trip.kind == "trip"
     _assert_same_run(per_cycle, _run(rig_config, SPECULATIVE_ROWS, drive, [fault]))
     _assert_same_run(per_cycle, _run(rig_config, 23, drive, [fault]))
+
+
+def test_velocity_trip_identical_to_per_cycle(rig_config):
+    """A run-away while the post already moves fast: found by the velocity
+    estimate inside a block, at the same cycle in the replay."""
+    t = np.arange(1200) / FS
+    fade = np.sin(np.pi / 2 * np.clip(np.minimum(t, t[-1] - t) / 0.2, 0.0, 1.0)) ** 2
+    x = 0.85 / 60.0 * np.sin(60.0 * t) * fade  # 0.85 m/s, 51 m/s^2 at the peaks
+    drive = np.c_[x, -x]
+    rise = int(np.argmax(np.diff(-x)))  # the rear post's fastest rise
+    fault = {"kind": "runaway", "channel": "rear",
+             "at_s": PRE_MOTION_S + (1000 + rise + 18) / FS}  # ramp in: 1000 cycles
+    per_cycle = _run(rig_config, 0, drive, [fault])
+    assert per_cycle[0].trip.reason == "velocity"
+    _assert_same_run(per_cycle, _run(rig_config, SPECULATIVE_ROWS, drive, [fault]))
+    _assert_same_run(per_cycle, _run(rig_config, 61, drive, [fault]))
 
 
 def test_fault_that_ends_within_a_block_and_noise_chunks(rig_config):
@@ -198,21 +218,35 @@ def _per_cycle(sup, sp, values, stamps, statuses, c0):
 
 def _state(sup):
     return (np.array(sup._sp_cols).tolist(), sup._sp_head, list(sup._sp_prev),
-            list(sup._prev_values), list(sup._repeats), list(sup._prev_pos),
-            sup._last_timestamp, sup._last_fresh_s)
+            list(sup._prev_values), list(sup._repeats), list(sup._est_x), list(sup._est_v),
+            list(sup._est_a), sup._last_timestamp, sup._last_fresh_s)
+
+
+def _speed_up(sp, v, i):
+    """From cycle i the middle post and its setpoint speed up at 50 m/s^2 to
+    1.5 m/s: only the velocity estimate trips (no acceleration, no tracking)."""
+    n = len(sp) - i
+    x = np.cumsum(np.minimum(50.0 * np.arange(n) / FS, 1.5)) / FS
+    sp[i:, 0] += x
+    v[i:, 5] += x
 
 
 SPOILERS = {
-    "clean": lambda v, ts, st, i: None,
-    "nan": lambda v, ts, st, i: v.__setitem__((i, 2), np.nan),
-    "range": lambda v, ts, st, i: v.__setitem__((i, 7), 600.0),
-    "stroke": lambda v, ts, st, i: v.__setitem__((i, 5), 0.12),
-    "force": lambda v, ts, st, i: v.__setitem__((i, 4), 260e3),
-    "status": lambda v, ts, st, i: st.__setitem__(i, 1 << 3),
-    "stale": lambda v, ts, st, i: ts.__setitem__(i, ts[i - 1]),
-    "stuck": lambda v, ts, st, i: v.__setitem__((slice(i, None), 0), v[i, 0]),
-    "jump": lambda v, ts, st, i: v.__setitem__((slice(i, None), 6), v[i:, 6] + 0.004),
+    "clean": lambda sp, v, ts, st, i: None,
+    "nan": lambda sp, v, ts, st, i: v.__setitem__((i, 2), np.nan),
+    "range": lambda sp, v, ts, st, i: v.__setitem__((i, 7), 600.0),
+    "stroke": lambda sp, v, ts, st, i: v.__setitem__((i, 5), 0.12),
+    "force": lambda sp, v, ts, st, i: v.__setitem__((i, 4), 260e3),
+    "status": lambda sp, v, ts, st, i: st.__setitem__(i, 1 << 3),
+    "stale": lambda sp, v, ts, st, i: ts.__setitem__(i, ts[i - 1]),
+    "stuck": lambda sp, v, ts, st, i: v.__setitem__((slice(i, None), 0), v[i, 0]),
+    # a 4 mm step of the rear position: an acceleration trip
+    "jump": lambda sp, v, ts, st, i: v.__setitem__((slice(i, None), 6), v[i:, 6] + 0.004),
+    "velocity": lambda sp, v, ts, st, i: _speed_up(sp, v, i),
 }
+REASONS = {"nan": "nan", "range": "out_of_range", "stroke": "stroke", "force": "force",
+           "status": "driver_status", "stuck": "stuck", "jump": "acceleration",
+           "velocity": "velocity"}
 
 
 @pytest.mark.parametrize("spoiler", list(SPOILERS))
@@ -222,7 +256,7 @@ def test_check_block_agrees_with_check(rig_config, spoiler):
     n, block = 600, 100
     sp, values, stamps = _frames(rig, n, 0)
     statuses = np.zeros(n, dtype=np.int64)
-    SPOILERS[spoiler](values, stamps, statuses, 333)
+    SPOILERS[spoiler](sp, values, stamps, statuses, 333)
     sup = Supervisor(rig)
     sup.arm(values[0], sp[0], 0.0, -1.0)
     tripped = False
@@ -234,6 +268,7 @@ def test_check_block_agrees_with_check(rig_config, spoiler):
         clear = sup.check_block(values[s], stamps[s], statuses[s], sp[s], (c0 + block - 1) / FS)
         if trip is not None:
             assert not clear and _state(sup) == before  # nothing changed: replay
+            assert trip.reason == REASONS[spoiler]
             tripped = True
             break
         if clear:

@@ -10,10 +10,12 @@ import threading
 
 import numpy as np
 import pytest
+from scipy.signal import lfilter
 
 from drivers.base import State, Status
-from rigctl.errors import DriveLimitError
+from rigctl.errors import ConfigError, DriveLimitError
 from rigctl.safety import (
+    ACCELERATION_TRIP_MARGIN,
     VELOCITY_TRIP_MARGIN,
     Supervisor,
     abort_on_signals,
@@ -320,15 +322,90 @@ def test_stroke_trip(rig_config):
     assert trip.reason == "stroke" and trip.channel == "middle_actuator" and trip.limit == 0.1
 
 
-def test_velocity_trip(rig_config):
+def _filtered(rig, d, order):
+    """Independent estimate: ``order`` poles at exp(-2 pi fc / fs) over the
+    ``order - 1``-th differences ``d`` (the documented transfer function)."""
+    p = math.exp(-2 * math.pi * rig.safety.motion_filter_hz / FS)
+    den = [1.0]
+    for _ in range(order):
+        den = np.convolve(den, [1.0, -p])
+    return lfilter([(1 - p) ** order], den, d)
+
+
+def _follow(f, positions, noise=0.0, seed=0):
+    """Frames whose positions are ``positions`` (n, 2) plus white noise, with
+    the setpoints on the true positions (no tracking error); the first trip."""
+    measured = positions + noise * np.random.default_rng(seed).standard_normal(positions.shape)
+    for k in range(1, len(positions)):
+        v = f.values(positions[k])
+        v[f.pos] += measured[k] - positions[k]
+        trip = f.step(positions[k], values=v)
+        if trip is not None:
+            return k, trip, measured
+    return None, None, measured
+
+
+def test_velocity_trip_on_the_estimate(rig_config):
+    # a post that speeds up gently (40 m/s^2, below the acceleration trip) to 1.5 m/s
     f = _Frames(rig_config)
     f.arm()
-    jump = 1.0 * VELOCITY_TRIP_MARGIN * 1.05 / FS
-    v = f.values([0, 0])
-    v[f.pos[1]] = -jump
-    trip = f.step([0, 0], values=v)
+    n = 200
+    vel = np.minimum(40.0 * np.arange(n) / FS, 1.5)
+    x = np.cumsum(vel) / FS
+    k, trip, _ = _follow(f, np.c_[np.zeros(n), -x])
     assert trip.reason == "velocity" and trip.channel == "rear_actuator"
-    assert trip.value == pytest.approx(1.26, abs=0.005)  # 1e-6 m noise on positions
+    assert trip.limit == pytest.approx(VELOCITY_TRIP_MARGIN * 1.0)
+    v_ref = _filtered(rig_config, np.diff(-x, prepend=0.0) * FS, 2)
+    first = int(np.argmax(np.abs(v_ref) > trip.limit))
+    assert k == first  # the 1e-6 m noise of the frames moves nothing by a cycle
+    assert trip.value == pytest.approx(v_ref[k], abs=1e-3) and trip.value < 0
+    assert "moves at" in trip.message and "(estimated)" in trip.message
+
+
+def test_acceleration_trip_on_a_sudden_runaway(rig_config):
+    f = _Frames(rig_config)
+    f.arm()
+    n = 40
+    x = np.r_[np.zeros(10), 1.5 / FS * np.arange(1, n - 9)]  # 1.5 m/s from cycle 10
+    k, trip, _ = _follow(f, np.c_[x, np.zeros(n)])
+    assert trip.reason == "acceleration" and trip.channel == "middle_actuator"
+    assert trip.limit == pytest.approx(ACCELERATION_TRIP_MARGIN * 60.0)
+    d2 = np.diff(np.diff(x, prepend=0.0) * FS, prepend=0.0) * FS
+    a_ref = _filtered(rig_config, d2, 3)
+    assert k == int(np.argmax(a_ref > trip.limit)) and k <= 10 + 3
+    assert trip.value == pytest.approx(a_ref[k], rel=1e-3)
+
+
+def test_position_noise_does_not_trip_a_drive_near_the_limits(rig_config):
+    """0.1 mm RMS on both positions, a motion at 85 % of the velocity and
+    acceleration limits: a first difference exceeds the trip level (the old
+    check tripped), the estimate does not."""
+    f = _Frames(rig_config)
+    f.arm()
+    w = 60.0  # rad/s: 0.85 m/s and 0.85 x 60 m/s^2 at the peaks
+    t = np.arange(3000) / FS
+    x = 0.85 / w * np.sin(w * t)
+    _, trip, measured = _follow(f, np.c_[x, -x], noise=1e-4, seed=5)
+    assert trip is None
+    assert np.abs(np.diff(measured, axis=0)).max() * FS > VELOCITY_TRIP_MARGIN * 1.0
+
+
+def test_motion_filter_above_nyquist_is_a_config_error(rig_config):
+    rig = rig_config.model_copy(update={"sample_rate_hz": 100.0})  # not validated
+    with pytest.raises(ConfigError, match=r"safety.motion_filter_hz: .*60 Hz must be > 0 and "
+                       r"below the Nyquist frequency 50 Hz"):
+        Supervisor(rig)
+
+
+def test_estimator_starts_at_rest_position(rig_config):
+    f = _Frames(rig_config)
+    rest = np.array([0.01, -0.02])
+    frame = f.values(rest + np.array([3e-4, -3e-4]))  # one noisy frame before motion
+    f.sup.arm(frame, rest, 0.0, 0.0, rest_position=rest)
+    assert f.sup._est_x == rest.tolist() and f.sup._est_v == [0.0, 0.0]
+    assert f.sup._est_a == [0.0, 0.0]
+    f.sup.arm(frame, rest, 0.0, 0.0)  # default: the frame's positions
+    assert f.sup._est_x == frame[f.pos].tolist()
 
 
 def test_force_is_absolute(rig_config):
