@@ -48,8 +48,8 @@ them for any rate and corner):
   80 % (a run-away at 1.5 x the limit against a trip at 1.2 x) in 8 cycles,
   60 % (2 x) in 5; the same step gives an acceleration estimate of up to
   ``0.103 * fs * v_r`` (after 5 cycles; 6 % after 2), so a sudden run-away
-  faster than about 0.9 m/s trips the acceleration check first, within 2-4
-  cycles.
+  faster than about 0.9 m/s trips the acceleration check (1.5 x 60 m/s^2)
+  first, within 2 (at 1.5 m/s) to 5 cycles.
 
 A higher corner trips sooner and passes more noise (velocity noise grows as
 ``fc^1.5``, acceleration noise as ``fc^2.5``); see ``tools/bench/trip_noise.py``.

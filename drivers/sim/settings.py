@@ -29,11 +29,22 @@ In a rig file::
     noise_std = 80.0          # N
     offset = 150.0
 
+    [driver.settings.sensors.rear_actuator]
+    noise_std = 1e-4          # m: a noisy position transducer (0.1 mm RMS)
+
     [[driver.settings.faults]]
     kind = "dropout"
     channel = "middle_load"
     at_s = 2.0
     duration_s = 0.5
+
+    [[driver.settings.faults]]
+    kind = "runaway"          # also: stale (frozen frames), out_of_range (value = ...)
+    channel = "rear"
+    at_s = 3.0
+    velocity_m_s = -1.5
+
+Fault kinds and their parameters: :mod:`drivers.sim.faults`.
 """
 
 from __future__ import annotations
