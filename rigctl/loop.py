@@ -476,7 +476,7 @@ class DriveLoop:
         clock.start(period)
         wall0, cpu0 = time.perf_counter(), time.process_time()
         try:
-            sup.arm(last_values, program[0], clock.now(), last_ts)
+            sup.arm(last_values, program[0], clock.now(), last_ts, rest_position=start_pos)
             if sup.abort_requested:
                 # An abort that came before motion (e.g. a remote abort between
                 # jobs) stops the run here: the driver is never activated.

@@ -40,11 +40,22 @@ In a rig file::
     noise_std = 80.0          # N
     offset = 150.0
 
+    [driver.settings.sensors.rear_actuator]
+    noise_std = 1e-4          # m: a noisy position transducer (0.1 mm RMS)
+
     [[driver.settings.faults]]
     kind = "dropout"
     channel = "middle_load"
     at_s = 2.0
     duration_s = 0.5
+
+    [[driver.settings.faults]]
+    kind = "runaway"          # also: stale (frozen frames), out_of_range (value = ...)
+    channel = "rear"
+    at_s = 3.0
+    velocity_m_s = -1.5
+
+Fault kinds and their parameters: :mod:`drivers.sim.faults`.
 """
 
 from __future__ import annotations
@@ -76,7 +87,8 @@ __all__ = [
 ]
 
 #: Kinds of fault the simulated rig can inject.
-FAULT_KINDS = ("nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop")
+FAULT_KINDS = ("nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop", "runaway",
+               "stale", "out_of_range")
 
 
 #: Upper bound of a platen's mass (kg): beyond, it is not a platen.
@@ -279,7 +291,8 @@ class SensorSettings(_Model):
 class FaultSpec(_Model):
     """A fault from the settings' ``faults`` list (see :mod:`drivers.sim.faults`)."""
 
-    kind: Literal["nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop"]
+    kind: Literal["nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop", "runaway",
+                  "stale", "out_of_range"]
     channel: str | None = None
     at_s: float | None = Field(None, ge=0, description="plant time when it starts (s)")
     duration_s: float | None = Field(None, gt=0, description="how long it lasts (s); None: ever")
@@ -287,6 +300,13 @@ class FaultSpec(_Model):
         None, ge=0, lt=1, description="pressure_drop: remaining force capacity fraction"
     )
     flagged: bool | None = Field(None, description="stall: also set ACTUATOR_FAULT")
+    velocity_m_s: float | None = Field(
+        None, description="runaway: the post's signed speed (m/s); default 1.5 x its limit"
+    )
+    value: float | None = Field(
+        None, description="out_of_range: the raw reading, outside the channel's range "
+        "(channel unit); default 10 % of the span above the range"
+    )
 
 
 class SimSettings(_Model):
