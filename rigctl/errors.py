@@ -111,16 +111,19 @@ class DriverError(RigctlError, RuntimeError):
     """A driver could not be set up or used (outside the real-time cycle)."""
 
 
-class DriverNotFoundError(DriverError, LookupError):
-    """No driver is registered under the requested name or import path."""
+class DriverNotFoundError(DriverError, ConfigError, LookupError):
+    """No driver is registered under the requested name or import path.
+
+    A configuration error (``driver.name`` names nothing): the CLI exits 2.
+    """
 
 
-class DriverDependencyError(DriverError, ImportError):
+class DriverDependencyError(DriverError, ConfigError, ImportError):
     """A driver's optional dependency is not installed.
 
     Example: ``driver = "analog"`` with ``backend = "nidaqmx"`` when the
     ``nidaqmx`` package is missing. The message names the driver, the module
-    and the cause.
+    and the cause. A configuration error of this machine: the CLI exits 2.
     """
 
 

@@ -57,7 +57,7 @@ import sys
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
@@ -108,6 +108,11 @@ class TripRecord:
     source : str
         Who asked for an abort (``"signal"``, ``"zenoh"``...); ``"supervisor"``
         for trips.
+    details : dict, optional
+        What the requester recorded about an abort (for a remote abort: the
+        sender's claim, the authenticated identity, a parse error). The
+        requester may complete the dict after the request (one ``update``
+        call); :meth:`to_event` copies it as it is at that moment.
     """
 
     kind: str
@@ -119,11 +124,18 @@ class TripRecord:
     value: float | None = None
     limit: float | None = None
     source: str = "supervisor"
+    details: dict[str, Any] | None = field(default=None, compare=False)
 
     def to_event(self) -> dict[str, Any]:
         """The record as an event dict (``"type"`` is the kind)."""
-        d = asdict(self)
+        d = asdict(replace(self, details=None))
         d["type"] = d.pop("kind")
+        if self.details is None:
+            d.pop("details")
+        else:
+            # dict() of a dict is one C call under the GIL: a consistent copy
+            # even while the requester's thread completes the dict.
+            d["details"] = dict(self.details)
         return d
 
 
@@ -189,20 +201,25 @@ class Supervisor:
         self._last_fresh_s = 0.0
         self.static_load_n = np.zeros(n_act)
         self.expect_active = False
-        self._abort: tuple[str, str] | None = None
+        self._abort: tuple[str, str, dict[str, Any] | None] | None = None
 
     # -- abort (any thread) ----------------------------------------------------------
 
-    def request_abort(self, reason: str = "operator abort", source: str = "operator") -> None:
+    def request_abort(
+        self, reason: str = "operator abort", source: str = "operator",
+        details: dict[str, Any] | None = None,
+    ) -> None:
         """Ask the running loop to stop with a controlled ramp to home.
 
         Thread-safe and safe in a signal handler; the first request wins and
         later ones are ignored. Never skips a ramp that is already running.
+        ``details`` (optional) goes into the abort's :class:`TripRecord`; the
+        caller may complete it afterwards with one ``details.update(...)``.
         """
         # One attribute assignment is atomic under the GIL, and a lock could
         # deadlock in a signal handler that interrupts its own holder.
         if self._abort is None:
-            self._abort = (str(reason), str(source))
+            self._abort = (str(reason), str(source), details)
 
     @property
     def abort_requested(self) -> bool:
@@ -307,7 +324,7 @@ class Supervisor:
         abort = self._abort
         if abort is not None:
             return TripRecord("abort", "abort", f"{abort[0]} (from {abort[1]})", float(t_s),
-                              int(cycle), source=abort[1])
+                              int(cycle), source=abort[1], details=abort[2])
         st = int(status)
         if st & _FAULT_MASK:
             bits = Status(st).describe()

@@ -235,13 +235,18 @@ def test_through_a_router_with_a_remote_abort(tmp_path):
         router.close()
     result = json.loads(procs.lines("play")[-1])
     assert result["tripped"] and result["trip"]["type"] == "abort"
-    assert result["trip"]["source"] == "zenoh:operator-e2e@control-room"
+    assert result["trip"]["source"] == "zenoh"
+    details = result["trip"]["details"]
+    assert details["sender_claim"] == "operator-e2e@control-room"
+    assert details["reason_claim"] == "strap loose"
+    # the rig's one connection is the router: nobody is authenticated to the rig
+    assert details["authenticated_identity"] == "unauthenticated"
+    assert [c["whatami"] for c in details["connections"]] == ["router"]
     assert 500 < result["samples"] < 6000  # stopped part-way through the drive
     rec = tmp_path / "rec.mcap"
     aborts = [e for e in read_records(rec, "/events") if e["type"] == "abort"]
     assert len(aborts) == 1
-    assert aborts[0]["source"] == "zenoh:operator-e2e@control-room"
-    assert "strap loose" in aborts[0]["message"]
+    assert aborts[0]["source"] == "zenoh" and "cmd/abort" in aborts[0]["message"]
     sp = read_time_history(rec, "/samples").select(["middle_drive", "rear_drive"]).samples
     assert np.abs(np.diff(sp, axis=0)).max() <= 0.02 * 2 * np.pi / FS * 1.01  # no step
     np.testing.assert_allclose(sp[-1], [0.0, 0.0], atol=1e-12)  # home
@@ -251,5 +256,5 @@ def test_through_a_router_with_a_remote_abort(tmp_path):
         assert [o for o in objs if o["kind"] == "state" and "summary" in o][-1]["state"] == \
             "aborted"
         ev = [o for o in objs if o["kind"] == "event" and o["type"] == "abort"]
-        assert ev and ev[0]["source"] == "zenoh:operator-e2e@control-room"
+        assert ev and ev[0]["source"] == "zenoh"
     check_example_saw(procs, n)

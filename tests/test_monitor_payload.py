@@ -20,7 +20,6 @@ from rigctl.monitoring.payload import (
     encode_samples,
     rig_info,
 )
-from rigctl.monitoring.publisher import parse_abort_request
 from rigctl.signals import Channel, TimeHistory
 
 CHANNELS = (Channel("middle_lvdt", "m", "lvdt", "middle deflection"),
@@ -114,23 +113,3 @@ def test_info_channels_are_the_mcap_channel_descriptions(rig_config, tmp_path):
         0.1, 1.0, 60.0, 250e3)
     assert info["keys"]["cmd/abort"] == "rigctl/sim-rig/cmd/abort"
     json.loads(encode_json(info))  # publishable as strict JSON
-
-
-@pytest.mark.parametrize(
-    ("payload", "sender", "reason"),
-    [
-        (b'{"sender": "alice@lab-pc", "reason": "strap loose"}', "alice@lab-pc", "strap loose"),
-        (b'{"reason": "no name"}', "unknown", "no name"),
-        (b"stop it", "unknown", "stop it"),
-        (b"", "unknown", ""),
-        (b'{"sender": "ev\\u001bil\\nname"}', "evilname", ""),
-        (b'{"sender": 42}', "42", ""),
-    ],
-)
-def test_abort_requests_state_who_sent_them(payload, sender, reason):
-    assert parse_abort_request(payload) == (sender, reason)
-
-
-def test_abort_sender_is_truncated():
-    sender, _ = parse_abort_request(json.dumps({"sender": "x" * 500}).encode())
-    assert sender == "x" * 80

@@ -140,12 +140,15 @@ def test_remote_abort_ramps_home_and_is_recorded_with_the_sender(rig, monitor, c
                         handle_signals=False)
     assert trigger.sent_at_s is not None
     assert result.tripped and result.trip.kind == "abort"
-    assert result.trip.source == "zenoh:bob@control-room"
-    assert "bob@control-room" in result.trip.message and "test abort" in result.trip.message
+    assert result.trip.source == "zenoh"
+    details = result.to_dict()["trip"]["details"]
+    assert (details["sender_claim"], details["reason_claim"]) == ("bob@control-room",
+                                                                  "test abort")
+    assert details["authenticated_identity"] == "unauthenticated"
     assert result.samples < 20_000
     events = read_records(rec, "/events")
     aborts = [e for e in events if e["type"] == "abort"]
-    assert len(aborts) == 1 and aborts[0]["source"] == "zenoh:bob@control-room"
+    assert len(aborts) == 1 and aborts[0]["source"] == "zenoh"
     sp = read_time_history(rec, "/samples").select(["middle_drive", "rear_drive"]).samples
     # the ramp to home: no step larger than the drive's own, ending at home
     max_drive_step = 0.02 * 2 * np.pi * 1.0 / FS

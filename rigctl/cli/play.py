@@ -102,6 +102,11 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
         word = "ABORTED" if tr.kind == "abort" else "TRIPPED"
         lines.append(f"{word} at t = {tr.time_s:.3f} s ({tr.reason}{where}{value}{limit}): "
                      f"{tr.message}; ramped to home")
+        d = tr.to_event().get("details") or {}
+        if "sender_claim" in d:
+            error = f"; unreadable request: {d['parse_error']}" if d.get("parse_error") else ""
+            lines.append(f"remote abort: sender claims {d['sender_claim']!r}, authenticated "
+                         f"identity {d['authenticated_identity']}{error}")
     return lines
 
 

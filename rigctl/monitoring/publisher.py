@@ -11,15 +11,18 @@ A slow network therefore fills that queue and loses whole blocks, counted in
 
 Remote abort: any message on ``<prefix>/cmd/abort`` calls
 :meth:`rigctl.safety.Supervisor.request_abort` of the attached supervisor
-(the controlled ramp to home), with source ``"zenoh:<sender>"`` where
-``<sender>`` is the ``"sender"`` field of a JSON payload (``"unknown"`` when
-absent). There is no command that starts motion.
+(the controlled ramp to home) at once, with the fixed reason
+:data:`ABORT_REASON` and source ``"zenoh"``; only then is the message read
+(:mod:`rigctl.monitoring.abort`, bounded and unable to raise) and the sender's
+claim, the authenticated identity and any parse error written into the
+abort's ``details``. There is no command that starts motion.
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import logging
 import threading
 import time
 import uuid
@@ -30,14 +33,13 @@ import numpy as np
 import zenoh
 
 from rigctl import __version__
-from rigctl.errors import FormatError
 from rigctl.loop import BlockConsumer, RunInfo, SampleBlock
+from rigctl.monitoring.abort import parse_abort_request, session_identity
 from rigctl.monitoring.payload import (
     EVENT_FORMAT,
     ITERATION_FORMAT,
     STATE_FORMAT,
     SampleHeader,
-    decode_json,
     encode_json,
     encode_samples,
     rig_info,
@@ -48,7 +50,9 @@ if TYPE_CHECKING:
     from rigctl.config import RigConfig
     from rigctl.safety import Supervisor
 
-__all__ = ["HEARTBEAT_S", "Monitor", "ZenohPublisher", "parse_abort_request"]
+__all__ = ["ABORT_REASON", "HEARTBEAT_S", "Monitor", "ZenohPublisher", "parse_abort_request"]
+
+_log = logging.getLogger(__name__)
 
 #: State is published on every change and at least this often (s).
 HEARTBEAT_S = 1.0
@@ -56,34 +60,9 @@ HEARTBEAT_S = 1.0
 #: sleeps less than MIN_POLL_S (s).
 WAKE_MARGIN_S = 0.001
 MIN_POLL_S = 0.0005
-#: Longest sender identity kept from an abort message (characters).
-_MAX_SENDER = 80
 _JSON = zenoh.Encoding.APPLICATION_JSON
-
-
-def parse_abort_request(payload: bytes) -> tuple[str, str]:
-    """The sender identity and reason stated in an abort message.
-
-    Any payload is an abort; a JSON object may name ``"sender"`` and
-    ``"reason"``. Anything else (empty, plain text) is kept as the reason.
-
-    Returns
-    -------
-    sender, reason : str
-    """
-    raw = bytes(payload)
-    sender, reason = "unknown", ""
-    try:
-        obj = decode_json(raw, "abort request")
-    except FormatError:
-        reason = raw.decode("utf-8", "replace").strip()
-    else:
-        sender = str(obj.get("sender") or "unknown")
-        reason = str(obj.get("reason") or "")
-    # The identity lands in recordings and terminals: printable and short.
-    sender = "".join(ch for ch in sender if ch.isprintable())[:_MAX_SENDER] or "unknown"
-    reason = "".join(ch for ch in reason if ch.isprintable())[:200]
-    return sender, reason
+#: The abort's reason, fixed: nothing read from the message can delay or fail it.
+ABORT_REASON = "remote abort on cmd/abort"
 
 
 class ZenohPublisher(BlockConsumer):
@@ -390,18 +369,56 @@ class Monitor:
             query.reply(self.keys.info, encode_json(info), encoding=_JSON)
 
     def _on_abort(self, sample: zenoh.Sample) -> None:
-        sender, reason = parse_abort_request(sample.payload.to_bytes())
-        source = f"zenoh:{sender}"
-        text = f"remote operator abort by {sender}" + (f": {reason}" if reason else "")
+        # Abort first, with a fixed reason and nothing read from the message;
+        # then describe the request. Nothing may escape into Zenoh, which would
+        # only print "callback error" on stderr.
+        details: dict[str, Any] = {"status": "pending"}
         sup = self._supervisor
-        if sup is not None:
-            sup.request_abort(text, source)
-        record = {"type": "warning", "reason": "remote_abort_request", "source": source,
-                  "sender": sender, "message": text, "time_s": None,
-                  "run_active": self._running, "supervisor_attached": sup is not None}
+        abort_error = None
+        try:
+            if sup is not None:
+                sup.request_abort(ABORT_REASON, "zenoh", details)
+        except Exception as exc:  # logged loudly below, never swallowed
+            abort_error = f"{type(exc).__name__}: {exc}"
+            _log.critical("remote abort could NOT be passed to the supervisor: %s",
+                          abort_error, exc_info=True)
+        try:
+            self._describe_abort(sample, details, sup, abort_error)
+        except Exception:
+            _log.exception("remote abort requested, but describing it failed")
+
+    def _describe_abort(self, sample: zenoh.Sample, details: dict[str, Any],
+                        sup: Supervisor | None, abort_error: str | None) -> None:
+        try:
+            payload = sample.payload.to_bytes()
+        except Exception as exc:
+            payload, read_error = b"", f"payload unreadable: {type(exc).__name__}: {exc}"
+        else:
+            read_error = None
+        claim = parse_abort_request(payload)
+        mon = self.rig.monitoring
+        identity, connections = session_identity(
+            self._session, usrpwd=mon.auth_dictionary_file is not None)
+        full = {
+            "status": "complete", "sender_claim": claim.sender, "reason_claim": claim.reason,
+            "authenticated_identity": identity, "connections": connections,
+            "parse_error": read_error or claim.parse_error, "payload_bytes": claim.n_bytes,
+        }
+        details.update(full)  # one call: a copy taken meanwhile is old or new, never half
+        record = {"type": "warning", "reason": "remote_abort_request", "source": "zenoh",
+                  "sender": claim.sender, "message": ABORT_REASON, "time_s": None,
+                  "run_active": self._running, "supervisor_attached": sup is not None,
+                  "abort_error": abort_error, **full}
+        if record["parse_error"]:
+            _log.warning("remote abort with an unreadable request (%s); aborted anyway",
+                         record["parse_error"])
         self.abort_requests.append(record)
         for handler in list(self._abort_handlers):
-            with contextlib.suppress(Exception):
-                handler(sender, reason)
-        with contextlib.suppress(Exception):
+            try:
+                handler(claim.sender, claim.reason)
+            except Exception:
+                _log.exception("remote abort handler %r failed", handler)
+        try:
             self.publish_event(record)
+        except Exception:
+            _log.exception("could not publish the remote abort acknowledgement")

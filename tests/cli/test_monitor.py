@@ -183,8 +183,8 @@ def test_abort_option_reaches_the_supervisor_and_is_acknowledged(capsys):
     assert out == {"kind": "abort", "acknowledged": True, "sender": "dave@bay",
                    "run_active": False, "rig": "sim-rig"}
     assert sup.abort_requested
-    assert requests[0]["source"] == "zenoh:dave@bay"
-    assert "rear strap loose" in requests[0]["message"]
+    assert requests[0]["source"] == "zenoh" and requests[0]["sender_claim"] == "dave@bay"
+    assert requests[0]["reason_claim"] == "rear strap loose"
 
 
 def test_abort_without_a_rig_fails(capsys):
