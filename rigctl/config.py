@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal, get_args, get_origin
 
 from pydantic import (
     BaseModel,
@@ -55,7 +55,46 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+    # No NaN or infinity anywhere: every number of a rig is finite and bounded.
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False,
+                              allow_inf_nan=False)
+
+
+# Physical upper bounds. A value past one of these is a typo or a unit slip
+# (1e308 s, mm for m), never a rig: refused here, before it overflows a ramp
+# or asks for a 75 GiB buffer. Generous for a heavy-vehicle shaker rig.
+#: Longest ramp in or out the configuration may imply (s).
+MAX_RAMP_S = 600.0
+#: Longest excitation or drive duration of a procedure (s).
+MAX_DURATION_S = 3600.0
+#: Highest frequency of any band (Hz): above the fastest rig's Nyquist rate.
+MAX_BAND_HZ = 1000.0
+#: Largest magnitude of a calibration coefficient or a sensor range value.
+MAX_ENGINEERING_VALUE = 1e12
+
+
+#: Most float64 values one recording of a procedure may hold (2 GiB).
+MAX_RECORD_VALUES = 2**28
+# Peak velocity and acceleration of a minimum-jerk move of unit distance and
+# duration: the ramp of rigctl._preflight.ramp_duration_s.
+_MJ_PEAK_VELOCITY = 1.875
+_MJ_PEAK_ACCELERATION = 10.0 / 3.0**0.5
+
+
+def _longest_ramp_s(a: ActuatorConfig, safety: SafetyConfig) -> float:
+    """Duration (s) of the ramp across the whole stroke (2 x ``stroke_m``)."""
+    distance = 2.0 * a.stroke_m
+    return max(safety.ramp_min_time_s,
+               _MJ_PEAK_VELOCITY * distance / (safety.ramp_velocity_fraction * a.velocity_m_s),
+               (_MJ_PEAK_ACCELERATION * distance / a.acceleration_m_s2) ** 0.5)
+
+
+def _check_triple(name: str, unit: str, v: Any, lo: float, hi: float, *, lo_open: bool) -> None:
+    for axle, x in zip(("front", "middle", "rear"), v, strict=True):
+        ok = (lo < x if lo_open else lo <= x) and x <= hi
+        if not ok:
+            op = "<" if lo_open else "<="
+            raise ValueError(f"{axle} {name} must be {lo:g} {op} value <= {hi:g} {unit}, got {x}")
 
 
 # --------------------------------------------------------------------------- vehicle
@@ -72,16 +111,17 @@ class VehicleConfig(_Model):
 
     name: str = "tanker-optimised"
     description: str = ""
-    mass_kg: float = Field(19535.0, gt=0, description="sprung mass m (kg)")
-    wheelbase_m: float = Field(5.06, gt=0, description="front-to-rear axle distance L (m)")
+    mass_kg: float = Field(19535.0, gt=0, le=200e3, description="sprung mass m (kg)")
+    wheelbase_m: float = Field(5.06, gt=0, le=30.0,
+                               description="front-to-rear axle distance L (m)")
     alpha: float = Field(0.58, gt=0, lt=1, description="front axle ahead of the Cg, / L")
     beta: float = Field(0.173, description="middle axle behind the Cg, / L")
     gamma: float = Field(0.42, gt=0, lt=1, description="rear axle behind the Cg, / L")
-    inertia_ratio: float = Field(0.140, gt=0, description="I_r = I / (m L^2)")
+    inertia_ratio: float = Field(0.140, gt=0, le=10.0, description="I_r = I / (m L^2)")
     stiffness_per_mass: tuple[float, float, float] = Field(
         (44.32, 43.37, 43.37), description="k_i / m for front, middle, rear (N/(kg m))"
     )
-    damping_lambda_s: float = Field(0.010, ge=0, description="c_i / k_i (s)")
+    damping_lambda_s: float = Field(0.010, ge=0, le=1.0, description="c_i / k_i (s)")
     # Only the simulated rig uses these: the paper's model has no unsprung mass.
     unsprung_mass_kg: tuple[float, float, float] | None = Field(
         (700.0, 800.0, 800.0), description="unsprung mass per axle (kg), front/middle/rear"
@@ -96,16 +136,23 @@ class VehicleConfig(_Model):
     @field_validator("stiffness_per_mass")
     @classmethod
     def _positive_stiffness(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
-        for axle, k in zip(("front", "middle", "rear"), v, strict=True):
-            if not k > 0:
-                raise ValueError(f"{axle} stiffness per unit mass must be > 0 N/(kg m), got {k}")
+        # k/m = omega^2: 1e4 N/(kg m) is a 16 Hz body mode, far above any suspension.
+        _check_triple("stiffness per unit mass", "N/(kg m)", v, 0.0, 1e4, lo_open=True)
         return v
+
+    #: What each per-axle value is, its unit and its upper bound.
+    _AXLE_MAX: ClassVar[dict[str, tuple[str, str, float]]] = {
+        "unsprung_mass_kg": ("unsprung mass", "kg", 1e4),
+        "tyre_stiffness_n_m": ("tyre stiffness", "N/m", 1e8),
+        "tyre_damping_n_s_m": ("tyre damping", "N s/m", 1e6),
+    }
 
     @field_validator("unsprung_mass_kg", "tyre_stiffness_n_m", "tyre_damping_n_s_m")
     @classmethod
-    def _non_negative(cls, v: tuple[float, float, float] | None) -> Any:
-        if v is not None and any(not x >= 0 for x in v):
-            raise ValueError(f"values must be >= 0, got {list(v)}")
+    def _non_negative(cls, v: tuple[float, float, float] | None, info: Any) -> Any:
+        if v is not None:
+            what, unit, hi = cls._AXLE_MAX[info.field_name]
+            _check_triple(what, unit, v, 0.0, hi, lo_open=False)
         return v
 
     @model_validator(mode="after")
@@ -134,9 +181,9 @@ class CalibrationConfig(_Model):
     """
 
     type: Literal["linear", "polynomial"] = "linear"
-    gain: float = 1.0
-    offset: float = 0.0
-    coefficients: tuple[float, ...] | None = None
+    gain: float = Field(1.0, ge=-MAX_ENGINEERING_VALUE, le=MAX_ENGINEERING_VALUE)
+    offset: float = Field(0.0, ge=-MAX_ENGINEERING_VALUE, le=MAX_ENGINEERING_VALUE)
+    coefficients: tuple[float, ...] | None = Field(None, max_length=10)
     volts_range: tuple[float, float] = (-10.0, 10.0)
 
     @model_validator(mode="after")
@@ -146,8 +193,13 @@ class CalibrationConfig(_Model):
         if self.type == "linear" and self.gain == 0:
             raise ValueError("a linear calibration needs a non-zero 'gain'")
         lo, hi = self.volts_range
-        if not lo < hi:
-            raise ValueError(f"volts_range must be (low, high) with low < high, got {lo}, {hi}")
+        if not -1000.0 <= lo < hi <= 1000.0:
+            raise ValueError(f"volts_range must be (low, high) with -1000 <= low < high <= 1000 "
+                             f"V, got {lo}, {hi}")
+        big = [c for c in self.coefficients or () if not abs(c) <= MAX_ENGINEERING_VALUE]
+        if big:
+            raise ValueError(f"coefficients must lie within +/-{MAX_ENGINEERING_VALUE:g}, "
+                             f"got {big}")
         return self
 
 
@@ -157,12 +209,16 @@ class ChannelConfig(_Model):
     ``address`` is the driver's name for the source (a DAQ terminal such as
     ``Dev1/ai0``, a DBC signal); the simulated rig uses the channel name.
     ``range`` is the sensor's physical range, used by the supervisor's
-    sanity check (a reading outside it is a sensor fault).
+    sanity check (a reading outside it is a sensor fault). ``kind`` is
+    required: it says what the sensor measures (a driver reads the channel by
+    it), and an actuator's position channel must be of kind ``actuator``, its
+    force channel of kind ``load``.
     """
 
     name: str = Field(min_length=1)
     unit: str = ""
-    kind: Literal["lvdt", "load", "actuator", "accel", "setpoint", "road", "other"] = "other"
+    kind: Literal["lvdt", "load", "actuator", "accel", "setpoint", "road", "other"] = Field(
+        description="what the channel measures")
     description: str = ""
     address: str = ""
     range: tuple[float, float] | None = None
@@ -171,8 +227,9 @@ class ChannelConfig(_Model):
     @field_validator("range")
     @classmethod
     def _range(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
-        if v is not None and not v[0] < v[1]:
-            raise ValueError(f"range must be (low, high) with low < high, got {list(v)}")
+        if v is not None and not -MAX_ENGINEERING_VALUE <= v[0] < v[1] <= MAX_ENGINEERING_VALUE:
+            raise ValueError(f"range must be (low, high) with low < high, both within "
+                             f"+/-{MAX_ENGINEERING_VALUE:g}, got {list(v)}")
         return v
 
     def to_channel(self):  # -> rigctl.signals.Channel (imported lazily: config is a leaf)
@@ -192,11 +249,12 @@ class ActuatorConfig(_Model):
     drive_channel: str = Field(min_length=1, description="channel name in drive files")
     position_channel: str = Field(min_length=1, description="measured actuator position")
     force_channel: str = Field(min_length=1, description="load cell under the actuator")
-    stroke_m: float = Field(0.100, gt=0, description="half stroke (m)")
-    velocity_m_s: float = Field(1.0, gt=0, description="velocity limit (m/s)")
-    acceleration_m_s2: float = Field(60.0, gt=0, description="acceleration limit (m/s^2)")
-    force_n: float = Field(250e3, gt=0, description="|load cell force| limit (N)")
-    home_m: float = Field(0.0, description="home position (m)")
+    stroke_m: float = Field(0.100, gt=0, le=1.0, description="half stroke (m)")
+    velocity_m_s: float = Field(1.0, ge=1e-3, le=10.0, description="velocity limit (m/s)")
+    acceleration_m_s2: float = Field(60.0, ge=1e-2, le=2000.0,
+                                     description="acceleration limit (m/s^2)")
+    force_n: float = Field(250e3, gt=0, le=1e7, description="|load cell force| limit (N)")
+    home_m: float = Field(0.0, ge=-1.0, le=1.0, description="home position (m)")
 
 
 class DriverConfig(_Model):
@@ -212,20 +270,31 @@ class SafetyConfig(_Model):
     """Limits and ramps of the safety supervisor."""
 
     ramp_velocity_fraction: float = Field(
-        0.2, gt=0, le=1, description="ramp speed as a fraction of the velocity limit"
+        0.2, ge=0.01, le=1, description="ramp speed as a fraction of the velocity limit"
     )
-    ramp_min_time_s: float = Field(1.0, ge=0, description="shortest ramp in or out (s)")
-    tracking_error_m: float = Field(0.010, gt=0, description="|setpoint - position| trip (m)")
+    ramp_min_time_s: float = Field(1.0, ge=0, le=300.0,
+                                   description="shortest ramp in or out (s)")
+    tracking_error_m: float = Field(0.010, gt=0, le=1.0,
+                                    description="|setpoint - position| trip (m)")
     tracking_lag_s: float = Field(
         0.02, ge=0, le=0.5,
         description="actuator lag allowed by the tracking check: the position is compared "
         "with the span of the setpoints over this window (s)",
     )
     stuck_samples: int = Field(
-        200, ge=2, description="identical readings in a row that count as a stuck sensor"
+        200, ge=2, le=100_000,
+        description="identical readings in a row that count as a stuck sensor"
     )
-    heartbeat_timeout_s: float = Field(0.05, gt=0, description="driver silence that trips (s)")
+    heartbeat_timeout_s: float = Field(0.05, gt=0, le=10.0,
+                                       description="driver silence that trips (s)")
     trip_on_warning: bool = False
+
+
+def _check_band(v: tuple[float, float]) -> tuple[float, float]:
+    if not 0 <= v[0] < v[1] <= MAX_BAND_HZ:
+        raise ValueError(f"band must be (low, high) Hz with 0 <= low < high <= {MAX_BAND_HZ:g}, "
+                         f"got {list(v)}")
+    return v
 
 
 class IdentifyConfig(_Model):
@@ -233,45 +302,52 @@ class IdentifyConfig(_Model):
 
     # Pink noise over 0.3-30 Hz at 0.7 mm RMS peaks near half of the default
     # actuators' velocity (1 m/s) and acceleration (60 m/s^2) limits.
-    level_rms_m: float = Field(0.0007, gt=0, description="RMS displacement per actuator (m)")
+    level_rms_m: float = Field(0.0007, gt=0, le=0.5,
+                               description="RMS displacement per actuator (m)")
     band_hz: tuple[float, float] = Field((0.3, 30.0), description="excitation band (Hz)")
-    duration_s: float = Field(120.0, gt=0)
+    duration_s: float = Field(120.0, gt=0, le=MAX_DURATION_S, description="excitation (s)")
     spectrum: Literal["white", "pink"] = "pink"
     signal: Literal["random", "periodic-random"] = "random"
-    segment_s: float = Field(8.0, gt=0, description="FRF segment length (s): resolution 1/segment")
+    segment_s: float = Field(8.0, gt=0, le=600.0,
+                             description="FRF segment length (s): resolution 1/segment")
     estimator: Literal["H1", "H2", "Hv"] = "H1"
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="random generator seed")
 
     @field_validator("band_hz")
     @classmethod
     def _band(cls, v: tuple[float, float]) -> tuple[float, float]:
-        if not 0 <= v[0] < v[1]:
-            raise ValueError(f"band must be (low, high) Hz with 0 <= low < high, got {list(v)}")
-        return v
+        return _check_band(v)
 
 
 class IterationConfig(_Model):
     """Drive-file iteration (``rigctl iterate``)."""
 
-    tolerance_pct: float = Field(3.0, gt=0, description="RMS error goal per channel (%)")
-    max_iterations: int = Field(8, ge=1)
+    tolerance_pct: float = Field(3.0, gt=0, le=100.0,
+                                 description="RMS error goal per channel (%)")
+    max_iterations: int = Field(8, ge=1, le=100)
     gain: float = Field(1.0, gt=0, le=2.0)
     update: Literal["classic", "adaptive", "describing", "anderson", "newton"] = "newton"
     inverse: Literal["tikhonov", "tsvd"] = "tikhonov"
-    regularisation: float = Field(1e-3, ge=0, description="Tikhonov parameter, relative")
-    condition_limit: float = Field(1e3, gt=1, description="TSVD condition-number threshold")
+    regularisation: float = Field(1e-3, ge=0, le=1e3, description="Tikhonov parameter, relative")
+    condition_limit: float = Field(1e3, gt=1, le=1e12,
+                                   description="TSVD condition-number threshold")
     band_hz: tuple[float, float] = Field((0.3, 40.0), description="correction band (Hz)")
     drive_limit_action: Literal["clip", "stop"] = "clip"
     initial_drive: Literal["auto", "frf", "model"] = "auto"
     fade_s: float = Field(
-        1.0, ge=0, description="fade of every drive's first and last seconds to rest (s)")
+        1.0, ge=0, le=60.0, description="fade of every drive's first and last seconds to rest (s)")
     liftoff_fraction: float = Field(
         0.05, ge=0, lt=1, description="a wheel whose load cell reads below this fraction of "
         "its mean is off its post; those samples are left out of the correction (0: off)")
     model_steps: int = Field(
-        2, ge=0, description="newton update: steps on the calibrated vehicle model before the "
-        "Anderson step takes over")
+        2, ge=0, le=100, description="newton update: steps on the calibrated vehicle model "
+        "before the Anderson step takes over")
     identify: IdentifyConfig = Field(default_factory=IdentifyConfig)
+
+    @field_validator("band_hz")
+    @classmethod
+    def _band(cls, v: tuple[float, float]) -> tuple[float, float]:
+        return _check_band(v)
 
 
 class TlsConfig(_Model):
@@ -299,11 +375,12 @@ class MonitoringConfig(_Model):
 
     enabled: bool = True
     mode: Literal["peer", "client", "router"] = "peer"
-    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    connect: list[str] = Field(default_factory=list)
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"], max_length=32)
+    connect: list[str] = Field(default_factory=list, max_length=32)
     multicast_scouting: bool = False
     key_prefix: str = Field("rigctl/{rig}", description="{rig} is replaced by the rig name")
-    block_period_s: float = Field(0.02, gt=0, description="sample block publication period")
+    block_period_s: float = Field(0.02, ge=0.001, le=1.0,
+                                  description="sample block publication period (s)")
     tls: TlsConfig | None = None
     user: str | None = None
     password: str | None = None
@@ -318,7 +395,8 @@ class RecordingConfig(_Model):
     chunk_period_s: float = Field(
         0.5, gt=0, le=1.0, description="flush a chunk at least this often (s)"
     )
-    queue_blocks: int = Field(256, ge=4, description="blocks the loop may queue before dropping")
+    queue_blocks: int = Field(256, ge=4, le=10_000,
+                              description="blocks the loop may queue before dropping")
 
 
 def _default_channels() -> list[ChannelConfig]:
@@ -359,8 +437,8 @@ class RigConfig(_Model):
     name: str = Field("sim-rig", min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
     description: str = "simulated two-post rig with the paper's tanker trailer"
     sample_rate_hz: float = Field(1000.0, ge=100.0, le=2048.0)
-    channels: list[ChannelConfig] = Field(default_factory=_default_channels)
-    actuators: list[ActuatorConfig] = Field(default_factory=_default_actuators)
+    channels: list[ChannelConfig] = Field(default_factory=_default_channels, max_length=256)
+    actuators: list[ActuatorConfig] = Field(default_factory=_default_actuators, max_length=16)
     driver: DriverConfig = Field(default_factory=DriverConfig)
     vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
@@ -379,19 +457,41 @@ class RigConfig(_Model):
         drives = [a.drive_channel for a in self.actuators]
         if len(set(drives)) != len(drives):
             raise ValueError(f"actuators share drive channels {drives}")
+        kinds = {c.name: c.kind for c in self.channels}
         for a in self.actuators:
-            for what in ("position_channel", "force_channel"):
+            for what, kind in (("position_channel", "actuator"), ("force_channel", "load")):
                 ch = getattr(a, what)
                 if ch not in names:
                     raise ValueError(
                         f"actuator {a.name!r}: {what} {ch!r} is not a configured channel "
                         f"({', '.join(names)})"
                     )
+                if kinds[ch] != kind:
+                    raise ValueError(
+                        f"actuator {a.name!r}: {what} {ch!r} is of kind {kinds[ch]!r}; it must "
+                        f"be of kind {kind!r}"
+                    )
             if a.drive_channel in names:
                 raise ValueError(
                     f"actuator {a.name!r}: drive channel {a.drive_channel!r} clashes with a "
                     f"measured channel"
                 )
+            ramp_s = _longest_ramp_s(a, self.safety)
+            if not ramp_s <= MAX_RAMP_S:
+                raise ValueError(
+                    f"actuator {a.name!r}: a ramp over its full stroke would take {ramp_s:.4g} s "
+                    f"(stroke_m={a.stroke_m:g}, velocity_m_s={a.velocity_m_s:g}, "
+                    f"acceleration_m_s2={a.acceleration_m_s2:g}, safety.ramp_velocity_fraction="
+                    f"{self.safety.ramp_velocity_fraction:g}); at most {MAX_RAMP_S:g} s is allowed"
+                )
+        columns = len(self.channels) + 2 * len(self.actuators)
+        n_values = self.iteration.identify.duration_s * self.sample_rate_hz * columns
+        if not n_values <= MAX_RECORD_VALUES:
+            raise ValueError(
+                f"iteration.identify.duration_s={self.iteration.identify.duration_s:g} s at "
+                f"{self.sample_rate_hz:g} Hz over {columns} columns is {n_values:.3g} values; at "
+                f"most {MAX_RECORD_VALUES:.3g} fit in memory (shorten the excitation)"
+            )
         return self
 
     # -- convenience ---------------------------------------------------------------
@@ -438,16 +538,98 @@ class RigConfig(_Model):
 # --------------------------------------------------------------------------- errors
 
 
-def format_validation_error(exc: ValidationError, source: str) -> str:
-    """Render a pydantic error as lines ``source: field.path: message (got value)``."""
+_BOUND_ERRORS = ("greater_than", "greater_than_equal", "less_than", "less_than_equal")
+
+
+def _inner(annotation: Any) -> tuple[type[BaseModel] | None, bool]:
+    """The model class inside ``annotation`` (``X``, ``X | None``, ``list[X]``,
+    ``dict[str, X]``) and whether a mapping key comes before it in a path."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation, False
+    keyed = get_origin(annotation) in (dict, Mapping)
+    for arg in get_args(annotation):
+        model, _ = _inner(arg)
+        if model is not None:
+            return model, keyed
+    return None, False
+
+
+def allowed_range(model: type[BaseModel], loc: Sequence[Any]) -> str | None:
+    """``"0 <= value <= 300"``: the bounds of the field at ``loc`` of ``model``,
+    or None when it has none (or the path is not a model field)."""
+    node: type[BaseModel] | None = model
+    info = None
+    skip_key = False
+    for part in loc:
+        if isinstance(part, int):
+            continue  # a list index
+        if skip_key:
+            skip_key = False
+            continue
+        if node is None or part not in node.model_fields:
+            return None
+        info = node.model_fields[part]
+        node, skip_key = _inner(info.annotation)
+    if info is None:
+        return None
+    lo = hi = ""
+    for m in info.metadata:
+        for attr, text in (("gt", "{} < "), ("ge", "{} <= ")):
+            if getattr(m, attr, None) is not None:
+                lo = text.format(f"{getattr(m, attr):g}")
+        for attr, text in (("lt", " < {}"), ("le", " <= {}")):
+            if getattr(m, attr, None) is not None:
+                hi = text.format(f"{getattr(m, attr):g}")
+    return f"{lo}value{hi}" if lo or hi else None
+
+
+def format_validation_error(
+    exc: ValidationError, source: str, *, model: type[BaseModel] | None = None,
+    overrides: Sequence[tuple[Sequence[str], str]] = (),
+) -> str:
+    """Render a pydantic error as lines ``source: field.path: message (got value)``.
+
+    Parameters
+    ----------
+    exc : ValidationError
+    source : str
+        Where the document came from (a file name).
+    model : pydantic model class, optional
+        The validated model: a bound violation then also names the allowed
+        range (``allowed 0 <= value <= 300``).
+    overrides : sequence of (path, source)
+        Fields set by environment variables or CLI flags; an error at (or
+        under, or in the table of) such a path names that source instead.
+    """
     lines = []
     for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        loc = tuple(str(p) for p in err["loc"])
+        path = ".".join(loc) or "(top level)"
         msg = err["msg"].removeprefix("Value error, ")
         got = err.get("input")
-        shown = "" if isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"{source}: {loc}: {msg}{shown}")
+        shown = "" if isinstance(got, dict) else f"got {got!r}"
+        if model is not None and err["type"] in _BOUND_ERRORS:
+            allowed = allowed_range(model, err["loc"])
+            if allowed:
+                shown += f"; allowed {allowed}"
+        shown = f" ({shown.removeprefix('; ')})" if shown else ""
+        lines.append(f"{_error_source(loc, err['type'], source, overrides)}: {path}: {msg}{shown}")
     return "\n".join(lines)
+
+
+def _error_source(loc: tuple[str, ...], kind: str, source: str,
+                  overrides: Sequence[tuple[Sequence[str], str]]) -> str:
+    def hit(keys: Sequence[str]) -> bool:
+        k = tuple(keys)
+        n = min(len(k), len(loc))
+        if k[:n] == loc[:n]:
+            return True
+        # A missing field of a table that the overrides made: theirs too.
+        parent = loc[:-1]
+        return kind == "missing" and bool(parent) and k[:len(parent)] == parent
+
+    named = list(dict.fromkeys(src for keys, src in overrides if hit(keys)))
+    return " and ".join(named) if named else source
 
 
 def read_toml(path: Path, *, what: str = "configuration file") -> dict[str, Any]:
@@ -491,7 +673,7 @@ def load_vehicle_config(path: str | os.PathLike[str]) -> VehicleConfig:
     try:
         return VehicleConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, str(p))) from None
+        raise ConfigError(format_validation_error(exc, str(p), model=VehicleConfig)) from None
 
 
 def _parse_env_value(raw: str) -> Any:
@@ -566,22 +748,22 @@ def load_rig_config(
         if not vpath.is_absolute():
             vpath = base / vpath
         data["vehicle"] = load_vehicle_config(vpath).model_dump()
-    try:
-        RigConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, source)) from None
-
     layered: list[tuple[str, list[str], Any]] = _env_overrides(env)
     for dotted, value in (overrides or {}).items():
         layered.append((f"command-line option for {dotted}", dotted.split("."), value))
+    applied: list[tuple[list[str], str]] = []
     for src, keys, value in layered:
         if keys == ["vehicle"] and isinstance(value, str):
             # A vehicle file named on the command line or in the environment is
             # read relative to the working directory, like any path argument.
             value = load_vehicle_config(Path(value).expanduser()).model_dump()
         _set_path(data, keys, value, src)
-        try:
-            RigConfig.model_validate(data)
-        except ValidationError as exc:
-            raise ConfigError(format_validation_error(exc, src)) from None
-    return RigConfig.model_validate(data)
+        applied.append((keys, src))
+    # One validation of the merged document: settings that only make sense
+    # together (a TLS table from several RIGCTL_MONITORING__TLS__* variables)
+    # are judged together, and an error names the layer that set the field.
+    try:
+        return RigConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, source, model=RigConfig,
+                                                  overrides=applied)) from None

@@ -99,7 +99,7 @@ def test_bad_vehicle_file_is_named(tmp_path: Path) -> None:
         load_rig_config(p, env={})
     assert v.is_file()
     stiff = _write(tmp_path, "stiffness_per_mass = [1.0, -2.0, 3.0]\n", "s.toml")
-    with pytest.raises(ConfigError, match="middle stiffness per unit mass must be > 0"):
+    with pytest.raises(ConfigError, match="middle stiffness per unit mass must be 0 < value"):
         load_vehicle_config(stiff)
 
 

@@ -173,7 +173,7 @@ def test_every_malformed_payload_aborts_and_is_recorded(monitor, sender):
         sup = Supervisor(monitor.rig)
         monitor.attach(sup)
         sender.put(monitor.keys.abort, payload)
-        wait_for(lambda: len(monitor.abort_requests) > i, what=f"the abort record of {name}")
+        wait_for(lambda n=i: len(monitor.abort_requests) > n, what=f"the record of {name}")
         assert sup.abort_requested, name
         reason, source, details = sup._abort
         assert (reason, source) == (ABORT_REASON, "zenoh")

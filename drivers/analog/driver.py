@@ -45,7 +45,7 @@ ANALOG_BACKENDS = ("sim", "nidaqmx")
 class AnalogSettings(BaseModel):
     """``[driver.settings]`` of an analog rig (times in s, voltages in V)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     backend: Literal["sim", "nidaqmx"] = "sim"
     device: str = Field("Dev1", min_length=1, description="DAQ device name")
@@ -56,9 +56,10 @@ class AnalogSettings(BaseModel):
         default_factory=dict, description="actuator name -> volts-to-metres calibration"
     )
     terminal_config: Literal["default", "rse", "nrse", "diff", "pseudo_diff"] = "default"
-    buffer_samples: int = Field(10000, ge=2, description="DAQmx task buffer per channel")
-    prefill_samples: int = Field(4, ge=1, description="AO samples primed before start")
-    timeout_s: float = Field(1.0, gt=0, description="DAQmx read/write timeout")
+    buffer_samples: int = Field(10000, ge=2, le=10_000_000,
+                                description="DAQmx task buffer per channel")
+    prefill_samples: int = Field(4, ge=1, le=10_000, description="AO samples primed before start")
+    timeout_s: float = Field(1.0, gt=0, le=60.0, description="DAQmx read/write timeout")
     adc_bits: int = Field(16, ge=0, le=32, description="input resolution (rail detection, sim)")
     dac_bits: int = Field(16, ge=0, le=32, description="output resolution (sim)")
     plant: dict[str, Any] = Field(default_factory=dict, description="sim: SimulatedRig settings")
@@ -68,7 +69,8 @@ def _parse(settings: Mapping[str, Any]) -> AnalogSettings:
     try:
         return AnalogSettings.model_validate(dict(settings))
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, "driver.settings (analog driver)")) from None
+        raise ConfigError(format_validation_error(exc, "driver.settings (analog driver)",
+                                                  model=AnalogSettings)) from None
 
 
 class AnalogDriver(RigDriver):

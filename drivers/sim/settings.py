@@ -61,7 +61,9 @@ FAULT_KINDS = ("nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop")
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # Finite numbers only, each with a physical upper bound: a typo is refused
+    # here, not met as an overflow in the plant.
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class ActuatorSettings(_Model):
@@ -70,14 +72,16 @@ class ActuatorSettings(_Model):
     bandwidth_hz: float = Field(
         30.0, gt=0, le=200, description="-3 dB frequency of the closed position loop (Hz)"
     )
-    valve_hz: float = Field(80.0, gt=0, description="servo-valve natural frequency (Hz)")
-    valve_damping: float = Field(0.7, gt=0, description="servo-valve damping ratio")
+    valve_hz: float = Field(80.0, gt=0, le=1000.0,
+                            description="servo-valve natural frequency (Hz)")
+    valve_damping: float = Field(0.7, gt=0, le=10.0, description="servo-valve damping ratio")
     delay_s: float = Field(0.002, ge=0, le=0.05, description="transport delay of the command (s)")
     force_capacity_n: float = Field(
-        300e3, gt=0, description="force at full supply pressure (N): supply pressure x area"
+        300e3, gt=0, le=1e7,
+        description="force at full supply pressure (N): supply pressure x area"
     )
     end_stop_margin_m: float = Field(
-        0.005, ge=0, description="mechanical end stops beyond the configured stroke (m)"
+        0.005, ge=0, le=0.5, description="mechanical end stops beyond the configured stroke (m)"
     )
 
     @model_validator(mode="after")
@@ -94,23 +98,28 @@ class SuspensionSettings(_Model):
     """Nonlinearity of the suspensions (used only when ``nonlinear`` is true)."""
 
     progression: float = Field(
-        1.0, ge=0, description="cubic spring hardening: k*d*(1 + progression*(d/reference_m)^2)"
+        1.0, ge=0, le=1000.0,
+        description="cubic spring hardening: k*d*(1 + progression*(d/reference_m)^2)"
     )
-    reference_m: float = Field(0.1, gt=0, description="deflection scale of the progression (m)")
+    reference_m: float = Field(0.1, gt=0, le=1.0,
+                               description="deflection scale of the progression (m)")
     rebound_ratio: float = Field(
-        2.0, gt=0, description="rebound (extension) / compression damping, same mean damping"
+        2.0, gt=0, le=20.0,
+        description="rebound (extension) / compression damping, same mean damping"
     )
-    friction_n: float = Field(0.0, ge=0, description="Coulomb friction per suspension (N)")
+    friction_n: float = Field(0.0, ge=0, le=1e5, description="Coulomb friction per suspension (N)")
     friction_velocity_m_s: float = Field(
-        0.01, gt=0, description="velocity over which the friction force builds up (tanh) (m/s)"
+        0.01, gt=0, le=10.0,
+        description="velocity over which the friction force builds up (tanh) (m/s)"
     )
 
 
 class SensorSettings(_Model):
     """One channel's sensor imperfections (absent keys take the kind's default)."""
 
-    noise_std: float | None = Field(None, ge=0, description="white noise std, channel unit")
-    offset: float = Field(0.0, description="constant offset, channel unit")
+    noise_std: float | None = Field(None, ge=0, le=1e9,
+                                    description="white noise std, channel unit")
+    offset: float = Field(0.0, ge=-1e9, le=1e9, description="constant offset, channel unit")
     bits: int | None = Field(None, ge=0, le=32, description="ADC bits over the range; 0 = none")
 
 
@@ -119,8 +128,9 @@ class FaultSpec(_Model):
 
     kind: Literal["nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop"]
     channel: str | None = None
-    at_s: float | None = Field(None, ge=0, description="plant time when it starts (s)")
-    duration_s: float | None = Field(None, gt=0, description="how long it lasts (s); None: ever")
+    at_s: float | None = Field(None, ge=0, le=1e6, description="plant time when it starts (s)")
+    duration_s: float | None = Field(None, gt=0, le=1e6,
+                                     description="how long it lasts (s); None: ever")
     fraction: float | None = Field(
         None, ge=0, lt=1, description="pressure_drop: remaining force capacity fraction"
     )
@@ -130,10 +140,10 @@ class FaultSpec(_Model):
 class SimSettings(_Model):
     """All settings of the simulated rig."""
 
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="random generator seed")
     nonlinear: bool = True
     noise: bool | float = Field(True, description="sensor noise on/off, or a scale factor")
-    faults: list[FaultSpec] = Field(default_factory=list)
+    faults: list[FaultSpec] = Field(default_factory=list, max_length=1000)
     internal_rate_hz: float = Field(
         1000.0, ge=500, le=20000, description="lowest integration rate; substeps below it (Hz)"
     )
@@ -146,8 +156,9 @@ class SimSettings(_Model):
     def noise_scale(self) -> float:
         if isinstance(self.noise, bool):
             return 1.0 if self.noise else 0.0
-        if self.noise < 0:
-            raise ConfigError(f"sim settings: noise scale must be >= 0, got {self.noise}")
+        if not 0 <= self.noise <= 1000:
+            raise ConfigError(f"sim settings: noise scale must be 0 <= value <= 1000, got "
+                              f"{self.noise}")
         return float(self.noise)
 
 
@@ -164,6 +175,7 @@ def parse_settings(settings: Mapping[str, Any] | SimSettings | None) -> SimSetti
     try:
         parsed = SimSettings.model_validate(dict(settings or {}))
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, "driver.settings (sim)")) from None
+        raise ConfigError(format_validation_error(exc, "driver.settings (sim)",
+                                                  model=SimSettings)) from None
     _ = parsed.noise_scale  # validates a negative scale
     return parsed

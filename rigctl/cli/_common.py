@@ -9,9 +9,17 @@ import sys
 from typing import Any
 
 from rigctl.config import RigConfig, load_rig_config
+from rigctl.errors import ConfigError, InputError
 from rigctl.jsonsafe import to_jsonable
 
-__all__ = ["add_config_option", "add_json_option", "emit_json", "load_config", "to_jsonable"]
+__all__ = [
+    "add_config_option",
+    "add_json_option",
+    "check_driver",
+    "emit_json",
+    "load_config",
+    "to_jsonable",
+]
 
 
 def add_json_option(p: argparse.ArgumentParser) -> None:
@@ -33,6 +41,34 @@ def load_config(args: argparse.Namespace, **overrides: Any) -> RigConfig:
     return load_rig_config(getattr(args, "config", None), overrides=flags)
 
 
+
+
+def check_driver(rig: RigConfig) -> str:
+    """Find the configured driver and build it UNCONFIGURED (no I/O: that is
+    the lifecycle's next step), which validates its settings; then close it.
+
+    Returns
+    -------
+    str
+        The driver class as ``module:Class``.
+
+    Raises
+    ------
+    ConfigError
+        An unknown or unimportable driver, or settings it rejects.
+    """
+    from drivers.base import load_driver_class
+
+    cls = load_driver_class(rig.driver.name)
+    try:
+        driver = cls(rig)
+    except InputError:
+        raise
+    except Exception as exc:  # a third-party constructor: still the configuration's fault
+        raise ConfigError(f"driver {rig.driver.name!r} rejects the configuration: "
+                          f"{type(exc).__name__}: {exc}") from exc
+    driver.close()
+    return f"{cls.__module__}:{cls.__qualname__}"
 
 
 def emit_json(obj: Any) -> None:

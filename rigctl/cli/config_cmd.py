@@ -4,7 +4,9 @@
 then ``RIGCTL_*`` environment variables, then ``--set`` options) as TOML that
 :func:`rigctl.config.load_rig_config` reads back, or as JSON. ``check FILE``
 validates a rig or vehicle file: exit 0 when valid, 2 with the message (file,
-field path, value, what is allowed) when not.
+field path, value, what is allowed) when not. A rig file's driver is found
+and built (no I/O), so an unknown or unimportable driver or settings it
+rejects fail the check too.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from rigctl.cli._common import add_config_option, add_json_option, emit_json
+from rigctl.cli._common import add_config_option, add_json_option, check_driver, emit_json
 from rigctl.config import (
     RigConfig,
     VehicleConfig,
@@ -165,7 +167,8 @@ def _check(args: argparse.Namespace) -> int:
             summary = _vehicle_summary(load_vehicle_config(path))
         else:
             # The file alone is checked: environment overrides are not applied.
-            summary = _rig_summary(load_rig_config(path, env={}))
+            cfg = load_rig_config(path, env={})
+            summary = {**_rig_summary(cfg), "driver_class": check_driver(cfg)}
     except ConfigError as exc:
         if args.json:
             emit_json({"file": str(path), "kind": kind, "valid": False, "error": str(exc)})

@@ -351,19 +351,29 @@ def run_session(
         check_target_length(target.target, load_frf(frf_file), source=str(target_path))
     else:
         check_target_length(target.target, segment_s=ident.segment_s, source=str(target_path))
-    path.mkdir(parents=True, exist_ok=True)
-    from rigctl.io.mcap import write_mcap
+    from drivers.base import create_driver
 
-    topics = {"/target": target.target}
-    if target.model_drive is not None:
-        topics["/drive"] = target.model_drive
-    with ses.atomic_path(path / ses.TARGET_FILE) as tmp:
-        write_mcap(tmp, topics, metadata={"source": str(target_path)})
-    ses.write_json_atomic(path / ses.SESSION_FILE, _session_record(
-        rig, settings, ident, Path(target_path), None if frf_file is None else str(frf_file)))
-    runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
-                     play_options=dict(play_options or {}))
-    return _drive(runner, driver, ident, frf_file, completed=[])
+    # The driver is made (its class found, its settings validated) before
+    # anything is written: a bad driver configuration leaves no session behind.
+    own = driver is None
+    drv = create_driver(rig) if own else driver
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        from rigctl.io.mcap import write_mcap
+
+        topics = {"/target": target.target}
+        if target.model_drive is not None:
+            topics["/drive"] = target.model_drive
+        with ses.atomic_path(path / ses.TARGET_FILE) as tmp:
+            write_mcap(tmp, topics, metadata={"source": str(target_path)})
+        ses.write_json_atomic(path / ses.SESSION_FILE, _session_record(
+            rig, settings, ident, Path(target_path), None if frf_file is None else str(frf_file)))
+        runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
+                         play_options=dict(play_options or {}))
+        return _drive(runner, drv, ident, frf_file, completed=[])
+    finally:
+        if own:
+            drv.close()
 
 
 def _drive(runner: _Runner, driver: RigDriver | None, ident: IdentifySettings,

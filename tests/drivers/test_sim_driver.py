@@ -171,7 +171,7 @@ def test_bad_block_shapes_fault_the_driver(rig):
     [
         ({"seeed": 1}, r"driver.settings \(sim\): seeed: Extra inputs are not permitted"),
         ({"nonlinear": "maybe"}, r"nonlinear: Input should be a valid boolean"),
-        ({"noise": -1.0}, "noise scale must be >= 0, got -1.0"),
+        ({"noise": -1.0}, "noise scale must be 0 <= value <= 1000, got -1.0"),
         ({"actuator": {"bandwidth_hz": 70}}, r"bandwidth_hz \(70.0\) must be below 0.8 x valve_hz"),
         ({"actuator": {"valve_damping": 0.05}}, "resonates"),
         ({"actuator": {"force_capacity_n": 5e4}}, "cannot carry the static wheel loads"),
