@@ -24,7 +24,12 @@ import numpy as np
 
 from rigctl.errors import SignalError
 
-__all__ = ["CHANNEL_KINDS", "Channel", "TimeHistory", "channel_statistics"]
+__all__ = ["CHANNEL_KINDS", "MAX_TIME_S", "Channel", "TimeHistory", "channel_statistics"]
+
+#: Latest time (s) a time history may reach: MCAP stores times as unsigned
+#: 64-bit nanoseconds, about 584 years. A sample interval that runs past it
+#: (``DELTA_T = 3e9`` s over a few samples) is bad input, refused on reading.
+MAX_TIME_S = (2**64 - 1) / 1e9
 
 #: Kinds of channel. ``lvdt``: suspension deflection (m); ``load``: wheel
 #: force at a load cell (N); ``actuator``: actuator position (m); ``accel``:
@@ -165,6 +170,13 @@ class TimeHistory:
             raise SignalError(f"start time must be a number (s), got {start_time!r}") from None
         if not math.isfinite(start):
             raise SignalError(f"start time must be finite, got {start_time!r}")
+        reach = abs(start) + data.shape[0] / rate
+        if not reach <= MAX_TIME_S:
+            raise SignalError(
+                f"the time axis reaches {reach:.4g} s (start {start:.6g} s, {data.shape[0]} "
+                f"samples at {rate:.6g} Hz), past the {MAX_TIME_S:.4g} s that a recording's "
+                "uint64 nanosecond times can hold"
+            )
         if not allow_nonfinite and data.size and not np.isfinite(data).all():
             bad_row, bad_col = np.argwhere(~np.isfinite(data))[0]
             raise SignalError(

@@ -42,7 +42,7 @@ import numpy as np
 
 from rigctl.errors import FormatError, SignalError
 from rigctl.io import interval_text, snap_rate
-from rigctl.signals import CHANNEL_KINDS, Channel, TimeHistory
+from rigctl.signals import CHANNEL_KINDS, MAX_TIME_S, Channel, TimeHistory
 
 __all__ = [
     "DEFAULT_INT_FULL_SCALE",
@@ -241,6 +241,14 @@ def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
     start_time = 0.0
     if "RIGCTL_START_TIME" in header:
         start_time = _as_float(header["RIGCTL_START_TIME"], "RIGCTL_START_TIME", p)
+    reach = abs(start_time) + n_samples * delta_t
+    if not reach <= MAX_TIME_S:
+        start = f" from RIGCTL_START_TIME = {header['RIGCTL_START_TIME']}" if start_time else ""
+        raise FormatError(
+            p, f"DELTA_T = {header['DELTA_T']} s over {n_samples} samples{start} reaches "
+            f"{reach:.4g} s, past the {MAX_TIME_S:.4g} s that MCAP's uint64 nanosecond times "
+            "can hold"
+        )
 
     n_groups = -(-frames * pts_per_frame // pts_per_group)
     item = np.dtype(_DTYPE[data_type]).itemsize
