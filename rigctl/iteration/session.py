@@ -122,11 +122,14 @@ def read_json(path: str | Path) -> dict[str, Any]:
     """
     p = Path(path)
     try:
-        return json.loads(p.read_text())
+        obj = json.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError(f"{p}: not found (is {p.parent} an iteration session?)") from None
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:  # ValueError: bad UTF-8 or JSON
         raise InputError(f"{p}: cannot read: {exc}") from None
+    if not isinstance(obj, dict):
+        raise InputError(f"{p}: expected a JSON object, got {type(obj).__name__}")
+    return obj
 
 
 def default_session_dir(base: str | Path = "sessions") -> Path:
