@@ -117,14 +117,27 @@ def test_the_parser_looks_at_no_more_than_its_bound():
         ([{"zid": "1", "whatami": "client", "cert_cn": None}], False, "unauthenticated"),
         ([{"zid": "1", "whatami": "client", "cert_cn": "bob"}], False, "cert:bob"),
         ([{"zid": "1", "whatami": "router", "cert_cn": "lab"}], False, "router cert:lab"),
-        ([{"zid": "1", "whatami": "client", "cert_cn": "bob"},
-          {"zid": "2", "whatami": "client", "cert_cn": "carol"}], False,
-         "one of cert:bob, cert:carol"),
-        ([{"zid": "1", "whatami": "client", "cert_cn": "bob"},
-          {"zid": "2", "whatami": "peer", "cert_cn": None}], False,
-         "one of cert:bob or 1 connection(s) without a certificate"),
-        ([{"zid": "1", "whatami": "client", "cert_cn": None}], True,
-         "usrpwd user (Zenoh does not expose the name)"),
+        (
+            [
+                {"zid": "1", "whatami": "client", "cert_cn": "bob"},
+                {"zid": "2", "whatami": "client", "cert_cn": "carol"},
+            ],
+            False,
+            "one of cert:bob, cert:carol",
+        ),
+        (
+            [
+                {"zid": "1", "whatami": "client", "cert_cn": "bob"},
+                {"zid": "2", "whatami": "peer", "cert_cn": None},
+            ],
+            False,
+            "one of cert:bob or 1 connection(s) without a certificate",
+        ),
+        (
+            [{"zid": "1", "whatami": "client", "cert_cn": None}],
+            True,
+            "usrpwd user (Zenoh does not expose the name)",
+        ),
     ],
 )
 def test_identity_text_claims_no_more_than_the_connections_prove(conns, usrpwd, expected):
@@ -213,14 +226,22 @@ class PutAt(BlockConsumer):
 
 @pytest.mark.parametrize("which", ["deep [", "huge int in object", "binary garbage"])
 def test_a_malformed_abort_stops_a_running_play_and_the_recording_says_why(
-        monitor, sender, tmp_path, which):
+    monitor, sender, tmp_path, which
+):
     payload = next(p for n, p, _ in MALFORMED if n == which)
     rec = tmp_path / "abort.mcap"
     sup = Supervisor(monitor.rig)
     monitor.attach(sup)
     trigger = PutAt(sender, monitor.keys.abort, payload, seq=80)
-    result = play_drive(monitor.rig, drive(20.0), clock="virtual", output=rec, supervisor=sup,
-                        consumers=(*monitor.consumers, trigger), handle_signals=False)
+    result = play_drive(
+        monitor.rig,
+        drive(20.0),
+        clock="virtual",
+        output=rec,
+        supervisor=sup,
+        consumers=(*monitor.consumers, trigger),
+        handle_signals=False,
+    )
     assert trigger.sent
     assert result.tripped and result.trip.kind == "abort" and result.trip.source == "zenoh"
     assert result.samples < 20_000  # it did not drive on
@@ -257,8 +278,7 @@ def test_a_failing_abort_is_logged_not_swallowed(monitor, sender, caplog):
     assert seen == [("eve", "x")]
     crit = [r for r in caplog.records if r.levelno == logging.CRITICAL]
     assert crit and "could NOT be passed to the supervisor" in crit[0].getMessage()
-    assert any("handler" in r.getMessage() and r.levelno == logging.ERROR
-               for r in caplog.records)
+    assert any("handler" in r.getMessage() and r.levelno == logging.ERROR for r in caplog.records)
 
 
 def test_an_abort_is_requested_before_the_payload_is_read(monitor, sender, monkeypatch):
@@ -292,33 +312,75 @@ def certs(tmp_path_factory):
     d = tmp_path_factory.mktemp("tls")
     ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")
     (d / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1\n")
-    _openssl("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", "2",
-             "-subj", "/CN=rigctl test ca", cwd=d)
+    _openssl(
+        "req",
+        "-x509",
+        *ec,
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=rigctl test ca",
+        cwd=d,
+    )
     for who, cn in (("rig", "127.0.0.1"), ("bob", "bob"), ("carol", "carol")):
-        _openssl("req", *ec, "-keyout", f"{who}.key", "-out", f"{who}.csr", "-subj",
-                 f"/CN={cn}", cwd=d)
-        _openssl("x509", "-req", "-in", f"{who}.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
-                 "-CAcreateserial", "-out", f"{who}.pem", "-days", "2", "-extfile", "ext.cnf",
-                 cwd=d)
+        _openssl(
+            "req", *ec, "-keyout", f"{who}.key", "-out", f"{who}.csr", "-subj", f"/CN={cn}", cwd=d
+        )
+        _openssl(
+            "x509",
+            "-req",
+            "-in",
+            f"{who}.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            f"{who}.pem",
+            "-days",
+            "2",
+            "-extfile",
+            "ext.cnf",
+            cwd=d,
+        )
     return d
 
 
 def _tls_rig(certs, *, mtls: bool) -> RigConfig:
     port = free_port()
-    return RigConfig.model_validate({"monitoring": {
-        "listen": [f"tls/127.0.0.1:{port}"],
-        "tls": {"root_ca_certificate": str(certs / "ca.pem"),
-                "listen_certificate": str(certs / "rig.pem"),
-                "listen_private_key": str(certs / "rig.key"), "enable_mtls": mtls},
-    }})
+    return RigConfig.model_validate(
+        {
+            "monitoring": {
+                "listen": [f"tls/127.0.0.1:{port}"],
+                "tls": {
+                    "root_ca_certificate": str(certs / "ca.pem"),
+                    "listen_certificate": str(certs / "rig.pem"),
+                    "listen_private_key": str(certs / "rig.key"),
+                    "enable_mtls": mtls,
+                },
+            }
+        }
+    )
 
 
 def _tls_client(certs, rig: RigConfig, who: str | None):
-    extra = {} if who is None else {"connect_certificate": str(certs / f"{who}.pem"),
-                                    "connect_private_key": str(certs / f"{who}.key")}
+    extra = (
+        {}
+        if who is None
+        else {
+            "connect_certificate": str(certs / f"{who}.pem"),
+            "connect_private_key": str(certs / f"{who}.key"),
+        }
+    )
     tls = TlsConfig(root_ca_certificate=str(certs / "ca.pem"), **extra)
-    return zenoh.open(build_zenoh_config(mode="client", listen=[],
-                                         connect=rig.monitoring.listen, tls=tls))
+    return zenoh.open(
+        build_zenoh_config(mode="client", listen=[], connect=rig.monitoring.listen, tls=tls)
+    )
 
 
 def _abort_and_record(monitor, session, body: dict) -> dict:
@@ -371,13 +433,20 @@ def test_user_password_login_is_recorded_without_a_name(tmp_path):
     users = tmp_path / "users.txt"
     users.write_text("bob:secret\n")
     port = free_port()
-    rig = RigConfig.model_validate({"monitoring": {
-        "listen": [f"tcp/127.0.0.1:{port}"], "auth_dictionary_file": str(users)}})
+    rig = RigConfig.model_validate(
+        {"monitoring": {"listen": [f"tcp/127.0.0.1:{port}"], "auth_dictionary_file": str(users)}}
+    )
     with open_monitor(rig, required=True) as monitor:
         monitor.attach(Supervisor(rig))
-        bob = zenoh.open(build_zenoh_config(mode="client", listen=[],
-                                            connect=rig.monitoring.listen, user="bob",
-                                            password="secret"))
+        bob = zenoh.open(
+            build_zenoh_config(
+                mode="client",
+                listen=[],
+                connect=rig.monitoring.listen,
+                user="bob",
+                password="secret",
+            )
+        )
         try:
             time.sleep(0.3)
             rec = _abort_and_record(monitor, bob, {"sender": "alice@lab-pc"})

@@ -1,6 +1,7 @@
 """Live monitoring over Eclipse Zenoh: the wire format (:mod:`.payload`),
 session settings and key expressions (:mod:`.session`), the rig-side
-publisher (:mod:`.publisher`) and the subscriber side used by
+publisher (:mod:`.publisher`), the reading of remote aborts and of the
+identity behind them (:mod:`.abort`) and the subscriber side used by
 ``rigctl monitor`` (:mod:`.client`). The entry point for procedures is
 :func:`rigctl.monitor.open_monitor`; the payload format is in
 ``docs/monitoring.md``."""

@@ -135,8 +135,7 @@ def parse_abort_request(payload: bytes | bytearray | memoryview) -> AbortClaim:
     try:
         return _parse(bytes(payload))
     except Exception as exc:  # the bounds above should make this unreachable
-        return AbortClaim(UNKNOWN, "", f"unreadable abort request: {type(exc).__name__}",
-                          -1)
+        return AbortClaim(UNKNOWN, "", f"unreadable abort request: {type(exc).__name__}", -1)
 
 
 def _parse(raw: bytes) -> AbortClaim:
@@ -144,8 +143,9 @@ def _parse(raw: bytes) -> AbortClaim:
     if n == 0:
         return AbortClaim(UNKNOWN, "", None, 0)
     if n > MAX_PARSED_BYTES:
-        return AbortClaim(UNKNOWN, "", f"payload of {n} bytes is longer than "
-                          f"{MAX_PARSED_BYTES}: not parsed", n)
+        return AbortClaim(
+            UNKNOWN, "", f"payload of {n} bytes is longer than {MAX_PARSED_BYTES}: not parsed", n
+        )
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -161,11 +161,16 @@ def _parse(raw: bytes) -> AbortClaim:
     try:
         obj = json.loads(stripped)
     except (ValueError, RecursionError) as exc:
-        return AbortClaim(UNKNOWN, _printable(stripped, MAX_REASON),
-                          f"not JSON: {_printable(str(exc), MAX_REASON)}", n)
+        return AbortClaim(
+            UNKNOWN,
+            _printable(stripped, MAX_REASON),
+            f"not JSON: {_printable(str(exc), MAX_REASON)}",
+            n,
+        )
     if not isinstance(obj, dict):
-        return AbortClaim(UNKNOWN, "", f"expected a JSON object, got a JSON "
-                          f"{type(obj).__name__}", n)
+        return AbortClaim(
+            UNKNOWN, "", f"expected a JSON object, got a JSON {type(obj).__name__}", n
+        )
     sender, err_s = _field(obj, "sender", MAX_SENDER)
     reason, err_r = _field(obj, "reason", MAX_REASON)
     errors = [e for e in (err_s, err_r) if e]
@@ -177,13 +182,18 @@ def _parse(raw: bytes) -> AbortClaim:
 
 def _connections(session: Any) -> list[dict[str, Any]]:
     info = session.info
-    whatami = {str(t.zid): str(t.whatami).rsplit(".", 1)[-1].lower()
-               for t in info.transports()}
+    whatami = {str(t.zid): str(t.whatami).rsplit(".", 1)[-1].lower() for t in info.transports()}
     out = []
     for link in info.links():
         zid = str(link.zid)
-        out.append({"zid": zid, "whatami": whatami.get(zid, "unknown"),
-                    "cert_cn": link.auth_identifier, "remote": str(link.dst)})
+        out.append(
+            {
+                "zid": zid,
+                "whatami": whatami.get(zid, "unknown"),
+                "cert_cn": link.auth_identifier,
+                "remote": str(link.dst),
+            }
+        )
     return out
 
 

@@ -50,7 +50,7 @@ if TYPE_CHECKING:
     from rigctl.config import RigConfig
     from rigctl.safety import Supervisor
 
-__all__ = ["ABORT_REASON", "HEARTBEAT_S", "Monitor", "ZenohPublisher", "parse_abort_request"]
+__all__ = ["ABORT_REASON", "HEARTBEAT_S", "Monitor", "ZenohPublisher"]
 
 _log = logging.getLogger(__name__)
 

@@ -51,9 +51,28 @@ pytestmark = pytest.mark.timeout(int(600 * max(SCALE, 1)))
 
 #: Numbers that broke or could break a reader or a model: huge, tiny,
 #: non-finite, integer edges, more digits than int() accepts.
-EXTREMES = ["0", "-0", "-1", "1e308", "-1e308", "1e-320", "nan", "inf", "-inf", "2147483647",
-            "-2147483648", "4294967296", "3e9", "1e40", "18446744073709551616", "9" * 400,
-            "1e7", "0.5", "1e-9", ""]
+EXTREMES = [
+    "0",
+    "-0",
+    "-1",
+    "1e308",
+    "-1e308",
+    "1e-320",
+    "nan",
+    "inf",
+    "-inf",
+    "2147483647",
+    "-2147483648",
+    "4294967296",
+    "3e9",
+    "1e40",
+    "18446744073709551616",
+    "9" * 400,
+    "1e7",
+    "0.5",
+    "1e-9",
+    "",
+]
 #: Plausible numbers too, so that some mutated inputs get past validation and
 #: reach the code behind it.
 PLAUSIBLE = ["1", "2", "3", "10", "100", "0.001", "0.05", "250", "1000", "1e3", "12345"]
@@ -81,7 +100,7 @@ def _set_bytes(b: bytearray, rng: random.Random) -> str:
 
 
 def _truncate(b: bytearray, rng: random.Random) -> str:
-    del b[rng.randrange(len(b) + 1):]
+    del b[rng.randrange(len(b) + 1) :]
     return "truncate"
 
 
@@ -94,7 +113,7 @@ def _duplicate(b: bytearray, rng: random.Random) -> str:
 
 def _delete(b: bytearray, rng: random.Random) -> str:
     i = rng.randrange(len(b))
-    del b[i:i + rng.randint(1, 512)]
+    del b[i : i + rng.randint(1, 512)]
     return "delete"
 
 
@@ -120,10 +139,11 @@ def _rpc3_header_value(b: bytearray, rng: random.Random) -> str:
     if n == 0:
         return _flip_bits(b, rng)
     rec = rng.randrange(n)
-    key = bytes(b[rec * 128:rec * 128 + 32]).rstrip(b"\0").decode("latin-1")
-    value = rng.choice([*EXTREMES, "abc", "ASCII", "BINARY", "FLOATING_POINT",
-                        "SHORT_INTEGER", "\u00e9"])
-    b[rec * 128 + 32:rec * 128 + 128] = value.encode()[:96].ljust(96, b"\0")
+    key = bytes(b[rec * 128 : rec * 128 + 32]).rstrip(b"\0").decode("latin-1")
+    value = rng.choice(
+        [*EXTREMES, "abc", "ASCII", "BINARY", "FLOATING_POINT", "SHORT_INTEGER", "\u00e9"]
+    )
+    b[rec * 128 + 32 : rec * 128 + 128] = value.encode()[:96].ljust(96, b"\0")
     return f"{key}={value[:12]}"
 
 
@@ -187,9 +207,12 @@ segment_s = 1.0
 def _drive(n: int = 400) -> TimeHistory:
     t = np.arange(n) / FS
     x = 0.003 * np.sin(2 * np.pi * 3.0 * t) * np.sin(np.pi * t / t[-1]) ** 2
-    return TimeHistory(FS, [Channel("middle_drive", "m", "setpoint"),
-                            Channel("rear_drive", "m", "setpoint")], np.c_[x, -x],
-                       {"source": "fuzz"})
+    return TimeHistory(
+        FS,
+        [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")],
+        np.c_[x, -x],
+        {"source": "fuzz"},
+    )
 
 
 @dataclass(frozen=True)
@@ -228,8 +251,12 @@ def _make_inputs(d: Path) -> Inputs:
         else:
             write_csv(p, drive)
         files[f"drive.{ext}"] = p
-    road = TimeHistory(20.0, [Channel("road", "m", "road")],
-                       0.01 * np.sin(np.linspace(0, 60, 600)), {"axis": "distance"})
+    road = TimeHistory(
+        20.0,
+        [Channel("road", "m", "road")],
+        0.01 * np.sin(np.linspace(0, 60, 600)),
+        {"axis": "distance"},
+    )
     files["road.erd"] = d / "road.erd"
     write_erd(files["road.erd"], road)
     for real in ("test1-5ch-250hz.rsp",):
@@ -239,16 +266,62 @@ def _make_inputs(d: Path) -> Inputs:
     frf, target, session = d / "frf.mcap", d / "target.mcap", d / "session"
     quiet = io.StringIO()
     with contextlib.redirect_stdout(quiet), contextlib.redirect_stderr(quiet):
-        assert main(["identify", "--config", str(rig), "-o", str(frf), "--json",
-                     "--no-monitor"]) == 0, quiet.getvalue()
-        assert main(["target", "from-road", "iso8608:C", "--speed-kmh", "85", "--length-m",
-                     "60", "--settle-s", "1", "--taper-s", "0.5", "--wavelength-m", "1.5,50",
-                     "-o", str(target), "--json"]) == 0, quiet.getvalue()
-        assert main(["iterate", str(target), "--frf", str(frf), "--config", str(rig),
-                     "--session", str(session), "--no-monitor", "--json"]) in (0, 1)
+        assert (
+            main(["identify", "--config", str(rig), "-o", str(frf), "--json", "--no-monitor"]) == 0
+        ), quiet.getvalue()
+        assert (
+            main(
+                [
+                    "target",
+                    "from-road",
+                    "iso8608:C",
+                    "--speed-kmh",
+                    "85",
+                    "--length-m",
+                    "60",
+                    "--settle-s",
+                    "1",
+                    "--taper-s",
+                    "0.5",
+                    "--wavelength-m",
+                    "1.5,50",
+                    "-o",
+                    str(target),
+                    "--json",
+                ]
+            )
+            == 0
+        ), quiet.getvalue()
+        assert main(
+            [
+                "iterate",
+                str(target),
+                "--frf",
+                str(frf),
+                "--config",
+                str(rig),
+                "--session",
+                str(session),
+                "--no-monitor",
+                "--json",
+            ]
+        ) in (0, 1)
         rec = d / "recording.mcap"
-        assert main(["play", str(files["drive.mcap"]), "--config", str(rig), "-o", str(rec),
-                     "--no-monitor", "--json"]) == 0, quiet.getvalue()
+        assert (
+            main(
+                [
+                    "play",
+                    str(files["drive.mcap"]),
+                    "--config",
+                    str(rig),
+                    "-o",
+                    str(rec),
+                    "--no-monitor",
+                    "--json",
+                ]
+            )
+            == 0
+        ), quiet.getvalue()
     files.update({"frf.mcap": frf, "target.mcap": target, "recording.mcap": rec})
     return Inputs(d, files | {"session": session})
 
@@ -261,11 +334,11 @@ class Entry:
     """One CLI entry point fed one kind of mutated input."""
 
     name: str
-    source: str          # key of Inputs.files
-    suffix: str          # extension of the mutated file
+    source: str  # key of Inputs.files
+    suffix: str  # extension of the mutated file
     ops: list[Callable]
     argv: Callable[[Path, Path, Inputs], list[str]]  # (mutated, out, inputs) -> argv
-    cases: int           # cases at FUZZ_CASES = 1
+    cases: int  # cases at FUZZ_CASES = 1
     ran_codes: tuple[int, ...] = (0, 2)
     writes_output: bool = False
 
@@ -277,56 +350,200 @@ def _cfg(inp: Inputs) -> list[str]:
 ENTRIES = [
     Entry("info-mcap", "drive.mcap", ".mcap", BINARY_OPS, lambda m, o, i: ["info", str(m)], 30),
     Entry("info-rpc3", "drive.rsp", ".rsp", RPC3_OPS, lambda m, o, i: ["info", str(m)], 30),
-    Entry("info-rpc3-real", "test1-5ch-250hz.rsp", ".rsp", RPC3_OPS,
-          lambda m, o, i: ["info", "--json", str(m)], 30),
+    Entry(
+        "info-rpc3-real",
+        "test1-5ch-250hz.rsp",
+        ".rsp",
+        RPC3_OPS,
+        lambda m, o, i: ["info", "--json", str(m)],
+        30,
+    ),
     Entry("info-csv", "drive.csv", ".csv", TEXT_OPS, lambda m, o, i: ["info", str(m)], 30),
     Entry("info-erd", "road.erd", ".erd", TEXT_OPS, lambda m, o, i: ["info", str(m)], 30),
-    Entry("convert-rpc3-mcap", "drive.rsp", ".rsp", RPC3_OPS,
-          lambda m, o, i: ["convert", str(m), str(o.with_suffix(".mcap"))], 30,
-          writes_output=True),
-    Entry("convert-real-rpc3-mcap", "test1-5ch-250hz.rsp", ".rsp", RPC3_OPS,
-          lambda m, o, i: ["convert", str(m), str(o.with_suffix(".mcap"))], 20,
-          writes_output=True),
-    Entry("convert-mcap-rpc3", "drive.mcap", ".mcap", BINARY_OPS,
-          lambda m, o, i: ["convert", str(m), str(o.with_suffix(".rsp"))], 25,
-          writes_output=True),
-    Entry("convert-csv-mcap", "drive.csv", ".csv", TEXT_OPS,
-          lambda m, o, i: ["convert", str(m), str(o.with_suffix(".mcap"))], 25,
-          writes_output=True),
-    Entry("convert-erd-csv", "road.erd", ".erd", TEXT_OPS,
-          lambda m, o, i: ["convert", str(m), str(o.with_suffix(".csv"))], 20,
-          writes_output=True),
-    Entry("config-check", "rig.toml", ".toml", TEXT_OPS,
-          lambda m, o, i: ["config", "check", str(m)], 40),
-    Entry("config-check-shipped", "shipped-rig.toml", ".toml", TEXT_OPS,
-          lambda m, o, i: ["config", "check", "--json", str(m)], 30),
-    Entry("config-show", "rig.toml", ".toml", TEXT_OPS,
-          lambda m, o, i: ["config", "show", "--config", str(m)], 15),
-    Entry("play-drive-mcap", "drive.mcap", ".mcap", BINARY_OPS,
-          lambda m, o, i: ["play", str(m), *_cfg(i), "--no-monitor", "--json"], 8, (0, 1, 2)),
-    Entry("play-drive-csv", "drive.csv", ".csv", TEXT_OPS,
-          lambda m, o, i: ["play", str(m), *_cfg(i), "--no-monitor", "--json"], 8, (0, 1, 2)),
-    Entry("play-drive-rpc3", "drive.rsp", ".rsp", RPC3_OPS,
-          lambda m, o, i: ["play", str(m), *_cfg(i), "--no-monitor", "--json"], 8, (0, 1, 2)),
-    Entry("play-config", "rig.toml", ".toml", TEXT_OPS,
-          lambda m, o, i: ["play", str(i.files["drive.mcap"]), "--config", str(m),
-                           "--no-monitor", "--json"], 12, (0, 1, 2)),
-    Entry("iterate-target", "target.mcap", ".mcap", BINARY_OPS,
-          lambda m, o, i: ["iterate", str(m), "--frf", str(i.files["frf.mcap"]), *_cfg(i),
-                           "--session", str(o.with_suffix("")), "--no-monitor", "--json"],
-          6, (0, 1, 2)),
-    Entry("iterate-frf", "frf.mcap", ".mcap", BINARY_OPS,
-          lambda m, o, i: ["iterate", str(i.files["target.mcap"]), "--frf", str(m), *_cfg(i),
-                           "--session", str(o.with_suffix("")), "--no-monitor", "--json"],
-          6, (0, 1, 2)),
-    Entry("target-from-road", "road.erd", ".erd", TEXT_OPS,
-          lambda m, o, i: ["target", "from-road", str(m), "--speed-kmh", "60", "-o",
-                           str(o.with_suffix(".mcap")), "--json"], 15, writes_output=True),
-    Entry("recover", "recording.mcap", ".mcap", BINARY_OPS,
-          lambda m, o, i: ["recover", str(m), "-o", str(o.with_suffix(".mcap")), "--json"],
-          30),
-    Entry("report-metrics", "session", ".json", TEXT_OPS,
-          lambda m, o, i: ["report", str(m), "-o", str(o.with_suffix(".html")), "--json"], 3),
+    Entry(
+        "convert-rpc3-mcap",
+        "drive.rsp",
+        ".rsp",
+        RPC3_OPS,
+        lambda m, o, i: ["convert", str(m), str(o.with_suffix(".mcap"))],
+        30,
+        writes_output=True,
+    ),
+    Entry(
+        "convert-real-rpc3-mcap",
+        "test1-5ch-250hz.rsp",
+        ".rsp",
+        RPC3_OPS,
+        lambda m, o, i: ["convert", str(m), str(o.with_suffix(".mcap"))],
+        20,
+        writes_output=True,
+    ),
+    Entry(
+        "convert-mcap-rpc3",
+        "drive.mcap",
+        ".mcap",
+        BINARY_OPS,
+        lambda m, o, i: ["convert", str(m), str(o.with_suffix(".rsp"))],
+        25,
+        writes_output=True,
+    ),
+    Entry(
+        "convert-csv-mcap",
+        "drive.csv",
+        ".csv",
+        TEXT_OPS,
+        lambda m, o, i: ["convert", str(m), str(o.with_suffix(".mcap"))],
+        25,
+        writes_output=True,
+    ),
+    Entry(
+        "convert-erd-csv",
+        "road.erd",
+        ".erd",
+        TEXT_OPS,
+        lambda m, o, i: ["convert", str(m), str(o.with_suffix(".csv"))],
+        20,
+        writes_output=True,
+    ),
+    Entry(
+        "config-check",
+        "rig.toml",
+        ".toml",
+        TEXT_OPS,
+        lambda m, o, i: ["config", "check", str(m)],
+        40,
+    ),
+    Entry(
+        "config-check-shipped",
+        "shipped-rig.toml",
+        ".toml",
+        TEXT_OPS,
+        lambda m, o, i: ["config", "check", "--json", str(m)],
+        30,
+    ),
+    Entry(
+        "config-show",
+        "rig.toml",
+        ".toml",
+        TEXT_OPS,
+        lambda m, o, i: ["config", "show", "--config", str(m)],
+        15,
+    ),
+    Entry(
+        "play-drive-mcap",
+        "drive.mcap",
+        ".mcap",
+        BINARY_OPS,
+        lambda m, o, i: ["play", str(m), *_cfg(i), "--no-monitor", "--json"],
+        8,
+        (0, 1, 2),
+    ),
+    Entry(
+        "play-drive-csv",
+        "drive.csv",
+        ".csv",
+        TEXT_OPS,
+        lambda m, o, i: ["play", str(m), *_cfg(i), "--no-monitor", "--json"],
+        8,
+        (0, 1, 2),
+    ),
+    Entry(
+        "play-drive-rpc3",
+        "drive.rsp",
+        ".rsp",
+        RPC3_OPS,
+        lambda m, o, i: ["play", str(m), *_cfg(i), "--no-monitor", "--json"],
+        8,
+        (0, 1, 2),
+    ),
+    Entry(
+        "play-config",
+        "rig.toml",
+        ".toml",
+        TEXT_OPS,
+        lambda m, o, i: [
+            "play",
+            str(i.files["drive.mcap"]),
+            "--config",
+            str(m),
+            "--no-monitor",
+            "--json",
+        ],
+        12,
+        (0, 1, 2),
+    ),
+    Entry(
+        "iterate-target",
+        "target.mcap",
+        ".mcap",
+        BINARY_OPS,
+        lambda m, o, i: [
+            "iterate",
+            str(m),
+            "--frf",
+            str(i.files["frf.mcap"]),
+            *_cfg(i),
+            "--session",
+            str(o.with_suffix("")),
+            "--no-monitor",
+            "--json",
+        ],
+        6,
+        (0, 1, 2),
+    ),
+    Entry(
+        "iterate-frf",
+        "frf.mcap",
+        ".mcap",
+        BINARY_OPS,
+        lambda m, o, i: [
+            "iterate",
+            str(i.files["target.mcap"]),
+            "--frf",
+            str(m),
+            *_cfg(i),
+            "--session",
+            str(o.with_suffix("")),
+            "--no-monitor",
+            "--json",
+        ],
+        6,
+        (0, 1, 2),
+    ),
+    Entry(
+        "target-from-road",
+        "road.erd",
+        ".erd",
+        TEXT_OPS,
+        lambda m, o, i: [
+            "target",
+            "from-road",
+            str(m),
+            "--speed-kmh",
+            "60",
+            "-o",
+            str(o.with_suffix(".mcap")),
+            "--json",
+        ],
+        15,
+        writes_output=True,
+    ),
+    Entry(
+        "recover",
+        "recording.mcap",
+        ".mcap",
+        BINARY_OPS,
+        lambda m, o, i: ["recover", str(m), "-o", str(o.with_suffix(".mcap")), "--json"],
+        30,
+    ),
+    Entry(
+        "report-metrics",
+        "session",
+        ".json",
+        TEXT_OPS,
+        lambda m, o, i: ["report", str(m), "-o", str(o.with_suffix(".html")), "--json"],
+        3,
+    ),
 ]
 
 
@@ -377,8 +594,11 @@ def _run_case(entry: Entry, inp: Inputs, case: int, work: Path) -> dict | None:
     problem = None
     code = None
     try:
-        with _time_bound(CALL_TIMEOUT_S), contextlib.redirect_stdout(stdout), \
-                contextlib.redirect_stderr(stderr):
+        with (
+            _time_bound(CALL_TIMEOUT_S),
+            contextlib.redirect_stdout(stdout),
+            contextlib.redirect_stderr(stderr),
+        ):
             code = main(argv)
     except FuzzTimeout as exc:
         problem = f"hang: {exc}"
@@ -401,8 +621,16 @@ def _run_case(entry: Entry, inp: Inputs, case: int, work: Path) -> dict | None:
     if problem is None:
         shutil.rmtree(folder, ignore_errors=True)
         return {"entry": entry.name, "code": code, "elapsed": elapsed, "problem": None}
-    return {"entry": entry.name, "code": code, "elapsed": elapsed, "problem": problem,
-            "case": case, "mutations": done, "argv": argv, "stderr": err[-2000:]}
+    return {
+        "entry": entry.name,
+        "code": code,
+        "elapsed": elapsed,
+        "problem": problem,
+        "case": case,
+        "mutations": done,
+        "argv": argv,
+        "stderr": err[-2000:],
+    }
 
 
 def _check_exit_1(entry: Entry, out: str) -> str | None:
@@ -436,8 +664,10 @@ def test_every_cli_entry_point_survives_mutated_inputs(inputs, tmp_path, monkeyp
         s["max_s"] = max(s["max_s"], round(r["elapsed"], 2))
     print(f"\nfuzz seed {SEED}, {len(results)} cases:")
     for name, s in summary.items():
-        print(f"  {name:24s} {s['cases']:4d} cases, exit codes {s['codes']}, "
-              f"slowest {s['max_s']:.2f} s")
+        print(
+            f"  {name:24s} {s['cases']:4d} cases, exit codes {s['codes']}, "
+            f"slowest {s['max_s']:.2f} s"
+        )
     assert not failures, json.dumps(failures, indent=1, default=str)
     # The fuzzer must reach past the readers: some cases run to the end.
     codes = {r["code"] for r in results}

@@ -23,8 +23,8 @@ def _rpc_with(tmp_path: Path, key: str, value: str, n: int = 64) -> Path:
     write_rpc3(p, th)
     raw = bytearray(p.read_bytes())
     for rec in range(0, 4096, 128):
-        if raw[rec:rec + 32].rstrip(b"\0").decode("ascii", "replace") == key:
-            raw[rec + 32:rec + 128] = value.encode().ljust(96, b"\0")
+        if raw[rec : rec + 32].rstrip(b"\0").decode("ascii", "replace") == key:
+            raw[rec + 32 : rec + 128] = value.encode().ljust(96, b"\0")
             break
     else:
         raise AssertionError(f"no {key} record")
@@ -35,8 +35,11 @@ def _rpc_with(tmp_path: Path, key: str, value: str, n: int = 64) -> Path:
 @pytest.mark.parametrize("delta_t", ["2147483647", "3e9", "1e40"])
 def test_rpc3_delta_t_past_the_nanosecond_range_is_refused(tmp_path, capsys, delta_t):
     src = _rpc_with(tmp_path, "DELTA_T", delta_t)
-    with pytest.raises(FormatError, match=rf"{src}: DELTA_T = {delta_t} s over 64 samples "
-                                          r"reaches .* uint64 nanosecond"):
+    with pytest.raises(
+        FormatError,
+        match=rf"{src}: DELTA_T = {delta_t} s over 64 samples "
+        r"reaches .* uint64 nanosecond",
+    ):
         read_rpc3(src)
     out = tmp_path / "out.mcap"
     assert main(["convert", str(src), str(out)]) == 2
