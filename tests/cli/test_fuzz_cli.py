@@ -162,9 +162,60 @@ def _text_lines(b: bytearray, rng: random.Random) -> str:
     return f"line-{op}"
 
 
+def _mcap_content(b: bytearray, rng: random.Random) -> str:
+    """Re-write an MCAP file with odd but well-formed content (CRCs stay
+    valid, so the mutation reaches the code behind the reader)."""
+    import tempfile
+
+    from rigctl.io.mcap import describe_topics, read_metadata, read_records
+    from rigctl.io.mcap import read_time_history as read_topic
+
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "in.mcap"
+        src.write_bytes(bytes(b))
+        try:
+            topics = describe_topics(src)
+            histories = {
+                t.topic: read_topic(src, t.topic) for t in topics if t.kind == "time_history"
+            }
+            records = {t.topic: read_records(src, t.topic) for t in topics if t.kind == "records"}
+            meta = read_metadata(src)
+        except Exception:
+            return _flip_bits(b, rng)  # already broken: fall back to bytes
+        topic = rng.choice(sorted(histories))
+        th = histories[topic]
+        x = np.array(th.samples)
+        op = rng.choice(["scale", "spike", "truncate", "rate", "start", "rename", "offset"])
+        rate, start, chans = th.sample_rate, th.start_time, list(th.channels)
+        if op == "scale" and x.size:
+            x[:, rng.randrange(x.shape[1])] *= rng.choice([0.0, -1.0, 10.0, 1e3, 1e-3])
+        elif op == "spike" and x.size:
+            x[rng.randrange(x.shape[0]), rng.randrange(x.shape[1])] = rng.choice([1e3, -1.0])
+        elif op == "truncate":
+            x = x[: rng.choice([0, 1, 2, 10, max(1, x.shape[0] // 2)])]
+        elif op == "rate":
+            rate = rng.choice([500.0, 999.5, 2000.0, 1e-3])
+        elif op == "start":
+            start = rng.choice([-1.0, 1e6, 1e9])
+        elif op == "rename" and chans:
+            i = rng.randrange(len(chans))
+            chans[i] = Channel(chans[i].name + "_x", chans[i].unit, chans[i].kind)
+        elif op == "offset" and x.size:
+            x += rng.choice([0.05, -0.2, 1.0])
+        try:
+            histories[topic] = TimeHistory(rate, chans, x, th.metadata, start_time=start)
+            dst = Path(tmp) / "out.mcap"
+            write_mcap(dst, histories, records, metadata=meta)
+        except Exception:
+            return _flip_bits(b, rng)
+        b[:] = dst.read_bytes()
+    return f"mcap-{op}:{topic}"
+
+
 BINARY_OPS = [_flip_bits, _set_bytes, _truncate, _duplicate, _delete, _insert, _numeric_extreme]
 TEXT_OPS = [_numeric_extreme] * 4 + [_text_lines, _truncate, _flip_bits, _insert]
 RPC3_OPS = [*BINARY_OPS, _rpc3_header_value, _rpc3_header_value]
+MCAP_OPS = [*BINARY_OPS, _mcap_content, _mcap_content, _mcap_content]
 
 
 def mutate(data: bytes, ops: list[Callable], rng: random.Random) -> tuple[bytes, list[str]]:
@@ -348,7 +399,7 @@ def _cfg(inp: Inputs) -> list[str]:
 
 
 ENTRIES = [
-    Entry("info-mcap", "drive.mcap", ".mcap", BINARY_OPS, lambda m, o, i: ["info", str(m)], 30),
+    Entry("info-mcap", "drive.mcap", ".mcap", MCAP_OPS, lambda m, o, i: ["info", str(m)], 30),
     Entry("info-rpc3", "drive.rsp", ".rsp", RPC3_OPS, lambda m, o, i: ["info", str(m)], 30),
     Entry(
         "info-rpc3-real",
@@ -382,7 +433,7 @@ ENTRIES = [
         "convert-mcap-rpc3",
         "drive.mcap",
         ".mcap",
-        BINARY_OPS,
+        MCAP_OPS,
         lambda m, o, i: ["convert", str(m), str(o.with_suffix(".rsp"))],
         25,
         writes_output=True,
@@ -433,7 +484,7 @@ ENTRIES = [
         "play-drive-mcap",
         "drive.mcap",
         ".mcap",
-        BINARY_OPS,
+        MCAP_OPS,
         lambda m, o, i: ["play", str(m), *_cfg(i), "--no-monitor", "--json"],
         8,
         (0, 1, 2),
@@ -476,7 +527,7 @@ ENTRIES = [
         "iterate-target",
         "target.mcap",
         ".mcap",
-        BINARY_OPS,
+        MCAP_OPS,
         lambda m, o, i: [
             "iterate",
             str(m),
@@ -495,7 +546,7 @@ ENTRIES = [
         "iterate-frf",
         "frf.mcap",
         ".mcap",
-        BINARY_OPS,
+        MCAP_OPS,
         lambda m, o, i: [
             "iterate",
             str(i.files["target.mcap"]),
