@@ -165,7 +165,8 @@ def test_abort_while_idle_stops_the_next_run_before_motion(rig, monitor, client)
     monitor.attach(sup)
     client.send_abort("carol")
     deadline = time.monotonic() + 5
-    while not sup.abort_requested:
+    # The abort is requested first, the record written after it: wait for both.
+    while not (sup.abort_requested and monitor.abort_requests):
         assert time.monotonic() < deadline, "abort never reached the supervisor"
         time.sleep(0.01)
     assert monitor.abort_requests[0]["run_active"] is False
