@@ -142,12 +142,15 @@ def test_remote_abort_ramps_home_and_is_recorded_with_the_sender(rig, monitor, c
                         handle_signals=False)
     assert trigger.sent_at_s is not None
     assert result.tripped and result.trip.kind == "abort"
-    assert result.trip.source == "zenoh:bob@control-room"
-    assert "bob@control-room" in result.trip.message and "test abort" in result.trip.message
+    assert result.trip.source == "zenoh"
+    details = result.to_dict()["trip"]["details"]
+    assert (details["sender_claim"], details["reason_claim"]) == ("bob@control-room",
+                                                                  "test abort")
+    assert details["authenticated_identity"] == "unauthenticated"
     assert result.samples < 20_000
     events = read_records(rec, "/events")
     aborts = [e for e in events if e["type"] == "abort"]
-    assert len(aborts) == 1 and aborts[0]["source"] == "zenoh:bob@control-room"
+    assert len(aborts) == 1 and aborts[0]["source"] == "zenoh"
     sp = read_time_history(rec, "/samples").select(["middle_drive", "rear_drive"]).samples
     # the ramp to home: no step larger than the drive's own, ending at home
     max_drive_step = np.abs(np.diff(played.samples, axis=0)).max()
@@ -164,7 +167,8 @@ def test_abort_while_idle_stops_the_next_run_before_motion(rig, monitor, client)
     monitor.attach(sup)
     client.send_abort("carol")
     deadline = time.monotonic() + 5
-    while not sup.abort_requested:
+    # The abort is requested first, the record written after it: wait for both.
+    while not (sup.abort_requested and monitor.abort_requests):
         assert time.monotonic() < deadline, "abort never reached the supervisor"
         time.sleep(0.01)
     assert monitor.abort_requests[0]["run_active"] is False
