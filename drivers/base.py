@@ -177,7 +177,7 @@ class RigDriver:
         super().__init_subclass__(**kwargs)
         if "driver_name" not in cls.__dict__ and cls.driver_name == RigDriver.driver_name:
             cls.driver_name = cls.__name__
-        check_declaration(cls, cls.capabilities, cls.driver_name)
+        check_declaration(cls, cls.capabilities, cls.driver_name, RigDriver)
 
     def __init__(self, rig: RigConfig, settings: Mapping[str, Any] | None = None) -> None:
         self.rig = rig
@@ -235,7 +235,7 @@ class RigDriver:
         DriverError
             An unsound declaration (see :func:`drivers.capabilities.check_declaration`).
         """
-        return check_declaration(type(self), self.capabilities, self.driver_name)
+        return check_declaration(type(self), self.capabilities, self.driver_name, RigDriver)
 
     def configure(self) -> None:
         """UNCONFIGURED -> INACTIVE: open I/O, start reading sensors.

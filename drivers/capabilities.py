@@ -12,12 +12,8 @@ saved. Re-exported by :mod:`drivers.base` and :mod:`drivers`.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING
 
 from rigctl.errors import DriverError
-
-if TYPE_CHECKING:
-    from drivers.base import RigDriver
 
 __all__ = ["CAPABILITY_METHODS", "Capabilities", "check_declaration"]
 
@@ -79,7 +75,7 @@ class Capabilities:
         return tuple(name for name, on in self.to_dict().items() if on)
 
 
-def check_declaration(cls: type[RigDriver], caps: object, name: str) -> Capabilities:
+def check_declaration(cls: type, caps: object, name: str, base: type) -> Capabilities:
     """Check that ``caps`` is a sound declaration for the driver class ``cls``.
 
     Parameters
@@ -90,6 +86,10 @@ def check_declaration(cls: type[RigDriver], caps: object, name: str) -> Capabili
         What the driver declares.
     name : str
         The driver's name, for the message.
+    base : type
+        The driver base class whose default methods a declared capability
+        must override (:class:`drivers.base.RigDriver`; passed in so that this
+        module does not depend on the base class that re-exports it).
 
     Returns
     -------
@@ -103,8 +103,6 @@ def check_declaration(cls: type[RigDriver], caps: object, name: str) -> Capabili
         with ``hardware_timed``, or declares ``rewind`` / ``state_snapshot``
         without overriding the base class's methods for it.
     """
-    from drivers.base import RigDriver
-
     if not isinstance(caps, Capabilities):
         raise DriverError(
             f"driver {name!r}: capabilities must be a drivers.base.Capabilities, got "
@@ -122,7 +120,7 @@ def check_declaration(cls: type[RigDriver], caps: object, name: str) -> Capabili
         missing = [
             m
             for m in methods
-            if not callable(getattr(cls, m, None)) or getattr(cls, m) is getattr(RigDriver, m)
+            if not callable(getattr(cls, m, None)) or getattr(cls, m) is getattr(base, m)
         ]
         if missing:
             raise DriverError(

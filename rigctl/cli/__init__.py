@@ -40,7 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
         if info.name.startswith("_"):
             continue
         module = importlib.import_module(f"{__name__}.{info.name}")
-        module.register(sub)
+        register = getattr(module, "register", None)
+        if register is not None:  # a helper module (the progress view) adds no command
+            register(sub)
     return parser
 
 

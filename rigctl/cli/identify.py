@@ -24,22 +24,10 @@ from rigctl.cli._common import (
     emit_json,
     load_config,
 )
+from rigctl.cli._session import attach_supervisor, open_monitor_for, parse_band
 from rigctl.errors import InputError
 
-__all__ = ["parse_band", "register", "run"]
-
-
-def parse_band(text: str | None) -> tuple[float, float] | None:
-    """``"LO,HI"`` (Hz) -> a band."""
-    if text is None:
-        return None
-    try:
-        lo, hi = (float(v) for v in text.split(","))
-    except ValueError:
-        raise InputError(f"--band: expected LO,HI in Hz (e.g. 0.5,40), got {text!r}") from None
-    if not 0 < lo < hi:
-        raise InputError(f"--band: need 0 < LO < HI Hz, got {text!r}")
-    return lo, hi
+__all__ = ["register", "run"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -87,8 +75,8 @@ def _summary(ident, output: Path) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rigctl.cli.progress import ProgressDisplay
     from rigctl.iteration.identify import IdentifySettings, identify_rig, save_identification
-    from rigctl.play import ProgressDisplay
 
     rig = load_config(args)
     output = Path(args.output)
@@ -108,7 +96,6 @@ def run(args: argparse.Namespace) -> int:
         segment_s=args.segment_s, seed=args.seed,
     )  # fmt: skip
     progress = ProgressDisplay(sys.stdout) if not args.json and sys.stdout.isatty() else None
-    from rigctl.cli.iterate import attach_supervisor, open_monitor_for
 
     with open_monitor_for(rig, args, "identify") as monitor:
         opts: dict = {}

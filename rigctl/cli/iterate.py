@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -27,9 +26,10 @@ from rigctl.cli._common import (
     emit_json,
     load_config,
 )
+from rigctl.cli._session import attach_supervisor, open_monitor_for, parse_band
 from rigctl.errors import InputError
 
-__all__ = ["attach_supervisor", "open_monitor_for", "register", "run"]
+__all__ = ["register", "run"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -70,16 +70,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run, clock=None)
 
 
-def open_monitor_for(rig: Any, args: argparse.Namespace, activity: str):
-    """The rig's Zenoh monitor as a context manager (``None`` with ``--no-monitor``
-    or ``monitoring.enabled = false``)."""
-    if args.no_monitor or not rig.monitoring.enabled:
-        return nullcontext(None)
-    from rigctl.monitor import open_monitor
-
-    return open_monitor(rig, True, activity=activity)
-
-
 class _Display:
     """Progress lines on stdout (human mode), a notice per guard decision."""
 
@@ -110,20 +100,6 @@ class _Display:
                   flush=True)
 
 
-def attach_supervisor(monitor: Any, rig: Any, play_options: dict[str, Any]) -> None:
-    """One supervisor for the session: a remote abort over Zenoh stops the
-    play in progress (controlled ramp) or, between plays, the next one."""
-    from rigctl.safety import Supervisor
-
-    supervisor = Supervisor(rig)
-    play_options["supervisor"] = supervisor
-    play_options["consumers"] = tuple(getattr(monitor, "consumers", ()) or ())
-    if monitor is not None:
-        if getattr(monitor, "error", None):
-            print(f"WARNING: {monitor.error}", file=sys.stderr)
-        monitor.attach(supervisor)
-
-
 def _table(result: Any) -> list[str]:
     lines = []
     chans = list(result.history[0]["rms_error_pct"]) if result.history else []
@@ -140,11 +116,10 @@ def _table(result: Any) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rigctl.cli.identify import parse_band
+    from rigctl.cli.progress import ProgressDisplay
     from rigctl.iteration.run import resume_session, run_session
     from rigctl.iteration.session import default_session_dir
     from rigctl.iteration.update import IterationSettings
-    from rigctl.play import ProgressDisplay
 
     if (args.target is None) == (args.resume is None):
         raise InputError("give a TARGET file, or --resume SESSION (not both)")

@@ -33,6 +33,7 @@ from rigctl.vehicle import (
     vehicle_config_from_estimate,
     vehicle_toml,
 )
+from rigctl.vehicle.response import shaker_transfer
 
 __all__ = ["parse_frequencies", "parse_number_list", "register"]
 
@@ -153,7 +154,7 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
         raise InputError(f"--speed-kmh must be > 0 km/h, got {bad[0]:g}")
     freq = parse_frequencies(args.freq)
     model = _load_model(args.vehicle)
-    T = model.shaker_transfer(freq, np.asarray(speeds_kmh) / 3.6, match=args.match)
+    T = shaker_transfer(model, freq, np.asarray(speeds_kmh) / 3.6, match=args.match)
     if args.plot:
         _plot_transfer(args.plot, freq, speeds_kmh, T, match=args.match,
                        name=model.params.name)

@@ -125,9 +125,10 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rigctl.monitor import open_monitor
-    from rigctl.play import ProgressDisplay, play_drive, preflight
-    from rigctl.safety import Supervisor
+    from rigctl.cli.progress import ProgressDisplay
+    from rigctl.monitoring.attach import open_monitor
+    from rigctl.runtime.play import play_drive, preflight
+    from rigctl.runtime.safety import Supervisor
 
     rig = load_config(args)
     drive = read_drive(args.drive)

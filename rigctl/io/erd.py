@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from rigctl.errors import FormatError, SignalError
-from rigctl.io import interval_text, snap_rate
+from rigctl.io._rates import interval_text, snap_rate
 from rigctl.io._text import read_text
 from rigctl.signals import Channel, TimeHistory
 

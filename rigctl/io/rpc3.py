@@ -41,7 +41,7 @@ from typing import Any, Literal
 import numpy as np
 
 from rigctl.errors import FormatError, SignalError
-from rigctl.io import interval_text, snap_rate
+from rigctl.io._rates import interval_text, snap_rate
 from rigctl.signals import CHANNEL_KINDS, MAX_TIME_S, Channel, TimeHistory
 
 __all__ = [

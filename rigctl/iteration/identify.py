@@ -1,7 +1,7 @@
 """System identification of the rig: step 1 of drive-file iteration.
 
 Band-limited random noise (:mod:`rigctl.dsp.excitation`) is played on both
-actuators at once through :func:`rigctl.play.play_drive` (pre-flight, ramps,
+actuators at once through :func:`rigctl.runtime.play.play_drive` (pre-flight, ramps,
 supervisor), and the MIMO frequency response from the drives actually played
 to every measured channel is estimated (:func:`rigctl.dsp.frf.estimate_frf`,
 ``H`` of shape ``(n_channels, n_drives, n_f)``). Iteration then selects the
@@ -42,7 +42,7 @@ from rigctl.signals import TimeHistory
 if TYPE_CHECKING:
     from drivers.base import RigDriver
     from rigctl.config import IdentifyConfig, RigConfig
-    from rigctl.loop import BlockConsumer
+    from rigctl.runtime.loop import BlockConsumer
 
 __all__ = [
     "FIT_MARGIN",
@@ -141,7 +141,7 @@ class Identification:
         What the operator should know (a level scaled down to fit).
     clock : str
         The clock the excitation was played on (``"virtual"``, ``"realtime"``
-        or ``"hardware"``, see :class:`rigctl.play.PlayResult`).
+        or ``"hardware"``, see :class:`rigctl.runtime.play.PlayResult`).
     """
 
     frf: FrequencyResponse
@@ -242,8 +242,8 @@ def identify_rig(
     outputs : list of str, optional
         Response channels (default every measured channel).
     progress, consumers, handle_signals, supervisor, clock
-        Passed to :func:`rigctl.play.play_drive` (``clock``: see
-        :func:`rigctl.loop.clock_for`).
+        Passed to :func:`rigctl.runtime.play.play_drive` (``clock``: see
+        :func:`rigctl.runtime.loop.clock_for`).
 
     Raises
     ------
@@ -254,7 +254,7 @@ def identify_rig(
     SafetyError
         The rig tripped or was aborted during the excitation.
     """
-    from rigctl.play import play_drive
+    from rigctl.runtime.play import play_drive
 
     s = settings or IdentifySettings.from_config(rig.iteration.identify)
     ex, notices = plan_excitation(rig, s)

@@ -1,7 +1,7 @@
 """Drive limits enforced before each play of an iteration: clip or stop.
 
 An updated drive may ask for more stroke, velocity or acceleration than an
-actuator has. ``rigctl play`` would refuse it (:func:`rigctl.safety.validate_drive`);
+actuator has. ``rigctl play`` would refuse it (:func:`rigctl.runtime.safety.validate_drive`);
 iteration instead either stops (``drive_limit_action = "stop"``) or clips,
 and never silently: every clip is reported with the channel, the quantity,
 the peak asked for, the limit and how much of the drive was reduced.

@@ -4,7 +4,7 @@ survives a crash and can be resumed (:mod:`rigctl.iteration.session`).
 
 One driver is configured for the whole session (identification and every
 iteration) and held at rest between plays; plays go through
-:func:`rigctl.play.play_drive` (pre-flight, ramps, supervisor). Each drive is
+:func:`rigctl.runtime.play.play_drive` (pre-flight, ramps, supervisor). Each drive is
 brought within the actuator limits first (:mod:`rigctl.iteration.limits`).
 """
 
@@ -132,7 +132,7 @@ class _Runner:
         self.on_event(kind, data)
 
     def play(self, driver: RigDriver, drive: TimeHistory, label: str):
-        from rigctl.play import play_drive
+        from rigctl.runtime.play import play_drive
 
         self.emit("play", label=label, duration_s=drive.duration)
         return play_drive(self.rig, drive, driver=driver,
@@ -335,7 +335,7 @@ def run_session(
         ``on_event(kind, data)`` for progress: ``"identify"``, ``"play"``,
         ``"iteration"`` (data ``record``), ``"notice"`` (data ``message``).
     play_options : dict, optional
-        More keyword arguments for :func:`rigctl.play.play_drive` (``progress``,
+        More keyword arguments for :func:`rigctl.runtime.play.play_drive` (``progress``,
         ``consumers``, ``handle_signals``, ``clock``).
 
     Raises
@@ -382,7 +382,7 @@ def _session_driver(rig: RigConfig, driver: RigDriver | None,
     a driver that cannot run on the clock asked for is refused before
     anything is written, configured or moved."""
     from drivers.base import create_driver
-    from rigctl.loop import clock_for
+    from rigctl.runtime.loop import clock_for
 
     own = driver is None
     drv = create_driver(rig) if own else driver

@@ -12,7 +12,7 @@ per channel), and proposes the next drive with
 ``adaptive``
     the same step with the model updated from the changes between
     iterations (Broyden's secant update, the part of the model a road drive
-    can tell; :mod:`rigctl.iteration.adaptive`).
+    can tell; :mod:`rigctl.iteration.updates.adaptive`).
     :class:`rigctl.dsp.update.AdaptiveUpdater` (full MIMO model update) is not
     used: with road drives the middle and rear drives are one road delayed,
     their cross-power matrix has rank one at every line and its estimate
@@ -20,16 +20,16 @@ per channel), and proposes the next drive with
 ``describing``
     the step with the identified model re-fitted at the test level from the
     current pair, one complex factor per response and fine frequency line
-    (:mod:`rigctl.iteration.describing`; worst channel 4.5% at iteration 5
+    (:mod:`rigctl.iteration.updates.describing`; worst channel 4.5% at iteration 5
     on the default sim and the shipped target);
 ``anderson``
     the describing step taken from the Anderson-mixed pair of the last two
-    iterations (one complex weight per line, :mod:`rigctl.iteration.anderson`;
+    iterations (one complex weight per line, :mod:`rigctl.iteration.updates.anderson`;
     worst channel 3.4% at iteration 5 and 2.6% at iteration 6);
 ``newton``
     the default: ``model_steps`` (2) Newton steps on the trailer's physical
     model calibrated from the pairs (vehicle factors and hardening springs,
-    :mod:`rigctl.iteration.newton`), then the Anderson step (worst channel
+    :mod:`rigctl.iteration.updates.newton`), then the Anderson step (worst channel
     2.4% at iteration 5: the 3%-in-5 goal). It needs the middle and rear
     LVDTs as the target, an LVDT per suspension, the posts' positions in
     the FRF and a vehicle with tyres; otherwise it takes the Anderson step
@@ -68,11 +68,11 @@ from rigctl.dsp.inverse import invert_frf
 from rigctl.dsp.metrics import tracking_metrics
 from rigctl.dsp.update import initial_drive, update_drive
 from rigctl.errors import InputError
-from rigctl.iteration.adaptive import secant_model_update
-from rigctl.iteration.anderson import anderson_update
-from rigctl.iteration.describing import describing_update
 from rigctl.iteration.liftoff import liftoff_weight
-from rigctl.iteration.newton import DEFAULT_MODEL_STEPS, NewtonModel, suspension_lvdts
+from rigctl.iteration.updates.adaptive import secant_model_update
+from rigctl.iteration.updates.anderson import anderson_update
+from rigctl.iteration.updates.describing import describing_update
+from rigctl.iteration.updates.newton import DEFAULT_MODEL_STEPS, NewtonModel, suspension_lvdts
 from rigctl.signals import Channel, TimeHistory
 from rigctl.vehicle.onrig import RigVehicleModel
 

@@ -3,7 +3,7 @@ session settings and key expressions (:mod:`.session`), the rig-side
 publisher (:mod:`.publisher`), the reading of remote aborts and of the
 identity behind them (:mod:`.abort`) and the subscriber side used by
 ``rigctl monitor`` (:mod:`.client`). The entry point for procedures is
-:func:`rigctl.monitor.open_monitor`; the payload format is in
+:func:`rigctl.monitoring.attach.open_monitor`; the payload format is in
 ``docs/monitoring.md``."""
 
 from rigctl.monitoring.payload import decode_json, decode_samples, encode_json, rig_info

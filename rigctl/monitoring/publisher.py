@@ -3,14 +3,14 @@ sample blocks, iteration metrics and events, answers the ``info`` query and
 listens for remote aborts.
 
 :class:`Monitor` owns the session. Its :attr:`Monitor.consumer` is a
-:class:`~rigctl.loop.BlockConsumer` for :func:`rigctl.play.play_drive`: the
+:class:`~rigctl.runtime.loop.BlockConsumer` for :func:`rigctl.runtime.play.play_drive`: the
 loop only copies each block into the consumer's queue (plus one
 ``time.time()`` stamp), and the consumer's worker thread encodes and puts it.
 A slow network therefore fills that queue and loses whole blocks, counted in
 ``consumer.dropped``; it never delays a cycle.
 
 Remote abort: any message on ``<prefix>/cmd/abort`` calls
-:meth:`rigctl.safety.Supervisor.request_abort` of the attached supervisor
+:meth:`rigctl.runtime.safety.Supervisor.request_abort` of the attached supervisor
 (the controlled ramp to home) at once, with the fixed reason
 :data:`ABORT_REASON` and source ``"zenoh"``; only then is the message read
 (:mod:`rigctl.monitoring.abort`, bounded and unable to raise) and the sender's
@@ -33,7 +33,6 @@ import numpy as np
 import zenoh
 
 from rigctl import __version__
-from rigctl.loop import BlockConsumer, RunInfo, SampleBlock
 from rigctl.monitoring.abort import parse_abort_request, session_identity
 from rigctl.monitoring.payload import (
     EVENT_FORMAT,
@@ -45,10 +44,11 @@ from rigctl.monitoring.payload import (
     rig_info,
 )
 from rigctl.monitoring.session import config_from_monitoring, rig_keys
+from rigctl.runtime.loop import BlockConsumer, RunInfo, SampleBlock
 
 if TYPE_CHECKING:
     from rigctl.config import RigConfig
-    from rigctl.safety import Supervisor
+    from rigctl.runtime.safety import Supervisor
 
 __all__ = ["ABORT_REASON", "HEARTBEAT_S", "Monitor", "ZenohPublisher"]
 

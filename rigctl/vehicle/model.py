@@ -19,8 +19,8 @@ ratios are ``lambda w_i / 2`` (EQ 7). The paper's normal coordinates
 they are defined; for coincident modes (the Table 2 vehicle) ``p_i`` are
 indeterminate and the report says so instead of returning noise.
 
-Frequency responses are in :mod:`rigctl.vehicle.response`; the methods of
-:class:`PitchPlaneModel` delegate to it.
+Frequency responses of a model are in :mod:`rigctl.vehicle.response`, which
+takes a :class:`PitchPlaneModel` (this module does not depend on it).
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from rigctl.vehicle import response as _response
 from rigctl.vehicle.params import VehicleParameters
 
 __all__ = ["COINCIDENT_RELATIVE_SEPARATION", "ModalProperties", "PitchPlaneModel"]
@@ -200,33 +199,6 @@ class PitchPlaneModel:
             p_undefined_reason=reason,
             coincident=coincident,
         )
-
-    # -- frequency responses (rigctl.vehicle.response) ----------------------------------
-
-    def wheel_to_deflection(self, freq_hz: Any) -> np.ndarray:
-        """Deflections ``[X_1, X_2, X_3]`` per unit wheel input ``[X_F, Y_F, Z_F]``,
-        complex, shape (3, 3, n_f)."""
-        return _response.wheel_to_deflection(self, freq_hz)
-
-    def road_deflections(self, freq_hz: Any, speed_m_s: Any) -> np.ndarray:
-        """Deflections ``X_1..X_3`` per unit road elevation at the front wheel
-        (EQs 15-17 solved in physical coordinates); see
-        :func:`rigctl.vehicle.response.road_deflections`."""
-        return _response.road_deflections(self, freq_hz, speed_m_s)
-
-    def lab_response(self, freq_hz: Any) -> np.ndarray:
-        """``[X_2, X_3]`` from ``[Y_F, Z_F]``, front axle fixed, shape (2, 2, n_f)
-        (EQ 24); see :func:`rigctl.vehicle.response.lab_response`."""
-        return _response.lab_response(self, freq_hz)
-
-    def shaker_transfer(self, freq_hz: Any, speed_m_s: Any, match: str = "x2x3") -> np.ndarray:
-        """``Y_F/X_F`` and ``Z_F/X_F``, shape (2, n_f); see
-        :func:`rigctl.vehicle.response.shaker_transfer`."""
-        return _response.shaker_transfer(self, freq_hz, speed_m_s, match=match)
-
-    def shakers_from_deflections(self, freq_hz: Any) -> np.ndarray:
-        """The inverse of :meth:`lab_response`, shape (2, 2, n_f)."""
-        return _response.shakers_from_deflections(self, freq_hz)
 
 
 def _signed_peak(a: np.ndarray) -> np.ndarray:

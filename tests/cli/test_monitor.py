@@ -15,11 +15,11 @@ from rigctl.cli import main
 from rigctl.config import RigConfig
 from rigctl.dsp.filtering import fade_ends
 from rigctl.io.mcap import write_mcap
-from rigctl.monitor import open_monitor
+from rigctl.monitoring.attach import open_monitor
 from rigctl.monitoring.client import MonitorClient, drain
 from rigctl.monitoring.session import KeyExpressions, build_zenoh_config
-from rigctl.play import play_drive
-from rigctl.safety import Supervisor
+from rigctl.runtime.play import play_drive
+from rigctl.runtime.safety import Supervisor
 from rigctl.signals import Channel, TimeHistory
 
 pytestmark = pytest.mark.timeout(60)

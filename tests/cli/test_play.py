@@ -266,8 +266,9 @@ def test_progress_rms_is_the_last_second(rig_config):
     import io
     import re
 
-    from rigctl.loop import BlockConsumer
-    from rigctl.play import ProgressDisplay, play_drive
+    from rigctl.runtime.loop import BlockConsumer
+    from rigctl.cli.progress import ProgressDisplay
+    from rigctl.runtime.play import play_drive
 
     class Keep(BlockConsumer):
         def __init__(self, capacity):

@@ -1,4 +1,4 @@
-"""The driver conformance suite (tests/drivers/conformance.py) run for every
+"""The driver conformance suite (drivers/testing.py) run for every
 built-in backend. Adding a backend is one factory function in
 ``BACKEND_FACTORIES``."""
 
@@ -7,9 +7,9 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 
 import pytest
-from conformance import Backend, DriverConformance
 
 from drivers.base import RigDriver, Status
+from drivers.testing import Backend, DriverConformance
 from rigctl.config import load_rig_config
 
 

@@ -1,4 +1,4 @@
-"""The driver conformance suite (tests/drivers/conformance.py) for the CAN
+"""The driver conformance suite (drivers/testing.py) for the CAN
 driver (with the rig emulator on a ``virtual`` bus) and the analog driver
 (on the simulated DAQ)."""
 
@@ -8,9 +8,9 @@ import uuid
 from collections.abc import Callable, Iterator
 
 import pytest
-from conformance import Backend, DriverConformance
 
 from drivers.base import RigDriver, Status
+from drivers.testing import Backend, DriverConformance
 from rigctl.config import load_rig_config
 
 

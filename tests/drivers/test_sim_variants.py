@@ -23,7 +23,7 @@ from drivers.sim.variants import (
     sample_cases,
 )
 from rigctl.config import load_rig_config
-from rigctl.play import play_drive
+from rigctl.runtime.play import play_drive
 from rigctl.signals import TimeHistory
 
 RIG = load_rig_config(env={})

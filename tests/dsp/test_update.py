@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
@@ -12,7 +10,6 @@ from rigctl.dsp.frf import FrequencyResponse, estimate_frf
 from rigctl.dsp.inverse import invert_frf
 from rigctl.dsp.metrics import rms_error_pct
 from rigctl.dsp.update import (
-    AdaptiveUpdater,
     band_gains,
     correction_filter,
     drive_correction,
@@ -105,12 +102,6 @@ def test_bad_gains_are_refused(plant_system):
         correction_filter(inv, [1.0, 1.0, 1.0])
     with pytest.raises(InputError, match=r"within \[0, 2\]"):
         correction_filter(inv, 3.0)
-    with pytest.raises(InputError, match="min_gain"):
-        AdaptiveUpdater(_exact_frf(plant_system), min_gain=0.0)
-    with pytest.raises(InputError, match="model_data"):
-        AdaptiveUpdater(_exact_frf(plant_system), model_data="broyden")
-    with pytest.raises(InputError, match="needs a FrequencyResponse"):
-        AdaptiveUpdater(inv)
 
 
 def _identify(plant, level_m=0.002, seconds=300.0):
@@ -121,22 +112,15 @@ def _identify(plant, level_m=0.002, seconds=300.0):
                         output_names=RESPONSES)  # fmt: skip
 
 
-def _iterate(plant, frf, target, updater_kwargs, n_iter, options):
-    """RMS error (max over channels, %) of responses 1..n_iter."""
-    if updater_kwargs is None:
-        inv = invert_frf(frf, **options)
-        drive = initial_drive(target, inv, FS)
-    else:
-        up = AdaptiveUpdater(frf, gain=0.8, **updater_kwargs, **options)
-        drive = up.initial_drive(target, FS)
+def _iterate(plant, frf, target, n_iter, options):
+    """RMS error (max over channels, %) of responses 1..n_iter, classic update."""
+    inv = invert_frf(frf, **options)
+    drive = initial_drive(target, inv, FS)
     errors = []
     for _ in range(n_iter):
         response = plant(drive)
         errors.append(float(rms_error_pct(target, response).max()))
-        if updater_kwargs is None:
-            drive = update_drive(drive, target, response, inv, gain=0.8, fs_hz=FS)
-        else:
-            drive = up.update(drive, target, response, FS)
+        drive = update_drive(drive, target, response, inv, gain=0.8, fs_hz=FS)
     return np.array(errors)
 
 
@@ -147,53 +131,12 @@ def test_classic_iteration_converges_to_the_noise_floor_on_a_linear_plant(
     target = plant(_true_drive())
     noisy = saturating_plant_class(plant_system, saturation=1e6, noise_std=5e-5, seed=3)
     frf = _identify(noisy)
-    errors = _iterate(noisy, frf, target, None, 5, {"band_hz": (0.2, 20.0),
+    errors = _iterate(noisy, frf, target, 5, {"band_hz": (0.2, 20.0),
                                                    "regularisation": 1e-2})  # fmt: skip
     floor = 100 * 5e-5 / np.sqrt(np.mean(target**2, axis=0)).min()
     assert errors[0] < 5.0
     assert errors[-1] < 2.5 * floor
     assert np.all(np.diff(errors[:3]) < 0)
-
-
-def test_adaptive_update_beats_the_classic_update_on_a_saturating_plant(
-    plant_system, saturating_plant_class
-):
-    # A softening specimen: tanh saturation at the linear response's RMS, so
-    # at the test level it has ~35 % less gain than identified at 2 mm.
-    linear_rms = np.sqrt(np.mean(plant_system.simulate(_true_drive()) ** 2))
-    clean = saturating_plant_class(plant_system, linear_rms, 0.0, seed=2)
-    target = clean(_true_drive())
-    noise = 0.005 * np.sqrt(np.mean(target**2))
-    options = {"band_hz": (0.2, 20.0), "regularisation": 1e-2}
-    frf = _identify(saturating_plant_class(plant_system, linear_rms, noise, seed=3))
-    runs = {
-        name: _iterate(
-            saturating_plant_class(plant_system, linear_rms, noise, seed=4),
-            frf,
-            target,
-            kwargs,
-            10,
-            options,
-        )
-        for name, kwargs in (
-            ("classic", None),
-            ("model", {"adapt_gain": False}),
-            ("adaptive", {}),
-        )
-    }
-    classic, model, adaptive = runs["classic"], runs["model"], runs["adaptive"]
-
-    def iterations_to(errors, goal):
-        hit = np.flatnonzero(errors <= goal)
-        return int(hit[0]) + 1 if hit.size else None
-
-    # Measured: classic 17.3 -> 2.6 %, model update alone 17.3 -> 2.0 %,
-    # model update and band gains 17.3 -> 1.65 % after 10 responses; 3 % is
-    # reached at response 9 (classic) and 7 (adaptive).
-    assert adaptive[-1] < 0.8 * classic[-1]
-    assert model[-1] < 0.9 * classic[-1]
-    assert iterations_to(adaptive, 3.0) <= iterations_to(classic, 3.0) - 1
-    assert np.all(adaptive[1:6] < classic[1:6])
 
 
 def test_band_gains_blend_smoothly_into_the_default():
@@ -209,50 +152,3 @@ def test_band_gains_blend_smoothly_into_the_default():
         band_gains(f, [(1.0, 2.0)])
 
 
-def test_model_update_learns_a_gain_change_in_one_iteration(plant_system, modal_system_class):
-    # The specimen at the test level has half the stiffness-free gain it was
-    # identified with: a linear plant, so the operating-level H1 is exact.
-    frf = _exact_frf(plant_system)
-    target = plant_system.simulate(_true_drive())
-
-    def half(drive):
-        return 0.5 * plant_system.simulate(drive)
-
-    options = {"band_hz": (0.2, 20.0), "regularisation": 1e-3}
-    up = AdaptiveUpdater(frf, gain=1.0, adapt_gain=False, **options)
-    d1 = up.initial_drive(target, FS)
-    r1 = half(d1)
-    assert rms_error_pct(target, r1).min() == pytest.approx(50.0, abs=2.0)
-    d2 = up.update(d1, target, r1, FS)
-    rich = (frf.freq_hz > 0.6) & (frf.freq_hz < 12.0)
-    ratio = up.model.H[:, :, rich] / frf.H[:, :, rich]
-    assert np.median(np.abs(ratio - 0.5)) < 0.01
-    # Newton-like: the second response is close, the classic one only halves the error.
-    classic = update_drive(d1, target, r1, invert_frf(frf, **options), gain=1.0, fs_hz=FS)
-    err_adaptive = rms_error_pct(target, half(d2)).max()
-    err_classic = rms_error_pct(target, half(classic)).max()
-    assert err_classic == pytest.approx(25.0, abs=2.0)
-    assert err_adaptive < 5.0
-    json.dumps(up.history)
-    assert up.history[0]["iteration"] == 1 and 0 < up.history[0]["model_trust"] <= 1
-
-
-def test_secant_model_data_is_measured_too(plant_system, saturating_plant_class):
-    # The "delta" variant (module docstring): lower final error, not monotone.
-    linear_rms = np.sqrt(np.mean(plant_system.simulate(_true_drive()) ** 2))
-    target = saturating_plant_class(plant_system, linear_rms, 0.0, seed=2)(_true_drive())
-    noise = 0.005 * np.sqrt(np.mean(target**2))
-    options = {"band_hz": (0.2, 20.0), "regularisation": 1e-2}
-    frf = _identify(saturating_plant_class(plant_system, linear_rms, noise, seed=3))
-    plant = saturating_plant_class(plant_system, linear_rms, noise, seed=4)
-    delta = _iterate(plant, frf, target, {"model_data": "delta", "adapt_gain": False}, 10, options)
-    plant = saturating_plant_class(plant_system, linear_rms, noise, seed=4)
-    classic = _iterate(plant, frf, target, None, 10, options)
-    assert delta[-1] < 0.6 * classic[-1]
-    assert delta[3] < 0.6 * classic[3]
-    assert np.any(np.diff(delta) > 0)  # the excursion the docstring warns about
-    with pytest.raises(SignalError, match="changed length"):
-        up = AdaptiveUpdater(frf, **options)
-        d = up.initial_drive(target, FS)
-        up.update(d, target, target, FS)
-        up.update(d[:-10], target[:-10], target[:-10], FS)

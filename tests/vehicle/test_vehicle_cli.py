@@ -11,6 +11,7 @@ import pytest
 from rigctl.cli import main
 from rigctl.config import load_vehicle_config
 from rigctl.vehicle import PitchPlaneModel
+from rigctl.vehicle.response import shaker_transfer
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "config" / "modal-test-example.toml"
@@ -101,7 +102,7 @@ def test_transfer_json_matches_the_library(capsys, t3_file):
     d = _json(capsys, ["model", "transfer", str(t3_file), "--speed-kmh", "85",
                        "--freq", "0.5,1.8,5", "--json"])
     model = PitchPlaneModel.from_config(load_vehicle_config(t3_file))
-    expected = model.shaker_transfer([0.5, 1.8, 5.0], 85 / 3.6)
+    expected = shaker_transfer(model, [0.5, 1.8, 5.0], 85 / 3.6)
     assert d["frequency_hz"] == [0.5, 1.8, 5.0]
     got = np.array(d["middle"])[:, 0] + 1j * np.array(d["middle"])[:, 1]
     assert np.allclose(got, expected[0])

@@ -11,6 +11,7 @@ from numpy.testing import assert_allclose
 from rigctl.errors import ModelError
 from rigctl.signals import TimeHistory
 from rigctl.vehicle import PitchPlaneModel, simulate, simulate_time_history
+from rigctl.vehicle.response import lab_response, road_deflections, wheel_to_deflection
 
 FS = 1000.0
 TONES = np.array([0.25, 0.7, 1.5, 1.8, 1.95, 2.1, 3.05, 5.0, 9.0])  # Hz, multiples of 0.05
@@ -40,14 +41,14 @@ def test_lab_multisine_matches_lab_response(vehicle, request, time_axis):
     z = _multisine(time_axis, rng.uniform(0, 2 * np.pi, TONES.size))
     result = simulate(model, np.column_stack([np.zeros_like(y), y, z]), FS)
     Y, Z = _tone_phasors(y), _tone_phasors(z)
-    G = model.lab_response(TONES)
+    G = lab_response(model, TONES)
     for row, col in ((0, 1), (1, 2)):
         measured = _tone_phasors(result.deflections[:, col])
         expected = G[row, 0] * Y + G[row, 1] * Z
         assert_allclose(np.abs(measured), np.abs(expected), rtol=1e-3)
         assert_allclose(np.angle(measured / expected), 0.0, atol=1e-3)  # rad
     # the front deflection of the lab case: X_1 = body motion at the front axle
-    G_all = model.wheel_to_deflection(TONES)
+    G_all = wheel_to_deflection(model, TONES)
     x1 = _tone_phasors(result.deflections[:, 0])
     assert_allclose(x1, G_all[0, 1] * Y + G_all[0, 2] * Z, rtol=1e-3, atol=1e-9)
 
@@ -61,7 +62,7 @@ def test_road_multisine_matches_road_deflections(model3, table3, speed_m_s, time
     wheels = np.column_stack([_multisine(time_axis - d, phases) for d in delays])
     result = simulate(model3, wheels, FS)
     XF = _tone_phasors(wheels[:, 0])
-    H = model3.road_deflections(TONES, speed_m_s)
+    H = road_deflections(model3, TONES, speed_m_s)
     for i in range(3):
         measured = _tone_phasors(result.deflections[:, i])
         assert_allclose(np.abs(measured), np.abs(H[i] * XF), rtol=2e-3)

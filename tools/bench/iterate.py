@@ -7,13 +7,13 @@ the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
 2. the classic constant-gain update against the improved ones, side by side
    (``adaptive``: Broyden secant model update; ``describing``:
    the model re-fitted at the test level from each iteration's own pair,
-   :mod:`rigctl.iteration.describing`; ``anderson``: the describing step
+   :mod:`rigctl.iteration.updates.describing`; ``anderson``: the describing step
    from the Anderson-mixed pair of the last two iterations,
-   :mod:`rigctl.iteration.anderson`, at the config gain (1.0) and at 0.8, and
+   :mod:`rigctl.iteration.updates.anderson`, at the config gain (1.0) and at 0.8, and
    without the end fades and the tyre lift-off weight,
    :mod:`rigctl.iteration.liftoff`; ``newton``, the default: Newton steps on
    the vehicle model calibrated from the iterations, then Anderson,
-   :mod:`rigctl.iteration.newton`, with 2 (the default), 1 and 3 model
+   :mod:`rigctl.iteration.updates.newton`, with 2 (the default), 1 and 3 model
    steps, and with rigctl's vehicle data 15-20% off): RMS error per
    iteration, iterations to reach the tolerance, final (best) error; the
    same with the correction band narrowed to 0.3-16 Hz;
@@ -107,7 +107,7 @@ def _row(label, res, tol, wall):
 
 def _noise_floor(rig, res):
     from drivers.base import create_driver
-    from rigctl.play import play_drive
+    from rigctl.runtime.play import play_drive
 
     drive = read_time_history(res.best_drive, "/drive")
     target = read_time_history(res.session / "target.mcap", "/target")
@@ -233,7 +233,7 @@ def _secant_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
     (secant model update, inverse, drive update) on H's synthetic 1 h 2x2 record."""
     from rigctl.dsp.inverse import invert_frf
     from rigctl.dsp.update import update_drive
-    from rigctl.iteration.adaptive import secant_model_update
+    from rigctl.iteration.updates.adaptive import secant_model_update
 
     x, y, frf = _h_record(hours, fs)
 
@@ -248,8 +248,8 @@ def _secant_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
 def _step_timing(kind: str, hours: float = 1.0, fs: float = 1000.0, repeat: int = 3) -> dict:
     """Time one ``describing`` or ``anderson`` step (re-fit on the fine grid,
     mixing, inverse, filtering) on H's synthetic 1 h 2x2 record."""
-    from rigctl.iteration.anderson import anderson_update
-    from rigctl.iteration.describing import describing_update
+    from rigctl.iteration.updates.anderson import anderson_update
+    from rigctl.iteration.updates.describing import describing_update
 
     x, y, frf = _h_record(hours, fs)
     opts = {"method": "tikhonov", "regularisation": 1e-3, "condition_limit": 1e3,
@@ -273,7 +273,7 @@ def _newton_timing(hours: float = 1.0, fs: float = 1000.0, repeat: int = 2) -> d
     through a 30 Hz servo (what the calibration fits)."""
     from rigctl.dsp.filtering import apply_frequency_response
     from rigctl.dsp.frf import FrequencyResponse
-    from rigctl.iteration.newton import NewtonModel
+    from rigctl.iteration.updates.newton import NewtonModel
     from rigctl.vehicle.onrig import RigVehicleModel
 
     rig = load_rig_config(env={})

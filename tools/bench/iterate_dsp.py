@@ -9,14 +9,12 @@ timed), then these stages are timed:
                     ``--segment-s`` segments), multiple and partial coherence
 ``invert``          :func:`rigctl.dsp.inverse.invert_frf` (Tikhonov, band limited)
 ``classic update``  :func:`rigctl.dsp.update.update_drive` over the whole record
-``adaptive update`` :meth:`rigctl.dsp.update.AdaptiveUpdater.update` (model
-                    update from the record, band gains, correction)
 
 Each stage runs ``--repeat`` times; the table shows the median wall time,
 its multiple of real time (record duration / median) and the peak of the
 memory the stage allocated (tracemalloc, measured in a separate run so the
 tracing does not slow the timed runs). ``total`` is identify + invert +
-adaptive update, the figure the 30 s / 2 GB budget of issue 6 is about.
+classic update, the figure the 30 s / 2 GB budget is about.
 
 Usage::
 
@@ -39,7 +37,7 @@ import scipy.signal as ss
 from rigctl.dsp.excitation import generate_excitation
 from rigctl.dsp.frf import estimate_frf
 from rigctl.dsp.inverse import invert_frf
-from rigctl.dsp.update import AdaptiveUpdater, update_drive
+from rigctl.dsp.update import update_drive
 
 
 def _record(n_in: int, n_out: int, seconds: float, fs: float, seed: int = 0):
@@ -94,9 +92,8 @@ def run(config: str, hours: float, fs: float, segment_s: float, repeat: int) -> 
     inv = stage("invert", lambda: invert_frf(frf, **opts))
     target = y * 1.1
     stage("classic update", lambda: update_drive(x, target, y, inv, fs_hz=fs))
-    stage("adaptive update", lambda: AdaptiveUpdater(frf, **opts).update(x, target, y, fs))
-    total = sum(stages[k]["median_s"] for k in ("identify", "invert", "adaptive update"))
-    peak = max(stages[k]["peak_alloc_mb"] for k in ("identify", "invert", "adaptive update"))
+    total = sum(stages[k]["median_s"] for k in ("identify", "invert", "classic update"))
+    peak = max(stages[k]["peak_alloc_mb"] for k in ("identify", "invert", "classic update"))
     return {
         "config": config, "drives": n_in, "responses": n_out, "record_s": seconds,
         "sample_rate_hz": fs, "samples": x.shape[0], "segment_s": segment_s,

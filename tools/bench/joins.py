@@ -1,4 +1,4 @@
-"""Cost of the commanded-sequence checks and the trip ramp (rigctl.safety).
+"""Cost of the commanded-sequence checks and the trip ramp (rigctl.runtime.safety).
 
 * ``trip_ramp``: computed once, at the cycle a trip or an abort happens,
   inside the real-time loop (the cycle after it sends the ramp's first row),
@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from rigctl.config import load_rig_config
-from rigctl.safety import build_program, trip_ramp
+from rigctl.runtime.safety import build_program, trip_ramp
 
 
 def _median_us(fn, repeats: int) -> float:

@@ -40,10 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
-from rigctl._clock import RealTimeClock, enter_realtime, leave_realtime
 from rigctl.config import load_rig_config
-from rigctl.loop import TimingStats
-from rigctl.play import play_drive
+from rigctl.runtime.clock import RealTimeClock, enter_realtime, leave_realtime
+from rigctl.runtime.loop import TimingStats
+from rigctl.runtime.play import play_drive
 from rigctl.signals import TimeHistory
 
 GOAL_P99_US = 100.0

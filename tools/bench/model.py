@@ -2,7 +2,7 @@
 
 Cases:
 
-(a) ``PitchPlaneModel.shaker_transfer`` for 10,000 frequencies at 20 speeds
+(a) :func:`rigctl.vehicle.response.shaker_transfer` for 10,000 frequencies at 20 speeds
     (one vectorised call with a speed vector): median of repeats; goal 1 s.
 (b) ``rigctl target from-road`` for a 100 km ISO 8608 class C profile at
     85 km/h and 1 kHz (4.2 million samples of drive): profile synthesis plus
@@ -31,6 +31,8 @@ import textwrap
 import time
 
 import numpy as np
+
+from rigctl.vehicle.response import shaker_transfer
 
 GOAL_TRANSFER_S = 1.0
 GOAL_TARGET_S = 10.0
@@ -89,7 +91,7 @@ def _transfer_case(repeats: int) -> dict:
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        h = model.shaker_transfer(freq, speeds)
+        h = shaker_transfer(model, freq, speeds)
         times.append(time.perf_counter() - t0)
     assert h.shape == (20, 2, 10_000)
     med = statistics.median(times)

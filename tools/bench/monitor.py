@@ -40,9 +40,9 @@ from pathlib import Path
 import numpy as np
 
 from rigctl.config import RigConfig
-from rigctl.monitor import open_monitor
-from rigctl.play import play_drive
-from rigctl.safety import Supervisor
+from rigctl.monitoring.attach import open_monitor
+from rigctl.runtime.play import play_drive
+from rigctl.runtime.safety import Supervisor
 from rigctl.signals import TimeHistory
 
 RIGCTL = [sys.executable, "-c", "import sys; from rigctl.cli import main; sys.exit(main())"]

@@ -42,9 +42,9 @@ import numpy as np
 
 from drivers.sim import SimDriver
 from rigctl.config import load_rig_config
-from rigctl.loop import DriveLoop, VirtualClock
-from rigctl.play import play_drive
-from rigctl.safety import Supervisor
+from rigctl.runtime.loop import DriveLoop, VirtualClock
+from rigctl.runtime.play import play_drive
+from rigctl.runtime.safety import Supervisor
 from rigctl.signals import TimeHistory
 
 BLOCK = 500  # rows per speculative block in the stage breakdown

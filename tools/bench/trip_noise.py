@@ -8,7 +8,7 @@ channels (a new sim seed per play), and counts the plays that trip:
 * ``supervisor``: what the supervisor of this tree decided (its trip record);
 * ``first difference``: the old rule, ``|z_k - z_(k-1)| * fs > 1.2 x the
   velocity limit`` on any cycle, evaluated on the same measured positions;
-* ``estimator fc=...``: the estimator of :mod:`rigctl._motion` at other
+* ``estimator fc=...``: the estimator of :mod:`rigctl.runtime.motion` at other
   corners, re-run offline on the same positions from the rest position,
   against 1.2 x the velocity and 1.5 x the acceleration limit, with the
   cycles a run-away at 1.5 x the velocity limit (from a standstill or slower
@@ -39,7 +39,7 @@ import numpy as np
 
 from drivers.sim import SimDriver
 from rigctl.config import load_rig_config
-from rigctl.loop import BlockConsumer, DriveLoop, VirtualClock
+from rigctl.runtime.loop import BlockConsumer, DriveLoop, VirtualClock
 
 VELOCITY_MARGIN, ACCELERATION_MARGIN = 1.2, 1.5
 W = 60.0  # rad/s: the drive's acceleration / velocity ratio (60 m/s^2 over 1 m/s)
@@ -89,7 +89,7 @@ def _play(rig, drive, settings=None):
 def _estimate_peaks(z: np.ndarray, corner_hz: float, fs: float) -> tuple[float, float]:
     """Largest |velocity| and |acceleration| estimates over ``z`` (n, n_act),
     the estimator started at rest on the first reading."""
-    from rigctl._motion import MotionFilter
+    from rigctl.runtime.motion import MotionFilter
 
     mf = MotionFilter(corner_hz, fs)
     vmax = amax = 0.0
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     corners = [float(c) for c in args.corners.split(",") if c]
     try:
-        import rigctl._motion  # noqa: F401
+        import rigctl.runtime.motion  # noqa: F401
     except ImportError:  # an older tree (the raw first difference): its supervisor row only
         corners = []
     noise_m = args.noise_mm * 1e-3
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         }
     )
     for c in corners:
-        from rigctl._motion import MotionFilter
+        from rigctl.runtime.motion import MotionFilter
 
         mf, o = MotionFilter(c, fs), offline[c]
         clean_v, clean_a = _estimate_peaks(true_pos, c, fs)

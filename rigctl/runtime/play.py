@@ -1,0 +1,275 @@
+"""Playing one drive on the rig: pre-flight, ramp in, play, ramp out, record.
+
+:func:`play_drive` is the procedure that ``rigctl play`` and drive iteration
+call: it validates the drive (nothing moves on a bad one), runs it through
+:class:`rigctl.runtime.loop.DriveLoop` with the safety supervisor, optionally records
+the run to MCAP, and returns the response **aligned to the drive's sample 0
+with the ramps cut off**: the record iteration compares with its target.
+
+It can create and close its own driver (a one-shot command) or reuse one the
+caller owns (``driver=...``, a long-running service): a reused driver is left
+INACTIVE after a clean run or an abort, and in FAULT after a trip (the caller
+decides when to ``reset()`` it).
+
+The clock comes from the driver's declared capabilities
+(:func:`rigctl.runtime.loop.clock_for`), chosen before a driver made here is even
+configured: asking virtual time of a driver that cannot run in it raises
+:class:`~rigctl.errors.CapabilityError` with the rig untouched.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from drivers.base import State, create_driver
+from rigctl.errors import DriverStateError
+from rigctl.runtime.abort import abort_on_signals
+from rigctl.runtime.loop import BlockConsumer, Clock, DriveLoop, clock_for
+from rigctl.runtime.record import McapRecorder
+from rigctl.runtime.safety import (
+    Supervisor,
+    TripRecord,
+    build_program,
+    validate_drive,
+)
+from rigctl.signals import TimeHistory
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from drivers.base import RigDriver
+    from rigctl.config import RigConfig
+    from rigctl.runtime.loop import TimingStats
+    from rigctl.runtime.safety import Program
+
+__all__ = ["PlayResult", "play_drive", "preflight"]
+
+
+@dataclass(frozen=True)
+class PlayResult:
+    """Outcome of :func:`play_drive`.
+
+    Attributes
+    ----------
+    response : TimeHistory
+        Every measured channel during the drive only, row 0 = drive sample 0,
+        ``start_time`` equal to the drive's; shorter than the drive after a
+        trip. NaN where a sensor gave none.
+    recording : Path or None
+        The MCAP recording of the whole run (ramps included), if asked for.
+    tripped : bool
+        True after a trip or an abort.
+    trip : TripRecord or None
+    timing : TimingStats
+    dropped_blocks : int
+        Blocks dropped by slow consumers (a recording with gaps).
+    samples : int
+        Drive samples played.
+    ramp_in_s, ramp_out_s : float
+        Ramp durations (s), joining segments included; after a trip
+        ``ramp_out_s`` is the trip ramp.
+    clock : str
+        ``"virtual"``, ``"realtime"`` (the loop slept to wall-clock deadlines)
+        or ``"hardware"`` (a hardware-timed driver paced the loop).
+    consumer_errors : dict
+        Consumer name -> error, for consumers that failed (the run went on).
+    join : str
+        The join policy (``"refuse"`` or ``"ramp"``).
+    join_in_s, join_out_s : float
+        Durations (s) of the segments added to join a moving drive start
+        and end to rest (within the ramps; 0 where the end is at rest).
+    """
+
+    response: TimeHistory
+    recording: Path | None
+    tripped: bool
+    trip: TripRecord | None
+    timing: TimingStats
+    dropped_blocks: int
+    samples: int
+    ramp_in_s: float
+    ramp_out_s: float
+    clock: str
+    consumer_errors: dict[str, str]
+    join: str = "refuse"
+    join_in_s: float = 0.0
+    join_out_s: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``rigctl play --json`` object."""
+        t = self.timing
+        return {
+            "samples": self.samples,
+            "duration_s": self.samples / self.response.sample_rate,
+            "tripped": self.tripped,
+            "trip": None if self.trip is None else self.trip.to_event(),
+            "lateness_us": dict(t.lateness_us),
+            "compute_us": dict(t.compute_us),
+            "overruns": t.overruns,
+            "late_over_1ms": t.late_over_1ms,
+            "cycles": t.cycles,
+            "dropped_blocks": self.dropped_blocks,
+            "ramp_in_s": self.ramp_in_s,
+            "ramp_out_s": self.ramp_out_s,
+            "join": self.join,
+            "join_in_s": self.join_in_s,
+            "join_out_s": self.join_out_s,
+            "clock": self.clock,
+            "output": None if self.recording is None else str(self.recording),
+            "consumer_errors": dict(self.consumer_errors),
+        }
+
+
+def preflight(
+    rig: RigConfig, drive: TimeHistory, *, join: str | None = None
+) -> tuple[np.ndarray, Program]:
+    """Everything that can be checked before a driver is configured.
+
+    :func:`~rigctl.runtime.safety.validate_drive`, then the whole commanded sequence
+    as the loop will build it (:func:`~rigctl.runtime.safety.build_program`) from
+    home, where a rig normally rests: the joins of the drive's ends with the
+    ramps do not depend on where the ramp in starts. The loop builds and
+    checks it again from the measured start position before activation.
+
+    Returns
+    -------
+    setpoints : numpy.ndarray, shape (n_samples, n_actuators)
+        The drive in the order of ``rig.actuators`` (m).
+    program : Program
+        The sequence from home.
+
+    Raises
+    ------
+    DriveLimitError
+        As :func:`play_drive`.
+    """
+    setpoints = validate_drive(rig, drive)
+    home = [a.home_m for a in rig.actuators]
+    program = build_program(rig, setpoints, home, join=join or rig.safety.join,
+                            start_time=drive.start_time)
+    return setpoints, program
+
+
+def play_drive(
+    rig: RigConfig,
+    drive: TimeHistory,
+    *,
+    driver: RigDriver | None = None,
+    clock: str | Clock | None = None,
+    output: str | Path | None = None,
+    consumers: Sequence[BlockConsumer] = (),
+    progress: BlockConsumer | None = None,
+    supervisor: Supervisor | None = None,
+    handle_signals: bool = True,
+    metadata: dict[str, Any] | None = None,
+    join: str | None = None,
+) -> PlayResult:
+    """Validate, ramp in, play, ramp out; record; return the response.
+
+    Parameters
+    ----------
+    rig : RigConfig
+    drive : TimeHistory
+        One channel per actuator drive channel (m), at the rig's sample rate.
+    driver : RigDriver, optional
+        A driver to reuse (UNCONFIGURED ones are configured; it is not
+        closed). Default: one made from ``rig.driver``, closed afterwards.
+    clock : {"virtual", "realtime"} or Clock, optional
+        See :func:`rigctl.runtime.loop.clock_for`; default: virtual time for a driver
+        that declares it, the driver's own clock for a hardware-timed one, the
+        wall clock otherwise.
+    output : path, optional
+        MCAP file to record the whole run to.
+    consumers : sequence of BlockConsumer
+        More receivers of the sample blocks (e.g. a Zenoh publisher).
+    progress : BlockConsumer, optional
+        A display such as :class:`rigctl.cli.progress.ProgressDisplay`.
+    supervisor : Supervisor, optional
+        To call ``request_abort`` on from elsewhere while the drive plays.
+    handle_signals : bool
+        Turn SIGINT/SIGTERM into a controlled abort while playing (main
+        thread only).
+    join : {"refuse", "ramp"}, optional
+        What to do with a drive end that is not at rest (see
+        :mod:`rigctl.runtime.safety`, "Joins"); default ``rig.safety.join``.
+
+    Raises
+    ------
+    CapabilityError
+        The driver cannot run on the requested clock; a driver made here was
+        not configured, a reused one not activated.
+    DriveLimitError
+        Pre-flight refused the drive (:class:`~rigctl.errors.DriveJoinError`
+        for an end that is not at rest); the driver was not activated.
+    DriverStateError
+        A reused driver in FAULT (reset it first) or ACTIVE.
+    SafetyError
+        The driver reported a fault before motion; nothing moved.
+    """
+    join = join or rig.safety.join
+    setpoints, _ = preflight(rig, drive, join=join)
+    own = driver is None
+    if driver is not None and driver.state in (State.FAULT, State.ACTIVE):
+        raise DriverStateError(
+            f"driver {driver.driver_name!r} is {driver.state.name}"
+            + (f" ({driver.fault_reason})" if driver.fault_reason else "")
+            + "; reset() it to INACTIVE before playing a drive"
+        )
+    if driver is None:
+        driver = create_driver(rig)  # no I/O until configured
+    try:
+        clock_obj = clock_for(driver, clock)
+        if driver.state is State.UNCONFIGURED:
+            driver.configure()
+        sinks: list[BlockConsumer] = []
+        recorder = None
+        meta = {
+            "drive_source": str(drive.metadata.get("source", "")),
+            "drive_duration_s": drive.duration,
+            **(metadata or {}),
+        }
+        if output is not None:
+            recorder = McapRecorder(
+                output, chunk_period_s=rig.recording.chunk_period_s,
+                capacity=rig.recording.queue_blocks, metadata=meta,
+            )
+            sinks.append(recorder)
+        if progress is not None:
+            sinks.append(progress)
+        sinks.extend(consumers)
+        loop = DriveLoop(rig, driver, supervisor=supervisor, clock=clock_obj, consumers=sinks,
+                         metadata=meta)
+        if handle_signals:
+            with abort_on_signals(loop.supervisor):
+                result = loop.run(setpoints, join=join)
+        else:
+            result = loop.run(setpoints, join=join)
+    finally:
+        if own:
+            driver.close()
+    response = TimeHistory(
+        rig.sample_rate_hz, rig.measured_channels(), result.response,
+        {"source": "rigctl play", "drive_source": meta["drive_source"], "rig": rig.name},
+        start_time=drive.start_time, allow_nonfinite=True,
+    )
+    fs = float(rig.sample_rate_hz)
+    return PlayResult(
+        response=response,
+        recording=None if recorder is None else recorder.path,
+        tripped=result.trip is not None,
+        trip=result.trip,
+        timing=result.timing,
+        dropped_blocks=result.dropped_blocks,
+        samples=result.drive_samples_played,
+        ramp_in_s=result.ramp_in_samples / fs,
+        ramp_out_s=result.ramp_out_samples / fs,
+        clock=clock_obj.kind,
+        consumer_errors=result.consumer_errors,
+        join=result.join,
+        join_in_s=result.join_in_samples / fs,
+        join_out_s=result.join_out_samples / fs,
+    )

@@ -1,0 +1,222 @@
+"""Newton steps on the calibrated vehicle model (rigctl/iteration/updates/newton.py)
+on a synthetic rig whose truth is known: the trailer-on-the-rig model with
+other parameters than the configured ones, a servo lag, hardening springs."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rigctl.config import load_rig_config
+from rigctl.dsp.filtering import apply_frequency_response, fade_ends
+from rigctl.dsp.frf import FrequencyResponse
+from rigctl.errors import InputError
+from rigctl.iteration.update import DriveIterator, IterationSettings
+from rigctl.iteration.updates.newton import FACTOR_NAMES, NewtonModel, suspension_lvdts
+from rigctl.signals import Channel, TimeHistory
+from rigctl.vehicle.onrig import RigVehicleModel
+from tests.iteration_support import DRIVES, band_limited_noise, band_limited_target
+
+FS = 200.0
+LVDTS3 = ("front_lvdt", "middle_lvdt", "rear_lvdt")
+POSTS = ("middle_actuator", "rear_actuator")
+#: The true vehicle on the configured one: stiffnesses, I_r, lambda, tyres.
+TRUE_FACTORS = (1.1, 1.05, 1.12, 0.9, 1.3, 0.85)
+#: The true hardening (m^-2): extra tension k_i c_i x_i^3.
+TRUE_HARDENING = np.array([80.0, 120.0, 100.0])
+OPTS = {"method": "tikhonov", "regularisation": 1e-3, "condition_limit": 1e3,
+        "band_hz": (0.3, 40.0)}
+
+
+def _actuator(f: np.ndarray) -> np.ndarray:
+    """The posts' servo: 30 Hz first-order lag and 2 ms delay, no cross-talk."""
+    a = np.exp(-2j * np.pi * f * 0.002) / (1 + 1j * f / 30.0)
+    out = np.zeros((2, 2, f.size), dtype=complex)
+    out[0, 0] = out[1, 1] = a
+    return out
+
+
+@pytest.fixture(scope="module")
+def configured():
+    return RigVehicleModel.from_config(load_rig_config(env={}).vehicle)
+
+
+@pytest.fixture(scope="module")
+def truth(configured):
+    v = np.asarray(TRUE_FACTORS)
+    return replace(configured, spring_n_m=configured.spring_n_m * v[:3],
+                   inertia_ratio=configured.inertia_ratio * v[3],
+                   damping_lambda_s=configured.damping_lambda_s * v[4],
+                   tyre_n_m=configured.tyre_n_m * v[5])
+
+
+@pytest.fixture(scope="module")
+def frf(truth):
+    """What an identification gives: the drives to the LVDTs and the posts."""
+    f = np.arange(0.0, FS / 2 + 1e-9, 0.125)
+    a = _actuator(f)
+    h = np.concatenate([np.einsum("oaf,aif->oif", truth.post_response(f), a), a])
+    return FrequencyResponse(f, h, np.ones((5, f.size)), DRIVES, (*LVDTS3, *POSTS))
+
+
+def _play(truth, drive: np.ndarray, hardening=TRUE_HARDENING) -> np.ndarray:
+    """The three deflections (m) for a drive (m): ``r = H d + G n(r)`` by
+    fixed-point passes (a contraction at these levels)."""
+    def h(f):  # evaluated exactly on the record's own lines
+        return np.einsum("oaf,aif->oif", truth.post_response(f), _actuator(f))
+
+    linear = apply_frequency_response(drive, FS, h)
+    g = truth.tension_response
+    r = linear
+    for _ in range(200):
+        n = truth.spring_n_m * hardening * r**3
+        r_new = linear + apply_frequency_response(n - n.mean(axis=0), FS, g)
+        if np.max(np.abs(r_new - r)) < 1e-10:
+            return r_new
+        r = r + 0.5 * (r_new - r)  # relaxed: the body modes amplify the springs' feedback
+    raise AssertionError("the synthetic rig's fixed point did not converge")
+
+
+def _noise_drive(rms_m: float, seconds: float = 32.0, seed: int = 3) -> np.ndarray:
+    x = band_limited_noise(FS, seconds, (0.3, 20.0), seed)
+    # Faded to rest, then 4 s at rest at each end (a target's lead-in and
+    # lead-out): the response rings down inside the record.
+    x = fade_ends(rms_m * x / x.std(axis=0), round(FS))
+    rest = np.zeros((round(4 * FS), 2))
+    return np.concatenate([rest, x, rest])
+
+
+def _model(configured, frf, target_names=("middle_lvdt", "rear_lvdt")):
+    return NewtonModel(configured, frf, drive_channels=DRIVES, actuator_channels=POSTS,
+                       lvdts=LVDTS3, target_channels=target_names, fs_hz=FS,
+                       inverse_options=OPTS)
+
+
+def _below(x: np.ndarray, f_hz: float) -> np.ndarray:
+    """``x`` without its content above ``f_hz``."""
+    spec = np.fft.rfft(x, axis=0)
+    spec[np.fft.rfftfreq(x.shape[0], 1 / FS) > f_hz] = 0
+    return np.fft.irfft(spec, n=x.shape[0], axis=0)
+
+
+def _rms_pct(t: np.ndarray, r: np.ndarray) -> np.ndarray:
+    t, r = t - t.mean(0), r - r.mean(0)
+    return 100 * np.sqrt(((t - r) ** 2).mean(0) / (t**2).mean(0))
+
+
+def test_calibration_recovers_the_vehicle_and_its_springs(configured, frf, truth):
+    model = _model(configured, frf)
+    d = _noise_drive(0.012)
+    r = _play(truth, d)
+    assert np.abs(r[:, 1:]).max() > 0.05  # deep in the springs' progression
+    model.add_pair(d, r)
+    cal = model.calibrate()
+    np.testing.assert_allclose(cal.factors, TRUE_FACTORS, rtol=0.02)
+    np.testing.assert_allclose(cal.hardening_per_m2, TRUE_HARDENING, rtol=0.05)
+    assert cal.residual_pct < 1.0 and cal.n_pairs == 1
+    msg = cal.message(1)
+    assert msg.startswith("iteration 1: vehicle model calibrated on 1 pair(s): ")
+    assert all(name in msg for name in FACTOR_NAMES)
+
+
+def test_one_newton_step_lands_on_the_target_of_a_hardening_rig(configured, frf, truth):
+    target = band_limited_target(FS, seconds=40.0)
+    t = 2.0 * target.samples  # 20 mm RMS, 60 mm peaks: springs up to 2x stiffer
+    model = _model(configured, frf)
+    d1 = _noise_drive(0.012)
+    r1 = _play(truth, d1)
+    model.add_pair(d1, r1)
+    model.calibrate()
+    d2 = model.step(d1, r1, t, r1[:, 1:], gain=1.0)
+    # The step corrects up to MODEL_TOP_HZ (16 Hz); the springs' harmonics of
+    # the 0.5-8 Hz target above it are left to the Anderson steps after it.
+    err = _rms_pct(_below(t, 12.0), _below(_play(truth, d2)[:, 1:], 12.0)).max()
+    # The same step without the spring law (a perfect linear model).
+    model.hardening = np.zeros(3)
+    d2_linear = model.step(d1, r1, t, r1[:, 1:], gain=1.0)
+    err_linear = _rms_pct(_below(t, 12.0), _below(_play(truth, d2_linear)[:, 1:], 12.0)).max()
+    assert err < 2.0, err
+    assert err_linear > 5 * err, (err, err_linear)
+
+
+def test_the_model_names_what_it_lacks(configured, frf):
+    assert suspension_lvdts(["rear_lvdt", "lvdt_x", "front_lvdt"]) == (
+        "front_lvdt", "lvdt_x", "rear_lvdt")
+    assert suspension_lvdts(["a", "b", "c"]) == ("a", "b", "c")
+    with pytest.raises(InputError, match=r"one LVDT per suspension .* 2 LVDT channel\(s\): "
+                                         r"middle_lvdt, rear_lvdt"):
+        suspension_lvdts(["middle_lvdt", "rear_lvdt"])
+    with pytest.raises(InputError, match=r"matches the middle and rear LVDTs .* the target's "
+                                         r"channels are middle_accel, rear_accel"):
+        _model(configured, frf, ("middle_accel", "rear_accel"))
+    lvdt_only = frf.select(outputs=list(LVDTS3))
+    with pytest.raises(InputError, match=r"needs the actuator positions in the FRF .* "
+                                         r"middle_actuator, rear_actuator"):
+        _model(configured, lvdt_only)
+    model = _model(configured, frf)
+    with pytest.raises(InputError, match="no pair to calibrate"):
+        model.calibrate()
+    model.add_pair(np.zeros((400, 2)), np.ones((400, 3)))
+    with pytest.raises(InputError, match=r"pairs of different lengths \(400 and 401"):
+        model.add_pair(np.zeros((401, 2)), np.ones((401, 3)))
+
+
+def _lvdt_history(r3: np.ndarray) -> TimeHistory:
+    return TimeHistory(FS, [Channel(n, "m", "lvdt") for n in LVDTS3], r3)
+
+
+def _iterate(it: DriveIterator, truth, n: int):
+    d = it.frf_initial_drive()
+    steps = []
+    for k in range(1, n + 1):
+        step = it.step(k, d, _lvdt_history(_play(truth, d.samples)))
+        steps.append(step)
+        if step.next_drive is None:
+            break
+        d = step.next_drive
+    return steps, d.samples
+
+
+def test_the_iterator_takes_model_steps_then_anderson_and_replays_identically(
+        configured, frf, truth):
+    target = band_limited_target(FS, seconds=40.0)
+    target = target.replace(samples=2.0 * target.samples)
+    s = IterationSettings(update="newton", tolerance_pct=0.5, model_steps=2)
+
+    def run():
+        it = DriveIterator(frf, target, s, list(DRIVES), vehicle=configured,
+                           lvdt_channels=LVDTS3, actuator_channels=POSTS)
+        return _iterate(it, truth, 4)
+
+    steps, last = run()
+    calibrated = [k for k, st in enumerate(steps, 1)
+                  if any("vehicle model calibrated" in m for m in st.notices)]
+    assert calibrated == [1, 2]  # two model steps, then Anderson
+    errs = [st.worst_rms_error_pct for st in steps]
+    assert errs[1] < 0.15 * errs[0], errs
+    # What is left is below the correction band: the cubic springs turn the
+    # target's 0.5-8 Hz into slow sag too, which the posts cannot undo.
+    r = _play(truth, last)[:, 1:]
+    t = target.samples
+    e = np.fft.rfft((t - t.mean(0)) - (r - r.mean(0)), axis=0)
+    f = np.fft.rfftfreq(t.shape[0], 1 / FS)
+    below = np.sqrt((np.abs(e[f < 0.3]) ** 2).sum(0) / (np.abs(e) ** 2).sum(0))
+    assert np.all(below > 0.75), below
+    steps2, last2 = run()
+    assert [st.worst_rms_error_pct for st in steps2] == errs and np.array_equal(last, last2)
+
+
+def test_without_a_vehicle_model_newton_says_so_and_takes_the_anderson_step(frf, truth):
+    target = band_limited_target(FS, seconds=40.0)
+    runs = {}
+    for update in ("newton", "anderson"):
+        it = DriveIterator(frf, target, IterationSettings(update=update, tolerance_pct=0.01),
+                           list(DRIVES))
+        runs[update] = _iterate(it, truth, 3)
+    (steps, last), (_, last_a) = runs["newton"], runs["anderson"]
+    assert any("the newton update needs a model of the vehicle on the rig" in m and
+               "taking the Anderson step from the start" in m for m in steps[0].notices)
+    assert not any("newton" in m for st in steps[1:] for m in st.notices)
+    assert np.array_equal(last, last_a)
