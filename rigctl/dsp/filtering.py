@@ -51,6 +51,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy import fft as sp_fft
 
+from rigctl.dsp.frf import apply_lines
 from rigctl.errors import InputError, ModelError, SignalError
 
 __all__ = [
@@ -332,7 +333,7 @@ def _padded(x: np.ndarray, fs: float, resp: _Response, span: ImpulseSpan, n_ext:
     out = np.empty((freq.size, resp.n_out), dtype=np.complex128)
     for lo in range(0, freq.size, _CHUNK_FREQUENCIES):
         hi = min(lo + _CHUNK_FREQUENCIES, freq.size)
-        out[lo:hi] = np.einsum("oif,fi->fo", resp.at(freq[lo:hi]), spectrum[lo:hi])
+        out[lo:hi] = apply_lines(resp.at(freq[lo:hi]), spectrum[lo:hi])
     del spectrum
     return sp_fft.irfft(out, n=n_fft, axis=0)[n_ext : n_ext + n]
 
@@ -380,7 +381,7 @@ def _overlap_add(
     for start in range(0, n_total, block):
         stop = min(start + block, n_total)
         spectrum = sp_fft.rfft(_extended_block(pre, x, post, start, stop), n=n_fft, axis=0)
-        part = sp_fft.irfft(np.einsum("oif,fi->fo", fir_spectrum, spectrum), n=n_fft, axis=0)
+        part = sp_fft.irfft(apply_lines(fir_spectrum, spectrum), n=n_fft, axis=0)
         j0 = start - shift
         lo, hi = max(j0, 0), min(j0 + (stop - start) + n_fir - 1, n)
         if lo < hi:
@@ -491,7 +492,7 @@ def apply_frequency_response_circular(
         )
     n = a.shape[0]
     h = resp.at(np.fft.rfftfreq(n, 1.0 / fs))
-    return sp_fft.irfft(np.einsum("oif,fi->fo", h, sp_fft.rfft(a, axis=0)), n=n, axis=0)
+    return sp_fft.irfft(apply_lines(h, sp_fft.rfft(a, axis=0)), n=n, axis=0)
 
 
 def raised_cosine(n: int) -> np.ndarray:

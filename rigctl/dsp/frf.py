@@ -46,12 +46,46 @@ from rigctl.dsp.spectra import (
 from rigctl.errors import InputError, SignalError
 from rigctl.signals import TimeHistory
 
-__all__ = ["ESTIMATORS", "FrequencyResponse", "estimate_frf"]
+__all__ = ["ESTIMATORS", "FrequencyResponse", "apply_lines", "compose", "estimate_frf"]
 
 ESTIMATORS = ("H1", "H2", "Hv")
 #: Input power (relative to the strongest line) below which a line counts as
 #: not excited.
 _DEAD_LINE = 1e-14
+
+
+def compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
+    """The series connection of two MIMO responses, line by line.
+
+    Parameters
+    ----------
+    outer : numpy.ndarray, shape (n_out, n_mid, n_f)
+        The second system (its inputs are the first one's outputs).
+    inner : numpy.ndarray, shape (n_mid, n_in, n_f)
+        The first system.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_out, n_in, n_f)
+        ``outer[:, :, k] @ inner[:, :, k]`` at every line ``k``.
+    """
+    return np.einsum("oaf,aif->oif", outer, inner)
+
+
+def apply_lines(h: np.ndarray, spectrum: np.ndarray) -> np.ndarray:
+    """A MIMO response applied to input spectra, line by line.
+
+    Parameters
+    ----------
+    h : numpy.ndarray, shape (n_out, n_in, n_f)
+    spectrum : numpy.ndarray, shape (n_f, n_in)
+        One column per input (the layout of ``rfft(x, axis=0)``).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_f, n_out)
+    """
+    return np.einsum("oif,fi->fo", h, spectrum)
 
 
 def _complex_to_lists(a: np.ndarray) -> list:
@@ -128,6 +162,34 @@ class FrequencyResponse:
                 if val.shape != H.shape:
                     raise InputError(f"{name} must have shape {H.shape}, got {val.shape}")
                 object.__setattr__(self, name, val)
+
+    def __matmul__(self, other: FrequencyResponse) -> FrequencyResponse:
+        """``self @ other``: ``other`` followed by ``self``, on the same lines.
+
+        The inputs of ``self`` must be the outputs of ``other``, by name and
+        in order. The result has the outputs of ``self`` and the inputs of
+        ``other``; a composed response is no measurement, so its coherence is
+        the product of the two (an upper bound on what a measurement of the
+        chain could show) and it has no partial or ordinary coherence.
+        """
+        if not isinstance(other, FrequencyResponse):
+            return NotImplemented
+        if self.input_names != other.output_names:
+            raise InputError(
+                f"cannot compose: the inputs {list(self.input_names)} are not the outputs "
+                f"{list(other.output_names)} of the response before"
+            )
+        if self.freq_hz.shape != other.freq_hz.shape or not np.allclose(
+            self.freq_hz, other.freq_hz, rtol=1e-12, atol=0.0
+        ):
+            raise InputError("cannot compose responses on different frequency lines: "
+                             "interpolate one onto the other's lines first")
+        coh = self.coherence * np.min(other.coherence, axis=0)[None, :]
+        return FrequencyResponse(
+            freq_hz=self.freq_hz, H=compose(self.H, other.H), coherence=coh,
+            input_names=other.input_names, output_names=self.output_names,
+            estimator="composed",
+        )
 
     @property
     def n_outputs(self) -> int:

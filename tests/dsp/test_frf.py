@@ -262,3 +262,31 @@ def test_lines_without_excitation_are_zero_not_rounding_noise(two_by_two):
     assert np.all(frf.coherence[:, outside] == 0)
     inside = (frf.freq_hz >= 1) & (frf.freq_hz <= 10)
     assert np.all(np.abs(frf.H[:, :, inside]) > 0)
+
+
+def test_responses_compose_line_by_line_with_matmul():
+    from rigctl.dsp.frf import FrequencyResponse, apply_lines, compose
+
+    rng = np.random.default_rng(7)
+    f = np.linspace(0.5, 40.0, 9)
+    a = rng.normal(size=(3, 2, f.size)) + 1j * rng.normal(size=(3, 2, f.size))
+    b = rng.normal(size=(2, 4, f.size)) + 1j * rng.normal(size=(2, 4, f.size))
+    want = np.stack([a[:, :, k] @ b[:, :, k] for k in range(f.size)], axis=2)
+    np.testing.assert_allclose(compose(a, b), want, rtol=1e-13)
+    x = rng.normal(size=(f.size, 4)) + 0j
+    np.testing.assert_allclose(
+        apply_lines(want, x), np.stack([want[:, :, k] @ x[k] for k in range(f.size)]), rtol=1e-13
+    )
+    first = FrequencyResponse(f, b, np.full((2, f.size), 0.9), ["d1", "d2", "d3", "d4"], ["m1", "m2"])
+    second = FrequencyResponse(f, a, np.full((3, f.size), 0.5), ["m1", "m2"], ["y1", "y2", "y3"])
+    chain = second @ first
+    assert chain.input_names == ("d1", "d2", "d3", "d4")
+    assert chain.output_names == ("y1", "y2", "y3")
+    np.testing.assert_allclose(chain.H, want, rtol=1e-13)
+    np.testing.assert_allclose(chain.coherence, 0.45)
+    with pytest.raises(InputError, match="are not the outputs"):
+        first @ second
+    shifted = FrequencyResponse(f + 0.1, b, np.full((2, f.size), 0.9), first.input_names,
+                                first.output_names)
+    with pytest.raises(InputError, match="different frequency lines"):
+        second @ shifted

@@ -54,7 +54,7 @@ from scipy.fft import next_fast_len
 from scipy.ndimage import uniform_filter1d
 
 from rigctl.dsp.filtering import apply_frequency_response
-from rigctl.dsp.frf import FrequencyResponse
+from rigctl.dsp.frf import FrequencyResponse, apply_lines
 from rigctl.dsp.inverse import invert_frf
 from rigctl.errors import SignalError
 
@@ -97,7 +97,7 @@ def _fit(model: FrequencyResponse, drive: np.ndarray, response: np.ndarray, fs_h
                              model.n_averages).interpolate(f, outside="edge")  # (out, in, f)
     # The prediction H0 d per response, then the record's spectra are let go:
     # on a 1 h record each of these arrays is some 100 MB.
-    P = np.einsum("oif,fi->fo", fine.H, np.fft.rfft(drive, n=n_fft, axis=0))
+    P = apply_lines(fine.H, np.fft.rfft(drive, n=n_fft, axis=0))
     R = np.fft.rfft(response, n=n_fft, axis=0)
     width = max(1, round(SMOOTH_HZ * n_fft / fs_hz))
     num = _smooth(np.conj(P) * R, width)

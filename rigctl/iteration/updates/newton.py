@@ -77,7 +77,7 @@ import scipy.optimize
 from scipy.fft import next_fast_len
 
 from rigctl.dsp.filtering import apply_frequency_response
-from rigctl.dsp.frf import FrequencyResponse
+from rigctl.dsp.frf import FrequencyResponse, compose
 from rigctl.dsp.inverse import InverseFrf, invert_frf
 from rigctl.errors import InputError
 from rigctl.vehicle.onrig import RigVehicleModel
@@ -266,7 +266,7 @@ class NewtonModel:
 
     def _rebuild(self) -> None:
         f = self.grid_hz
-        self.h_grid = np.einsum("oaf,aif->oif", self.vehicle.post_response(f), self._a_grid)
+        self.h_grid = compose(self.vehicle.post_response(f), self._a_grid)
         self.g_grid = self.vehicle.tension_response(f)
         h = FrequencyResponse(f, self.h_grid[1:], np.ones((2, f.size)), self.drives,
                               self.lvdts[1:])
@@ -300,7 +300,7 @@ class NewtonModel:
     def _residual(self, x: np.ndarray, f: np.ndarray, a: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray, float, RigVehicleModel]:
         vm = self._scaled(x)
-        h = np.einsum("oaf,aif->oif", vm.post_response(f), a)
+        h = compose(vm.post_response(f), a)
         g = vm.tension_response(f)
         ys, cols, ref = [], [], 0.0
         for d, r, q in self._pairs:
