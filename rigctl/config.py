@@ -143,7 +143,9 @@ class VehicleConfig(_Model):
     #: What each per-axle value is, its unit and its upper bound.
     _AXLE_MAX: ClassVar[dict[str, tuple[str, str, float]]] = {
         "unsprung_mass_kg": ("unsprung mass", "kg", 1e4),
-        "tyre_stiffness_n_m": ("tyre stiffness", "N/m", 1e8),
+        # a real tyre is about 1e6 N/m; 1e10 still admits a near-rigid tyre (a
+        # model check of the body modes alone) while keeping the maths finite
+        "tyre_stiffness_n_m": ("tyre stiffness", "N/m", 1e10),
         "tyre_damping_n_s_m": ("tyre damping", "N s/m", 1e6),
     }
 

@@ -202,8 +202,9 @@ def test_every_malformed_payload_aborts_and_is_recorded(monitor, sender):
 
 
 def drive(duration_s: float, amp: float = 0.02, f: float = 1.0) -> TimeHistory:
+    # sin^2 starts and ends at rest: the pre-flight refuses a drive that starts moving
     t = np.arange(round(duration_s * FS)) / FS
-    x = amp * np.sin(2 * np.pi * f * t)
+    x = amp * np.sin(np.pi * f * t) ** 2
     chans = [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")]
     return TimeHistory(FS, chans, np.c_[x, -x], {"source": "test"})
 

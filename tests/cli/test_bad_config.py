@@ -70,7 +70,7 @@ def _check(capsys, path: Path) -> tuple[int, str]:
         ("[vehicle]\nmass_kg = 1e30\n", ["mass_kg", "allowed 0 < value <= 200000"]),
         (
             "[vehicle]\ntyre_stiffness_n_m = [3.6e6, 3.6e6, 1e30]\n",
-            ["rear tyre stiffness must be 0 <= value <= 1e+08 N/m"],
+            ["rear tyre stiffness must be 0 <= value <= 1e+10 N/m"],
         ),
         (
             "[[actuators]]\nname = 'm'\ndrive_channel = 'middle_drive'\n"
