@@ -141,14 +141,22 @@ def test_virtual_on_a_lab_driver_declaring_nothing_exits_2_untouched(
     assert not (tmp_path / "frf.mcap").exists() and not (tmp_path / "s").exists()
 
 
-def test_a_lab_simulation_iterates_in_virtual_time(tmp_path, capsys, lab_rig, short_target):
+def test_a_lab_simulation_iterates_in_virtual_time(
+    tmp_path, capsys, lab_rig, short_target, monkeypatch
+):
     """The issue's lab simulation ran on the wall clock with SCHED_FIFO (5
     iterations in ~500 s); declaring virtual_time, it iterates as fast as the
-    machine allows, and its declared state is saved with every iteration."""
+    machine allows (the real-time clock is never started, so nothing waits
+    for a deadline), and its declared state is saved with every iteration."""
+    from rigctl.runtime.clock import RealTimeClock
+
+    def refuse(self, period_s):
+        raise AssertionError("the real-time clock was started for a virtual-time driver")
+
+    monkeypatch.setattr(RealTimeClock, "start", refuse)
     target = short_target
     cfg = quick_rig_file(tmp_path, '[driver]\nname = "lab_rig:LabSimRig"\n')
     session = tmp_path / "s"
-    t0 = time.perf_counter()
     code = main(
         [
             "iterate",
@@ -165,12 +173,10 @@ def test_a_lab_simulation_iterates_in_virtual_time(tmp_path, capsys, lab_rig, sh
             "--no-monitor",
         ]
     )
-    elapsed = time.perf_counter() - t0
     out = json.loads(capsys.readouterr().out)
     assert code in (0, 1) and out["clock"] == "virtual" and out["iterations"] == 2
     duration = read_time_history(target, "/target").duration
     motion_s = 40.0 + out["iterations"] * duration  # identification + the plays, ramps aside
-    assert elapsed < 0.5 * motion_s, f"{elapsed:.1f} s for {motion_s:.0f} s of motion"
     (drv,) = lab_rig.INSTANCES
     assert drv.configured == 1 and drv.exchanges > motion_s * FS
     assert (session / "rig-state-0.pkl").exists()
