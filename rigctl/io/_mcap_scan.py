@@ -22,15 +22,16 @@ from typing import BinaryIO
 __all__ = [
     "MAGIC",
     "ChannelRec",
+    "ChunkReader",
     "Corrupt",
     "MessageRec",
     "MetadataRec",
     "ScanStats",
     "SchemaRec",
     "check_magic",
-    "read_footer",
-    "read_summary",
+    "chunk_payload",
     "scan",
+    "scan_top",
 ]
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -41,10 +42,11 @@ OP_SCHEMA = 0x03
 OP_CHANNEL = 0x04
 OP_MESSAGE = 0x05
 OP_CHUNK = 0x06
+OP_MESSAGE_INDEX = 0x07
+OP_STATISTICS = 0x0B
 OP_METADATA = 0x0C
 OP_DATA_END = 0x0F
 
-_FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
 # rigctl's chunks stay far below this (they close by time); a larger size is
 # a damaged length field, and believing it would allocate that much memory.
 _MAX_CHUNK_UNCOMPRESSED = 1 << 28
@@ -173,8 +175,21 @@ def _parse(opcode: int, body: memoryview):
     return None
 
 
-def _chunk_records(body: memoryview, offset: int) -> list:
-    """The records inside one chunk, after checking its CRC."""
+def chunk_payload(body: memoryview, offset: int) -> memoryview:
+    """The records of one chunk (decompressed), after checking its CRC.
+
+    Parameters
+    ----------
+    body : memoryview
+        The Chunk record after its opcode and length.
+    offset : int
+        Where the record starts in the file (bytes), for messages.
+
+    Raises
+    ------
+    Corrupt
+        For a damaged chunk.
+    """
     c = _Cursor(body)
     c.u64()  # message_start_time
     c.u64()  # message_end_time
@@ -211,6 +226,69 @@ def _chunk_records(body: memoryview, offset: int) -> list:
         raise Corrupt(f"chunk holds {len(raw)} bytes but declares {uncompressed_size}", offset)
     if crc and zlib.crc32(raw) != crc:
         raise Corrupt("chunk CRC mismatch (the chunk is damaged)", offset)
+    return raw
+
+
+class ChunkReader:
+    """Reads Chunk records one after another into one reused buffer.
+
+    An uncompressed chunk is read in pieces and each piece is added to the
+    CRC while it is still in the processor's cache: a chunk read whole and
+    checked after runs at the speed of main memory, several times slower
+    (``tools/bench/mcap_io.py``). Compressed chunks go through
+    :func:`chunk_payload`.
+    """
+
+    _PIECE = 1 << 17
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+
+    def read(self, f: BinaryIO, offset: int, length: int) -> memoryview:
+        """The records of the chunk at ``offset`` (record length ``length``),
+        CRC checked; valid until the next call. The file is left at the end
+        of the record.
+
+        Raises
+        ------
+        Corrupt
+            For a damaged or truncated chunk.
+        """
+        f.seek(offset + 9)
+        fixed = 8 + 8 + 8 + 4 + 4  # times, uncompressed size, CRC, compression length
+        head = f.read(min(length, fixed))
+        if len(head) < fixed:
+            raise Corrupt("chunk record too short", offset)
+        _t0, _t1, size, crc, name_len = struct.unpack("<QQQII", head)
+        if name_len:
+            return chunk_payload(memoryview(head + f.read(length - fixed)), offset)
+        tail = f.read(8)
+        if len(tail) < 8 or fixed + 8 > length:
+            raise Corrupt("chunk record too short", offset)
+        (records,) = struct.unpack("<Q", tail)
+        if records != length - fixed - 8:
+            raise Corrupt(f"field of {records} bytes runs past the end of its record", offset)
+        if size > _MAX_CHUNK_UNCOMPRESSED:
+            raise Corrupt(f"chunk claims {size} uncompressed bytes", offset)
+        if size != records:
+            raise Corrupt(f"chunk holds {records} bytes but declares {size}", offset)
+        if len(self._buf) < records:
+            self._buf = bytearray(records)  # a new one: views of the old stay valid
+        view = memoryview(self._buf)[:records]
+        check = 0
+        for a in range(0, records, self._PIECE):
+            piece = view[a : a + self._PIECE]
+            if f.readinto(piece) != len(piece):
+                raise Corrupt("file ends inside a chunk (truncated)", offset)
+            check = zlib.crc32(piece, check)
+        if crc and check != crc:
+            raise Corrupt("chunk CRC mismatch (the chunk is damaged)", offset)
+        return view
+
+
+def _chunk_records(body: memoryview, offset: int) -> list:
+    """The records inside one chunk, after checking its CRC."""
+    raw = chunk_payload(body, offset)
     out = []
     pos = 0
     while pos < len(raw):
@@ -234,30 +312,12 @@ def check_magic(f: BinaryIO) -> None:
         raise Corrupt("not an MCAP file (the first 8 bytes are not the MCAP magic)")
 
 
-def read_footer(f: BinaryIO) -> tuple[int, int] | None:
-    """``(summary_start, footer_offset)`` of a finished file, or None when the
-    file has no footer (unfinished, truncated)."""
-    size = os.fstat(f.fileno()).st_size
-    if size < 2 * len(MAGIC) + _FOOTER_LEN:
-        return None
-    f.seek(size - len(MAGIC) - _FOOTER_LEN)
-    tail = f.read(len(MAGIC) + _FOOTER_LEN)
-    if tail[-len(MAGIC) :] != MAGIC:
-        return None
-    opcode, length, summary_start, _offsets, _crc = struct.unpack_from("<BQQQI", tail, 0)
-    if opcode != OP_FOOTER or length != 20:
-        return None
-    footer_offset = size - len(MAGIC) - _FOOTER_LEN
-    if summary_start > footer_offset:
-        raise Corrupt(f"footer points to a summary at byte {summary_start}, past the footer")
-    return summary_start, footer_offset
-
-
 def _iter_top(
     f: BinaryIO, start: int, stop: int, strict: bool, stats: ScanStats, *, skip: tuple = ()
 ):
-    """Yield ``(offset, opcode, body)`` of the top-level records in ``[start, stop)``;
-    records with an opcode in ``skip`` are seeked over and yield no body."""
+    """Yield ``(offset, opcode, body, length)`` of the top-level records in
+    ``[start, stop)``; records with an opcode in ``skip`` are not read (body
+    None; the caller may read them, the next record is found regardless)."""
     pos = start
     f.seek(pos)
     while pos < stop:
@@ -282,11 +342,44 @@ def _iter_top(
             stats.stopped_at = pos
             return
         if opcode in skip:
-            f.seek(length, os.SEEK_CUR)
-            yield pos, opcode, None
+            yield pos, opcode, None, length
+            f.seek(pos + 9 + length)  # wherever the caller left the file
         else:
-            yield pos, opcode, memoryview(f.read(length))
+            yield pos, opcode, memoryview(f.read(length)), length
         pos += 9 + length
+
+
+def scan_top(
+    f: BinaryIO,
+    *,
+    strict: bool = True,
+    stats: ScanStats | None = None,
+    stop: int | None = None,
+    skip: tuple[int, ...] = (),
+) -> Iterator[tuple[int, int, memoryview | None, int]]:
+    """Yield ``(offset, opcode, body, length)`` of the top-level records of
+    the data section after the Header, ending before the DataEnd record;
+    chunks are not opened (see :func:`chunk_payload`, :class:`ChunkReader`),
+    records with an opcode in ``skip`` are not read (``body`` None).
+    ``strict``, ``stats`` and ``stop`` as for :func:`scan`."""
+    stats = stats if stats is not None else ScanStats()
+    check_magic(f)
+    end = os.fstat(f.fileno()).st_size if stop is None else stop
+    first = True
+    for offset, opcode, body, length in _iter_top(f, len(MAGIC), end, strict, stats, skip=skip):
+        if first:
+            if opcode != OP_HEADER:
+                raise Corrupt("the first record is not an MCAP Header", offset)
+            first = False
+            continue
+        if opcode in (OP_DATA_END, OP_FOOTER):
+            # A file without a summary has its footer right after DataEnd; a
+            # footer here means a writer that skipped DataEnd.
+            stats.reached_data_end = True
+            return
+        yield offset, opcode, body, length
+    if strict and not stats.reached_data_end:
+        raise Corrupt("the data section has no DataEnd record (unfinished file)")
 
 
 def scan(
@@ -317,25 +410,11 @@ def scan(
         which live outside chunks).
     """
     stats = stats if stats is not None else ScanStats()
-    check_magic(f)
-    end = os.fstat(f.fileno()).st_size if stop is None else stop
-    first = True
-    skip = () if chunks else (OP_CHUNK,)
-    for offset, opcode, body in _iter_top(f, len(MAGIC), end, strict, stats, skip=skip):
-        if first and opcode != OP_HEADER:
-            raise Corrupt("the first record is not an MCAP Header", offset)
-        first = False
-        if opcode == OP_DATA_END:
-            stats.reached_data_end = True
-            return
-        if opcode == OP_FOOTER:
-            # A file without a summary has its footer right after DataEnd; a
-            # footer here means a writer that skipped DataEnd.
-            stats.reached_data_end = True
-            return
+    skip = (OP_MESSAGE_INDEX,) if chunks else (OP_CHUNK, OP_MESSAGE_INDEX)
+    for offset, opcode, body, _ in scan_top(f, strict=strict, stats=stats, stop=stop, skip=skip):
+        if body is None:
+            continue
         if opcode == OP_CHUNK:
-            if not chunks:
-                continue
             try:
                 records = _chunk_records(body, offset)
             except Corrupt as exc:
@@ -356,27 +435,3 @@ def scan(
             continue
         if rec is not None:
             yield rec
-    if strict and not stats.reached_data_end:
-        raise Corrupt("the data section has no DataEnd record (unfinished file)")
-
-
-def read_summary(f: BinaryIO) -> tuple[dict[int, SchemaRec], dict[int, ChannelRec]] | None:
-    """Schemas and channels from the summary section of a finished file, or
-    None when the file has no footer or the footer names no summary."""
-    footer = read_footer(f)
-    if footer is None or footer[0] == 0:
-        return None
-    summary_start, footer_offset = footer
-    schemas: dict[int, SchemaRec] = {}
-    channels: dict[int, ChannelRec] = {}
-    for offset, opcode, body in _iter_top(f, summary_start, footer_offset, True, ScanStats()):
-        if opcode in (OP_SCHEMA, OP_CHANNEL):
-            try:
-                rec = _parse(opcode, body)
-            except Corrupt as exc:
-                raise Corrupt(f"summary: {exc.problem}", offset) from None
-            if isinstance(rec, SchemaRec):
-                schemas[rec.id] = rec
-            elif isinstance(rec, ChannelRec):
-                channels[rec.id] = rec
-    return schemas, channels

@@ -1,12 +1,16 @@
 """Message schemas of rigctl's MCAP files and the codec of sample blocks.
 
 Time histories are stored as Protobuf messages ``rigctl.SampleBlock``: one
-message per block of samples, each channel's samples as a packed repeated
-double. Packed doubles are the raw little-endian IEEE 754 bytes, so a block
-is encoded and decoded with numpy at memory speed and round-trips bit-exact
-(NaN and inf included), while any Protobuf decoder (Foxglove, Lichtblick, the
-``mcap`` readers with protobuf support) reads the same bytes from the schema
-stored in the file. The wire format is written here directly with numpy; the
+message per block of samples, the samples as one packed repeated double in
+the row-major order of :class:`rigctl.signals.TimeHistory` (sample by sample,
+channel after channel: layout ``time_history/2``), the channels' names and
+units alongside. Packed doubles are the raw little-endian IEEE 754 bytes, so
+a block is the bytes of its numpy array: it is encoded and decoded at memory
+speed and round-trips bit-exact (NaN and inf included), while any Protobuf
+decoder (Foxglove, Lichtblick, the ``mcap`` readers with protobuf support)
+reads the same bytes from the schema stored in the file. Files of layout
+``time_history/1`` (rigctl before 0.2: each channel's samples in its own
+packed field) are still read. The wire format is written here directly; the
 ``google.protobuf`` package only builds the schema (a FileDescriptorSet).
 
 Records (events, summaries, FRF data...) are JSON messages with a JSON Schema.
@@ -30,6 +34,7 @@ __all__ = [
     "LAYOUT_KEY",
     "LAYOUT_RECORDS",
     "LAYOUT_TIME_HISTORY",
+    "LAYOUT_TIME_HISTORY_READ",
     "RECORD_SCHEMA",
     "SAMPLE_BLOCK_SCHEMA_NAME",
     "BlockCodec",
@@ -43,7 +48,10 @@ __all__ = [
 #: Channel-metadata key naming what a topic holds, and its values. The suffix
 #: is the layout version: a reader refuses versions it does not know.
 LAYOUT_KEY = "rigctl.layout"
-LAYOUT_TIME_HISTORY = "time_history/1"
+LAYOUT_TIME_HISTORY = "time_history/2"
+#: Time-history layouts this version reads: /1 kept each channel's samples in
+#: ``ChannelSamples.values``, /2 keeps all of them in ``SampleBlock.samples``.
+LAYOUT_TIME_HISTORY_READ = ("time_history/1", LAYOUT_TIME_HISTORY)
 LAYOUT_RECORDS = "records/1"
 
 SAMPLE_BLOCK_SCHEMA_NAME = "rigctl.SampleBlock"
@@ -54,10 +62,11 @@ _F_START_TIME = 1  # double, s: time of the block's first sample
 _F_SAMPLE_RATE = 2  # double, Hz
 _F_FIRST_SAMPLE = 3  # uint64: index of the first sample in the record
 _F_N_SAMPLES = 4  # uint32: samples per channel in this block
-_F_CHANNELS = 5  # repeated ChannelSamples
+_F_CHANNELS = 5  # repeated ChannelSamples: names and units, in column order
+_F_SAMPLES = 6  # repeated double (packed): n_samples x n_channels, row-major (/2)
 _C_NAME = 1  # string
 _C_UNIT = 2  # string
-_C_VALUES = 3  # repeated double (packed)
+_C_VALUES = 3  # repeated double (packed): this channel's samples (/1 only)
 
 #: JSON Schema of a generic record topic: any JSON object.
 RECORD_SCHEMA: dict[str, Any] = {
@@ -122,6 +131,9 @@ def sample_block_descriptor() -> bytes:
         type_name=".rigctl.ChannelSamples",
         label=fdp.LABEL_REPEATED,
     )
+    block.field.add(
+        name="samples", number=_F_SAMPLES, type=fdp.TYPE_DOUBLE, label=fdp.LABEL_REPEATED
+    ).options.packed = True
     return descriptor_pb2.FileDescriptorSet(file=[file]).SerializeToString()
 
 
@@ -148,6 +160,10 @@ def _len_field(field: int, payload: bytes) -> bytes:
     return _tag(field, 2) + _varint(len(payload)) + payload
 
 
+def _string_field(field: int, text: str) -> bytes:
+    return _len_field(field, text.encode("utf-8")) if text else b""
+
+
 def _read_varint(buf: memoryview, pos: int, end: int) -> tuple[int, int]:
     result = 0
     shift = 0
@@ -165,14 +181,16 @@ def _read_varint(buf: memoryview, pos: int, end: int) -> tuple[int, int]:
 
 
 def _iter_fields(buf: memoryview, pos: int, end: int):
-    """Yield ``(field, wire_type, value, start, stop)``: ``value`` is the int for
-    varint/fixed fields, ``start:stop`` the payload of length-delimited ones."""
+    """Yield ``(field, wire_type, value, start, stop)``: ``value`` is the int
+    of a varint, ``start:stop`` the bytes of the value (the varint itself, the
+    fixed-size value, the payload of a length-delimited field)."""
     while pos < end:
         key, pos = _read_varint(buf, pos, end)
         field, wire = key >> 3, key & 7
         if wire == 0:
+            start = pos
             value, pos = _read_varint(buf, pos, end)
-            yield field, wire, value, pos, pos
+            yield field, wire, value, start, pos
         elif wire == 1:
             if pos + 8 > end:
                 raise WireError(f"field {field}: message ends inside a 64-bit value")
@@ -196,6 +214,8 @@ def _iter_fields(buf: memoryview, pos: int, end: int):
 _START_TAG = _tag(_F_START_TIME, 1)
 _FIRST_TAG = _tag(_F_FIRST_SAMPLE, 0)
 _N_TAG = _tag(_F_N_SAMPLES, 0)
+_pack_start = struct.Struct("<Bd").pack  # the start time's tag and value
+_START_KEY = _START_TAG[0]
 
 
 @dataclass
@@ -224,28 +244,21 @@ class DecodedBlock:
     samples: np.ndarray
 
 
-def decode_sample_block(data: bytes | memoryview, codec: BlockCodec | None = None) -> DecodedBlock:
-    """Decode one ``rigctl.SampleBlock`` message.
+def decode_sample_block(data: bytes | memoryview) -> DecodedBlock:
+    """Decode one ``rigctl.SampleBlock`` message field by field.
 
-    Parameters
-    ----------
-    data : bytes-like
-        The message.
-    codec : BlockCodec, optional
-        The codec of the expected channels: a channel whose bytes are laid out
-        exactly as this codec writes them is sliced without parsing (reading
-        speed depends on it); anything else is parsed field by field, so
-        other valid Protobuf encoders are read too.
+    Any valid Protobuf encoding of either layout is read (fields in any
+    order, defaults omitted, unknown fields skipped, values split over
+    several packed or unpacked fields). Bulk reading decodes messages laid
+    out alike together (:mod:`rigctl.io._mcap_blocks`) and comes here for
+    the others.
 
     Raises
     ------
     WireError
-        For a malformed message or channels whose sample counts differ.
+        For a malformed message, samples that do not fill the channels, or
+        channels whose sample counts differ.
     """
-    if codec is not None:
-        fast = codec.decode_fast(data)
-        if fast is not None:
-            return fast
     buf = memoryview(data).cast("B")
     start_time = 0.0
     sample_rate = 0.0
@@ -253,8 +266,8 @@ def decode_sample_block(data: bytes | memoryview, codec: BlockCodec | None = Non
     n_declared: int | None = None
     names: list[str] = []
     units: list[str] = []
-    columns: list[np.ndarray] = []
-    tail: bytes | None = None
+    columns: list[np.ndarray] = []  # layout /1
+    rows: list[np.ndarray] = []  # layout /2
     for field, wire, value, a, b in _iter_fields(buf, 0, len(buf)):
         if field == _F_START_TIME and wire == 1:
             start_time = struct.unpack_from("<d", buf, a)[0]
@@ -264,18 +277,9 @@ def decode_sample_block(data: bytes | memoryview, codec: BlockCodec | None = Non
             first_sample = value
         elif field == _F_N_SAMPLES and wire == 0:
             n_declared = value
+        elif field == _F_SAMPLES and wire in (1, 2):
+            rows.append(_doubles(buf, a, b, "samples"))
         elif field == _F_CHANNELS and wire == 2:
-            j = len(columns)
-            if codec is not None and n_declared is not None and j < codec.n_channels:
-                if tail is None:
-                    tail = _tag(_C_VALUES, 2) + _varint(8 * n_declared)
-                prefix = codec.heads[j] + tail
-                k = a + len(prefix)
-                if b - k == 8 * n_declared and buf[a:k] == prefix:
-                    names.append(codec.names[j])
-                    units.append(codec.units[j])
-                    columns.append(np.frombuffer(buf[k:b], dtype="<f8"))
-                    continue
             name, unit, parts = "", "", []
             for cf, cw, _cv, ca, cb in _iter_fields(buf, a, b):
                 try:
@@ -286,27 +290,58 @@ def decode_sample_block(data: bytes | memoryview, codec: BlockCodec | None = Non
                 except UnicodeDecodeError as exc:
                     raise WireError(f"channel text is not UTF-8: {exc}") from None
                 if cf == _C_VALUES and cw in (1, 2):
-                    if (cb - ca) % 8:
-                        raise WireError(f"channel {name!r}: packed doubles of {cb - ca} bytes")
-                    parts.append(np.frombuffer(buf[ca:cb], dtype="<f8"))
+                    parts.append(_doubles(buf, ca, cb, f"channel {name!r}"))
             names.append(name)
             units.append(unit)
             columns.append(parts[0] if len(parts) == 1 else np.concatenate(parts or [np.empty(0)]))
-    lengths = {c.size for c in columns}
-    if len(lengths) > 1:
-        detail = ", ".join(f"{n}: {c.size}" for n, c in zip(names, columns, strict=True))
-        raise WireError(f"channels of one block have different sample counts ({detail})")
-    n = lengths.pop() if lengths else 0
-    if n_declared is not None and n_declared != n:
-        raise WireError(f"block declares {n_declared} samples but its channels hold {n}")
-    samples = np.empty((n, len(columns)), dtype=np.float64)
-    for j, col in enumerate(columns):
-        samples[:, j] = col
+    n_chan = len(names)
+    if rows:
+        if any(c.size for c in columns):
+            raise WireError("block holds samples both per channel and in 'samples'")
+        flat = rows[0] if len(rows) == 1 else np.concatenate(rows)
+        if not n_chan or flat.size % n_chan:
+            raise WireError(f"{flat.size} samples do not fill {n_chan} channels")
+        samples = flat.reshape(-1, n_chan).astype(np.float64)
+    else:
+        lengths = {c.size for c in columns}
+        if len(lengths) > 1:
+            detail = ", ".join(f"{n}: {c.size}" for n, c in zip(names, columns, strict=True))
+            raise WireError(f"channels of one block have different sample counts ({detail})")
+        samples = np.empty((lengths.pop() if lengths else 0, n_chan), dtype=np.float64)
+        for j, col in enumerate(columns):
+            samples[:, j] = col
+    if n_declared is not None and n_declared != len(samples):
+        raise WireError(f"block declares {n_declared} samples but holds {len(samples)}")
     return DecodedBlock(start_time, sample_rate, first_sample, names, units, samples)
 
 
+def _doubles(buf: memoryview, a: int, b: int, what: str) -> np.ndarray:
+    if (b - a) % 8:
+        raise WireError(f"{what}: packed doubles of {b - a} bytes")
+    return np.frombuffer(buf[a:b], dtype="<f8")
+
+
+def _varint_fast(value: int) -> bytes:
+    """:func:`_varint` unrolled for the first-sample indices of a run (< 2**21
+    is 35 min at 1 kHz)."""
+    if value < 0x80:
+        return bytes((value,))
+    if value < 0x4000:
+        return bytes(((value & 0x7F) | 0x80, value >> 7))
+    if value < 0x200000:
+        return bytes(((value & 0x7F) | 0x80, ((value >> 7) & 0x7F) | 0x80, value >> 14))
+    return _varint(value)
+
+
 class BlockCodec:
-    """Encoder of ``rigctl.SampleBlock`` messages for one fixed channel list.
+    """Encoder of ``rigctl.SampleBlock`` messages (layout ``time_history/2``)
+    for one fixed channel list.
+
+    Everything in a message but the start time, the first sample's index and
+    the samples is the same for every block of a given length, so it is
+    assembled once per length; a message is then a short head
+    (:meth:`head`) followed by the bytes of the block's samples, which the
+    writer appends to its chunk without an intermediate copy.
 
     Parameters
     ----------
@@ -321,87 +356,37 @@ class BlockCodec:
         self.n_channels = len(names)
         self.names = list(names)
         self.units = list(units)
-        # The name/unit part of each ChannelSamples is the same in every block.
-        self.heads = [
-            _len_field(_C_NAME, n.encode()) + _len_field(_C_UNIT, u.encode())
+        # The ChannelSamples of a block (name and unit, no values) never change;
+        # empty strings are left out, as proto3 serializers do.
+        self._channels = b"".join(
+            _len_field(_F_CHANNELS, _string_field(_C_NAME, n) + _string_field(_C_UNIT, u))
             for n, u in zip(names, units, strict=True)
-        ]
-        self._rate = _tag(_F_SAMPLE_RATE, 1) + struct.pack("<d", self.sample_rate)
-        self._prefix_cache: dict[int, list[bytes]] = {}
-        self._prefix_total: dict[int, int] = {}
+        )
+        # The sample rate and the first sample's tag, between start time and index.
+        self._lead = _tag(_F_SAMPLE_RATE, 1) + struct.pack("<d", self.sample_rate) + _FIRST_TAG
+        self._tails: dict[int, bytes] = {}
 
-    def _prefixes(self, n: int) -> list[bytes]:
-        """Bytes before each channel's values in a block of ``n`` samples."""
-        cached = self._prefix_cache.get(n)
-        if cached is None:
-            values_head = _tag(_C_VALUES, 2) + _varint(8 * n)
-            chan_tag = _tag(_F_CHANNELS, 2)
-            cached = [
-                chan_tag + _varint(len(head) + len(values_head) + 8 * n) + head + values_head
-                for head in self.heads
-            ]
-            if len(self._prefix_cache) >= 64:  # block sizes vary only at the edges of a run
-                self._prefix_cache.clear()
-                self._prefix_total.clear()
-            self._prefix_cache[n] = cached
-            self._prefix_total[n] = sum(len(p) for p in cached)
-        return cached
+    def _tail(self, n: int) -> bytes:
+        """The bytes of a message of ``n`` samples between the first sample's
+        index and the samples themselves."""
+        tail = _N_TAG + _varint(n) + self._channels
+        tail += _tag(_F_SAMPLES, 2) + _varint(8 * n * self.n_channels)
+        if len(self._tails) >= 64:  # block sizes vary only at the edges of a run
+            self._tails.clear()
+        self._tails[n] = tail
+        return tail
+
+    def head(self, start_time: float, first_sample: int, n: int) -> bytes:
+        """The bytes of a message of ``n`` samples up to its samples: the
+        message is these followed by the bytes of the row-major little-endian
+        float64 samples, shape (n, n_channels)."""
+        tail = self._tails.get(n) or self._tail(n)
+        return _pack_start(_START_KEY, start_time) + self._lead + _varint_fast(first_sample) + tail
 
     def encode(self, start_time: float, first_sample: int, samples: np.ndarray) -> bytes:
         """Encode a block; ``samples`` is float64 of shape (n, n_channels)."""
-        n = samples.shape[0]
-        columns = np.ascontiguousarray(samples.T, dtype="<f8")
-        parts = [
-            _START_TAG,
-            struct.pack("<d", start_time),
-            self._rate,
-            _FIRST_TAG,
-            _varint(first_sample),
-            _N_TAG,
-            _varint(n),
-        ]
-        for prefix, column in zip(self._prefixes(n), columns, strict=True):
-            parts.append(prefix)
-            parts.append(column.data)
-        return b"".join(parts)
-
-    def decode_fast(self, data: bytes | memoryview) -> DecodedBlock | None:
-        """Decode a block laid out exactly as :meth:`encode` writes it, with
-        fixed offsets and no field loop; None for any other layout (then
-        :func:`decode_sample_block` parses it field by field)."""
-        buf = memoryview(data).cast("B")
-        size = len(buf)
-        if (
-            size < 22
-            or buf[0:1] != _START_TAG
-            or buf[9:18] != self._rate
-            or buf[18:19] != _FIRST_TAG
-        ):
-            return None
-        try:
-            first_sample, pos = _read_varint(buf, 19, size)
-            if buf[pos : pos + 1] != _N_TAG:
-                return None
-            n, pos = _read_varint(buf, pos + 1, size)
-        except WireError:
-            return None
-        prefixes = self._prefixes(n)
-        if size - pos != self._prefix_total[n] + 8 * n * self.n_channels:
-            return None
-        samples = np.empty((n, self.n_channels), dtype=np.float64)
-        width = 8 * n
-        for j, prefix in enumerate(prefixes):
-            k = pos + len(prefix)
-            if buf[pos:k] != prefix:
-                return None
-            pos = k + width
-            samples[:, j] = np.frombuffer(buf, "<f8", n, k)
-        start_time = struct.unpack_from("<d", buf, 1)[0]
-        return DecodedBlock(
-            start_time, self.sample_rate, first_sample, list(self.names), list(self.units), samples
-        )
-
-
+        values = np.ascontiguousarray(samples, dtype="<f8")
+        return self.head(start_time, first_sample, len(values)) + values.tobytes()
 
 
 def json_dumps_strict(obj: Any) -> str:

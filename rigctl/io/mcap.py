@@ -6,22 +6,25 @@ A file holds any number of topics of two kinds:
   samples (each channel a packed array of float64, bit-exact), with the sample
   rate, the channel descriptions (:meth:`rigctl.signals.Channel.to_dict`) and
   the time history's metadata in the MCAP channel's metadata;
-- **records**, JSON objects with a JSON Schema (events, summaries, metrics).
+- **records**, JSON objects with a JSON Schema (events, summaries, metrics);
+- **arrays**, one Protobuf message ``rigctl.Float64Array`` per named float64
+  array (the FRF of an identification).
 
 Writing: :func:`write_mcap` (from memory) and the streaming
-:class:`McapWriter` (chunks closed at least every ``chunk_period_s`` of data
-or wall time, so a killed writer loses at most the open chunk). Reading:
-:func:`read_time_history`, :func:`iter_blocks` (streaming, bounded memory),
-:func:`read_records`, :func:`list_topics`, :func:`describe_topics`,
-:func:`read_metadata`. Repair: :func:`recover`. Any file that is not a valid
-rigctl MCAP file raises :class:`rigctl.errors.FormatError` naming the file and
-the problem. The layout is documented in ``docs/formats.md``.
+:class:`McapWriter` (what is written is handed to the operating system at
+least every ``chunk_period_s`` of data or wall time, so a killed writer loses
+at most that). Reading: :func:`read_time_history` (all blocks decoded in
+bulk into one array), :func:`iter_blocks` (streaming, bounded memory),
+:func:`read_records`, :func:`read_arrays`, :func:`list_topics`,
+:func:`describe_topics`, :func:`read_metadata`. Repair: :func:`recover`.
+Any file that is not a valid rigctl MCAP file raises
+:class:`rigctl.errors.FormatError` naming the file and the problem. The
+layout is documented in ``docs/formats.md``.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -31,27 +34,17 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from rigctl.errors import FormatError, InputError, SignalError
+from rigctl.io._mcap_arrays import ARRAY_SCHEMA_NAME, decode_array
+from rigctl.io._mcap_blocks import OutOfOrder, assemble, assemble_sorted, iter_runs
 from rigctl.io._mcap_recover import RecoveryResult, recover
-from rigctl.io._mcap_scan import (
-    ChannelRec,
-    Corrupt,
-    MessageRec,
-    MetadataRec,
-    SchemaRec,
-    check_magic,
-    read_footer,
-    read_summary,
-    scan,
-)
+from rigctl.io._mcap_scan import ChannelRec, Corrupt, MessageRec, MetadataRec, scan
 from rigctl.io._mcap_schema import (
     LAYOUT_KEY,
-    LAYOUT_TIME_HISTORY,
-    SAMPLE_BLOCK_SCHEMA_NAME,
-    BlockCodec,
     WireError,
-    decode_sample_block,
 )
-from rigctl.io._mcap_writer import FILE_METADATA_NAME, McapWriter, TimeHistoryTopic, write_mcap
+from rigctl.io._mcap_summary import FileTopics
+from rigctl.io._mcap_write_all import write_mcap
+from rigctl.io._mcap_writer import FILE_METADATA_NAME, McapWriter, TimeHistoryTopic
 from rigctl.signals import Channel, TimeHistory
 
 __all__ = [
@@ -63,6 +56,7 @@ __all__ = [
     "describe_topics",
     "iter_blocks",
     "list_topics",
+    "read_arrays",
     "read_metadata",
     "read_records",
     "read_time_history",
@@ -82,7 +76,7 @@ class TopicInfo:
     Attributes
     ----------
     topic : str
-    kind : {"time_history", "records", "other"}
+    kind : {"time_history", "records", "arrays", "other"}
         ``other``: a topic rigctl did not write (kept, not interpreted).
     schema_name, schema_encoding, message_encoding : str
     sample_rate : float or None
@@ -134,107 +128,6 @@ def _open(path: str | Path) -> Iterator[BinaryIO]:
         f.close()
 
 
-class _Topics:
-    """Schemas and channels of a finished file, and the end of its data section."""
-
-    def __init__(self, f: BinaryIO, path: str | Path) -> None:
-        self.path = path
-        try:
-            check_magic(f)
-            footer = read_footer(f)
-            if footer is None:
-                raise Corrupt(
-                    "no MCAP footer: the file is unfinished or truncated (a writer that was "
-                    "killed?); `rigctl recover` rebuilds a readable file from it"
-                )
-            summary = read_summary(f)
-            # A summary may leave out the channels (they are optional there).
-            if summary is None or not summary[1]:
-                schemas: dict[int, SchemaRec] = {}
-                channels: dict[int, ChannelRec] = {}
-                for rec in scan(f, stop=footer[1]):
-                    if isinstance(rec, SchemaRec):
-                        schemas[rec.id] = rec
-                    elif isinstance(rec, ChannelRec):
-                        channels[rec.id] = rec
-                summary = (schemas, channels)
-        except Corrupt as exc:
-            raise FormatError(path, exc.problem) from None
-        self.schemas, self.channels = summary
-        self.data_end = footer[0] or footer[1]
-
-    def names(self) -> list[str]:
-        return [c.topic for c in self.channels.values()]
-
-    def by_topic(self, topic: str) -> ChannelRec:
-        for ch in self.channels.values():
-            if ch.topic == topic:
-                return ch
-        raise FormatError(
-            self.path, f"no topic {topic!r}; topics are {', '.join(self.names()) or '(none)'}"
-        )
-
-    def kind(self, ch: ChannelRec) -> str:
-        layout = ch.metadata.get(LAYOUT_KEY)
-        schema = self.schemas.get(ch.schema_id)
-        if layout == LAYOUT_TIME_HISTORY and schema is not None:
-            return "time_history"
-        if ch.message_encoding == "json":
-            return "records"
-        return "other"
-
-    def time_history(
-        self, topic: str | None
-    ) -> tuple[ChannelRec, float, tuple[Channel, ...], dict]:
-        """The channel of a time-history topic and its rate, channels, metadata."""
-        if topic is None:
-            found = [c for c in self.channels.values() if self.kind(c) == "time_history"]
-            if len(found) != 1:
-                raise FormatError(
-                    self.path,
-                    f"has {len(found)} time-history topics "
-                    f"({', '.join(c.topic for c in found) or 'none'}); name one with topic=... "
-                    f"(all topics: {', '.join(self.names()) or '(none)'})",
-                )
-            ch = found[0]
-        else:
-            ch = self.by_topic(topic)
-        schema = self.schemas.get(ch.schema_id)
-        layout = ch.metadata.get(LAYOUT_KEY)
-        if (
-            schema is None
-            or schema.name != SAMPLE_BLOCK_SCHEMA_NAME
-            or schema.encoding != "protobuf"
-            or ch.message_encoding != "protobuf"
-        ):
-            got = "no schema" if schema is None else f"schema {schema.name!r} ({schema.encoding})"
-            raise FormatError(
-                self.path,
-                f"topic {ch.topic!r} is not a rigctl time history: it has {got} and message "
-                f"encoding {ch.message_encoding!r}, expected {SAMPLE_BLOCK_SCHEMA_NAME!r} "
-                "(protobuf)",
-            )
-        if layout != LAYOUT_TIME_HISTORY:
-            raise FormatError(
-                self.path,
-                f"topic {ch.topic!r} has layout {layout!r}; this rigctl reads "
-                f"{LAYOUT_TIME_HISTORY!r}",
-            )
-        try:
-            rate = float(ch.metadata["sample_rate_hz"])
-            if not math.isfinite(rate) or rate <= 0:
-                raise ValueError(f"sample rate {rate!r} Hz is not finite and > 0")
-            chans = tuple(Channel.from_dict(d) for d in json.loads(ch.metadata["channels"]))
-            meta = json.loads(ch.metadata.get("metadata", "{}"))
-            if not isinstance(meta, dict):
-                raise ValueError("its metadata is not a JSON object")
-        except (KeyError, ValueError, TypeError, AttributeError) as exc:
-            raise FormatError(
-                self.path, f"topic {ch.topic!r}: bad channel metadata ({type(exc).__name__}: {exc})"
-            ) from None
-        return ch, rate, chans, meta
-
-
 def list_topics(path: str | Path) -> list[str]:
     """Names of all topics of a finished MCAP file, in the order declared.
 
@@ -244,14 +137,14 @@ def list_topics(path: str | Path) -> list[str]:
         When the file is not a finished MCAP file.
     """
     with _open(path) as f:
-        return _Topics(f, path).names()
+        return FileTopics(f, path).names()
 
 
 def describe_topics(path: str | Path) -> list[TopicInfo]:
     """A :class:`TopicInfo` per topic of a finished MCAP file."""
     out = []
     with _open(path) as f:
-        tp = _Topics(f, path)
+        tp = FileTopics(f, path)
         for ch in tp.channels.values():
             schema = tp.schemas.get(ch.schema_id)
             info = dict(
@@ -271,7 +164,9 @@ def describe_topics(path: str | Path) -> list[TopicInfo]:
 # -- reading ---------------------------------------------------------------------------
 
 
-def _messages(f: BinaryIO, path: str | Path, tp: _Topics, channel_id: int) -> Iterator[MessageRec]:
+def _messages(
+    f: BinaryIO, path: str | Path, tp: FileTopics, channel_id: int
+) -> Iterator[MessageRec]:
     """Messages of one channel in file order (strict: any damage is a FormatError)."""
     declared = tp.channels[channel_id]
     try:
@@ -285,31 +180,6 @@ def _messages(f: BinaryIO, path: str | Path, tp: _Topics, channel_id: int) -> It
                 )
     except Corrupt as exc:
         raise FormatError(path, exc.problem) from None
-
-
-def _blocks(
-    f: BinaryIO, path: str | Path, tp: _Topics, ch: ChannelRec, *, rate: float, chans: tuple
-) -> Iterator[StoredBlock]:
-    names = [c.name for c in chans]
-    codec = BlockCodec(rate, names, [c.unit for c in chans])
-    for i, msg in enumerate(_messages(f, path, tp, ch.id)):
-        try:
-            block = decode_sample_block(msg.data, codec)
-        except WireError as exc:
-            raise FormatError(path, f"topic {ch.topic!r}, block {i}: {exc}") from None
-        if block.names != names:
-            raise FormatError(
-                path,
-                f"topic {ch.topic!r}, block {i}: channels {block.names} differ from the "
-                f"topic's {names}",
-            )
-        if block.sample_rate != rate:
-            raise FormatError(
-                path,
-                f"topic {ch.topic!r}, block {i}: sample rate {block.sample_rate!r} Hz differs "
-                f"from the topic's {rate!r} Hz",
-            )
-        yield StoredBlock(block.first_sample, block.start_time, block.samples)
 
 
 def iter_blocks(path: str | Path, topic: str | None = None) -> Iterator[StoredBlock]:
@@ -332,9 +202,12 @@ def iter_blocks(path: str | Path, topic: str | None = None) -> Iterator[StoredBl
         For a file or topic that cannot be read (raised while iterating).
     """
     with _open(path) as f:
-        tp = _Topics(f, path)
+        tp = FileTopics(f, path)
         ch, rate, chans, _ = tp.time_history(topic)
-        yield from _blocks(f, path, tp, ch, rate=rate, chans=chans)
+        for run in iter_runs(f, path, ch, rate=rate, chans=chans, data_end=tp.data_end):
+            samples = run.samples()
+            for i in range(len(run.first)):
+                yield StoredBlock(int(run.first[i]), float(run.start[i]), samples[i])
 
 
 def read_time_history(
@@ -367,42 +240,29 @@ def read_time_history(
     if gaps not in ("nan", "error"):
         raise InputError(f"gaps must be 'nan' or 'error', got {gaps!r}")
     with _open(path) as f:
-        tp = _Topics(f, path)
+        tp = FileTopics(f, path)
         ch, rate, chans, meta = tp.time_history(topic)
-        blocks = list(_blocks(f, path, tp, ch, rate=rate, chans=chans))
-    blocks.sort(key=lambda b: b.first_sample)
-    if not blocks:
-        samples = np.zeros((0, len(chans)))
-        t0 = 0.0
-    else:
-        # The record starts at its first stored block (sample 0 unless damage
-        # cost the first chunk); its time is stored exactly in that block.
-        t0 = blocks[0].start_time
-        base = blocks[0].first_sample
-        parts: list[np.ndarray] = []
-        holes: list[list[float]] = []
-        pos = blocks[0].first_sample
-        for b in blocks:
-            if b.first_sample < pos:
-                raise FormatError(
-                    path,
-                    f"topic {ch.topic!r}: the block at sample {b.first_sample} overlaps the "
-                    f"previous one, which ends at sample {pos}",
-                )
-            if b.first_sample > pos:
-                if gaps == "error" or (b.first_sample - pos) / rate > _MAX_GAP_S:
-                    raise FormatError(
-                        path,
-                        f"topic {ch.topic!r}: samples {pos} to {b.first_sample - 1} are missing "
-                        f"({(b.first_sample - pos) / rate:.6g} s)",
-                    )
-                parts.append(np.full((b.first_sample - pos, len(chans)), np.nan))
-                holes.append([t0 + (pos - base) / rate, t0 + (b.first_sample - base) / rate])
-            parts.append(b.samples)
-            pos = b.first_sample + b.samples.shape[0]
-        samples = np.concatenate(parts, axis=0)
-        if holes:
-            meta = {**meta, "gaps": holes}
+        runs = iter_runs(f, path, ch, rate=rate, chans=chans, data_end=tp.data_end)
+        try:
+            samples, t0, holes = assemble(
+                runs, n_channels=len(chans), rate=rate, max_gap_s=_MAX_GAP_S, gaps=gaps,
+                messages=tp.message_counts.get(ch.id, 0), max_samples=tp.data_end // 8,
+                topic=ch.topic, path=path,
+            )  # fmt: skip
+        except OutOfOrder:
+            runs.close()
+            samples, t0, holes = assemble_sorted(
+                f,
+                path,
+                ch,
+                rate=rate,
+                chans=chans,
+                data_end=tp.data_end,
+                gaps=gaps,
+                max_gap_s=_MAX_GAP_S,
+            )
+    if holes:
+        meta = {**meta, "gaps": holes}
     try:
         return TimeHistory(rate, chans, samples, meta, start_time=t0, allow_nonfinite=True)
     except SignalError as exc:
@@ -427,7 +287,7 @@ def read_records(path: str | Path, topic: str, *, missing_ok: bool = False) -> l
         When the file cannot be read, lacks the topic, or the topic is not JSON.
     """
     with _open(path) as f:
-        tp = _Topics(f, path)
+        tp = FileTopics(f, path)
         if missing_ok and topic not in tp.names():
             return []
         ch = tp.by_topic(topic)
@@ -448,11 +308,47 @@ def read_records(path: str | Path, topic: str, *, missing_ok: bool = False) -> l
     return [r for _, _, r in out]
 
 
+def read_arrays(path: str | Path, topic: str) -> dict[str, np.ndarray]:
+    """The named arrays of an array topic (see :meth:`McapWriter.write_array`).
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        float64 arrays of the stored shapes, in file order.
+
+    Raises
+    ------
+    FormatError
+        When the file cannot be read, lacks the topic, the topic is not an
+        array topic, a message is malformed or a name appears twice.
+    """
+    with _open(path) as f:
+        tp = FileTopics(f, path)
+        ch = tp.by_topic(topic)
+        schema = tp.schemas.get(ch.schema_id)
+        if tp.kind(ch) != "arrays" or schema is None or schema.name != ARRAY_SCHEMA_NAME:
+            raise FormatError(
+                path,
+                f"topic {topic!r} is not an array topic (layout "
+                f"{ch.metadata.get(LAYOUT_KEY)!r}, schema {schema.name if schema else None!r})",
+            )
+        out: dict[str, np.ndarray] = {}
+        for i, msg in enumerate(_messages(f, path, tp, ch.id)):
+            try:
+                name, array = decode_array(msg.data)
+            except WireError as exc:
+                raise FormatError(path, f"topic {topic!r}, array {i}: {exc}") from None
+            if name in out:
+                raise FormatError(path, f"topic {topic!r}: array {name!r} appears twice")
+            out[name] = array
+    return out
+
+
 def read_metadata(path: str | Path) -> dict[str, Any]:
     """The file-level metadata given to :func:`write_mcap` / :class:`McapWriter`."""
     out: dict[str, Any] = {}
     with _open(path) as f:
-        tp = _Topics(f, path)
+        tp = FileTopics(f, path)
         try:
             for rec in scan(f, stop=tp.data_end, chunks=False):
                 if isinstance(rec, MetadataRec) and rec.name == FILE_METADATA_NAME:

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from rigctl.cli import main
+from rigctl.errors import FormatError
 from rigctl.io import write_time_history
 from rigctl.io.mcap import read_records, read_time_history, recover, write_mcap
 from rigctl.signals import Channel, TimeHistory
@@ -165,15 +166,22 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path):
     )
     try:
         deadline = time.monotonic() + 60
-        while not (out.exists() and out.stat().st_size > 0):
+        first = tmp_path / "first.mcap"
+        # The header is on disk from the start, the samples from the first
+        # hand-over: what the file holds then (d_first, s of data) anchors the
+        # run's data clock to the wall clock.
+        while True:
             assert proc.poll() is None, proc.stderr.read().decode()
             assert time.monotonic() < deadline, "recording never started"
+            if out.exists():
+                t_first = time.monotonic()
+                first.write_bytes(out.read_bytes())
+                try:
+                    recover(first, tmp_path / "first-fixed.mcap")
+                    break
+                except FormatError:  # no message handed over yet
+                    pass
             time.sleep(0.01)
-        # The file reaches the disk with its first chunk: what it holds then
-        # (d_first, s of data) anchors the run's data clock to the wall clock.
-        t_first = time.monotonic()
-        first = tmp_path / "first.mcap"
-        first.write_bytes(out.read_bytes())
         time.sleep(3.4)  # mid-chunk: the worst case loses nearly a whole open chunk
         t_kill = time.monotonic()
         proc.send_signal(signal.SIGKILL)
@@ -183,7 +191,6 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path):
             proc.kill()
             proc.wait()
     assert proc.returncode == -signal.SIGKILL
-    recover(first, tmp_path / "first-fixed.mcap")
     d_first = read_time_history(tmp_path / "first-fixed.mcap", "/samples").duration
     fixed = tmp_path / "fixed.mcap"
     recover(out, fixed)

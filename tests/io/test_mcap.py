@@ -109,9 +109,11 @@ def test_streaming_writer_round_trip_and_iter_blocks(tmp_path):
         for i in range(0, 3000, 40):
             w.write_block(h, i / 1000.0, th.samples[i : i + 40])
         w.write_record("/events", {"type": "warning", "time_s": 1.5, "reason": "test"})
-    # 40-ms blocks reach the 0.25-s period after 7 blocks: 75 blocks, 10 closed
-    # chunks (the last 5 blocks go out with close()).
-    assert w.chunks_flushed == 75 // 7
+    # 40-ms blocks reach the 0.25-s period after 7 blocks: 75 blocks, 10
+    # hand-overs (the last 5 blocks go out with close()), all into one chunk
+    # that grew in place (192 kB of samples, below the 1-MiB chunk size).
+    assert w.hand_overs == 75 // 7
+    assert w.chunks == 1
     back = M.read_time_history(path, "/samples")
     assert _bits_equal(back.samples, th.samples)
     blocks = list(M.iter_blocks(path, "/samples"))
@@ -198,69 +200,104 @@ def test_official_reader_and_protobuf_decode_every_message(tmp_path):
     schema = decoded["/samples"][0][0]
     assert (schema.name, schema.encoding) == ("rigctl.SampleBlock", "protobuf")
     cls = _protobuf_class(schema.data)
-    columns = []
+    blocks = []
     for _, _channel, message in decoded["/samples"]:
         pb = cls.FromString(message.data)
         assert [c.name for c in pb.channels] == list(th.names)
         assert [c.unit for c in pb.channels] == [c.unit for c in th.channels]
-        assert pb.sample_rate == 1000.0 and pb.n_samples == len(pb.channels[0].values)
+        assert all(len(c.values) == 0 for c in pb.channels)  # layout /2: in .samples
+        assert pb.sample_rate == 1000.0 and len(pb.samples) == pb.n_samples * len(th.names)
         assert message.log_time == round(pb.start_time * 1e9)
-        columns.append(np.array([list(c.values) for c in pb.channels]).T)
-    assert _bits_equal(np.concatenate(columns), th.samples)
+        assert pb.first_sample == sum(len(b) for b in blocks)
+        blocks.append(np.array(pb.samples).reshape(pb.n_samples, len(th.names)))
+    assert _bits_equal(np.concatenate(blocks), th.samples)
     meta = decoded["/samples"][0][1].metadata
+    assert meta["rigctl.layout"] == "time_history/2"
     assert json.loads(meta["channels"]) == [c.to_dict() for c in th.channels]
     assert float(meta["sample_rate_hz"]) == 1000.0
 
 
-def test_blocks_encoded_by_protobuf_itself_are_read(tmp_path):
-    """A file from another writer: fields in another order, defaults omitted."""
+@pytest.mark.parametrize("layout", ["time_history/1", "time_history/2"])
+def test_blocks_encoded_by_protobuf_itself_are_read(tmp_path, layout):
+    """A file from another writer (the official one, blocks serialized by the
+    protobuf package): defaults omitted, so the first block, at 0 s and
+    sample 0, is laid out unlike the others, and 1-sample blocks at the end."""
     cls = _protobuf_class(sample_block_descriptor())
-    x = np.random.default_rng(5).standard_normal((50, 2))
+    x = np.random.default_rng(5).standard_normal((102, 2))
     path = tmp_path / "foreign.mcap"
     with open(path, "wb") as f:
         w = Writer(f)
         w.start()
         sid = w.register_schema("rigctl.SampleBlock", "protobuf", sample_block_descriptor())
         meta = {
-            "rigctl.layout": "time_history/1",
+            "rigctl.layout": layout,
             "sample_rate_hz": "200.0",
             "channels": json.dumps([{"name": "a", "unit": "m"}, {"name": "b"}]),
         }
         cid = w.register_channel("/samples", "protobuf", sid, meta)
-        for i in range(0, 50, 25):
+        for i, j in [(0, 25), (25, 50), (50, 75), (75, 100), (100, 101), (101, 102)]:
             pb = cls(start_time=i / 200.0, sample_rate=200.0, first_sample=i)
-            pb.channels.add(name="a", unit="m", values=x[i : i + 25, 0])
-            pb.channels.add(name="b", values=x[i : i + 25, 1])
+            if layout == "time_history/1":
+                pb.channels.add(name="a", unit="m", values=x[i:j, 0])
+                pb.channels.add(name="b", values=x[i:j, 1])
+            else:
+                pb.n_samples = j - i
+                pb.channels.add(name="a", unit="m")
+                pb.channels.add(name="b")
+                pb.samples.extend(x[i:j].ravel())
             w.add_message(cid, i * 5_000_000, pb.SerializeToString(), i * 5_000_000)
         w.finish()
     back = M.read_time_history(path)
     assert _bits_equal(back.samples, x) and back.sample_rate == 200.0
     assert back.channels == (Channel("a", "m"), Channel("b"))
+    blocks = list(M.iter_blocks(path))
+    assert [b.first_sample for b in blocks] == [0, 25, 50, 75, 100, 101]
+    assert all(_bits_equal(b.samples, x[b.first_sample : b.first_sample + len(b.samples)])
+               for b in blocks)  # fmt: skip
 
 
-def test_decoder_generic_path_matches_fast_path():
+def test_codec_writes_what_the_protobuf_package_writes():
+    """rigctl's hand-written encoder against the protobuf package's own
+    serializer of the schema stored in the file: the same bytes (but for a
+    zero first index, which rigctl writes and proto3 leaves out)."""
+    cls = _protobuf_class(sample_block_descriptor())
     codec = BlockCodec(1000.0, ["a", "b", "c"], ["m", "N", ""])
     x = np.random.default_rng(6).standard_normal((17, 3))
-    data = codec.encode(0.25, 250, x)
-    fast, slow = decode_sample_block(data, codec), decode_sample_block(data)
-    assert codec.decode_fast(data) is not None
-    # An unknown field (number 15, varint) is skipped, as Protobuf requires;
-    # the fixed-offset path must notice the layout change and step aside.
-    extended = data + bytes([15 << 3, 42])
-    assert codec.decode_fast(extended) is None
-    for d in (fast, slow, decode_sample_block(extended, codec)):
+    for first in (0, 1, 127, 128, 16_383, 16_384, 2**21, 2**40):
+        pb = cls(start_time=0.25, sample_rate=1000.0, first_sample=first, n_samples=17)
+        for name, unit in zip("abc", ["m", "N", ""], strict=True):
+            pb.channels.add(name=name, unit=unit)
+        pb.samples.extend(x.ravel())
+        ours = codec.encode(0.25, first, x)
+        assert cls.FromString(ours) == pb
+        assert first == 0 or ours == pb.SerializeToString()
+        d = decode_sample_block(codec.encode(0.25, first, x))
         assert _bits_equal(d.samples, x)
-        assert (d.start_time, d.sample_rate, d.first_sample) == (0.25, 1000.0, 250)
+        assert (d.start_time, d.sample_rate, d.first_sample) == (0.25, 1000.0, first)
         assert d.names == ["a", "b", "c"] and d.units == ["m", "N", ""]
 
 
-def test_decoder_rejects_inconsistent_block_lengths():
-    short = BlockCodec(10.0, ["b"], [""]).encode(0.0, 0, np.zeros((3, 1)))
-    data = BlockCodec(10.0, ["a"], [""]).encode(0.0, 0, np.zeros((4, 1)))
-    # Append a fourth channel field with only 3 samples.
-    tail = short[short.index(b"\x2a") :]
+def test_decoder_rejects_inconsistent_blocks():
+    cls = _protobuf_class(sample_block_descriptor())
+    v1 = cls(n_samples=4)
+    v1.channels.add(name="a", values=[0.0] * 4)
+    v1.channels.add(name="b", values=[0.0] * 3)
     with pytest.raises(WireError, match=r"different sample counts \(a: 4, b: 3\)"):
-        decode_sample_block(data + tail)
+        decode_sample_block(v1.SerializeToString())
+    v2 = cls(n_samples=2, samples=[1.0, 2.0, 3.0])
+    v2.channels.add(name="a")
+    v2.channels.add(name="b")
+    with pytest.raises(WireError, match="3 samples do not fill 2 channels"):
+        decode_sample_block(v2.SerializeToString())
+    v2.samples.append(4.0)
+    v2.n_samples = 3
+    with pytest.raises(WireError, match="block declares 3 samples but holds 2"):
+        decode_sample_block(v2.SerializeToString())
+    v2.n_samples = 2
+    v2.channels[0].values.append(1.0)
+    with pytest.raises(WireError, match="both per channel and in 'samples'"):
+        decode_sample_block(v2.SerializeToString())
+    data = BlockCodec(10.0, ["a"], [""]).encode(0.0, 0, np.zeros((4, 1)))
     with pytest.raises(WireError, match="runs past the message end"):
         decode_sample_block(data[:-3])
 

@@ -1,8 +1,10 @@
-"""Chunk flushing of the streaming writer, recovery of broken files (including
-a writer killed with SIGKILL) and the ``rigctl recover`` command."""
+"""Hand-overs and chunks of the streaming writer, recovery of broken files
+(including a writer killed with SIGKILL, and one killed inside a hand-over)
+and the ``rigctl recover`` command."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -18,6 +20,7 @@ from mcap.reader import make_reader
 from rigctl.cli import main
 from rigctl.errors import FormatError, InputError
 from rigctl.io import mcap as M
+from rigctl.io._mcap_writer import DEFAULT_CHUNK_SIZE
 
 RATE = 1000.0
 
@@ -113,9 +116,13 @@ def test_sigkilled_writer_flushes_by_wall_time_when_data_is_slow(tmp_path):
 
 
 def _chunked_file(tmp_path, n_blocks=50, block=20, period=0.1):
+    # chunk_size=0: every hand-over closes a chunk, so that damage can be put
+    # at chunk boundaries.
     path = tmp_path / "chunked.mcap"
     x = np.random.default_rng(7).standard_normal((n_blocks * block, 2))
-    with M.McapWriter(path, {"k": 1}, chunk_period_s=period, clock=None, block_period_s=None) as w:
+    with M.McapWriter(
+        path, {"k": 1}, chunk_period_s=period, clock=None, block_period_s=None, chunk_size=0
+    ) as w:
         h = w.add_time_history_topic("/samples", RATE, ["a", "b"])
         for i in range(n_blocks):
             w.write_block(h, i * block / RATE, x[i * block : (i + 1) * block])
@@ -126,30 +133,37 @@ def _chunked_file(tmp_path, n_blocks=50, block=20, period=0.1):
     return path, x, chunks
 
 
-def test_chunks_close_on_data_time(tmp_path):
+def test_hand_overs_on_data_time(tmp_path):
     _, _, chunks = _chunked_file(tmp_path)
-    # 20-ms blocks and 0.1-s chunks: 5 blocks (100 ms of data) per chunk.
+    # 20-ms blocks and 0.1-s hand-overs, each closing a chunk: 5 blocks (100 ms
+    # of data) per chunk.
     assert len(chunks) == 10
     for c in chunks:
         assert c.message_end_time - c.message_start_time == 80_000_000
 
 
-def test_chunks_close_on_wall_time(tmp_path):
+def test_hand_overs_on_wall_time(tmp_path):
     now = [100.0]
-    w = M.McapWriter(tmp_path / "w.mcap", chunk_period_s=0.5, clock=lambda: now[0])
+    path = tmp_path / "w.mcap"
+    w = M.McapWriter(path, chunk_period_s=0.5, clock=lambda: now[0])
     h = w.add_time_history_topic("/samples", RATE, ["a"])
+    sizes = []
     for i in range(6):
         now[0] += 0.3  # wall time runs, data time hardly moves
         w.write_block(h, i / RATE, np.ones((1, 1)))
-    assert w.chunks_flushed == 3
+        sizes.append(path.stat().st_size)
+    assert w.hand_overs == 3
+    # The file grows at each hand-over (blocks 1, 3 and 5), and only then.
+    assert [b > a for a, b in itertools.pairwise(sizes)] == [1, 0, 1, 0, 1]
     now[0] += 0.6
-    w.poll()  # nothing pending: nothing to close
-    assert w.chunks_flushed == 3
+    w.poll()  # nothing pending: nothing to hand over
+    assert w.hand_overs == 3
     w.write_record("/events", {"type": "state"})
     now[0] += 0.6
     w.poll()
-    assert w.chunks_flushed == 4
+    assert w.hand_overs == 4 and w.chunks == 0  # one chunk, still growing
     w.close()
+    assert w.chunks == 1 and len(M.read_time_history(path).samples) == 6
 
 
 @pytest.mark.parametrize("where", ["chunk_end", "mid_chunk", "mid_header"])
@@ -258,9 +272,12 @@ def test_streaming_memory_does_not_grow_with_record_length(tmp_path):
         return lambda: sum(1 for _ in M.iter_blocks(tmp_path / f"{seconds}.mcap"))
 
     write(5)()  # warm up imports and caches outside the measurement
-    short, long = _peak_bytes(write(20)), _peak_bytes(write(200))
-    # 9x more data (7.2 MB more samples); only the summary's chunk index grows
-    # (about 0.5 kB per 0.5-s chunk, 360 more chunks).
-    assert long - short < 400_000
-    assert _peak_bytes(read(200)) < 2 * _peak_bytes(read(20)) + 50_000
-    assert _peak_bytes(read(200)) < 1_000_000
+    short, long = _peak_bytes(write(60)), _peak_bytes(write(200))
+    # 3.3x more data (9 MB more samples); only the summary's chunk index grows
+    # (some 100 bytes per 1-MiB chunk).
+    assert long - short < 100_000
+    assert long < 200_000  # the writer holds 0.5 s of data (32 kB), not a chunk
+    # Reading holds a chunk (1 MiB) and the decoded blocks of one or two runs
+    # of messages in it, whatever the length of the record.
+    assert _peak_bytes(read(200)) < _peak_bytes(read(60)) + 100_000
+    assert _peak_bytes(read(200)) < 3.5 * DEFAULT_CHUNK_SIZE
