@@ -15,8 +15,12 @@ taken from the configuration may instead be scaled down to fit
 own), and that is always reported in :attr:`Identification.notices`.
 
 The result is stored in one MCAP file (:func:`save_identification`): the FRF
-and its coherence as a record on ``/frf``, the settings on ``/settings``, the
-raw excitation on ``/excitation`` and the measured response on ``/response``.
+as a record on ``/frf`` (channel names, estimator, settings) with its arrays
+(frequencies, ``H``, coherences) as float64 array messages on
+``/frf/arrays``, the settings on ``/settings``, the raw excitation on
+``/excitation`` and the measured response on ``/response``. Files of the
+first format, with the arrays as JSON lists inside the ``/frf`` record, are
+still read by :func:`load_frf`.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FIT_MARGIN",
+    "FRF_ARRAYS_TOPIC",
     "Identification",
     "IdentifySettings",
     "identify_rig",
@@ -57,6 +62,7 @@ __all__ = [
 #: Fraction of the tightest actuator limit a fitted excitation level may use.
 FIT_MARGIN = 0.8
 FRF_TOPIC = "/frf"
+FRF_ARRAYS_TOPIC = "/frf/arrays"
 SETTINGS_TOPIC = "/settings"
 EXCITATION_TOPIC = "/excitation"
 RESPONSE_TOPIC = "/response"
@@ -283,6 +289,31 @@ def identify_rig(
     return Identification(frf, ex.drive, response, used, notices)
 
 
+def _frf_record(frf: FrequencyResponse) -> dict[str, Any]:
+    """The ``/frf`` record: everything but the arrays, which go to :data:`FRF_ARRAYS_TOPIC`."""
+    return {
+        "input_names": list(frf.input_names), "output_names": list(frf.output_names),
+        "estimator": frf.estimator, "settings": dict(frf.settings),
+        "n_averages": int(frf.n_averages), "arrays": FRF_ARRAYS_TOPIC,
+    }  # fmt: skip
+
+
+def _frf_arrays(frf: FrequencyResponse) -> dict[str, np.ndarray]:
+    """The arrays of an FRF; complex ``H`` as a trailing ``[re, im]`` axis,
+    which is exactly the memory of a complex128 array."""
+    H = np.ascontiguousarray(frf.H, dtype=np.complex128)
+    out = {
+        "freq_hz": frf.freq_hz,
+        "H": H.view(np.float64).reshape(*H.shape, 2),
+        "coherence": frf.coherence,
+    }
+    for name in ("ordinary_coherence", "partial_coherence"):
+        val = getattr(frf, name)
+        if val is not None:
+            out[name] = val
+    return out
+
+
 def save_identification(path: str | Path, ident: Identification) -> Path:
     """Write the FRF, settings, excitation and response to one MCAP file.
 
@@ -296,20 +327,56 @@ def save_identification(path: str | Path, ident: Identification) -> Path:
         write_mcap(
             tmp,
             {EXCITATION_TOPIC: ident.excitation, RESPONSE_TOPIC: ident.response},
-            records={FRF_TOPIC: [ident.frf.to_dict()],
+            records={FRF_TOPIC: [_frf_record(ident.frf)],
                      SETTINGS_TOPIC: [{**ident.settings, "notices": list(ident.notices)}]},
+            arrays={FRF_ARRAYS_TOPIC: _frf_arrays(ident.frf)},
             metadata={"created_by": "rigctl identify", "kind": "frf"},
         )  # fmt: skip
     return Path(path)
 
 
+def _frf_from_arrays(p: Path, record: dict[str, Any]) -> FrequencyResponse:
+    from rigctl.io.mcap import list_topics, read_arrays
+
+    topic = record.get("arrays")
+    if not isinstance(topic, str) or topic not in list_topics(p):
+        raise FormatError(p, f"{FRF_TOPIC} names array topic {topic!r}, which the file lacks")
+    arrays = read_arrays(p, topic)
+    missing = {"freq_hz", "H", "coherence"} - set(arrays)
+    if missing:
+        raise FormatError(p, f"{topic} lacks the arrays {sorted(missing)}")
+    h = arrays["H"]
+    if h.ndim != 4 or h.shape[-1] != 2:
+        raise FormatError(p, f"{topic}: H must have shape (outputs, inputs, n_f, 2), got {h.shape}")
+    unknown = set(record) - {"input_names", "output_names", "estimator", "settings",
+                             "n_averages", "arrays"}  # fmt: skip
+    if unknown:
+        raise FormatError(p, f"{FRF_TOPIC} record has unknown keys {sorted(unknown)}")
+    try:
+        return FrequencyResponse(
+            freq_hz=arrays["freq_hz"], H=np.ascontiguousarray(h).view(np.complex128)[..., 0],
+            coherence=arrays["coherence"], input_names=tuple(record["input_names"]),
+            output_names=tuple(record["output_names"]),
+            estimator=str(record.get("estimator", "H1")),
+            settings=dict(record.get("settings") or {}),
+            n_averages=int(record.get("n_averages", 0)),
+            ordinary_coherence=arrays.get("ordinary_coherence"),
+            partial_coherence=arrays.get("partial_coherence"),
+        )  # fmt: skip
+    except KeyError as exc:
+        raise FormatError(p, f"{FRF_TOPIC} record is missing {exc}") from None
+
+
 def load_frf(path: str | Path) -> FrequencyResponse:
-    """Read the FRF of a file written by :func:`save_identification`.
+    """Read the FRF of a file written by :func:`save_identification` (either
+    format: arrays on :data:`FRF_ARRAYS_TOPIC`, or as JSON lists in the
+    ``/frf`` record as the first format had them).
 
     Raises
     ------
     FormatError
-        When the file is not MCAP or holds no ``/frf`` record.
+        When the file is not MCAP, holds no ``/frf`` record, or its arrays are
+        missing or inconsistent.
     """
     from rigctl.io.mcap import list_topics, read_records
 
@@ -322,6 +389,8 @@ def load_frf(path: str | Path) -> FrequencyResponse:
     if len(records) != 1:
         raise FormatError(p, f"{FRF_TOPIC} must hold one record, found {len(records)}")
     try:
-        return FrequencyResponse.from_dict(records[0])
+        if "H" in records[0]:  # the first format
+            return FrequencyResponse.from_dict(records[0])
+        return _frf_from_arrays(p, records[0])
     except InputError as exc:
         raise FormatError(p, f"{FRF_TOPIC}: {exc}") from None

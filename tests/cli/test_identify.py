@@ -25,7 +25,7 @@ def test_identify_writes_the_frf_coherence_and_raw_data(tmp_path, capsys):
                  "--config", str(quick_rig_file(tmp_path)), "--plot", str(png), "--json"])
     s = json.loads(capsys.readouterr().out)
     assert code == 0
-    assert set(list_topics(out)) == {"/frf", "/settings", "/excitation", "/response"}
+    assert set(list_topics(out)) == {"/frf", "/frf/arrays", "/settings", "/excitation", "/response"}
     frf = load_frf(out)
     assert frf.input_names == ("middle_drive", "rear_drive")
     assert frf.H.shape == (9, 2, 2001)  # every measured channel, 4 s at 1 kHz
