@@ -15,7 +15,9 @@ them into a trip.
 from __future__ import annotations
 
 __all__ = [
+    "CapabilityError",
     "ConfigError",
+    "DriveJoinError",
     "DriveLimitError",
     "DriverDependencyError",
     "DriverError",
@@ -98,6 +100,26 @@ class DriveLimitError(InputError):
         super().__init__(message)
 
 
+class DriveJoinError(DriveLimitError):
+    """A drive refused because an end of it is not at rest: the ramp in
+    ends, and the ramp out starts, at rest, so joining them to a moving
+    drive sample would exceed the acceleration limit (or, with the ``"ramp"``
+    join policy, bringing that end to rest would leave the stroke).
+
+    Attributes
+    ----------
+    end : str
+        ``"start"`` or ``"end"``.
+    velocity_m_s : float
+        The drive's velocity at that end (m/s).
+    """
+
+    def __init__(self, message: str, *, end: str, velocity_m_s: float, **kw: object) -> None:
+        self.end = end
+        self.velocity_m_s = velocity_m_s
+        super().__init__(message, **kw)  # type: ignore[arg-type]
+
+
 class SafetyError(RigctlError, RuntimeError):
     """A safety condition that ended a run (a trip, an abort)."""
 
@@ -111,19 +133,33 @@ class DriverError(RigctlError, RuntimeError):
     """A driver could not be set up or used (outside the real-time cycle)."""
 
 
-class DriverNotFoundError(DriverError, LookupError):
-    """No driver is registered under the requested name or import path."""
+class DriverNotFoundError(DriverError, ConfigError, LookupError):
+    """No driver is registered under the requested name or import path.
+
+    A configuration error (``driver.name`` names nothing): the CLI exits 2.
+    """
 
 
-class DriverDependencyError(DriverError, ImportError):
+class DriverDependencyError(DriverError, ConfigError, ImportError):
     """A driver's optional dependency is not installed.
 
     Example: ``driver = "analog"`` with ``backend = "nidaqmx"`` when the
     ``nidaqmx`` package is missing. The message names the driver, the module
-    and the cause.
+    and the cause. A configuration error of this machine: the CLI exits 2.
     """
 
 
 class DriverStateError(DriverError):
     """A lifecycle transition that is not allowed from the current state
     (for example ``activate()`` on an UNCONFIGURED driver)."""
+
+
+class CapabilityError(InputError, DriverError):
+    """A request the driver cannot honour because it does not declare the
+    capability (see :class:`drivers.base.Capabilities`); raised before the
+    driver is activated, so nothing has moved. The CLI exits 2.
+
+    Examples: ``rigctl play --virtual`` on the CAN driver (its rig runs on the
+    wall clock: a loop that does not sleep would play the drive faster than
+    real time); ``rewind()`` on a driver that cannot take cycles back.
+    """

@@ -5,10 +5,13 @@ Backends (``[driver.settings] backend``):
 
 ``sim`` (default)
     :class:`drivers.analog.sim_daq.SimDaqBackend`, the simulated rig behind a
-    pretend card with quantising converters.
+    pretend card with quantising converters; virtual time.
 ``nidaqmx``
     :class:`drivers.analog.nidaqmx_backend.NidaqmxBackend`, hardware-timed
     NI-DAQmx tasks (optional dependency ``rigctl[nidaqmx]``).
+
+A backend declares ``virtual_time`` and ``hardware_timed`` (class
+attributes); the driver's :class:`~drivers.base.Capabilities` are those.
 
 Calibrations: each measured channel's ``calibration`` (volts -> units) from
 the rig file, each actuator's from ``ao_calibration`` (volts -> m). For the
@@ -33,7 +36,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from drivers.analog.calibration import Calibration, CalibrationSet, default_calibration
-from drivers.base import Frame, RigDriver, State, Status
+from drivers.base import Capabilities, Frame, RigDriver, State, Status
 from rigctl.config import CalibrationConfig, RigConfig, format_validation_error
 from rigctl.errors import ConfigError
 
@@ -45,7 +48,7 @@ ANALOG_BACKENDS = ("sim", "nidaqmx")
 class AnalogSettings(BaseModel):
     """``[driver.settings]`` of an analog rig (times in s, voltages in V)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     backend: Literal["sim", "nidaqmx"] = "sim"
     device: str = Field("Dev1", min_length=1, description="DAQ device name")
@@ -56,9 +59,10 @@ class AnalogSettings(BaseModel):
         default_factory=dict, description="actuator name -> volts-to-metres calibration"
     )
     terminal_config: Literal["default", "rse", "nrse", "diff", "pseudo_diff"] = "default"
-    buffer_samples: int = Field(10000, ge=2, description="DAQmx task buffer per channel")
-    prefill_samples: int = Field(4, ge=1, description="AO samples primed before start")
-    timeout_s: float = Field(1.0, gt=0, description="DAQmx read/write timeout")
+    buffer_samples: int = Field(10000, ge=2, le=10_000_000,
+                                description="DAQmx task buffer per channel")
+    prefill_samples: int = Field(4, ge=1, le=10_000, description="AO samples primed before start")
+    timeout_s: float = Field(1.0, gt=0, le=60.0, description="DAQmx read/write timeout")
     adc_bits: int = Field(16, ge=0, le=32, description="input resolution (rail detection, sim)")
     dac_bits: int = Field(16, ge=0, le=32, description="output resolution (sim)")
     plant: dict[str, Any] = Field(default_factory=dict, description="sim: SimulatedRig settings")
@@ -68,7 +72,8 @@ def _parse(settings: Mapping[str, Any]) -> AnalogSettings:
     try:
         return AnalogSettings.model_validate(dict(settings))
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, "driver.settings (analog driver)")) from None
+        raise ConfigError(format_validation_error(exc, "driver.settings (analog driver)",
+                                                  model=AnalogSettings)) from None
 
 
 class AnalogDriver(RigDriver):
@@ -111,7 +116,12 @@ class AnalogDriver(RigDriver):
         self._rail_lo = ai_ranges[:, 0] + 0.5 * lsb
         self._rail_hi = ai_ranges[:, 1] - 0.5 * lsb
         self.backend = backend if backend is not None else self._make_backend()
-        self.hardware_timed = bool(getattr(self.backend, "hardware_timed", False))
+        # The backend says how it is clocked (a backend that declares neither
+        # is taken for software-timed hardware: paced by the loop's wall clock).
+        self.capabilities = Capabilities(
+            virtual_time=bool(getattr(self.backend, "virtual_time", False)),
+            hardware_timed=bool(getattr(self.backend, "hardware_timed", False)),
+        )
         self._hold = np.array([a.home_m for a in rig.actuators], dtype=float)
         self._last_setpoints = self._hold.copy()
         self._alloc(1)
