@@ -5,8 +5,8 @@ footer of a finished file, laid out as the MCAP specification says
 
 rigctl writes its records itself rather than through :class:`mcap.writer.Writer`
 for two reasons. Speed: a message costs a struct pack and a buffer append here,
-against some 12 us of record objects there, more than rigctl's whole budget for
-a message (``tools/bench/mcap_io.py``). And crash safety without small chunks:
+against building record objects there (figures: ``tools/bench/mcap_io.py``,
+``docs/notes/mcap-io.md``). And crash safety without small chunks:
 an uncompressed chunk **grows in place**. Each :meth:`RecordWriter.hand_over`
 appends the messages written since the last one to the file and then rewrites
 the chunk's header to cover them, so the file always ends in a complete,
