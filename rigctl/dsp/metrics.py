@@ -14,7 +14,13 @@ target's by name, so a recording with extra channels can be passed whole).
 - :func:`noise_floor_pct`: the RMS error a perfect drive would still show
   when the response carries measurement noise of a given standard deviation,
   ``100 * sigma / rms(target)`` (the noise is uncorrelated with the target);
-- :func:`tracking_metrics`: all of the above per channel, as a dict.
+- :func:`tracking_metrics`: all of the above per channel, as a dict;
+- :func:`band_pass`: a zero-phase band-pass (a mask on the record's own DFT);
+- :func:`band_split`: the mean square of a signal below, in and above a
+  band, which add up exactly to its mean square (Parseval on the record's
+  DFT: the three parts are orthogonal), and :func:`band_rms_error_pct`, the
+  RMS error in a band relative to the whole target's RMS, so the band and
+  full-band figures share one denominator and their squares add.
 """
 
 from __future__ import annotations
@@ -29,6 +35,9 @@ from rigctl.errors import SignalError
 from rigctl.signals import TimeHistory
 
 __all__ = [
+    "band_pass",
+    "band_rms_error_pct",
+    "band_split",
     "correlation",
     "error_spectrum",
     "noise_floor_pct",
@@ -219,3 +228,103 @@ def tracking_metrics(target: Any, response: Any) -> dict[str, dict[str, float]]:
         }
         for j, name in enumerate(names)
     }
+
+
+def _band_masks(n: int, fs_hz: float, band_hz: Sequence[float]) -> tuple[np.ndarray, ...]:
+    """Lines of an ``n``-sample record's rfft below, in and above ``band_hz``
+    (edges belong to the band), and each line's weight in Parseval's sum."""
+    if not (np.isfinite(fs_hz) and fs_hz > 0):
+        raise SignalError(f"fs_hz must be a positive sample rate (Hz), got {fs_hz!r}")
+    lo, hi = (float(v) for v in band_hz)
+    if not (0 <= lo < hi):
+        raise SignalError(f"band must be (low, high) Hz with 0 <= low < high, got {band_hz!r}")
+    f = np.fft.rfftfreq(n, 1.0 / fs_hz)
+    weight = np.full(f.size, 2.0)
+    weight[0] = 1.0
+    if n % 2 == 0:
+        weight[-1] = 1.0  # the Nyquist line appears once in the full spectrum
+    return f < lo, (f >= lo) & (f <= hi), f > hi, weight
+
+
+def band_pass(x: np.ndarray, fs_hz: float, band_hz: Sequence[float]) -> np.ndarray:
+    """Zero-phase band-pass of each column: the content of ``band_hz`` only.
+
+    The record's DFT is kept on the lines inside the band (edges included)
+    and zeroed elsewhere, DC included: no phase shift, and a signal is
+    exactly the sum of its parts below, in and above the band.
+
+    Parameters
+    ----------
+    x : numpy.ndarray, shape (n_samples,) or (n_samples, n_channels)
+    fs_hz : float
+        Sample rate (Hz).
+    band_hz : (float, float)
+        Pass band (Hz), ``0 <= low < high``.
+
+    Returns
+    -------
+    numpy.ndarray, the shape of ``x``
+    """
+    a = np.asarray(x, dtype=float)
+    n = a.shape[0]
+    _, inband, _, _ = _band_masks(n, fs_hz, band_hz)
+    spec = np.fft.rfft(a, axis=0)
+    spec[~inband] = 0.0
+    return np.fft.irfft(spec, n=n, axis=0)
+
+
+def band_split(x: np.ndarray, fs_hz: float, band_hz: Sequence[float]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean square of each column (about its mean) below, in and above a band.
+
+    Parameters
+    ----------
+    x : numpy.ndarray, shape (n_samples, n_channels) or (n_samples,)
+        E.g. the error ``target - response``.
+    fs_hz : float
+        Sample rate (Hz).
+    band_hz : (float, float)
+        The band (Hz); its edges belong to it.
+
+    Returns
+    -------
+    below, inside, above : numpy.ndarray, shape (n_channels,)
+        In unit^2; ``below + inside + above`` is the mean square of ``x``
+        about its mean (to rounding), by Parseval's theorem on the record's DFT.
+    """
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 1:
+        a = a[:, None]
+    n = a.shape[0]
+    if n < 2:
+        raise SignalError(f"a band split needs at least 2 samples, got {n}")
+    lower, inband, upper, weight = _band_masks(n, fs_hz, band_hz)
+    p = np.abs(np.fft.rfft(a - a.mean(axis=0), axis=0)) ** 2 * (weight / n**2)[:, None]
+    return p[lower].sum(axis=0), p[inband].sum(axis=0), p[upper].sum(axis=0)
+
+
+def band_rms_error_pct(target: Any, response: Any, fs_hz: float,
+                       band_hz: Sequence[float]) -> np.ndarray:
+    """RMS error (%) in a band: ``100 * rms(bandpass(e)) / rms(target)``.
+
+    ``e`` is the error about its mean and the denominator is the whole
+    target's RMS about its mean, the denominator of :func:`rms_error_pct`
+    computed about the means: the squares of the figures below, in and above
+    the band add up to the square of the full-band figure.
+
+    Parameters
+    ----------
+    target, response : array_like, shape (n_samples, n_channels), or TimeHistory
+    fs_hz : float
+        Sample rate (Hz).
+    band_hz : (float, float)
+        The error band (Hz).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_channels,)
+    """
+    t, r, names = _pair(target, response)
+    t_rms = _target_rms(t - t.mean(axis=0), names)
+    _, inside, _ = band_split(t - r, fs_hz, band_hz)
+    return 100.0 * np.sqrt(inside) / t_rms

@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 
 from rigctl.dsp.metrics import (
+    band_pass,
+    band_rms_error_pct,
+    band_split,
     correlation,
     error_spectrum,
     noise_floor_pct,
@@ -101,3 +104,44 @@ def test_bad_inputs_name_what_is_wrong(target):
         rms_error_pct(target, target * np.nan)
     with pytest.raises(SignalError, match="fs_hz"):
         error_spectrum(target, target)
+
+
+def test_band_split_puts_each_tone_in_its_part_and_the_parts_add_up():
+    # Whole cycles of 0.1, 5 and 60 Hz in a 20 s record: each tone's power
+    # (amplitude^2 / 2) lands in one part, exactly.
+    t = np.arange(round(20 * FS)) / FS
+    x = (3.0 * np.sin(2 * np.pi * 0.1 * t) + 2.0 * np.sin(2 * np.pi * 5.0 * t)
+         + 1.0 * np.cos(2 * np.pi * 60.0 * t))
+    below, inside, above = band_split(x, FS, (0.3, 40.0))
+    np.testing.assert_allclose([below[0], inside[0], above[0]], [4.5, 2.0, 0.5], rtol=1e-9)
+    # Parseval: any signal's parts add up to its variance (odd length: no Nyquist line).
+    noise = np.random.default_rng(4).standard_normal((1001, 3)) + 7.0
+    parts = band_split(noise, FS, (1.0, 30.0))
+    np.testing.assert_allclose(sum(parts), noise.var(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(sum(band_split(noise[:1000], FS, (1.0, 30.0))),
+                               noise[:1000].var(axis=0), rtol=1e-12)
+
+
+def test_band_pass_is_zero_phase_and_keeps_only_the_band():
+    t = np.arange(round(20 * FS)) / FS
+    inband = 2.0 * np.sin(2 * np.pi * 5.0 * t + 0.7)
+    x = inband + 3.0 * np.sin(2 * np.pi * 0.1 * t) + np.cos(2 * np.pi * 60.0 * t)
+    np.testing.assert_allclose(band_pass(x, FS, (0.3, 40.0)), inband, atol=1e-9)
+    y = band_pass(np.column_stack([x, -x]), FS, (0.3, 40.0))
+    np.testing.assert_allclose(y[:, 1], -inband, atol=1e-9)
+
+
+def test_band_rms_error_shares_the_full_figures_denominator(target):
+    t = np.arange(target.shape[0]) / FS
+    slow = 0.001 * np.sin(2 * np.pi * 0.05 * t)  # 20 s period: below a 0.3 Hz band
+    response = 0.95 * target + slow[:, None] * np.array([1.0, 0.0])
+    band = band_rms_error_pct(target, response, FS, (0.3, 40.0))
+    # In band only the 5% scale error is left; the sag shows in the full figure.
+    np.testing.assert_allclose(band, [5.0, 5.0], rtol=1e-9)
+    full = rms_error_pct(target, response)
+    below, _, _ = band_split(target - response, FS, (0.3, 40.0))
+    t_rms = np.sqrt(np.mean(target**2, axis=0))
+    np.testing.assert_allclose(full**2, band**2 + 1e4 * below / t_rms**2, rtol=1e-9)
+    assert full[0] > band[0] and full[1] == pytest.approx(band[1])
+    with pytest.raises(SignalError, match=r"band must be \(low, high\) Hz"):
+        band_split(target, FS, (5.0, 2.0))
