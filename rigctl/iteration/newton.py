@@ -57,6 +57,22 @@ Step
     update takes :data:`DEFAULT_MODEL_STEPS` model steps, then the Anderson
     step (:mod:`rigctl.iteration.anderson`).
 
+Trust
+    A calibration is a fit, and a fit to a rig the model does not describe
+    (another spring law, friction, vehicle data far off) still returns
+    numbers. :meth:`Calibration.problems` names what makes it untrustworthy:
+    a factor at its bound (the configured vehicle is more than
+    :data:`FACTOR_BOUND` off, or the model lacks what the data show), a
+    non-physical spring (a softening one, :data:`SOFTENING_LIMIT`, or a
+    tangent stiffness that turns negative within the test's deflections),
+    a fit residual above a limit. The update then takes no model step
+    (:mod:`rigctl.iteration.guard` also compares the step's predicted
+    response change, :meth:`NewtonModel.predict_change`, with the FRF's).
+    With the vehicle's stiffnesses configured x0.5 on the default sim, every
+    factor but ``I_r`` sat at the bound, the residual was 28% and the model
+    step took the error from 36.7 to 71.9%; x1.8 gave a middle hardening of
+    -113 m^-2 and a residual of 23% (``tools/bench/iterate.py``).
+
 Measured (``tools/bench/iterate.py``, default sim, shipped target)
     worst RMS error 36.7, 17.7, 7.2, 3.6, 2.4% (2.09 / 2.39% middle / rear,
     converged at iteration 5), against 3.4% at iteration 5 for Anderson
@@ -85,8 +101,10 @@ from rigctl.vehicle.params import AXLES
 
 __all__ = [
     "DEFAULT_MODEL_STEPS",
+    "FACTOR_BOUND",
     "FACTOR_NAMES",
     "MODEL_TOP_HZ",
+    "SOFTENING_LIMIT",
     "Calibration",
     "NewtonModel",
     "suspension_lvdts",
@@ -116,6 +134,14 @@ FACTOR_BOUND = 1.5
 #: The calibrated factors, in order.
 FACTOR_NAMES = ("front stiffness", "middle stiffness", "rear stiffness", "I_r", "lambda",
                 "tyre stiffness")
+#: A factor this close (relative) to its bound counts as at the bound.
+AT_BOUND_RTOL = 1e-3
+#: A fitted spring softer than this fraction at its peak deflection
+#: (``-c x_peak^2``) is non-physical: a suspension's spring hardens (air
+#: springs and leaf springs alike). Noise leaves ``c`` a little below zero
+#: for a linear spring (the sim without progression: a few m^-2, 1-2% at
+#: 60 mm), well short of it.
+SOFTENING_LIMIT = 0.05
 #: The grid the first calibration starts from: stiffness scale x I_r scale.
 _START_STIFFNESS = np.geomspace(0.7, 1.43, 15)
 _START_INERTIA = np.geomspace(0.75, 1.33, 7)
@@ -182,6 +208,51 @@ class Calibration:
     hardening_per_m2: tuple[float, ...]
     residual_pct: float
     n_pairs: int
+
+    def factors_at_bound(self) -> list[str]:
+        """The factors at their bound (1/:data:`FACTOR_BOUND` or :data:`FACTOR_BOUND`)."""
+        hi, lo = FACTOR_BOUND * (1 - AT_BOUND_RTOL), (1 + AT_BOUND_RTOL) / FACTOR_BOUND
+        return [n for n, v in zip(FACTOR_NAMES, self.factors, strict=True)
+                if v >= hi or v <= lo]
+
+    def problems(self, peak_m: Sequence[float], *, residual_limit_pct: float) -> list[str]:
+        """What makes this calibration untrustworthy for a model step.
+
+        Parameters
+        ----------
+        peak_m : sequence of float
+            Largest deflection (m, from ride height) of the front, middle and
+            rear suspension in the test: where the spring law is judged.
+        residual_limit_pct : float
+            The largest acceptable fit residual (%).
+
+        Returns
+        -------
+        list of str
+            One phrase per problem (empty: trusted), naming the factors or
+            springs and the figures.
+        """
+        out = []
+        pinned = self.factors_at_bound()
+        if pinned:
+            vals = ", ".join(f"{n} x{v:.3f}" for n, v in zip(FACTOR_NAMES, self.factors,
+                                                              strict=True) if n in pinned)
+            out.append(f"at the calibration bound (x{1 / FACTOR_BOUND:.3f}..x{FACTOR_BOUND:g} "
+                       f"of the configured vehicle): {vals}")
+        for axle, c, x in zip(AXLES, self.hardening_per_m2, peak_m, strict=True):
+            cx2 = c * float(x) ** 2
+            if 1 + 3 * cx2 <= 0:
+                out.append(f"negative stiffness: the {axle} spring's fitted law (c = {c:.0f} "
+                           f"m^-2) has a negative tangent stiffness within its "
+                           f"{1e3 * float(x):.0f} mm peak deflection")
+            elif cx2 < -SOFTENING_LIMIT:
+                out.append(f"negative hardening on the {axle} spring (c = {c:.0f} m^-2, "
+                           f"{-100 * cx2:.0f}% softer at its {1e3 * float(x):.0f} mm peak; a "
+                           f"suspension spring hardens)")
+        if self.residual_pct > residual_limit_pct:
+            out.append(f"fit residual {self.residual_pct:.1f}% above the limit "
+                       f"{residual_limit_pct:g}%")
+        return out
 
     def message(self, k: int) -> str:
         f = ", ".join(f"{n} x{v:.3f}" for n, v in zip(FACTOR_NAMES, self.factors, strict=True))
@@ -341,6 +412,40 @@ class NewtonModel:
         self._rebuild()
         return Calibration(tuple(self.factors.tolist()), tuple(c.tolist()),
                            float(100 * np.linalg.norm(r)), len(self._pairs))
+
+    # -- prediction ---------------------------------------------------------
+
+    def predict_change(self, delta: np.ndarray, lvdt: np.ndarray) -> np.ndarray:
+        """The model's response change to a drive change, from a played pair.
+
+        ``x' = x + H delta + G (n(x') - n(x))`` by :data:`FRONT_PASSES` + 1
+        fixed-point passes from the linear change, for the three deflections.
+
+        Parameters
+        ----------
+        delta : numpy.ndarray, shape (n, 2)
+            Drive change (m), middle and rear.
+        lvdt : numpy.ndarray, shape (n, 3)
+            The deflections of the pair it changes (m, from ride height).
+
+        Returns
+        -------
+        numpy.ndarray, shape (n, 2)
+            Change of the target's channels (m), in the target's order.
+        """
+        fs, f = self.fs, self.grid_hz
+        linear = apply_frequency_response(delta, fs, self.h_grid, freq_hz=f)
+        n_now = self.tension(lvdt)
+        x = lvdt + linear
+        for _ in range(FRONT_PASSES + 1):
+            dn = self.tension(x) - n_now
+            x = lvdt + linear + apply_frequency_response(dn - dn.mean(axis=0), fs, self.g_grid,
+                                                         freq_hz=f)
+        change = x - lvdt
+        out = np.empty((delta.shape[0], 2))
+        for row, col in enumerate(self._target_cols):
+            out[:, col] = change[:, 1 + row]
+        return out
 
     # -- step ---------------------------------------------------------------
 
