@@ -42,6 +42,7 @@ __all__ = [
     "RigConfig",
     "SafetyConfig",
     "VehicleConfig",
+    "ZeroConfig",
     "format_validation_error",
     "load_rig_config",
     "load_vehicle_config",
@@ -250,6 +251,17 @@ class IdentifyConfig(_Model):
         return v
 
 
+class ZeroConfig(_Model):
+    """Zeroing at rest before a session's first motion (:mod:`rigctl.zeroing`)."""
+
+    duration_s: float = Field(
+        2.0, ge=0, description="time the rig is held at rest while every LVDT and load channel "
+        "is read (s); 0: no zeroing")
+    drift_limit: float = Field(
+        1.0, gt=0, description="refuse when a channel's drift (mean of the last third minus "
+        "the first) exceeds this many noise standard deviations")
+
+
 class IterationConfig(_Model):
     """Drive-file iteration (``rigctl iterate``)."""
 
@@ -271,7 +283,33 @@ class IterationConfig(_Model):
     model_steps: int = Field(
         2, ge=0, description="newton update: steps on the calibrated vehicle model before the "
         "Anderson step takes over")
+    error_band_hz: tuple[float, float] | None = Field(
+        None, description="band of the judged RMS error (Hz), inside band_hz; default band_hz")
+    repeat_best: Literal["auto", "always", "never"] = Field(
+        "auto", description="play the best drive once more at the end for the error budget's "
+        "repeatability floor: auto = in virtual time only")
+    model_residual_limit_pct: float = Field(
+        15.0, gt=0, description="newton update: no model step when the calibration's fit "
+        "residual exceeds this (%)")
+    model_disagreement_limit_pct: float = Field(
+        150.0, gt=0, description="newton update: no model step when its predicted response "
+        "change and the FRF's differ by more than this (% of the model's)")
+    zero: ZeroConfig = Field(default_factory=ZeroConfig)
     identify: IdentifyConfig = Field(default_factory=IdentifyConfig)
+
+    @model_validator(mode="after")
+    def _error_band_inside_the_correction_band(self) -> IterationConfig:
+        if self.error_band_hz is not None:
+            lo, hi = self.error_band_hz
+            b_lo, b_hi = self.band_hz
+            if not 0 < lo < hi:
+                raise ValueError(f"error_band_hz must be (low, high) Hz with 0 < low < high, "
+                                 f"got {list(self.error_band_hz)}")
+            if lo < b_lo or hi > b_hi:
+                raise ValueError(f"error_band_hz {list(self.error_band_hz)} must lie inside the "
+                                 f"correction band band_hz {list(self.band_hz)}: no update "
+                                 f"corrects the error outside it")
+        return self
 
 
 class TlsConfig(_Model):

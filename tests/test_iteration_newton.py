@@ -13,7 +13,13 @@ from rigctl.config import load_rig_config
 from rigctl.dsp.filtering import apply_frequency_response, fade_ends
 from rigctl.dsp.frf import FrequencyResponse
 from rigctl.errors import InputError
-from rigctl.iteration.newton import FACTOR_NAMES, NewtonModel, suspension_lvdts
+from rigctl.iteration.newton import (
+    FACTOR_BOUND,
+    FACTOR_NAMES,
+    Calibration,
+    NewtonModel,
+    suspension_lvdts,
+)
 from rigctl.iteration.update import DriveIterator, IterationSettings
 from rigctl.signals import Channel, TimeHistory
 from rigctl.vehicle.onrig import RigVehicleModel
@@ -183,7 +189,9 @@ def test_the_iterator_takes_model_steps_then_anderson_and_replays_identically(
         configured, frf, truth):
     target = band_limited_target(FS, seconds=40.0)
     target = target.replace(samples=2.0 * target.samples)
-    s = IterationSettings(update="newton", tolerance_pct=0.5, model_steps=2)
+    # In band the second model step leaves 0.43% (the rest is below the band):
+    # a tolerance below that keeps the iteration going.
+    s = IterationSettings(update="newton", tolerance_pct=0.05, model_steps=2)
 
     def run():
         it = DriveIterator(frf, target, s, list(DRIVES), vehicle=configured,
@@ -193,7 +201,9 @@ def test_the_iterator_takes_model_steps_then_anderson_and_replays_identically(
     steps, last = run()
     calibrated = [k for k, st in enumerate(steps, 1)
                   if any("vehicle model calibrated" in m for m in st.notices)]
-    assert calibrated == [1, 2]  # two model steps, then Anderson
+    assert calibrated == [1, 2]  # two model steps, then the data-driven updates
+    assert [st.next_step for st in steps[:2]] == ["model", "model"]
+    assert all(st.next_step != "model" for st in steps[2:])
     errs = [st.worst_rms_error_pct for st in steps]
     assert errs[1] < 0.15 * errs[0], errs
     # What is left is below the correction band: the cubic springs turn the
@@ -220,3 +230,24 @@ def test_without_a_vehicle_model_newton_says_so_and_takes_the_anderson_step(frf,
                "taking the Anderson step from the start" in m for m in steps[0].notices)
     assert not any("newton" in m for st in steps[1:] for m in st.notices)
     assert np.array_equal(last, last_a)
+
+
+def test_a_calibration_names_what_makes_it_untrustworthy():
+    peak = (0.03, 0.06, 0.08)  # m, front/middle/rear
+    good = Calibration((1.1, 0.95, 1.02, 0.9, 1.3, 0.85), (99.0, 105.0, 97.0), 2.4, 1)
+    assert good.problems(peak, residual_limit_pct=15.0) == []
+    # A linear spring fitted a little below zero by noise (1.4% softer at 60 mm) is fine.
+    assert Calibration((1.0,) * 6, (0.0, -4.0, 2.0), 3.0, 1).problems(
+        peak, residual_limit_pct=15.0) == []
+    pinned = Calibration((FACTOR_BOUND, 1 / FACTOR_BOUND, 1.0, 0.9, FACTOR_BOUND, 1.0),
+                         (99.0, -50.0, -200.0), 28.4, 1)
+    problems = pinned.problems(peak, residual_limit_pct=15.0)
+    assert problems[0] == ("at the calibration bound (x0.667..x1.5 of the configured vehicle): "
+                           "front stiffness x1.500, middle stiffness x0.667, lambda x1.500")
+    # -50 m^-2 at 60 mm: 18% softer; -200 at 80 mm: the tangent k(1 + 3 c x^2) < 0.
+    assert problems[1].startswith("negative hardening on the middle spring (c = -50 m^-2, "
+                                  "18% softer at its 60 mm peak")
+    assert problems[2].startswith("negative stiffness: the rear spring's fitted law "
+                                  "(c = -200 m^-2)")
+    assert problems[3] == "fit residual 28.4% above the limit 15%"
+    assert pinned.factors_at_bound() == ["front stiffness", "middle stiffness", "lambda"]

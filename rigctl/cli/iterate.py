@@ -3,11 +3,17 @@
 ``rigctl iterate TARGET.mcap`` identifies the rig (unless ``--frf`` names an
 FRF from ``rigctl identify``), builds the first drive (inverse FRF, the
 target file's model-based ``/drive``, or both and keeps the better: ``auto``),
-then plays, compares and updates until every target channel's RMS error is
-within ``--tolerance-pct`` or ``--max-iterations`` is reached. Everything is
-written to a session directory (``--session``, default
-``./sessions/<timestamp>/``) that ``--resume SESSION`` continues after a crash.
-Exit 0 converged, 1 not converged or tripped, 2 bad input.
+then plays, compares and updates until every target channel's RMS error in
+the error band (``--error-band``, default the correction band ``--band``) is
+within ``--tolerance-pct`` or ``--max-iterations`` is reached; the full-band
+error is shown beside it. Before the first motion the rig is zeroed at rest
+(LVDT offsets and static wheel loads, :mod:`rigctl.zeroing`); at the end the
+best drive is played once more (``--repeat-best``) and the remaining error
+is split into an error budget (below/above the band, repeatability,
+clipping, lift-off, rest). Everything is written to a session directory
+(``--session``, default ``./sessions/<timestamp>/``) that ``--resume
+SESSION`` continues after a crash. Exit 0 converged, 1 not converged or
+tripped, 2 bad input (a channel drifting at rest included: nothing moved).
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from typing import Any
 from rigctl.cli._common import add_config_option, add_json_option, emit_json, load_config
 from rigctl.errors import InputError
 
-__all__ = ["attach_supervisor", "open_monitor_for", "register", "run"]
+__all__ = ["attach_supervisor", "open_monitor_for", "parse_error_band", "register", "run"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -52,6 +58,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--initial-drive", choices=("frf", "model", "auto"))
     p.add_argument("--band", metavar="LO,HI",
                    help="correction band (Hz; default from the config: iteration.band_hz)")
+    p.add_argument("--error-band", metavar="LO,HI",
+                   help="band of the judged RMS error (Hz), inside the correction band "
+                        "(default from the config: iteration.error_band_hz, else the "
+                        "correction band)")
+    p.add_argument("--repeat-best", choices=("auto", "always", "never"),
+                   help="play the best drive once more at the end for the error budget's "
+                        "repeatability floor (auto: in virtual time only; default from the "
+                        "config: iteration.repeat_best)")
     p.add_argument("--session", "-o", metavar="DIR",
                    help="session directory (default ./sessions/<UTC timestamp>/)")
     p.add_argument("--resume", metavar="SESSION", help="continue a session after a crash")
@@ -94,9 +108,13 @@ class _Display:
                 print(f"playing {data['label']} ({data['duration_s']:.1f} s)", flush=True)
         elif kind == "notice":
             print(f"notice: {data['message']}", flush=True)
+        elif kind == "zero":
+            print(data["message"], flush=True)
         elif kind == "iteration":
             rec = data["record"]
-            parts = ", ".join(f"{c} {v:.2f}%" for c, v in rec["rms_error_pct"].items())
+            full = rec.get("rms_error_full_pct", {})
+            parts = ", ".join(f"{c} {v:.2f}%" + (f" (full {full[c]:.2f}%)" if c in full else "")
+                              for c, v in rec["rms_error_pct"].items())
             print(f"iteration {rec['iteration']}: RMS error {parts} (gain {rec['gain']:.3g})",
                   flush=True)
 
@@ -118,16 +136,53 @@ def attach_supervisor(monitor: Any, rig: Any, play_options: dict[str, Any]) -> N
 def _table(result: Any) -> list[str]:
     lines = []
     chans = list(result.history[0]["rms_error_pct"]) if result.history else []
+    band = result.error_band_hz
+    if band is not None:
+        lines.append(f"RMS error in the error band {band[0]:g}-{band[1]:g} Hz (judged) and over "
+                     "the full band:")
     head = f"{'iter':>4} {'gain':>6}" + "".join(
-        f" {c + ' rms%':>18} {'peak%':>7} {'corr':>6}" for c in chans)
+        f" {c + ' rms%':>18} {'full%':>7} {'peak%':>7} {'corr':>6}" for c in chans)
     lines.append(head)
     for h in result.history:
         row = f"{h['iteration']:>4} {h['gain']:>6.3g}"
+        full = h.get("rms_error_full_pct") or {}
         for c in chans:
-            row += (f" {h['rms_error_pct'][c]:>18.2f} {h['peak_error_pct'][c]:>7.1f}"
+            f = f"{full[c]:>7.2f}" if c in full else f"{'-':>7}"
+            row += (f" {h['rms_error_pct'][c]:>18.2f} {f} {h['peak_error_pct'][c]:>7.1f}"
                     f" {h['correlation'][c]:>6.3f}")
         lines.append(row + ("  <- best" if h["iteration"] == result.best_iteration else ""))
     return lines
+
+
+def _budget_lines(result: Any) -> list[str]:
+    from rigctl.iteration.budget import budget_message
+
+    b = result.budget
+    if not b:
+        return []
+    return [f"error budget of iteration {b['iteration']} (RMS % of the target; share of the "
+            f"squared error):", *("  " + line for line in budget_message(
+                b["channels"], b["error_band_hz"]))]
+
+
+def parse_error_band(text: str | None, correction_band: tuple[float, float]
+                     ) -> tuple[float, float] | None:
+    """``--error-band LO,HI`` (Hz), checked against the correction band."""
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--error-band: expected LO,HI in Hz (e.g. 0.5,20), got "
+                         f"{text!r}") from None
+    if not 0 < lo < hi:
+        raise InputError(f"--error-band: need 0 < LO < HI Hz, got {text!r}")
+    b_lo, b_hi = correction_band
+    if lo < b_lo or hi > b_hi:
+        raise InputError(f"--error-band {lo:g},{hi:g} Hz must lie inside the correction band "
+                         f"{b_lo:g}-{b_hi:g} Hz (--band / iteration.band_hz): no update corrects "
+                         f"the error outside it")
+    return lo, hi
 
 
 def run(args: argparse.Namespace) -> int:
@@ -148,9 +203,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.json and sys.stdout.isatty():
         play_options["progress"] = ProgressDisplay(sys.stdout)
     if args.resume is not None:
-        if args.frf or args.session or args.config or args.band:
-            raise InputError("--resume uses the session's own target, FRF, band and "
-                             "configuration; drop --frf/--session/--config/--band")
+        if args.frf or args.session or args.config or args.band or args.error_band:
+            raise InputError("--resume uses the session's own target, FRF, bands and "
+                             "configuration; drop --frf/--session/--config/--band/--error-band")
         from rigctl.config import RigConfig
         from rigctl.iteration.session import SESSION_FILE, read_json
 
@@ -162,10 +217,12 @@ def run(args: argparse.Namespace) -> int:
                                     max_iterations=args.max_iterations)
     else:
         rig = load_config(args)
+        band = parse_band(args.band)
         settings = IterationSettings.from_config(
             rig.iteration, tolerance_pct=args.tolerance_pct, max_iterations=args.max_iterations,
             gain=args.gain, update=args.update, initial_drive=args.initial_drive,
-            band_hz=parse_band(args.band), model_steps=args.model_steps,
+            band_hz=band, model_steps=args.model_steps, repeat_best=args.repeat_best,
+            error_band_hz=parse_error_band(args.error_band, band or rig.iteration.band_hz),
         )  # fmt: skip
         session = Path(args.session) if args.session else default_session_dir()
         with open_monitor_for(rig, args, "iterate") as monitor:
@@ -178,7 +235,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         print("\n".join(_table(result)))
         word = "converged" if result.converged else f"NOT converged ({result.stopped})"
+        if result.converged and result.tripped:
+            word = "converged, but the rig tripped afterwards"
         print(f"{word} after {result.iterations} iterations; session {result.session}")
         if result.best_drive is not None:
             print(f"best drive: {result.best_drive} (iteration {result.best_iteration})")
-    return 0 if result.converged else 1
+        lines = _budget_lines(result)
+        if lines:
+            print("\n".join(lines))
+    return 0 if result.converged and not result.tripped else 1

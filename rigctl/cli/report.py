@@ -3,8 +3,11 @@
 One self-contained HTML file (figures embedded as PNG, no external files)
 or, with ``-o DIR/``, the PNG figures in a folder: target vs response of
 the best iteration, the RMS error per iteration, the error spectra, the FRF
-(magnitude, phase, coherence) and the best drive, with a summary table per
-iteration and channel (RMS error %, peak error %, correlation) and the
+(magnitude, phase, coherence), the best drive and the error budget (a
+stacked bar per channel: below/above the error band, repeatability,
+lift-off samples, drive-limit clipping, rest), with a summary table per
+iteration and channel (RMS error % in the error band and over the full band,
+peak error %, correlation), the budget's table, the zeroing at rest and the
 session's notices. Needs matplotlib (``rigctl[plot]``).
 """
 
@@ -58,7 +61,11 @@ def _load(session: Path) -> dict[str, Any]:
     responses = [(k, read_time_history(ses.iteration_dir(session, k) / ses.RESPONSE_FILE,
                                        "/response")) for k in sorted({ks[0], best, ks[-1]})]
     frf = load_frf(session / ses.FRF_FILE) if (session / ses.FRF_FILE).exists() else None
+    from rigctl.iteration.outcome import BUDGET_FILE
+
+    budget = ses.read_json(session / BUDGET_FILE) if (session / BUDGET_FILE).exists() else None
     return {
+        "budget": budget,
         "record": rec, "summary": summary, "history": history, "target": target, "best": best,
         "best_drive": read_time_history(bdir / ses.DRIVE_FILE, "/drive"),
         "best_response": read_time_history(bdir / ses.RESPONSE_FILE, "/response"),
@@ -71,32 +78,80 @@ def build_figures(data: dict[str, Any]) -> dict[str, Any]:
     from rigctl.iteration import plots
 
     t = data["target"]
-    tol = data["record"]["settings"]["tolerance_pct"]
+    settings = data["record"]["settings"]
+    tol = settings["tolerance_pct"]
     figs = {
         "overlay": plots.plot_overlay(t, data["best_response"],
                                       title=f"target vs response, iteration {data['best']}"),
-        "error-history": plots.plot_error_history(data["history"], tolerance_pct=tol),
+        "error-history": plots.plot_error_history(data["history"], tolerance_pct=tol,
+                                                  error_band_hz=_error_band(settings)),
         "error-spectra": plots.plot_error_spectra(t, data["responses"]),
         "drive": plots.plot_drive(data["best_drive"], title=f"drive, iteration {data['best']}"),
     }
     if data["frf"] is not None:
         figs["frf"] = plots.plot_frf(data["frf"], outputs=list(t.names),
                                      band_hz=data["record"]["settings"]["band_hz"])
+    if data.get("budget"):
+        figs["error-budget"] = plots.plot_error_budget(data["budget"])
     return figs
+
+
+def _error_band(settings: dict[str, Any]) -> list[float]:
+    return list(settings.get("error_band_hz") or settings["band_hz"])
 
 
 def _table_html(history: list[dict[str, Any]], best: int) -> str:
     chans = list(history[0]["rms_error_pct"])
-    head = "".join(f"<th>{html.escape(c)} RMS %</th><th>peak %</th><th>corr</th>" for c in chans)
+    head = "".join(f"<th>{html.escape(c)} RMS %</th><th>full %</th><th>peak %</th><th>corr</th>"
+                   for c in chans)
     rows = []
     for h in history:
+        full = h.get("rms_error_full_pct") or {}
         cells = "".join(
-            f"<td>{h['rms_error_pct'][c]:.2f}</td><td>{h['peak_error_pct'][c]:.1f}</td>"
-            f"<td>{h['correlation'][c]:.4f}</td>" for c in chans)
+            f"<td>{h['rms_error_pct'][c]:.2f}</td>"
+            + (f"<td>{full[c]:.2f}</td>" if c in full else "<td>-</td>")
+            + f"<td>{h['peak_error_pct'][c]:.1f}</td><td>{h['correlation'][c]:.4f}</td>"
+            for c in chans)
         mark = ' class="best"' if h["iteration"] == best else ""
         rows.append(f"<tr{mark}><td>{h['iteration']}</td><td>{h['gain']:.3g}</td>{cells}</tr>")
     return (f"<table><tr><th>iteration</th><th>gain</th>{head}</tr>" + "".join(rows)
             + "</table>")
+
+
+def _budget_html(budget: dict[str, Any] | None) -> str:
+    """The error budget as a table: RMS % of the target (share of the squared error)."""
+    from rigctl.iteration.budget import LABELS, PARTS
+
+    if not budget:
+        return "<p>no error budget (the session did not finish)</p>"
+    head = "".join(f"<th>{html.escape(LABELS[p])}</th>" for p in PARTS)
+    rows = []
+    for ch, b in budget["channels"].items():
+        cells = "".join(
+            "<td>not measured</td>" if p == "repeatability" and not b["repeat_measured"] else
+            f"<td>{b['parts'][p]['pct']:.2f} ({100 * b['parts'][p]['share']:.0f}%)</td>"
+            for p in PARTS)
+        rows.append(f"<tr><td>{html.escape(ch)}</td><td>{b['rms_error_full_pct']:.2f}</td>"
+                    f"<td>{b['rms_error_pct']:.2f}</td>{cells}</tr>")
+    lo, hi = budget["error_band_hz"]
+    return (f"<p>Iteration {budget['iteration']}; RMS error as % of the target's RMS (share of "
+            f"the squared error); error band {lo:g}-{hi:g} Hz. The parts' squares add up to the "
+            f"full band's.</p><table><tr><th>channel</th><th>full %</th><th>in band %</th>"
+            f"{head}</tr>" + "".join(rows) + "</table>")
+
+
+def _zero_html(record: dict[str, Any]) -> str:
+    zero = record.get("zero")
+    if not zero:
+        return "<p>not zeroed at rest</p>"
+    rows = "".join(
+        f"<tr><td>{html.escape(n)}</td><td>{c['mean']:.6g}</td><td>{c['noise_std']:.3g}</td>"
+        f"<td>{c['drift']:.3g}</td><td>{html.escape(c['unit'])}</td></tr>"
+        for n, c in zero["channels"].items())
+    return (f"<p>Held at rest for {zero['duration_s']:g} s before the first motion; LVDT means "
+            f"are subtracted from the responses (deflections from ride height), load means are "
+            f"the static wheel loads.</p><table><tr><th>channel</th><th>mean</th><th>noise "
+            f"std</th><th>drift</th><th>unit</th></tr>{rows}</table>")
 
 
 def write_html(path: Path, data: dict[str, Any], figs: dict[str, Any]) -> None:
@@ -112,6 +167,7 @@ def write_html(path: Path, data: dict[str, Any], figs: dict[str, Any]) -> None:
     notices = "".join(f"<li>{html.escape(n)}</li>" for h in data["history"]
                       for n in h.get("notices", []))
     s = rec["settings"]
+    band = _error_band(s)
 
     def esc(v: object) -> str:
         return html.escape(str(v))
@@ -127,9 +183,12 @@ tr.best{{background:#dfd}}img{{max-width:100%}}</style></head><body>
 target <code>{esc(rec['target_source'])}</code> (sha256 {esc(rec['target_sha256'])[:16]}...),
 created {esc(rec['created'])}.</p>
 <p><b>{status}</b> after {len(data['history'])} iterations; best iteration {data['best']};
-tolerance {s['tolerance_pct']:g}% RMS, update {esc(s['update'])}, gain {s['gain']:g},
-band {s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz, initial drive {esc(s['initial_drive'])}.</p>
+tolerance {s['tolerance_pct']:g}% RMS in the error band {band[0]:g}-{band[1]:g} Hz, update
+{esc(s['update'])}, gain {s['gain']:g}, correction band {s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz,
+initial drive {esc(s['initial_drive'])}.</p>
 {_table_html(data['history'], data['best'])}
+<h2>error budget</h2>{_budget_html(data.get('budget'))}
+<h2>zeroing at rest</h2>{_zero_html(rec)}
 <h2>notices</h2><ul>{notices or '<li>none</li>'}</ul>
 {''.join(imgs)}
 </body></html>

@@ -17,7 +17,9 @@ Why
 
 What
     A wheel has lifted off where its load cell reads less than ``fraction``
-    of its mean (the static axle load on a rig at rest about it). Those
+    of its static load: the load read at rest by the session's zeroing
+    (:mod:`rigctl.zeroing`) when given, else the record's mean (the static
+    axle load on a rig at rest about it). Those
     samples, widened by ``margin_s`` either side, get weight 0, the rest 1,
     with the step smoothed over ``edge_s`` (a running mean), so the weighted
     error has no step of its own for the inverse filter to ring on.
@@ -25,7 +27,7 @@ What
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +36,7 @@ from scipy.ndimage import binary_dilation, uniform_filter1d
 from rigctl.errors import InputError
 from rigctl.signals import TimeHistory
 
-__all__ = ["LiftOff", "liftoff_weight"]
+__all__ = ["LiftOff", "liftoff_mask", "liftoff_weight"]
 
 
 @dataclass(frozen=True)
@@ -73,15 +75,14 @@ class LiftOff:
         )
 
 
-def liftoff_weight(
+def liftoff_mask(
     response: TimeHistory,
     load_channels: Sequence[str],
     *,
     fraction: float = 0.05,
-    margin_s: float = 0.0,
-    edge_s: float = 0.05,
+    reference: Mapping[str, float] | None = None,
 ) -> tuple[np.ndarray | None, list[LiftOff]]:
-    """The error weight of a response: 0 where a wheel was off its post.
+    """The samples of a response where a wheel was off its post.
 
     Parameters
     ----------
@@ -90,28 +91,25 @@ def liftoff_weight(
     load_channels : sequence of str
         The wheel-force channels (compression positive, N).
     fraction : float
-        Lift-off threshold, a fraction of each channel's mean; 0 disables.
-    margin_s : float
-        Samples this close (s) to a lift-off are left out too.
-    edge_s : float
-        Length (s) of the running mean that smooths the weight's steps.
+        Lift-off threshold, a fraction of each channel's static load; 0 disables.
+    reference : mapping of str to float, optional
+        Static load per channel (N), e.g. read at rest; default the
+        channel's mean over the record.
 
     Returns
     -------
-    weight : numpy.ndarray of shape (n,) or None
-        None when no wheel lifted (or ``fraction`` is 0).
+    mask : numpy.ndarray of bool, shape (n,), or None
+        True where a wheel had lifted; None when none did (or ``fraction`` is 0).
     events : list of LiftOff
         One entry per load channel with events.
 
     Raises
     ------
     InputError
-        For a fraction outside [0, 1) or a negative margin or edge.
+        For a fraction outside [0, 1).
     """
     if not 0.0 <= fraction < 1.0:
         raise InputError(f"lift-off fraction must be in [0, 1), got {fraction!r}")
-    if not (margin_s >= 0 and edge_s >= 0):
-        raise InputError(f"lift-off margin and edge must be >= 0 s, got {margin_s!r}, {edge_s!r}")
     if fraction == 0.0:
         return None, []
     fs = response.sample_rate
@@ -125,7 +123,8 @@ def liftoff_weight(
         finite = np.isfinite(x)
         if not finite.any():
             continue
-        threshold = fraction * float(np.mean(x[finite]))
+        static = (reference or {}).get(name)
+        threshold = fraction * float(np.mean(x[finite]) if static is None else static)
         below = finite & (x < threshold)
         if not below.any():
             continue
@@ -136,6 +135,54 @@ def liftoff_weight(
         lifted |= below
     if not events:
         return None, []
+    return lifted, events
+
+
+def liftoff_weight(
+    response: TimeHistory,
+    load_channels: Sequence[str],
+    *,
+    fraction: float = 0.05,
+    margin_s: float = 0.0,
+    edge_s: float = 0.05,
+    reference: Mapping[str, float] | None = None,
+) -> tuple[np.ndarray | None, list[LiftOff]]:
+    """The error weight of a response: 0 where a wheel was off its post.
+
+    Parameters
+    ----------
+    response : TimeHistory
+        The measured response; load channels it lacks are skipped.
+    load_channels : sequence of str
+        The wheel-force channels (compression positive, N).
+    fraction : float
+        Lift-off threshold, a fraction of each channel's static load; 0 disables.
+    margin_s : float
+        Samples this close (s) to a lift-off are left out too.
+    edge_s : float
+        Length (s) of the running mean that smooths the weight's steps.
+    reference : mapping of str to float, optional
+        Static load per channel (N); see :func:`liftoff_mask`.
+
+    Returns
+    -------
+    weight : numpy.ndarray of shape (n,) or None
+        None when no wheel lifted (or ``fraction`` is 0).
+    events : list of LiftOff
+        One entry per load channel with events.
+
+    Raises
+    ------
+    InputError
+        For a fraction outside [0, 1) or a negative margin or edge.
+    """
+    if not (margin_s >= 0 and edge_s >= 0):
+        raise InputError(f"lift-off margin and edge must be >= 0 s, got {margin_s!r}, {edge_s!r}")
+    lifted, events = liftoff_mask(response, load_channels, fraction=fraction,
+                                  reference=reference)
+    if lifted is None:
+        return None, events
+    fs = response.sample_rate
     m = round(margin_s * fs)
     if m > 0:
         lifted = binary_dilation(lifted, np.ones(2 * m + 1, dtype=bool))

@@ -3,7 +3,7 @@
 Each function draws one figure of a test report and returns the matplotlib
 ``Figure`` (saved to ``path`` when given): the FRF (magnitude, phase,
 coherence), target/response overlays, the error per iteration, the error
-spectra and the drive. matplotlib is imported lazily with the Agg backend;
+spectra, the drive and the error budget. matplotlib is imported lazily with the Agg backend;
 :func:`require_matplotlib` raises a clear :class:`~rigctl.errors.InputError`
 when it is missing (``pip install rigctl[plot]``).
 """
@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "plot_drive",
+    "plot_error_budget",
     "plot_error_history",
     "plot_error_spectra",
     "plot_frf",
@@ -142,13 +143,20 @@ def plot_overlay(target: TimeHistory, response: TimeHistory, path: str | Path | 
 
 
 def plot_error_history(history: Sequence[dict[str, Any]], path: str | Path | None = None, *,
-                       tolerance_pct: float | None = None) -> Any:
-    """RMS error (%) per channel against the iteration number."""
+                       tolerance_pct: float | None = None,
+                       error_band_hz: Sequence[float] | None = None) -> Any:
+    """RMS error (%) per channel against the iteration number: the judged
+    figure (in the error band, solid) and the full-band one (dashed)."""
     plt = require_matplotlib()
     fig, ax = plt.subplots(figsize=(7, 4))
     ks = [h["iteration"] for h in history]
+    band = "" if error_band_hz is None else f" {error_band_hz[0]:g}-{error_band_hz[1]:g} Hz"
     for ch in history[0]["rms_error_pct"] if history else []:
-        ax.semilogy(ks, [h["rms_error_pct"][ch] for h in history], "o-", label=ch)
+        line = ax.semilogy(ks, [h["rms_error_pct"][ch] for h in history], "o-",
+                           label=f"{ch}{band}")[0]
+        if all(ch in (h.get("rms_error_full_pct") or {}) for h in history):
+            ax.semilogy(ks, [h["rms_error_full_pct"][ch] for h in history], "s--", ms=3,
+                        lw=0.8, color=line.get_color(), label=f"{ch} full band")
     if tolerance_pct is not None:
         ax.axhline(tolerance_pct, color="k", ls="--", lw=0.8, label="tolerance")
     ax.set_xlabel("iteration")
@@ -199,5 +207,52 @@ def plot_drive(drive: TimeHistory, path: str | Path | None = None, *, title: str
     ax.legend(fontsize=8)
     if title:
         ax.set_title(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+#: Colours of the budget's parts (below/above the band in greys: no update's).
+_PART_COLOURS = {"below_band": "0.55", "above_band": "0.8", "repeatability": "tab:purple",
+                 "liftoff": "tab:orange", "clipping": "tab:red", "rest": "tab:blue"}
+
+
+def plot_error_budget(budget: dict[str, Any], path: str | Path | None = None) -> Any:
+    """The error budget as one stacked bar per channel: each part's share of
+    the squared RMS error (they add up; :mod:`rigctl.iteration.budget`),
+    labelled with its RMS-equivalent % of the target.
+
+    Parameters
+    ----------
+    budget : dict
+        ``budget.json`` of a session (``iteration``, ``error_band_hz``,
+        ``channels``).
+    """
+    from rigctl.iteration.budget import LABELS, PARTS
+
+    plt = require_matplotlib()
+    chans = list(budget["channels"])
+    fig, ax = plt.subplots(figsize=(8, 1.2 + 0.9 * len(chans)))
+    for i, ch in enumerate(chans):
+        b = budget["channels"][ch]
+        left = 0.0
+        for part in PARTS:
+            v = b["parts"][part]
+            share = 100 * v["share"]
+            ax.barh(i, share, left=left, color=_PART_COLOURS[part],
+                    label=LABELS[part] if i == 0 else None, edgecolor="white", lw=0.5)
+            if share >= 6:
+                ax.text(left + share / 2, i, f"{v['pct']:.2f}%", ha="center", va="center",
+                        fontsize=7)
+            left += share
+        ax.text(101, i, f"{b['rms_error_full_pct']:.2f}% full, {b['rms_error_pct']:.2f}% in "
+                "band", va="center", fontsize=8)
+    ax.set_yticks(range(len(chans)), chans)
+    ax.set_xlim(0, 135)
+    ax.set_xticks([0, 25, 50, 75, 100])
+    ax.set_xlabel("share of the squared RMS error (%); labels: RMS % of the target")
+    lo, hi = budget["error_band_hz"]
+    ax.set_title(f"error budget, iteration {budget['iteration']} (error band {lo:g}-{hi:g} Hz)")
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.4, -0.35 if len(
+        chans) < 3 else -0.2))
     fig.tight_layout()
     return _save(fig, path)

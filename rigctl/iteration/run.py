@@ -4,8 +4,15 @@ survives a crash and can be resumed (:mod:`rigctl.iteration.session`).
 
 One driver is configured for the whole session (identification and every
 iteration) and held at rest between plays; plays go through
-:func:`rigctl.play.play_drive` (pre-flight, ramps, supervisor). Each drive is
-brought within the actuator limits first (:mod:`rigctl.iteration.limits`).
+:func:`rigctl.play.play_drive` (pre-flight, ramps, supervisor). Before the
+first motion the rig is zeroed at rest (:mod:`rigctl.zeroing`): the LVDTs'
+offsets from ride height and the static wheel loads are kept in
+``session.json`` (reused on resume) and applied to every response the
+iteration sees. Each drive is brought within the actuator limits first
+(:mod:`rigctl.iteration.limits`); when that clips it, the drive the update
+proposed is kept beside it (``proposed-drive.mcap``). At the end the best
+drive is played once more (``repeat_best``) and the remaining error is
+split into its parts (:mod:`rigctl.iteration.budget`, ``budget.json``).
 """
 
 from __future__ import annotations
@@ -13,7 +20,6 @@ from __future__ import annotations
 import hashlib
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -22,9 +28,11 @@ from rigctl.errors import InputError
 from rigctl.iteration import session as ses
 from rigctl.iteration.identify import IdentifySettings, identify_rig, load_frf, save_identification
 from rigctl.iteration.limits import enforce_drive_limits
+from rigctl.iteration.outcome import PROPOSED_FILE, REPEAT_FILE, SessionResult, session_budget
 from rigctl.iteration.target import IterationTarget, check_target_length, load_target
 from rigctl.iteration.update import DriveIterator, IterationSettings, StepResult
 from rigctl.signals import TimeHistory
+from rigctl.zeroing import RestReading
 
 if TYPE_CHECKING:
     from drivers.base import RigDriver
@@ -33,47 +41,6 @@ if TYPE_CHECKING:
 __all__ = ["SessionResult", "resume_session", "run_session"]
 
 Event = Callable[[str, dict[str, Any]], None]
-
-
-@dataclass
-class SessionResult:
-    """Outcome of a session (also what ``rigctl iterate --json`` prints)."""
-
-    session: Path
-    converged: bool
-    iterations: int
-    history: list[dict[str, Any]]
-    best_iteration: int | None
-    tripped: bool = False
-    stopped: str | None = None
-    notices: list[str] = field(default_factory=list)
-    initial_drive: dict[str, Any] | None = None
-
-    @property
-    def best_drive(self) -> Path | None:
-        if self.best_iteration is None:
-            return None
-        return ses.iteration_dir(self.session, self.best_iteration) / ses.DRIVE_FILE
-
-    @property
-    def rms_error_pct(self) -> dict[str, float]:
-        if self.best_iteration is None:
-            return {}
-        return dict(self.history[self.best_iteration - 1]["rms_error_pct"])
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "converged": self.converged, "iterations": self.iterations,
-            "rms_error_pct": self.rms_error_pct,
-            "history": [{k: h[k] for k in ("iteration", "rms_error_pct", "gain",
-                                           "peak_error_pct", "correlation")} for h in self.history],
-            "session": str(self.session),
-            "best_drive": None if self.best_drive is None else str(self.best_drive),
-            "best_iteration": self.best_iteration, "tripped": self.tripped,
-            "stopped": self.stopped, "notices": list(self.notices),
-            "initial_drive": self.initial_drive,
-        }  # fmt: skip
-
 
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
@@ -99,13 +66,14 @@ def _read_th(path: Path, topic: str) -> TimeHistory:
 def _step_record(step: StepResult, extra: dict[str, Any]) -> dict[str, Any]:
     return {
         "iteration": step.iteration,
-        "rms_error_pct": step.rms_error_pct(),
+        "rms_error_pct": step.rms_error_pct(), "rms_error_full_pct": step.rms_error_full_pct(),
         "peak_error_pct": {c: m["peak_error_pct"] for c, m in step.metrics.items()},
         "correlation": {c: m["correlation"] for c, m in step.metrics.items()},
         "metrics": step.metrics, "worst_rms_error_pct": step.worst_rms_error_pct,
         "converged": step.converged, "gain": step.gain, "next_gain": step.next_gain,
         "best_iteration": step.best_iteration, "notices": list(step.notices),
-        "stopped": step.stopped, **extra,
+        "stopped": step.stopped, "next_step": step.next_step,
+        "predicted_next_rms_error_pct": step.predicted_rms_error_pct, **extra,
     }  # fmt: skip
 
 
@@ -121,6 +89,9 @@ class _Runner:
         self.history: list[dict[str, Any]] = []
         self.notices: list[str] = []
         self.initial_info: dict[str, Any] | None = None
+        self.zero: RestReading | None = None
+        self.budget: dict[str, Any] | None = None
+        self.repeat_tripped = False
 
     def emit(self, kind: str, **data: Any) -> None:
         if kind == "notice":
@@ -147,7 +118,9 @@ class _Runner:
         best = it.best[0] if it is not None and it.best is not None else None
         converged = bool(self.history) and stopped == "converged"
         res = SessionResult(self.path, converged, len(self.history), self.history, best,
-                            tripped, stopped, list(self.notices), self.initial_info)
+                            tripped, stopped, list(self.notices), self.initial_info,
+                            self.settings.error_band, self.budget,
+                            None if self.zero is None else self.zero.to_dict())
         ses.write_json_atomic(self.path / ses.SUMMARY_FILE,
                               {**res.to_dict(), "finished": done, "updated": time.time()})
         return res
@@ -162,20 +135,23 @@ class _Runner:
             if sup is not None and sup.abort_requested:
                 # A remote abort between plays: nothing moves any more.
                 self.emit("notice", message=f"aborted before iteration {k}")
-                return self.summary(it, True, "aborted", tripped=True)
+                return self.finish(driver, it, "aborted", tripped=True)
             part = ses.begin_iteration(self.path, k)
             extra: dict[str, Any] = {}
             if k == 1:
-                drive, extra, alt = self.first_drive(driver, it)
+                drive, extra, alt, proposed = self.first_drive(driver, it)
                 if alt is not None:
                     _write_th(part / "alt-drive.mcap", "/drive", alt[0])
                     _write_th(part / "alt-response.mcap", "/response", alt[1])
                 played = self._played
             else:
                 assert drive is not None
+                proposed = drive
                 drive, clips = self.limit(drive, k)
                 extra["clipped"] = clips
                 played = self.play(driver, drive, f"iteration {k}")
+            if extra.get("clipped"):
+                _write_th(part / PROPOSED_FILE, "/drive", proposed)
             response = played.response
             _write_th(part / ses.DRIVE_FILE, "/drive", drive)
             _write_th(part / ses.RESPONSE_FILE, "/response", response)
@@ -184,7 +160,7 @@ class _Runner:
                 ses.write_json_atomic(part / "trip.json", trip)
                 self.emit("notice", message=f"iteration {k}: the rig tripped ({trip.get('reason')}"
                           f" on {trip.get('channel')}); stopping")
-                return self.summary(it, True, "tripped", tripped=True)
+                return self.finish(driver, it, "tripped", tripped=True)
             step = it.step(k, drive, response)
             for n in step.notices:
                 self.emit("notice", message=n)
@@ -196,12 +172,62 @@ class _Runner:
             self.emit("iteration", record=rec)
             done = step.next_drive is None or k == s.max_iterations
             stopped = step.stopped or ("max_iterations" if done else None)
-            result = self.summary(it, done, stopped)
             if done:
-                return result
+                return self.finish(driver, it, stopped)
+            self.summary(it, False, stopped)
             drive = step.next_drive
             k += 1
-        return self.summary(it, True, "max_iterations")
+        return self.finish(driver, it, "max_iterations")
+
+    def finish(self, driver: RigDriver, it: DriveIterator, stopped: str | None,
+               tripped: bool = False) -> SessionResult:
+        """The end of a session: the error budget (after a second play of the
+        best drive when asked for and nothing tripped), then the summary."""
+        if it.best is not None:
+            self.budget = self.error_budget(driver, it, it.best[0], replay=not tripped)
+        return self.summary(it, True, stopped, tripped or self.repeat_tripped)
+
+    def error_budget(self, driver: RigDriver, it: DriveIterator, best: int, *,
+                     replay: bool) -> dict[str, Any]:
+        """The best iteration's error budget, after the best drive's second play."""
+        bdir = ses.iteration_dir(self.path, best)
+        repeat = None
+        if replay and self.repeat_wanted(driver):
+            repeat = self.repeat(driver, _read_th(bdir / ses.DRIVE_FILE, "/drive"), best)
+        return session_budget(self.path, it, best, repeat)
+
+    def repeat_wanted(self, driver: RigDriver) -> bool:
+        """``repeat_best``: always, never, or in virtual time only (auto)."""
+        from rigctl.play import default_clock, make_clock
+
+        if self.settings.repeat_best != "auto":
+            return self.settings.repeat_best == "always"
+        clock = self.play_options.get("clock") or default_clock(self.rig, driver)
+        return not make_clock(clock).realtime
+
+    def repeat(self, driver: RigDriver, drive: TimeHistory, best: int) -> TimeHistory | None:
+        """The best drive's second play (kept in the session; reused when it is
+        of the same iteration); None when it tripped or could not be played."""
+        path = self.path / REPEAT_FILE
+        if path.exists():
+            from rigctl.io.mcap import read_metadata
+
+            if str(read_metadata(path).get("iteration")) == str(best):
+                return _read_th(path, "/response")
+        sup = self.play_options.get("supervisor")
+        if sup is not None and sup.abort_requested:
+            return None
+        played = self.play(driver, drive, f"repeat of iteration {best} (repeatability)")
+        if played.tripped:
+            trip = played.trip.to_event() if played.trip is not None else {}
+            ses.write_json_atomic(self.path / "repeat-trip.json", trip)
+            self.repeat_tripped = True
+            self.emit("notice", message=f"the repeat of iteration {best} tripped the rig "
+                      f"({trip.get('reason')} on {trip.get('channel')}); the error budget has "
+                      "no repeatability floor")
+            return None
+        _write_th(path, "/response", played.response, {"iteration": str(best)})
+        return played.response
 
     def first_drive(self, driver: RigDriver, it: DriveIterator):
         """Iteration 1: the FRF-inverse drive, the model drive, or both (auto)."""
@@ -245,7 +271,7 @@ class _Runner:
         drive, self._played, _ = results[chosen]
         others = [(r[0], r[1].response) for n, r in results.items() if n != chosen]
         return drive, {"initial_drive": info, "clipped": clips[chosen]}, (
-            others[0] if others else None)
+            others[0] if others else None), candidates[chosen]
 
 
 def _session_record(rig: RigConfig, settings: IterationSettings, ident: IdentifySettings,
@@ -282,8 +308,10 @@ def _prepare_frf(runner: _Runner, driver: RigDriver, ident: IdentifySettings,
     return result.frf
 
 
-def _iterator(rig: RigConfig, frf, target, settings: IterationSettings) -> DriveIterator:
-    """The drive iterator with what the rig configuration tells about the rig."""
+def _iterator(rig: RigConfig, frf, target, settings: IterationSettings, *,
+              zero: RestReading | None = None) -> DriveIterator:
+    """The drive iterator with what the rig configuration and the zeroing
+    tell about the rig."""
     from rigctl.errors import ModelError
     from rigctl.vehicle.onrig import RigVehicleModel
 
@@ -291,11 +319,36 @@ def _iterator(rig: RigConfig, frf, target, settings: IterationSettings) -> Drive
         vehicle = RigVehicleModel.from_config(rig.vehicle)
     except ModelError:
         vehicle = None  # the newton update says so and takes the Anderson step
+
+    def limit(drive: TimeHistory) -> TimeHistory:
+        # The drive as it will be played (a clip; 'stop' stops at the play).
+        return enforce_drive_limits(drive.select(rig.drive_channels), rig, "clip")[0]
+
     return DriveIterator(
         frf, target, settings, rig.drive_channels,
         [c.name for c in rig.channels if c.kind == "load"], vehicle=vehicle,
         lvdt_channels=[c.name for c in rig.channels if c.kind == "lvdt"],
-        actuator_channels=[a.position_channel for a in rig.actuators])
+        actuator_channels=[a.position_channel for a in rig.actuators],
+        offsets=None if zero is None else zero.offsets(("lvdt",)),
+        static_loads=None if zero is None else zero.offsets(("load",)), limit=limit)
+
+
+def _zero(runner: _Runner, driver: RigDriver, completed: list[int]) -> RestReading | None:
+    """The session's zeroing: the stored one, or (a new session) one made now,
+    before anything moves, and stored in ``session.json``."""
+    from rigctl.zeroing import read_at_rest
+
+    rec = ses.read_json(runner.path / ses.SESSION_FILE)
+    if rec.get("zero") is not None:
+        return RestReading.from_dict(rec["zero"])
+    s = runner.settings
+    if completed or s.zero_s <= 0:
+        return None  # a session made without zeroing stays so on resume
+    zero = read_at_rest(runner.rig, driver, duration_s=s.zero_s, drift_limit=s.zero_drift_limit,
+                        clock=runner.play_options.get("clock"))
+    ses.write_json_atomic(runner.path / ses.SESSION_FILE, {**rec, "zero": zero.to_dict()})
+    runner.emit("zero", reading=zero.to_dict(), message=zero.message())
+    return zero
 
 
 def run_session(
@@ -328,8 +381,9 @@ def run_session(
     driver : RigDriver, optional
         A driver to use (configured if needed, not closed); default one made here.
     on_event : callable, optional
-        ``on_event(kind, data)`` for progress: ``"identify"``, ``"play"``,
-        ``"iteration"`` (data ``record``), ``"notice"`` (data ``message``).
+        ``on_event(kind, data)`` for progress: ``"zero"`` (data ``reading``,
+        ``message``), ``"identify"``, ``"play"``, ``"iteration"`` (data
+        ``record``), ``"notice"`` (data ``message``).
     play_options : dict, optional
         More keyword arguments for :func:`rigctl.play.play_drive` (``progress``,
         ``consumers``, ``handle_signals``, ``clock``).
@@ -338,7 +392,9 @@ def run_session(
     ------
     InputError
         A bad target (unknown channel, wrong rate, NaN, too short), a bad FRF
-        file, a session directory already in use.
+        file, a session directory already in use; a
+        :class:`~rigctl.zeroing.ZeroingError` when a channel reads NaN or
+        drifts while the rig is held at rest (nothing has moved).
     """
     settings = settings or IterationSettings.from_config(rig.iteration)
     ident = identify or IdentifySettings.from_config(rig.iteration.identify, fit_level=True)
@@ -375,6 +431,7 @@ def _drive(runner: _Runner, driver: RigDriver | None, ident: IdentifySettings,
     try:
         if drv.state is State.UNCONFIGURED:
             drv.configure()
+        runner.zero = _zero(runner, drv, completed)
         if completed:
             blob = ses.read_state(ses.iteration_dir(runner.path, completed[-1]) / ses.STATE_FILE)
         elif (runner.path / ses.FRF_FILE).exists():
@@ -386,7 +443,7 @@ def _drive(runner: _Runner, driver: RigDriver | None, ident: IdentifySettings,
             ses.restore_driver_state(drv, blob)
         tgt = runner.target.target
         check_target_length(tgt, frf, source=str(runner.target.path))
-        it = _iterator(runner.rig, frf, tgt, runner.settings)
+        it = _iterator(runner.rig, frf, tgt, runner.settings, zero=runner.zero)
         drive = None
         for k in completed:  # replay: rebuild the iterator's state from the stored pairs
             d = _read_th(ses.iteration_dir(runner.path, k) / ses.DRIVE_FILE, "/drive")
@@ -399,7 +456,7 @@ def _drive(runner: _Runner, driver: RigDriver | None, ident: IdentifySettings,
                 runner.initial_info = rec["initial_drive"]
             drive = step.next_drive
             if drive is None or k == runner.settings.max_iterations:
-                return runner.summary(it, True, step.stopped or "max_iterations")
+                return runner.finish(drv, it, step.stopped or "max_iterations")
         if completed:
             runner.emit("notice", message=f"resumed after iteration {completed[-1]}")
         return runner.iterate(drv, it, len(completed) + 1, drive)

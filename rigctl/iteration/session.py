@@ -2,7 +2,8 @@
 
 Layout (``SESSION/``)::
 
-    session.json        settings, seeds, the rig configuration, the target's checksum
+    session.json        settings, seeds, the rig configuration, the target's checksum,
+                        the zeroing at rest (offsets, static loads; rigctl.zeroing)
     target.mcap         copy of the target file (the session is self-contained)
     frf.mcap            the FRF used (identification or --frf), with its raw data
     rig-state-0.pkl     the simulated rig's state after identification (sim only)
@@ -10,7 +11,10 @@ Layout (``SESSION/``)::
         drive.mcap        the drive played (/drive)
         response.mcap     the response, aligned to the drive (/response)
         metrics.json      per-channel metrics, gain, notices, clipping
+        proposed-drive.mcap  the drive the update proposed, when the limits clipped it
         rig-state.pkl     the simulated rig's state after the play (sim only)
+    repeat-response.mcap  the best drive played once more (repeatability)
+    budget.json         the best iteration's error budget (rigctl.iteration.budget)
     summary.json        the latest summary, rewritten after every iteration
 
 Crash safety: every file is written to a temporary name, flushed with

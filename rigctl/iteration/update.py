@@ -56,97 +56,34 @@ pairs through a new iterator (:mod:`rigctl.iteration.session`).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import logging
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
-from rigctl.dsp.filtering import fade_ends
+from rigctl.dsp.filtering import apply_frequency_response, fade_ends
 from rigctl.dsp.frf import FrequencyResponse
 from rigctl.dsp.inverse import invert_frf
-from rigctl.dsp.metrics import tracking_metrics
+from rigctl.dsp.metrics import band_split, tracking_metrics
 from rigctl.dsp.update import initial_drive, update_drive
 from rigctl.errors import InputError
 from rigctl.iteration.adaptive import secant_model_update
 from rigctl.iteration.anderson import anderson_update
 from rigctl.iteration.describing import describing_update
+from rigctl.iteration.guard import disagreement_pct, predicted_error_pct
 from rigctl.iteration.liftoff import liftoff_weight
-from rigctl.iteration.newton import DEFAULT_MODEL_STEPS, NewtonModel, suspension_lvdts
+from rigctl.iteration.newton import MODEL_TOP_HZ, NewtonModel, suspension_lvdts
+from rigctl.iteration.settings import UPDATES, IterationSettings
 from rigctl.signals import Channel, TimeHistory
 from rigctl.vehicle.onrig import RigVehicleModel
 
 __all__ = ["UPDATES", "DriveIterator", "IterationSettings", "StepResult"]
 
-#: The drive updates: constant model, Broyden secant, describing function,
-#: describing function after Anderson mixing, Newton steps on the calibrated
-#: vehicle model then Anderson.
-UPDATES = ("classic", "adaptive", "describing", "anderson", "newton")
+logger = logging.getLogger(__name__)
 
 #: Relative growth of the worst error (over the best) that counts as divergence.
 DIVERGENCE_MARGIN = 0.02
-
-
-@dataclass(frozen=True)
-class IterationSettings:
-    """How to iterate (``IterationConfig`` plus command-line changes)."""
-
-    tolerance_pct: float = 3.0
-    max_iterations: int = 8
-    gain: float = 1.0
-    update: str = "newton"
-    initial_drive: str = "auto"
-    inverse: str = "tikhonov"
-    regularisation: float = 1e-3
-    condition_limit: float = 1e3
-    band_hz: tuple[float, float] = (0.3, 40.0)
-    drive_limit_action: str = "clip"
-    min_gain: float = 0.05
-    fade_s: float = 1.0
-    liftoff_fraction: float = 0.05
-    model_steps: int = DEFAULT_MODEL_STEPS
-
-    def __post_init__(self) -> None:
-        checks = (
-            (self.tolerance_pct > 0, f"tolerance must be > 0 %, got {self.tolerance_pct}"),
-            (self.max_iterations >= 1, f"max iterations must be >= 1, got {self.max_iterations}"),
-            (0 < self.gain <= 2, f"gain must be in (0, 2], got {self.gain}"),
-            (self.update in UPDATES,
-             f"update must be one of {', '.join(repr(u) for u in UPDATES)}, got "
-             f"{self.update!r}"),
-            (self.initial_drive in ("auto", "frf", "model"),
-             f"initial drive must be 'auto', 'frf' or 'model', got {self.initial_drive!r}"),
-            (self.drive_limit_action in ("clip", "stop"),
-             f"drive_limit_action must be 'clip' or 'stop', got {self.drive_limit_action!r}"),
-            (0 < self.min_gain <= self.gain, f"min_gain must be in (0, gain], got {self.min_gain}"),
-            (self.fade_s >= 0, f"fade_s must be >= 0 s, got {self.fade_s}"),
-            (0 <= self.liftoff_fraction < 1,
-             f"liftoff_fraction must be in [0, 1), got {self.liftoff_fraction}"),
-            (self.model_steps >= 0, f"model_steps must be >= 0, got {self.model_steps}"),
-        )  # fmt: skip
-        for ok, msg in checks:
-            if not ok:
-                raise InputError(msg)
-
-    @classmethod
-    def from_config(cls, config: Any, **changes: Any) -> IterationSettings:
-        base = {k: getattr(config, k) for k in (
-            "tolerance_pct", "max_iterations", "gain", "update", "initial_drive", "inverse",
-            "regularisation", "condition_limit", "drive_limit_action", "fade_s",
-            "liftoff_fraction", "model_steps")}  # fmt: skip
-        base["band_hz"] = tuple(config.band_hz)
-        base.update({k: v for k, v in changes.items() if v is not None})
-        return cls(**base)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {**self.__dict__, "band_hz": list(self.band_hz)}
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> IterationSettings:
-        # A session recorded before fade_s and liftoff_fraction existed ran
-        # without them: resuming it so gives the result it would have given.
-        return cls(**{"fade_s": 0.0, "liftoff_fraction": 0.0, **data,
-                      "band_hz": tuple(data["band_hz"])})
 
 
 @dataclass
@@ -157,9 +94,13 @@ class StepResult:
     ----------
     iteration : int
     metrics : dict
-        Per channel: ``rms_error_pct``, ``peak_error_pct``, ``correlation``,
-        ``target_rms``, ``response_rms``.
+        Per channel: ``rms_error_pct`` (in the error band, the judged
+        figure), ``rms_error_full_pct``, ``below_band_pct``,
+        ``above_band_pct`` (their squares add up to the full figure's),
+        ``peak_error_pct``, ``correlation``, ``target_rms``,
+        ``response_rms``, ``mean_error``.
     worst_rms_error_pct : float
+        The worst channel's judged figure.
     converged : bool
         Every channel within the tolerance.
     gain : float
@@ -170,7 +111,13 @@ class StepResult:
         None when the iteration stops (converged, or the guard gave up).
     notices : list of str
     stopped : str or None
-        Why no next drive: ``"converged"``, ``"diverged"``.
+        Why no next drive: ``"converged"``, ``"diverged"``, ``"no_improvement"``
+        (no update's drive was predicted better than the current one).
+    next_step : str or None
+        The update that made ``next_drive`` (``"model"``, ``"anderson"``,
+        ``"describing"``, ``"adaptive"``, ``"classic"``).
+    predicted_rms_error_pct : dict or None
+        The FRF's prediction of ``next_drive``'s judged figure per channel.
     """
 
     iteration: int
@@ -183,9 +130,14 @@ class StepResult:
     next_drive: TimeHistory | None
     notices: list[str] = field(default_factory=list)
     stopped: str | None = None
+    next_step: str | None = None
+    predicted_rms_error_pct: dict[str, float] | None = None
 
     def rms_error_pct(self) -> dict[str, float]:
         return {ch: m["rms_error_pct"] for ch, m in self.metrics.items()}
+
+    def rms_error_full_pct(self) -> dict[str, float]:
+        return {ch: m["rms_error_full_pct"] for ch, m in self.metrics.items()}
 
 
 class DriveIterator:
@@ -211,14 +163,29 @@ class DriveIterator:
         or when the target is not the middle and rear LVDTs, ``newton``
         takes the Anderson step from the start and says why in the first
         iteration's notices.
+    offsets : mapping of str to float, optional
+        Readings at ride height (channel units, :mod:`rigctl.zeroing`),
+        subtracted from every response's channels of these names before
+        anything else sees them (the target is a deflection from ride height).
+    static_loads : mapping of str to float, optional
+        The load channels' readings at rest (N): the tyre lift-off reference.
+    limit : callable, optional
+        ``drive -> drive`` as it will be played (the actuator limits of
+        :func:`rigctl.iteration.limits.enforce_drive_limits`): each proposed
+        drive is judged as played.
     """
 
     def __init__(self, frf: FrequencyResponse, target: TimeHistory, settings: IterationSettings,
                  drive_channels: list[str], load_channels: Sequence[str] = (), *,
                  vehicle: RigVehicleModel | None = None, lvdt_channels: Sequence[str] = (),
-                 actuator_channels: Sequence[str] = ()) -> None:
+                 actuator_channels: Sequence[str] = (), offsets: Mapping[str, float] | None = None,
+                 static_loads: Mapping[str, float] | None = None,
+                 limit: Callable[[TimeHistory], TimeHistory] | None = None) -> None:
         self.settings = settings
         self.load_channels = tuple(load_channels)
+        self.offsets = dict(offsets or {})
+        self.static_loads = None if static_loads is None else dict(static_loads)
+        self.limit = limit
         # Error weight of the current and the best pair (None: all samples count).
         self._weights: dict[int, np.ndarray | None] = {}
         self.target = target
@@ -226,7 +193,7 @@ class DriveIterator:
         opts = {"method": settings.inverse, "regularisation": settings.regularisation,
                 "condition_limit": settings.condition_limit, "band_hz": settings.band_hz}
         self.inverse_options = opts
-        self.inverse = invert_frf(self.frf, **opts)
+        self.inverse = self.inverse0 = invert_frf(self.frf, **opts)
         self.model = self.frf
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
         self.scale = 1.0  # the divergence guard's factor on the gain
@@ -236,6 +203,7 @@ class DriveIterator:
         self.newton: NewtonModel | None = None
         self._newton_notices: list[str] = []
         self._lvdts: dict[int, np.ndarray] = {}
+        self._untrusted: dict[int, str] = {}  # why a pair makes no model step
         if settings.update == "newton" and settings.model_steps > 0:
             self._start_newton(frf, list(drive_channels), vehicle, lvdt_channels,
                                actuator_channels)
@@ -278,33 +246,58 @@ class DriveIterator:
         return fade_ends(np.array(x, dtype=float), round(self.settings.fade_s *
                                                           self.target.sample_rate))
 
+    def zeroed(self, response: TimeHistory) -> TimeHistory:
+        """``response`` with the offsets at rest subtracted (a copy; as is without offsets)."""
+        cols = [(response.names.index(n), v) for n, v in self.offsets.items()
+                if n in response.names]
+        if not cols:
+            return response
+        x = np.array(response.samples, dtype=float)
+        for j, v in cols:
+            x[:, j] -= v
+        return response.replace(samples=x)
+
     def metrics(self, response: TimeHistory) -> dict[str, dict[str, float]]:
-        """Per-channel acceptance figures of a response against the target.
+        """Per-channel acceptance figures of a (raw) response against the target.
 
         Both are compared about their means (``mean_error`` reports the
-        difference of the means, channel units): the drives carry no DC by
-        design (the correction band excludes it), an LVDT's zero is where the
-        rig was at rest, and a mean shift under motion (asymmetric dampers
-        pump a suspension down) is not something two posts can remove from
-        three suspensions.
+        difference of the means, channel units, the response zeroed at rest):
+        the drives carry no DC by design (the correction band excludes it),
+        and a mean shift under motion (asymmetric dampers pump a suspension
+        down) is not something two posts can remove from three suspensions.
+        The judged ``rms_error_pct`` is the error in the error band
+        (:func:`rigctl.dsp.metrics.band_rms_error_pct`); ``rms_error_full_pct``
+        the whole error, ``below_band_pct`` and ``above_band_pct`` the rest.
         """
+        return self._metrics(self.zeroed(response))
+
+    def _metrics(self, response: TimeHistory) -> dict[str, dict[str, float]]:
         t = self.target.samples
         r = response.select(self.target.names).samples
         m = tracking_metrics(t - t.mean(axis=0), r - r.mean(axis=0))
+        t_rms = np.sqrt(np.mean((t - t.mean(axis=0)) ** 2, axis=0))
+        below, inside, above = band_split(t - r, self.target.sample_rate,
+                                          self.settings.error_band)
         out = {}
         for j, (name, v) in enumerate(zip(self.target.names, m.values(), strict=True)):
-            out[name] = {**v, "mean_error": float(t[:, j].mean() - r[:, j].mean())}
+            out[name] = {
+                **v, "rms_error_pct": float(100 * np.sqrt(inside[j]) / t_rms[j]),
+                "rms_error_full_pct": v["rms_error_pct"],
+                "below_band_pct": float(100 * np.sqrt(below[j]) / t_rms[j]),
+                "above_band_pct": float(100 * np.sqrt(above[j]) / t_rms[j]),
+                "mean_error": float(t[:, j].mean() - r[:, j].mean())}  # fmt: skip
         return out
 
     def step(self, k: int, drive: TimeHistory, response: TimeHistory) -> StepResult:
-        """Take iteration ``k``'s drive and response; propose the next drive."""
+        """Take iteration ``k``'s drive and (raw) response; propose the next drive."""
         s = self.settings
+        response = self.zeroed(response)
         resp = response.select(self.target.names).replace(start_time=self.target.start_time)
-        m = self.metrics(resp)
+        m = self._metrics(resp)
         worst = max(v["rms_error_pct"] for v in m.values())
         used_gain = s.gain * self.scale
         weight, lifted = liftoff_weight(response, self.load_channels,
-                                        fraction=s.liftoff_fraction)
+                                        fraction=s.liftoff_fraction, reference=self.static_loads)
         self._weights[k] = weight
         notices: list[str] = [*self._newton_notices, *(ev.message(k) for ev in lifted)]
         self._newton_notices = []
@@ -312,11 +305,7 @@ class DriveIterator:
         converged = worst <= s.tolerance_pct
         diverged = self.best is not None and worst > self.best[1] * (1 + DIVERGENCE_MARGIN)
         if self.newton is not None and k <= s.model_steps and not (converged or diverged):
-            # This pair makes a model step: calibrate on it and every earlier one.
-            lv = response.select(list(self.newton.lvdts)).samples
-            self.newton.add_pair(drive.select(list(self.newton.drives)).samples, lv)
-            self._lvdts[k] = lv
-            notices.append(self.newton.calibrate().message(k))
+            self._calibrate(k, drive, response, notices)
         if self.best is None or worst < self.best[1]:
             self.best = (k, worst, drive, resp)
         # A step is taken from this pair or the best one: the other weights
@@ -348,65 +337,147 @@ class DriveIterator:
                                     None, notices, "diverged")
                 self.history.append(result)
                 return result
-        base_k, _, base_d, base_r = self.best if diverged else (k, worst, drive, resp)
-        nxt = self._next(drive, resp, base_d, base_r, diverged=diverged,
-                         weight=self._weights[base_k])
-        meta = {"source": f"rigctl iterate: update of iteration {base_k}",
+        base_k, base_worst, base_d, base_r = self.best if diverged else (k, worst, drive, resp)
+        nxt, label, predicted = self._propose(k, drive, resp, base_d, base_r,
+                                              base_worst=base_worst, diverged=diverged,
+                                              weight=self._weights[base_k], notices=notices)
+        if nxt is None:
+            b = self.best
+            notices.append(f"iteration {k}: no update's drive is predicted to do better than "
+                           f"{base_worst:.2f}%; stopping with the best drive (iteration {b[0]}, "
+                           f"{b[1]:.2f}%)")
+            result = StepResult(k, m, worst, False, used_gain, s.gain * self.scale, b[0], None,
+                                notices, "no_improvement")
+            self.history.append(result)
+            return result
+        meta = {"source": f"rigctl iterate: {label} update of iteration {base_k}",
                 "iteration": k + 1, "gain": s.gain * self.scale}
-        nxt = nxt.replace(samples=self._fade(nxt.samples), metadata=meta)
+        nxt = nxt.replace(metadata=meta)
         result = StepResult(k, m, worst, False, used_gain, s.gain * self.scale, self.best[0],
-                            nxt, notices)
+                            nxt, notices, next_step=label, predicted_rms_error_pct=predicted)
         self.history.append(result)
         return result
 
-    def _next(self, drive: TimeHistory, resp: TimeHistory, base_d: TimeHistory,
-              base_r: TimeHistory, *, diverged: bool,
-              weight: np.ndarray | None) -> TimeHistory:
+    def _calibrate(self, k: int, drive: TimeHistory, response: TimeHistory,
+                   notices: list[str]) -> None:
+        """Calibrate the vehicle model on this pair and every earlier one; keep
+        the pair for a model step only when the calibration earns it."""
+        assert self.newton is not None
+        lv = response.select(list(self.newton.lvdts)).samples
+        self.newton.add_pair(drive.select(list(self.newton.drives)).samples, lv)
+        cal = self.newton.calibrate()
+        notices.append(cal.message(k))
+        # The spring law is judged where the test takes it: the largest
+        # deflection measured, or asked for by the target.
+        peak = np.abs(lv).max(axis=0)
+        t = self.target
+        for i, name in enumerate(self.newton.lvdts):
+            if name in t.names:
+                peak[i] = max(peak[i], float(np.abs(t[name]).max()))
+        problems = cal.problems(peak, residual_limit_pct=self.settings.model_residual_limit_pct)
+        if problems:
+            self._untrusted[k] = "its calibration is not trusted: " + "; ".join(problems)
+        else:
+            self._lvdts[k] = lv
+
+    # -- the next drive -------------------------------------------------------------
+
+    def _propose(self, k: int, drive: TimeHistory, resp: TimeHistory, base_d: TimeHistory,
+                 base_r: TimeHistory, *, base_worst: float, diverged: bool,
+                 weight: np.ndarray | None, notices: list[str]
+                 ) -> tuple[TimeHistory | None, str, dict[str, float] | None]:
+        """The first of the update's steps, then the safer ones, then smaller
+        classic steps, whose drive (faded, limited) the FRF predicts better
+        than the pair it steps from (:mod:`rigctl.iteration.guard`)."""
         s, t = self.settings, self.target
+        fs = t.sample_rate
         names = list(self.inverse.input_names)
         b = base_d.select(names)
-        g = s.gain * self.scale
-        if s.update == "newton" and self.newton is not None and self._k in self._lvdts:
-            # A model step from this pair; it is also the pair the Anderson
-            # step after the model steps mixes with.
-            d_now = drive.select(names).samples
-            self._previous = (d_now, resp.samples)
-            new = self.newton.step(d_now, self._lvdts.pop(self._k), t.samples, resp.samples,
-                                   gain=g, error_weight=weight)
-            return b.replace(samples=new)
-        if s.update in ("anderson", "newton"):
-            # The last played pair and this one, mixed per line; after a
-            # divergence the step is the plain describing one from the best.
-            d_now, r_now = drive.select(names).samples, resp.samples
-            prev, self._previous = self._previous, (d_now, r_now)
-            if prev is None or diverged:
-                new = describing_update(self.frf, b.samples, t.samples, base_r.samples,
-                                        t.sample_rate, gain=g,
-                                        inverse_options=self.inverse_options,
-                                        error_weight=weight)
-            else:
-                new = anderson_update(self.frf, d_now, t.samples, r_now, t.sample_rate,
-                                      previous=prev, gain=g,
-                                      inverse_options=self.inverse_options, error_weight=weight)
-            return b.replace(samples=new)
-        if s.update == "describing":
-            # Stateless: the model is re-fitted from the base pair alone.
-            new = describing_update(self.frf, b.samples, t.samples, base_r.samples,
-                                    t.sample_rate, gain=g, inverse_options=self.inverse_options,
-                                    error_weight=weight)
-            return b.replace(samples=new)
-        if s.update == "adaptive":
-            # Broyden: the change between two plays tells the derivative along
-            # the change; every pair counts, the diverged one too. The step is
-            # taken from the base (the best drive after a divergence).
-            d_now, r_now = drive.select(names).samples, resp.samples
-            if self._previous is not None:
-                d_prev, r_prev = self._previous
-                self.model = secant_model_update(self.model, d_now - d_prev, r_now - r_prev,
-                                                 t.sample_rate, s.band_hz)
-                self.inverse = invert_frf(self.model, **self.inverse_options)
+        d_now, r_now = drive.select(names).samples, resp.samples
+        prev = self._previous
+        if s.update in ("anderson", "newton", "adaptive"):
+            # The pair the next step's mixing (or secant) pairs with; every
+            # played pair counts, the diverged one too.
             self._previous = (d_now, r_now)
-        return update_drive(b, t, self._weighted(base_r, weight), self.inverse, gain=g)
+        if s.update == "adaptive" and prev is not None:
+            # Broyden: the change between two plays tells the derivative along it.
+            self.model = secant_model_update(self.model, d_now - prev[0], r_now - prev[1], fs,
+                                             s.band_hz)
+            self.inverse = invert_frf(self.model, **self.inverse_options)
+        lv = self._lvdts.pop(k, None) if s.update == "newton" else None
+        opts = self.inverse_options
+        chain: list[tuple[str, Callable[[float], np.ndarray]]] = []
+        if lv is not None and self.newton is not None:
+            model = self.newton
+            chain.append(("model", lambda g: model.step(d_now, lv, t.samples, r_now, gain=g,
+                                                        error_weight=weight)))
+        if s.update in ("anderson", "newton") and prev is not None and not diverged:
+            chain.append(("anderson", lambda g: anderson_update(
+                self.frf, d_now, t.samples, r_now, fs, previous=prev, gain=g,
+                inverse_options=opts, error_weight=weight)))
+        if s.update in ("anderson", "newton", "describing"):
+            # Stateless: the model is re-fitted from the base pair alone.
+            chain.append(("describing", lambda g: describing_update(
+                self.frf, b.samples, t.samples, base_r.samples, fs, gain=g,
+                inverse_options=opts, error_weight=weight)))
+        if s.update == "adaptive":
+            inv = self.inverse
+            chain.append(("adaptive", lambda g: update_drive(
+                b, t, self._weighted(base_r, weight), inv, gain=g).samples))
+        chain.append(("classic", lambda g: update_drive(
+            b, t, self._weighted(base_r, weight), self.inverse0, gain=g).samples))
+        g = s.gain * self.scale
+        steps = [(label, make, g) for label, make in chain]
+        h = g / 2
+        while h >= s.min_gain:  # then ever smaller classic steps
+            steps.append(("classic", chain[-1][1], h))
+            h /= 2
+        refused: list[str] = []
+        why_not = self._untrusted.pop(k, None)
+        if why_not is not None:
+            refused.append(f"the model step ({why_not})")
+        for label, make, gain in steps:
+            nxt = b.replace(samples=self._fade(make(gain)))
+            played = nxt if self.limit is None else self.limit(nxt)
+            x = played.select(names).samples
+            why = self._model_disagrees(d_now, lv, x) if label == "model" else None
+            pred = predicted_error_pct(self.frf, t.samples, b.samples, base_r.samples, x,
+                                       fs_hz=fs, error_band_hz=s.error_band)
+            what = label if gain == g else f"{label} (gain {gain:.3g})"
+            if why is None and pred.max() > base_worst:
+                why = (f"the FRF predicts {pred.max():.2f}% for its drive as played, above the "
+                       f"{base_worst:.2f}% it steps from")
+            if why is None:
+                if refused:
+                    msg = (f"iteration {k}: not played: {'; '.join(refused)}; the {what} step "
+                           f"is (predicted {pred.max():.2f}%)")
+                    logger.warning("%s", msg)
+                    notices.append(msg)
+                return nxt, what, dict(zip(t.names, pred.tolist(), strict=True))
+            refused.append(f"the {what} step ({why})")
+        msg = f"iteration {k}: not played: {'; '.join(refused)}"
+        logger.warning("%s", msg)
+        notices.append(msg)
+        return None, "", None
+
+    def _model_disagrees(self, d_now: np.ndarray, lv: np.ndarray | None,
+                         played: np.ndarray) -> str | None:
+        """Why the model step's predicted response change is not believed, or None."""
+        assert self.newton is not None and lv is not None
+        s, fs = self.settings, self.target.sample_rate
+        delta = played - d_now
+        model_change = self.newton.predict_change(delta, lv)
+        frf_change = apply_frequency_response(delta, fs, self.frf.H, freq_hz=self.frf.freq_hz)
+        band = (s.error_band[0], min(s.error_band[1], MODEL_TOP_HZ))
+        dis = disagreement_pct(model_change, frf_change, fs, band)
+        logger.info("model step: predicted change vs the FRF's: %s%% of the model's",
+                    "/".join(f"{v:.0f}" for v in dis))
+        if dis.max() > s.model_disagreement_limit_pct:
+            j = int(np.argmax(dis))
+            return (f"its predicted change of {self.target.names[j]} and the FRF's differ by "
+                    f"{dis[j]:.0f}% of the model's in {band[0]:g}-{band[1]:g} Hz, above the "
+                    f"limit {s.model_disagreement_limit_pct:g}%")
+        return None
 
     def _weighted(self, response: TimeHistory, weight: np.ndarray | None) -> TimeHistory:
         """The response whose error against the target is ``w (t - r)``
