@@ -9,12 +9,16 @@ Design (after ros2_control's controller manager):
   starts a whole period late counts the missed deadlines as overruns and
   skips them (no burst to catch up: each executed cycle sends the next
   setpoint, so the drive stretches in time rather than jumping).
-  :class:`VirtualClock` never sleeps: the simulated rig runs in virtual time
-  as fast as the machine allows.
+  :class:`VirtualClock` never sleeps: a simulation runs in virtual time as
+  fast as the machine allows. :class:`HardwareClock` never sleeps either: a
+  hardware-timed driver's exchange waits for its own clock. The clock is
+  chosen by :func:`clock_for` from the driver's declared
+  :class:`~drivers.base.Capabilities`; virtual time on a driver that does not
+  declare it is refused before anything moves.
 * **Speculative blocks (virtual time only).** One exchange and one
   supervisor check per cycle cost ~25 us of Python per cycle, ten times the
-  simulated physics. So in virtual time, with a driver that can rewind (the
-  simulated rig: ``exchange_block_speculative`` / ``rewind``), the loop
+  simulated physics. So in virtual time, with a driver that declares the
+  ``rewind`` capability (``exchange_block_speculative`` / ``rewind``), the loop
   exchanges up to :data:`SPECULATIVE_ROWS` cycles of the program in one call,
   and :meth:`Supervisor.check_block <rigctl.safety.Supervisor.check_block>`
   judges them all at once. When every cycle passes, the block stands: the
@@ -32,7 +36,7 @@ Design (after ros2_control's controller manager):
   trip, a step away from the ramp home.) An abort request is applied at the
   first cycle of the block in which it is seen: in virtual time an abort from
   another thread has no defined cycle anyway. Real hardware cannot rewind, so
-  the real-time clock, and any driver without these methods, take the
+  the wall clock, and any driver that does not declare ``rewind``, take the
   per-cycle path.
 * **No allocation or locks in the cycle.** The whole program of setpoints
   (ramp in, drive, ramp out) and all result buffers are built before the
@@ -42,6 +46,15 @@ Design (after ros2_control's controller manager):
   so for a real-time run the switch interval is cut to 100 us and the
   consumers' worker threads ask for a SCHED_FIFO priority just below the
   loop's (they sleep nearly all the time).
+* **Start-up before the schedule.** Cycle 0 must be on time: a stall where
+  motion begins outlasted the CAN heartbeat timeout. So the garbage
+  collection of a real-time run (tens to hundreds of ms in a big process,
+  holding the GIL) and the response buffer come before the pre-motion reads
+  start their schedule; after the reads (the rig held) the ramp in is built
+  and the consumers start (they are told where the drive begins: opening a
+  recording the first time costs up to hundreds of ms), and only then does
+  the motion schedule start, with nothing between it and cycle 0.
+  :attr:`LoopResult.lateness_s` records every cycle's lateness.
 * **Consumers.** A :class:`BlockConsumer` owns a bounded queue and a worker
   thread. Every ``block_period_s`` the loop calls :meth:`BlockConsumer.offer`,
   which copies the block into one of the consumer's preallocated slots and
@@ -65,9 +78,24 @@ import numpy as np
 
 from drivers.base import State, Status
 from rigctl._blocks import BlockConsumer, RunInfo, SampleBlock
-from rigctl._clock import Clock, RealTimeClock, VirtualClock, enter_realtime, leave_realtime
+from rigctl._clock import (
+    Clock,
+    HardwareClock,
+    RealTimeClock,
+    VirtualClock,
+    clock_for,
+    enter_realtime,
+    leave_realtime,
+)
 from rigctl.errors import DriveLimitError, DriverStateError, SafetyError
-from rigctl.safety import Supervisor, TripRecord, ramp, validate_drive
+from rigctl.safety import (
+    Supervisor,
+    TripRecord,
+    build_program,
+    longest_trip_rows,
+    trip_ramp,
+    validate_drive,
+)
 from rigctl.signals import TimeHistory
 
 if TYPE_CHECKING:
@@ -80,12 +108,14 @@ __all__ = [
     "BlockConsumer",
     "Clock",
     "DriveLoop",
+    "HardwareClock",
     "LoopResult",
     "RealTimeClock",
     "RunInfo",
     "SampleBlock",
     "TimingStats",
     "VirtualClock",
+    "clock_for",
 ]
 
 #: Frames read with the actuators held before motion (s): the start position
@@ -117,7 +147,9 @@ class TimingStats:
 
     ``lateness_us`` and ``compute_us`` hold ``p50``, ``p99``, ``p999`` and
     ``max`` in microseconds: lateness is how long after its deadline a cycle
-    started, compute the time from that start to the end of the cycle's work.
+    started (on a hardware-timed driver's clock: how much more than one
+    period after the previous cycle's start, see :class:`HardwareClock`),
+    compute the time from that start to the end of the cycle's work.
     ``late_over_1ms`` counts cycles that started more than 1 ms late.
     """
 
@@ -168,11 +200,19 @@ class LoopResult:
         Blocks dropped by all consumers together.
     ramp_in_samples, ramp_out_samples : int
         Cycles of ramp before and after the drive (ramp out: the trip ramp
-        after a trip).
+        after a trip), joining segments included.
+    join : str
+        The join policy of the run (``"refuse"`` or ``"ramp"``).
+    join_in_samples, join_out_samples : int
+        Rows of the segments that join a moving drive start and end to rest
+        (part of the ramp in and out; 0 where the drive end is at rest).
     start_position_m, static_load_n : numpy.ndarray, shape (n_actuators,)
         Mean actuator positions and load-cell forces measured before motion.
     consumer_errors : dict
         Consumer name -> message, for consumers whose handler raised.
+    lateness_s : numpy.ndarray, shape (cycles,)
+        How late each cycle started (s), cycle 0 the first of the ramp in
+        (see :class:`TimingStats`).
     """
 
     response: np.ndarray
@@ -185,6 +225,10 @@ class LoopResult:
     start_position_m: np.ndarray
     static_load_n: np.ndarray
     consumer_errors: dict[str, str]
+    lateness_s: np.ndarray
+    join: str = "refuse"
+    join_in_samples: int = 0
+    join_out_samples: int = 0
 
 
 # ------------------------------------------------------------------------ loop
@@ -202,9 +246,10 @@ class DriveLoop:
         next run). After an abort it is left INACTIVE.
     supervisor : Supervisor, optional
         Default: a new one for ``rig``.
-    clock : Clock, optional
-        Default :class:`VirtualClock` for the simulated rig (driver name
-        ``"sim"``), :class:`RealTimeClock` for everything else.
+    clock : {"virtual", "realtime"} or Clock, optional
+        Chosen from the driver's capabilities by :func:`clock_for` (default:
+        virtual time for a driver that declares ``virtual_time``, its own
+        clock for a hardware-timed one, the wall clock otherwise).
     consumers : sequence of BlockConsumer
     block_period_s : float, optional
         Time per block handed to consumers (s); default ``rig.monitoring.block_period_s``.
@@ -213,10 +258,16 @@ class DriveLoop:
     metadata : dict, optional
         Passed to the consumers in :class:`RunInfo`.
     speculative_rows : int, optional
-        Cycles per speculative block in virtual time with a driver that can
-        rewind (the simulated rig); default :data:`SPECULATIVE_ROWS`, 0 or 1
+        Cycles per speculative block in virtual time with a driver that
+        declares ``rewind``; default :data:`SPECULATIVE_ROWS`, 0 or 1
         for one exchange per cycle. Ignored otherwise. The run is the same
         bit for bit either way (see "Speculative blocks" in the module notes).
+
+    Raises
+    ------
+    CapabilityError
+        The driver cannot run on the requested clock (raised here, before the
+        driver is touched: nothing moved).
     """
 
     def __init__(
@@ -235,16 +286,13 @@ class DriveLoop:
         self.rig = rig
         self.driver = driver
         self.supervisor = supervisor or Supervisor(rig)
-        if clock is None:
-            clock = VirtualClock() if driver.driver_name == "sim" else RealTimeClock()
-        self.clock = clock
+        self.clock = clock = clock_for(driver, clock)
         self.consumers = tuple(consumers)
         period = rig.monitoring.block_period_s if block_period_s is None else block_period_s
         self.block_rows = max(1, round(period * rig.sample_rate_hz))
         self.realtime_priority = realtime_priority
         self.metadata = dict(metadata or {})
-        rewindable = (not clock.realtime and callable(getattr(clock, "advance", None))
-                      and callable(getattr(driver, "exchange_block_speculative", None)))
+        rewindable = driver.capabilities.rewind and isinstance(clock, VirtualClock)
         rows = SPECULATIVE_ROWS if speculative_rows is None else int(speculative_rows)
         #: Cycles per speculative block (0: one exchange per cycle), see the module notes.
         self.speculative_rows = rows if rewindable and rows >= 2 else 0
@@ -324,15 +372,20 @@ class DriveLoop:
 
     # -- the run ----------------------------------------------------------------------
 
-    def run(self, drive: np.ndarray) -> LoopResult:
+    def run(self, drive: np.ndarray, *, join: str | None = None) -> LoopResult:
         """Ramp in, play ``drive``, ramp out (or ramp home after a trip).
 
         Parameters
         ----------
         drive : numpy.ndarray, shape (n_samples, n_actuators)
             Setpoints (m) in the order of ``rig.actuators``, at the rig's rate.
-            They are checked again by :func:`rigctl.safety.validate_drive`
-            (whoever calls the loop, nothing moves on a bad drive).
+            They are checked again by :func:`rigctl.safety.validate_drive`,
+            and the whole commanded sequence from the measured start position
+            by :func:`rigctl.safety.build_program` (whoever calls the loop,
+            nothing moves on a bad drive or a join that breaks a limit).
+        join : {"refuse", "ramp"}, optional
+            Join policy for a drive end that is not at rest; default
+            ``rig.safety.join``.
 
         Raises
         ------
@@ -361,19 +414,25 @@ class DriveLoop:
         fs = float(rig.sample_rate_hz)
         period = 1.0 / fs
         home = np.array([a.home_m for a in rig.actuators])
-        clock.start(period)
+        response = np.full((len(drive), len(driver.channels)), np.nan)
+        if clock.realtime:
+            # A full collection costs tens of ms or more in a big process and
+            # holds the GIL throughout: before any schedule starts (see
+            # "Start-up before the schedule"); not in virtual time, where no
+            # deadline is at stake. Nothing is collected during the run (below).
+            gc.collect()
+        clock.start(period)  # the pre-motion reads' schedule
         last_values, last_ts, start_pos, static = self._pre_motion(home)
         sup.static_load_n[:] = static
 
-        ramp_in = ramp(rig, start_pos, drive[0])[:-1]
-        ramp_out = ramp(rig, drive[-1], home)[1:]
-        program = np.concatenate([ramp_in, drive, ramp_out])
-        drive_start, drive_end = len(ramp_in), len(ramp_in) + len(drive)
-        longest_trip = len(ramp(rig, home + np.array([a.stroke_m for a in rig.actuators]), home))
-        n_max = len(program) + longest_trip
+        # The whole commanded sequence from where the actuators are, checked
+        # before activation: a refusal here moves nothing.
+        prog = build_program(rig, drive, start_pos, join=join or rig.safety.join)
+        program = prog.setpoints
+        drive_start, drive_end = prog.drive_start, prog.drive_end
+        n_max = len(program) + longest_trip_rows(rig)
         lateness = np.zeros(n_max)
         compute = np.zeros(n_max)
-        response = np.full((len(drive), len(driver.channels)), np.nan)
         blk = SampleBlock(self.block_rows, len(driver.channels), len(rig.actuators), fs)
         info = RunInfo(
             rig.name, fs, tuple(rig.measured_channels()), tuple(rig.setpoint_channels()),
@@ -398,12 +457,6 @@ class DriveLoop:
         bounds = (drive_start, drive_end, len(program))
         phase_i = 0  # ramp() has >= 2 rows, so the ramp in has >= 1
         k = cycle = 0
-        wall0, cpu0 = time.perf_counter(), time.process_time()
-        if clock.realtime:
-            # A full collection costs tens of ms in a big process: worth it
-            # before a real-time run (nothing left to collect mid-run), not
-            # in virtual time, where no deadline is at stake.
-            gc.collect()
         gc.freeze()
         gc_was_enabled = gc.isenabled()
         gc.disable()
@@ -417,8 +470,13 @@ class DriveLoop:
             # A consumer thread keeps the GIL up to the switch interval (5 ms by
             # default) after the loop asks for it: shorten it for the run.
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+        # The motion schedule starts here, with nothing left between it and
+        # cycle 0: the start-up above (the consumers' start, a module imported
+        # or a file opened the first time) never makes the first cycles late.
+        clock.start(period)
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         try:
-            sup.arm(last_values, program[0], clock.now(), last_ts)
+            sup.arm(last_values, program[0], clock.now(), last_ts, rest_position=start_pos)
             if sup.abort_requested:
                 # An abort that came before motion (e.g. a remote abort between
                 # jobs) stops the run here: the driver is never activated.
@@ -491,8 +549,13 @@ class DriveLoop:
                     trip = check(values, frame.timestamp, frame.status, sp, cycle * period,
                                  cycle=cycle, now_s=now())
                     if trip is not None:
-                        # From the last commanded position, smoothly home.
-                        source = ramp(rig, sp, home)[1:]
+                        # From the last commanded position and velocity: stop within
+                        # the limits, then smoothly home (rigctl.safety, "Trip ramp").
+                        source = trip_ramp(rig, sp, source[k - 1] if k else sp)
+                        if cycle + 1 + len(source) > n_max:  # not for a checked program
+                            n_max = cycle + 1 + len(source)
+                            lateness = np.resize(lateness, n_max)
+                            compute = np.resize(compute, n_max)
                         k = -1
                         self._flush(blk)
                         phase_i = 3
@@ -546,7 +609,7 @@ class DriveLoop:
             "samples": played, "cycles": cycle, "tripped": trip is not None,
             "trip": None if trip is None else trip.to_event(), "timing": timing.to_dict(),
             "drive_start_s": drive_start * period, "static_load_n": static.tolist(),
-            "start_position_m": start_pos.tolist(),
+            "start_position_m": start_pos.tolist(), "join": prog.join_summary(fs),
             "dropped_blocks": sum(c.dropped for c in self.consumers),
         }
         for c in self.consumers:
@@ -558,8 +621,12 @@ class DriveLoop:
             timing=timing,
             dropped_blocks=sum(c.dropped for c in self.consumers),
             ramp_in_samples=min(drive_start, cycle),
-            ramp_out_samples=max(0, cycle - trip.cycle - 1) if trip else len(ramp_out),
+            ramp_out_samples=max(0, cycle - trip.cycle - 1) if trip else prog.ramp_out_rows,
             start_position_m=start_pos,
             static_load_n=static,
             consumer_errors={c.name: repr(c.error) for c in self.consumers if c.error},
+            join=prog.join,
+            join_in_samples=prog.join_in_rows,
+            join_out_samples=prog.join_out_rows,
+            lateness_s=lateness[:cycle].copy(),
         )

@@ -258,7 +258,8 @@ def read_at_rest(rig: RigConfig, driver: RigDriver, *, duration_s: float = DEFAU
     drift_limit : float
         See :func:`rest_statistics`.
     clock : {"virtual", "realtime"} or Clock, optional
-        Paces the reading; default the clock a play on this driver would use.
+        Paces the reading; default the clock the driver's capabilities give
+        (:func:`rigctl.loop.clock_for`).
 
     Raises
     ------
@@ -267,10 +268,13 @@ def read_at_rest(rig: RigConfig, driver: RigDriver, *, duration_s: float = DEFAU
         while held, or a channel is not one of the driver's.
     DriverStateError
         When the driver is ACTIVE or in FAULT.
+    CapabilityError
+        When the driver cannot run on the clock asked for (nothing moved).
     """
     from drivers.base import State, Status
-    from rigctl.play import default_clock, make_clock
+    from rigctl.loop import clock_for
 
+    clk = clock_for(driver, clock)  # before configure: a refusal leaves the rig untouched
     if driver.state is State.UNCONFIGURED:
         driver.configure()
     if driver.state is not State.INACTIVE:
@@ -290,7 +294,6 @@ def read_at_rest(rig: RigConfig, driver: RigDriver, *, duration_s: float = DEFAU
     fs = float(rig.sample_rate_hz)
     n = max(MIN_SAMPLES, round(duration_s * fs))
     hold = np.array([a.home_m for a in rig.actuators], dtype=float)  # ignored while INACTIVE
-    clk = make_clock(clock or default_clock(rig, driver))
     clk.start(1.0 / fs)
     values = np.empty((n, len(cols)))
     for i in range(n):

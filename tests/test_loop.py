@@ -18,6 +18,7 @@ from rig_double import LagRig
 from scipy.signal import lfilter
 
 from drivers.base import State, Status
+from rigctl.dsp.filtering import fade_ends
 from rigctl.errors import DriveLimitError, DriverStateError, SafetyError
 from rigctl.loop import BlockConsumer, DriveLoop, RealTimeClock, VirtualClock
 from rigctl.play import play_drive
@@ -61,8 +62,10 @@ class Collect(BlockConsumer):
 
 
 def sine_drive(duration_s=2.0, amp=0.01, f=2.0, offset=(0.0, 0.0)):
+    """A sine faded to rest over its first and last 0.1 s (a drive that starts
+    moving is refused: see test_joins.py)."""
     t = np.arange(round(duration_s * FS)) / FS
-    x = amp * np.sin(2 * np.pi * f * t)
+    x = fade_ends(amp * np.sin(2 * np.pi * f * t)[:, None], round(0.1 * FS))[:, 0]
     return TimeHistory(FS, ["middle_drive", "rear_drive"], np.c_[x + offset[0], -x + offset[1]])
 
 
@@ -217,7 +220,8 @@ FAULTS = [
     ("status", None, Status.COMM_LOST, "driver_status", 0),
     ("status", None, Status.ACTUATOR_FAULT, "driver_status", 0),
     ("status", None, Status.SENSOR_FAULT, "driver_status", 0),
-    ("runaway", None, 2.0, "velocity", 0),
+    # a sudden run-away reads as a large acceleration first (rigctl._motion)
+    ("runaway", None, 2.0, "acceleration", 0),
     ("force", "middle_load", 300e3, "force", 0),
     ("refuse", None, None, "driver_status", 0),
     ("interlock", None, None, "driver_held", 0),
@@ -498,15 +502,34 @@ def test_realtime_run_reports_timing(rig_config):
     assert t.wall_s >= 0.9 * t.cycles / FS
 
 
-def test_default_clock_virtual_only_for_the_sim(rig_config):
-    from rigctl.errors import InputError
-    from rigctl.play import default_clock, make_clock
+class SlowStart(BlockConsumer):
+    """A consumer whose start costs what opening a recording costs the first
+    time in a fresh process (an import, a file): tens of ms."""
 
-    assert default_clock(rig_config) == "virtual"  # driver.name = "sim"
-    assert default_clock(rig_config, LagRig(rig_config)) == "realtime"
-    assert isinstance(DriveLoop(rig_config, LagRig(rig_config)).clock, RealTimeClock)
-    with pytest.raises(InputError, match="clock must be 'virtual' or 'realtime', got 'fast'"):
-        make_clock("fast")
+    name = "slow-start"
+
+    def on_start(self, info):
+        time.sleep(0.04)
+
+
+def test_cycle_0_is_on_time_after_a_costly_start_up(rig_config):
+    """Issue 12 item 7: the collection and the consumers' start came after the
+    schedule had started, so every real-time play began tens of ms late (more
+    than the CAN heartbeat timeout). With a heap worth collecting and a slow
+    consumer start, the first cycles must still start on time."""
+    junk = [[{}] for _ in range(300_000)]  # ~0.6 M tracked objects: a collection costs ms
+    rig = rig_config.model_copy(deep=True)
+    rig.safety.ramp_min_time_s = 0.05
+    drv = LagRig(rig)
+    drv.configure()
+    res = DriveLoop(rig, drv, clock=RealTimeClock(), consumers=[SlowStart()]).run(
+        sine_drive(0.1).samples)
+    del junk
+    assert res.trip is None and res.timing.realtime
+    assert res.lateness_s.shape == (res.timing.cycles,)
+    # Before the fix the first cycle was >= 40 ms late (the consumer's start
+    # alone); a generous bound for a noisy machine still tells the two apart.
+    assert res.lateness_s[:10].max() < 0.015, res.lateness_s[:10]
 
 
 def test_abort_pending_before_the_run_moves_nothing(rig_config):

@@ -12,8 +12,10 @@ best drive is played once more (``--repeat-best``) and the remaining error
 is split into an error budget (below/above the band, repeatability,
 clipping, lift-off, rest). Everything is written to a session directory
 (``--session``, default ``./sessions/<timestamp>/``) that ``--resume
-SESSION`` continues after a crash. Exit 0 converged, 1 not converged or
-tripped, 2 bad input (a channel drifting at rest included: nothing moved).
+SESSION`` continues after a crash. The clock follows the driver's declared
+capabilities (``--realtime`` / ``--virtual`` as for ``rigctl play``). Exit 0
+converged, 1 not converged or tripped, 2 bad input (a channel drifting at
+rest included: nothing moved).
 """
 
 from __future__ import annotations
@@ -24,7 +26,13 @@ from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
-from rigctl.cli._common import add_config_option, add_json_option, emit_json, load_config
+from rigctl.cli._common import (
+    add_clock_options,
+    add_config_option,
+    add_json_option,
+    emit_json,
+    load_config,
+)
 from rigctl.errors import InputError
 
 __all__ = ["attach_supervisor", "open_monitor_for", "parse_error_band", "register", "run"]
@@ -70,9 +78,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="session directory (default ./sessions/<UTC timestamp>/)")
     p.add_argument("--resume", metavar="SESSION", help="continue a session after a crash")
     p.add_argument("--no-monitor", action="store_true", help="do not publish over Zenoh")
+    add_clock_options(p.add_mutually_exclusive_group())
     add_config_option(p)
     add_json_option(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, clock=None)
 
 
 def open_monitor_for(rig: Any, args: argparse.Namespace, activity: str):
@@ -199,7 +208,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--{name.replace('_', '-')} must be > 0, got {v:g}")
     if args.max_iterations is not None and args.max_iterations < 1:
         raise InputError(f"--max-iterations must be >= 1, got {args.max_iterations}")
-    play_options: dict[str, Any] = {}
+    play_options: dict[str, Any] = {"clock": args.clock}
     if not args.json and sys.stdout.isatty():
         play_options["progress"] = ProgressDisplay(sys.stdout)
     if args.resume is not None:
@@ -237,7 +246,8 @@ def run(args: argparse.Namespace) -> int:
         word = "converged" if result.converged else f"NOT converged ({result.stopped})"
         if result.converged and result.tripped:
             word = "converged, but the rig tripped afterwards"
-        print(f"{word} after {result.iterations} iterations; session {result.session}")
+        print(f"{word} after {result.iterations} iterations [{result.clock} clock]; "
+              f"session {result.session}")
         if result.best_drive is not None:
             print(f"best drive: {result.best_drive} (iteration {result.best_iteration})")
         lines = _budget_lines(result)

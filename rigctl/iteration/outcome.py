@@ -42,6 +42,8 @@ class SessionResult:
     error_band_hz: tuple[float, float] | None = None
     budget: dict[str, Any] | None = None
     zero: dict[str, Any] | None = None
+    #: The clock the plays ran on ("virtual", "realtime", "hardware").
+    clock: str | None = None
 
     @property
     def best_drive(self) -> Path | None:
@@ -76,6 +78,7 @@ class SessionResult:
             "best_iteration": self.best_iteration, "tripped": self.tripped,
             "stopped": self.stopped, "notices": list(self.notices),
             "initial_drive": self.initial_drive, "budget": self.budget, "zero": self.zero,
+            "clock": self.clock,
         }  # fmt: skip
 
 

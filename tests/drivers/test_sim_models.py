@@ -70,8 +70,11 @@ def test_settings_example_in_the_docs_is_valid():
 
     import drivers.sim.settings as module
 
-    block = module.__doc__.split("::", 1)[1]
-    toml = "\n".join(line[4:] for line in block.splitlines())
+    block = module.__doc__.split("::", 1)[1].splitlines()
+    # the literal block: its indented lines, up to the first paragraph after it
+    end = next((i for i, line in enumerate(block) if line and not line.startswith("    ")),
+               len(block))
+    toml = "\n".join(line[4:] for line in block[:end])
     settings = parse_settings(tomllib.loads(toml)["driver"]["settings"])
     assert settings.faults[0].kind == "dropout"
     assert settings.sensors["middle_load"].offset == 150.0
