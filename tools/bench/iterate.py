@@ -135,7 +135,7 @@ def _vehicle_data_off():
 
     real = run_module._iterator
 
-    def off(rig, frf, target, settings):
+    def off(rig, frf, target, settings, **kw):
         v = rig.vehicle
         wrong = v.model_copy(update={
             "stiffness_per_mass": [1.15 * k for k in v.stiffness_per_mass],
@@ -143,7 +143,7 @@ def _vehicle_data_off():
             "damping_lambda_s": 0.7 * v.damping_lambda_s,
             "tyre_stiffness_n_m": [1.2 * k for k in v.tyre_stiffness_n_m],
             "unsprung_mass_kg": [1.2 * m for m in v.unsprung_mass_kg]})
-        return real(rig.model_copy(update={"vehicle": wrong}), frf, target, settings)
+        return real(rig.model_copy(update={"vehicle": wrong}), frf, target, settings, **kw)
 
     run_module._iterator = off
     try:
