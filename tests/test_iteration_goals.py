@@ -141,6 +141,44 @@ def test_newton_plays_no_model_step_its_calibration_does_not_earn(default_rig, f
         assert "negative hardening on the middle spring" in refusals[0]
 
 
+@pytest.mark.parametrize(("scale", "bound"), [(0.5, "x0.667"), (1.8, "x1.500")])
+def test_a_sim_vehicle_far_from_the_configured_one_gets_no_model_step(default_rig, tmp_path,
+                                                                      scale, bound):
+    # The sim's truth stiffnesses x0.5 (x1.8) against the configured vehicle,
+    # the rig identified as it is: the model, told the configured vehicle,
+    # cannot fit it within its bound, and no model step is played.
+    rig = default_rig.model_validate({**default_rig.model_dump(), "driver": {
+        "name": "sim", "settings": {**default_rig.driver.settings,
+                                    "vehicle": {"stiffness_scale": scale}}}})
+    ident = identify_rig(rig, IdentifySettings.from_config(rig.iteration.identify),
+                         handle_signals=False)
+    frf = tmp_path / "frf.mcap"
+    save_identification(frf, ident)
+    res = _run(rig, EXAMPLE_TARGET, frf, tmp_path / "newton", update="newton", max_iterations=4)
+    assert not any(h["next_step"] == "model" for h in res.history)
+    refusals = [n for n in res.notices if "not played: the model step (its calibration is "
+                "not trusted: at the calibration bound" in n]
+    assert len(refusals) == 2, res.notices
+    for msg in refusals:
+        for f in ("front", "middle", "rear"):
+            assert f"{f} stiffness {bound}" in msg, msg
+        assert "fit residual" in msg and "above the limit 15%" in msg
+    # The model changed nothing: what was played is what the data-driven
+    # update (Anderson) plays on its own, iteration by iteration.
+    alone = _run(rig, EXAMPLE_TARGET, frf, tmp_path / "anderson", update="anderson",
+                 max_iterations=4)
+    worst = [max(h["rms_error_pct"].values()) for h in res.history]
+    np.testing.assert_allclose(worst, [max(h["rms_error_pct"].values()) for h in alone.history],
+                               rtol=1e-9)
+    assert worst[1] < 0.8 * worst[0]
+    if scale < 1:
+        assert all(b <= a for a, b in pairwise(worst)), worst
+    # (x1.8: the target needs some 250 m/s^2 of the rear post against its
+    # 60 m/s^2 limit; the clipped Anderson step of iteration 2 plays worse
+    # than the FRF predicts it and the divergence guard goes back. That is
+    # the update's, not the model's.)
+
+
 def test_lvdt_offsets_at_ride_height_are_zeroed_away(default_rig, frf_file, tmp_path):
     from rigctl.iteration import resume_session
 

@@ -130,3 +130,21 @@ def test_read_at_rest_refuses_drift_nan_and_a_driver_that_is_not_at_rest(rig_con
     with pytest.raises(ZeroingError, match="zeroing time must be > 0 s"):
         read_at_rest(rig_config, drv, duration_s=0.0, clock="virtual")
     drv.close()
+
+
+def test_a_session_on_a_settling_rig_stops_before_identification(rig_config, tmp_path):
+    from rigctl.iteration import run_session
+    from tests.iteration_support import make_short_target
+
+    target = make_short_target(tmp_path / "short.mcap")
+    drv = _Settling(rig_config, rate=1e-4)
+    with pytest.raises(ZeroingError, match=r"'middle_lvdt' drifted by .* Wait and zero again; "
+                                           r"nothing moved"):
+        run_session(rig_config, target, tmp_path / "s", driver=drv,
+                    play_options={"handle_signals": False, "clock": "virtual"})
+    # Nothing moved, nothing identified or iterated; the session's record is kept.
+    assert drv.activations == 0 and not drv.sent
+    assert (tmp_path / "s" / "session.json").exists()
+    assert not (tmp_path / "s" / "frf.mcap").exists()
+    assert not (tmp_path / "s" / "iter-001").exists()
+    drv.close()
