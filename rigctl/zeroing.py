@@ -6,8 +6,8 @@ Why
     An LVDT reads its deflection plus whatever offset its mounting gives it;
     the drive iteration wants deflections from ride height (the target is a
     deflection from ride height, and the ``newton`` update's spring law cubes
-    them: a 10 mm offset on the default sim took its iteration-5 error from
-    2.4 to 3.3%). A load cell under a post reads, at rest, the static wheel
+    them, so an offset moves the result; ``docs/notes/iterate-judged.md``).
+    A load cell under a post reads, at rest, the static wheel
     load, the reference for tyre lift-off and for road-friendliness figures.
     The mean at rest gives both. A channel whose reading moves while
     nothing moves (a vehicle still settling on its springs, a loose core, a

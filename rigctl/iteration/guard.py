@@ -3,11 +3,11 @@ model-based step agrees with that prediction.
 
 Why
     The divergence guard of :mod:`rigctl.iteration.update` reacts only after
-    a bad drive has been played on the rig. On the default sim with the
-    vehicle's stiffnesses configured x0.5 the ``newton`` update's first
-    model step took the worst RMS error from 36.7 to 71.9%; the identified
-    FRF, asked beforehand, predicted 62.8% for that drive. Every update can
-    be asked the same question before its drive is played.
+    a bad drive has been played on the rig: a model step on a vehicle model
+    far from the rig, or a drive the actuator limits clip hard, can double
+    the error before anything notices. The identified FRF, asked
+    beforehand, sees most of that, and every update can be asked the same
+    question before its drive is played.
 
 What
     :func:`predicted_response` is the FRF's linear prediction of a drive's
@@ -22,10 +22,8 @@ What
     the model, fitted to fewer data, is not trusted.
 
 The FRF is identified at a low level and the rig is nonlinear, so its
-prediction is not exact; on the default sim and the shipped target it
-predicted every update's step better than the current drive on every
-iteration (it under-predicts the gains: 34.6% predicted, 17.7% measured for
-the first model step), which is all this guard asks of it.
+prediction is not exact (figures: ``docs/notes/iterate-judged.md``); the
+guard asks only whether a step is predicted better than where it starts.
 """
 
 from __future__ import annotations

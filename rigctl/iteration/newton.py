@@ -68,10 +68,8 @@ Trust
     a fit residual above a limit. The update then takes no model step
     (:mod:`rigctl.iteration.guard` also compares the step's predicted
     response change, :meth:`NewtonModel.predict_change`, with the FRF's).
-    With the vehicle's stiffnesses configured x0.5 on the default sim, every
-    factor but ``I_r`` sat at the bound, the residual was 28% and the model
-    step took the error from 36.7 to 71.9%; x1.8 gave a middle hardening of
-    -113 m^-2 and a residual of 23% (``tools/bench/iterate.py``).
+    What the checks found on far-off vehicles: ``docs/notes/iterate-judged.md``
+    (``tools/bench/iterate_judged.py``).
 
 Measured (``tools/bench/iterate.py``, default sim, shipped target)
     worst RMS error 36.7, 17.7, 7.2, 3.6, 2.4% (2.09 / 2.39% middle / rear,
