@@ -7,7 +7,7 @@ then plays, compares and updates until every target channel's RMS error in
 the error band (``--error-band``, default the correction band ``--band``) is
 within ``--tolerance-pct`` or ``--max-iterations`` is reached; the full-band
 error is shown beside it. Before the first motion the rig is zeroed at rest
-(LVDT offsets and static wheel loads, :mod:`rigctl.zeroing`); at the end the
+(LVDT offsets and static wheel loads, :mod:`rigctl.runtime.zeroing`); at the end the
 best drive is played once more (``--repeat-best``) and the remaining error
 is split into an error budget (below/above the band, repeatability,
 clipping, lift-off, rest). Everything is written to a session directory
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -33,9 +32,10 @@ from rigctl.cli._common import (
     emit_json,
     load_config,
 )
+from rigctl.cli._session import attach_supervisor, open_monitor_for, parse_band
 from rigctl.errors import InputError
 
-__all__ = ["attach_supervisor", "open_monitor_for", "parse_error_band", "register", "run"]
+__all__ = ["parse_error_band", "register", "run"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -84,16 +84,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run, clock=None)
 
 
-def open_monitor_for(rig: Any, args: argparse.Namespace, activity: str):
-    """The rig's Zenoh monitor as a context manager (``None`` with ``--no-monitor``
-    or ``monitoring.enabled = false``)."""
-    if args.no_monitor or not rig.monitoring.enabled:
-        return nullcontext(None)
-    from rigctl.monitor import open_monitor
-
-    return open_monitor(rig, True, activity=activity)
-
-
 class _Display:
     """Progress lines on stdout (human mode), a notice per guard decision."""
 
@@ -126,20 +116,6 @@ class _Display:
                               for c, v in rec["rms_error_pct"].items())
             print(f"iteration {rec['iteration']}: RMS error {parts} (gain {rec['gain']:.3g})",
                   flush=True)
-
-
-def attach_supervisor(monitor: Any, rig: Any, play_options: dict[str, Any]) -> None:
-    """One supervisor for the session: a remote abort over Zenoh stops the
-    play in progress (controlled ramp) or, between plays, the next one."""
-    from rigctl.safety import Supervisor
-
-    supervisor = Supervisor(rig)
-    play_options["supervisor"] = supervisor
-    play_options["consumers"] = tuple(getattr(monitor, "consumers", ()) or ())
-    if monitor is not None:
-        if getattr(monitor, "error", None):
-            print(f"WARNING: {monitor.error}", file=sys.stderr)
-        monitor.attach(supervisor)
 
 
 def _table(result: Any) -> list[str]:
@@ -195,11 +171,10 @@ def parse_error_band(text: str | None, correction_band: tuple[float, float]
 
 
 def run(args: argparse.Namespace) -> int:
-    from rigctl.cli.identify import parse_band
+    from rigctl.cli.progress import ProgressDisplay
     from rigctl.iteration.run import resume_session, run_session
     from rigctl.iteration.session import default_session_dir
     from rigctl.iteration.update import IterationSettings
-    from rigctl.play import ProgressDisplay
 
     if (args.target is None) == (args.resume is None):
         raise InputError("give a TARGET file, or --resume SESSION (not both)")

@@ -18,7 +18,7 @@ Why
 What
     A wheel has lifted off where its load cell reads less than ``fraction``
     of its static load: the load read at rest by the session's zeroing
-    (:mod:`rigctl.zeroing`) when given, else the record's mean (the static
+    (:mod:`rigctl.runtime.zeroing`) when given, else the record's mean (the static
     axle load on a rig at rest about it). Those
     samples, widened by ``margin_s`` either side, get weight 0, the rest 1,
     with the step smoothed over ``edge_s`` (a running mean), so the weighted

@@ -4,8 +4,8 @@ survives a crash and can be resumed (:mod:`rigctl.iteration.session`).
 
 One driver is configured for the whole session (identification and every
 iteration) and held at rest between plays; plays go through
-:func:`rigctl.play.play_drive` (pre-flight, ramps, supervisor). Before the
-first motion the rig is zeroed at rest (:mod:`rigctl.zeroing`): the LVDTs'
+:func:`rigctl.runtime.play.play_drive` (pre-flight, ramps, supervisor). Before the
+first motion the rig is zeroed at rest (:mod:`rigctl.runtime.zeroing`): the LVDTs'
 offsets from ride height and the static wheel loads are kept in
 ``session.json`` (reused on resume) and applied to every response the
 iteration sees. Each drive is brought within the actuator limits first
@@ -32,8 +32,8 @@ from rigctl.iteration.limits import enforce_drive_limits
 from rigctl.iteration.outcome import PROPOSED_FILE, REPEAT_FILE, SessionResult, session_budget
 from rigctl.iteration.target import IterationTarget, check_target_length, load_target
 from rigctl.iteration.update import DriveIterator, IterationSettings, StepResult
+from rigctl.runtime.zeroing import RestReading
 from rigctl.signals import TimeHistory
-from rigctl.zeroing import RestReading
 
 if TYPE_CHECKING:
     from drivers.base import RigDriver
@@ -101,7 +101,7 @@ class _Runner:
         self.on_event(kind, data)
 
     def play(self, driver: RigDriver, drive: TimeHistory, label: str):
-        from rigctl.play import play_drive
+        from rigctl.runtime.play import play_drive
 
         self.emit("play", label=label, duration_s=drive.duration)
         return play_drive(self.rig, drive, driver=driver,
@@ -200,7 +200,7 @@ class _Runner:
 
     def repeat_wanted(self, driver: RigDriver) -> bool:
         """``repeat_best``: always, never, or in virtual time only (auto)."""
-        from rigctl.loop import clock_for
+        from rigctl.runtime.loop import clock_for
 
         if self.settings.repeat_best != "auto":
             return self.settings.repeat_best == "always"
@@ -337,7 +337,7 @@ def _iterator(rig: RigConfig, frf, target, settings: IterationSettings, *,
 def _zero(runner: _Runner, driver: RigDriver, completed: list[int]) -> RestReading | None:
     """The session's zeroing: the stored one, or (a new session) one made now,
     before anything moves, and stored in ``session.json``."""
-    from rigctl.zeroing import read_at_rest
+    from rigctl.runtime.zeroing import read_at_rest
 
     rec = ses.read_json(runner.path / ses.SESSION_FILE)
     if rec.get("zero") is not None:
@@ -386,7 +386,7 @@ def run_session(
         ``message``), ``"identify"``, ``"play"``, ``"iteration"`` (data
         ``record``), ``"notice"`` (data ``message``).
     play_options : dict, optional
-        More keyword arguments for :func:`rigctl.play.play_drive` (``progress``,
+        More keyword arguments for :func:`rigctl.runtime.play.play_drive` (``progress``,
         ``consumers``, ``handle_signals``, ``clock``).
 
     Raises
@@ -396,7 +396,7 @@ def run_session(
     InputError
         A bad target (unknown channel, wrong rate, NaN, too short), a bad FRF
         file, a session directory already in use; a
-        :class:`~rigctl.zeroing.ZeroingError` when a channel reads NaN or
+        :class:`~rigctl.runtime.zeroing.ZeroingError` when a channel reads NaN or
         drifts while the rig is held at rest (nothing has moved).
     """
     settings = settings or IterationSettings.from_config(rig.iteration)
@@ -435,7 +435,7 @@ def _session_driver(rig: RigConfig, driver: RigDriver | None,
     a driver that cannot run on the clock asked for is refused before
     anything is written, configured or moved."""
     from drivers.base import create_driver
-    from rigctl.loop import clock_for
+    from rigctl.runtime.loop import clock_for
 
     own = driver is None
     drv = create_driver(rig) if own else driver

@@ -3,7 +3,7 @@
 Layout (``SESSION/``)::
 
     session.json        settings, seeds, the rig configuration, the target's checksum,
-                        the zeroing at rest (offsets, static loads; rigctl.zeroing)
+                        the zeroing at rest (offsets, static loads; rigctl.runtime.zeroing)
     target.mcap         copy of the target file (the session is self-contained)
     frf.mcap            the FRF used (identification or --frf), with its raw data
     rig-state-0.pkl     the rig's state after identification (drivers with state_snapshot)

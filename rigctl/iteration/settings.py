@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rigctl.errors import InputError
-from rigctl.iteration.newton import DEFAULT_MODEL_STEPS
+from rigctl.iteration.updates.newton import DEFAULT_MODEL_STEPS
 
 __all__ = ["UPDATES", "IterationSettings"]
 

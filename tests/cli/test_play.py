@@ -15,6 +15,7 @@ import pytest
 
 from rigctl.cli import main
 from rigctl.dsp.filtering import fade_ends
+from rigctl.errors import FormatError
 from rigctl.io import write_time_history
 from rigctl.io.mcap import read_records, read_time_history, recover, write_mcap
 from rigctl.signals import Channel, TimeHistory
@@ -215,15 +216,22 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path):
     )
     try:
         deadline = time.monotonic() + 60
-        while not (out.exists() and out.stat().st_size > 0):
+        first = tmp_path / "first.mcap"
+        # The header is on disk from the start, the samples from the first
+        # hand-over: what the file holds then (d_first, s of data) anchors the
+        # run's data clock to the wall clock.
+        while True:
             assert proc.poll() is None, proc.stderr.read().decode()
             assert time.monotonic() < deadline, "recording never started"
+            if out.exists():
+                t_first = time.monotonic()
+                first.write_bytes(out.read_bytes())
+                try:
+                    recover(first, tmp_path / "first-fixed.mcap")
+                    break
+                except FormatError:  # no message handed over yet
+                    pass
             time.sleep(0.01)
-        # The file reaches the disk with its first chunk: what it holds then
-        # (d_first, s of data) anchors the run's data clock to the wall clock.
-        t_first = time.monotonic()
-        first = tmp_path / "first.mcap"
-        first.write_bytes(out.read_bytes())
         time.sleep(3.4)  # mid-chunk: the worst case loses nearly a whole open chunk
         t_kill = time.monotonic()
         proc.send_signal(signal.SIGKILL)
@@ -233,7 +241,6 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path):
             proc.kill()
             proc.wait()
     assert proc.returncode == -signal.SIGKILL
-    recover(first, tmp_path / "first-fixed.mcap")
     d_first = read_time_history(tmp_path / "first-fixed.mcap", "/samples").duration
     fixed = tmp_path / "fixed.mcap"
     recover(out, fixed)
@@ -266,8 +273,9 @@ def test_progress_rms_is_the_last_second(rig_config):
     import io
     import re
 
-    from rigctl.loop import BlockConsumer
-    from rigctl.play import ProgressDisplay, play_drive
+    from rigctl.runtime.loop import BlockConsumer
+    from rigctl.cli.progress import ProgressDisplay
+    from rigctl.runtime.play import play_drive
 
     class Keep(BlockConsumer):
         def __init__(self, capacity):
