@@ -6,11 +6,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from rigctl.config import RigConfig, load_rig_config
 from rigctl.errors import ConfigError, InputError
 from rigctl.jsonsafe import to_jsonable
+
+if TYPE_CHECKING:  # the config models (pydantic) load only for a command that needs them
+    from rigctl.config import RigConfig
 
 __all__ = [
     "add_clock_options",
@@ -53,10 +55,10 @@ def add_config_option(p: argparse.ArgumentParser) -> None:
 def load_config(args: argparse.Namespace, **overrides: Any) -> RigConfig:
     """Load the rig config named by ``--config``; ``overrides`` are CLI flags
     as dotted field paths (``None`` values are skipped)."""
+    from rigctl.config import load_rig_config
+
     flags = {k.replace("__", "."): v for k, v in overrides.items() if v is not None}
     return load_rig_config(getattr(args, "config", None), overrides=flags)
-
-
 
 
 def check_driver(rig: RigConfig) -> str:

@@ -57,7 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     show.set_defaults(func=_show)
 
     check = sub.add_parser("check", help="validate a rig or vehicle TOML file (exit 0 or 2)")
-    check.add_argument("file", metavar="FILE")
+    check.add_argument("file", metavar="FILE", help="the TOML file to check")
     add_json_option(check)
     check.set_defaults(func=_check)
 

@@ -33,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("input", metavar="IN", help="file to read")
     p.add_argument("output", metavar="OUT", help="file to write (overwritten)")
-    p.add_argument("--topic", help="MCAP input: the time-history topic to read")
+    p.add_argument("--topic", help="MCAP input: the time-history topic to read (needed when "
+                   "the file has several)")
     p.add_argument("--out-topic", help="MCAP output: topic to write (default /samples)")
     p.add_argument(
         "--data-type", choices=("int16", "float32"),
@@ -45,12 +46,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     q = subparsers.add_parser(
         "info",
-        help="channels, rate, duration and statistics of a time-history file",
+        help="topics, channels, rate, duration and statistics of a time-history file",
         description="Describe a time-history file: channels, units, kinds, sample rate, "
-        "duration and per-channel max/min/mean/std/rms.",
+        "duration and per-channel max/min/mean/std/rms. For an MCAP file, every topic: "
+        "each time history in full, the other topics by their kind and encoding.",
     )
-    q.add_argument("file", metavar="FILE")
-    q.add_argument("--topic", help="MCAP: the time-history topic to describe")
+    q.add_argument("file", metavar="FILE",
+                   help="time-history file (.mcap, .rsp/.drv/.tim, .csv, .erd)")
+    q.add_argument("--topic", help="MCAP: describe only this time-history topic "
+                   "(default: every topic)")
     add_json_option(q)
     q.set_defaults(func=_info)
 
@@ -63,7 +67,7 @@ def _convert(args: argparse.Namespace) -> int:
     fmt_in, fmt_out = format_of(src), format_of(dst)
     if src.resolve() == dst.resolve():
         raise FormatError(dst, "output is the input file; choose another name")
-    th = read_time_history(src, topic=args.topic)
+    th = read_time_history(src, topic=_mcap_topic(src, args.topic))
     opts: dict[str, Any] = {}
     if fmt_out == "rpc3":
         if args.data_type:
@@ -171,26 +175,90 @@ def _plain(obj: Any) -> Any:
     return str(obj)
 
 
-def _info(args: argparse.Namespace) -> int:
-    th = read_time_history(args.file, topic=args.topic)
-    info = describe(args.file, th)
-    if args.json:
-        emit_json(info)
-        return 0
-    length = "length" if info["axis"] == "distance" else "duration"
-    print(f"{info['path']} ({info['format']})")
-    print(f"  {th.n_channels} channels x {th.n_samples} samples at {th.sample_rate:g} "
-          f"{info['sample_rate_unit']}, {length} {th.duration:.6g} {info['duration_unit']}"
-          + (f", starting at {th.start_time:g} {info['duration_unit']}" if th.start_time else ""))
-    header = f"  {'channel':<26} {'unit':<7} {'kind':<9}" + "".join(
+def _mcap_topic(path: str | Path, topic: str | None) -> str | None:
+    """``topic``, or for an MCAP file with several time histories and no
+    ``--topic`` an error that names the option (the reader's own message
+    names its Python keyword)."""
+    if topic is not None or format_of(path) != "mcap" or not Path(path).is_file():
+        return topic
+    from rigctl.io.mcap import describe_topics
+
+    infos = describe_topics(path)
+    series = [t.topic for t in infos if t.kind == "time_history"]
+    if len(series) > 1:
+        raise FormatError(path, f"has {len(series)} time-history topics ({', '.join(series)}); "
+                          "choose one with --topic")
+    return topic
+
+
+def _mcap_info(path: str, only: str | None) -> dict[str, Any]:
+    """``info`` of an MCAP file: every topic (or only ``only``), time
+    histories described in full. With exactly one time history described,
+    its fields are also at the top level (as for the other formats)."""
+    from rigctl.io.mcap import describe_topics
+
+    infos = describe_topics(path)
+    if only is not None and only not in {t.topic for t in infos}:
+        raise FormatError(path, f"no topic {only!r}; topics are "
+                          f"{', '.join(t.topic for t in infos) or '(none)'}")
+    topics: list[dict[str, Any]] = []
+    described = []
+    for t in infos:
+        if only is not None and t.topic != only:
+            continue
+        entry: dict[str, Any] = {"topic": t.topic, "kind": t.kind, "schema": t.schema_name,
+                                 "schema_encoding": t.schema_encoding,
+                                 "message_encoding": t.message_encoding}
+        if t.kind == "time_history":
+            d = describe(path, read_time_history(path, topic=t.topic))
+            entry.update({k: v for k, v in d.items() if k not in ("path", "format")})
+            described.append(d)
+        topics.append(entry)
+    out: dict[str, Any] = {"path": str(path), "format": "mcap"}
+    if len(described) == 1:
+        out.update(described[0])
+        out["topic"] = next(e["topic"] for e in topics if e["kind"] == "time_history")
+    out["topics"] = topics
+    return out
+
+
+def _print_series(d: dict[str, Any], indent: str) -> None:
+    length = "length" if d["axis"] == "distance" else "duration"
+    unit = d["duration_unit"]
+    print(f"{indent}{d['n_channels']} channels x {d['n_samples']} samples at "
+          f"{d['sample_rate']:g} {d['sample_rate_unit']}, {length} {d['duration']:.6g} {unit}"
+          + (f", starting at {d['start']:g} {unit}" if d["start"] else ""))
+    header = f"{indent}{'channel':<26} {'unit':<7} {'kind':<9}" + "".join(
         f"{k:>12}" for k in ("max", "min", "mean", "std", "rms")
     )
     print(header)
-    print("  " + "-" * (len(header) - 2))
-    for ch in info["channels"]:
-        print(f"  {ch['name']:<26} {ch['unit']:<7} {ch['kind']:<9}" + "".join(
+    print(indent + "-" * (len(header) - len(indent)))
+    for ch in d["channels"]:
+        print(f"{indent}{ch['name']:<26} {ch['unit']:<7} {ch['kind']:<9}" + "".join(
             f"{_num(ch[k]):>12}" for k in ("max", "min", "mean", "std", "rms")
         ))
+
+
+def _info(args: argparse.Namespace) -> int:
+    if format_of(args.file) == "mcap" and Path(args.file).is_file():
+        info = _mcap_info(args.file, args.topic)
+    else:
+        info = describe(args.file, read_time_history(args.file, topic=args.topic))
+    if args.json:
+        emit_json(info)
+        return 0
+    print(f"{info['path']} ({info['format']})")
+    if "topics" not in info:
+        _print_series(info, "  ")
+        return 0
+    for t in info["topics"]:
+        if t["kind"] == "time_history":
+            print(f"  topic {t['topic']}: time history")
+            _print_series(t, "    ")
+        else:
+            what = "records" if t["kind"] == "records" else "not a rigctl topic"
+            schema = f", schema {t['schema']!r}" if t["schema"] else ""
+            print(f"  topic {t['topic']}: {what} ({t['message_encoding']}{schema})")
     return 0
 
 

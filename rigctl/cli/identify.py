@@ -44,8 +44,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="RMS displacement per actuator (m)")
     p.add_argument("--band", metavar="LO,HI", help="excitation band (Hz)")
     p.add_argument("--duration", type=float, metavar="S", help="excitation length (s)")
-    p.add_argument("--spectrum", choices=("white", "pink"))
-    p.add_argument("--signal", choices=("random", "periodic-random"))
+    p.add_argument("--spectrum", choices=("white", "pink"),
+                   help="displacement PSD over the band: flat, or proportional to 1/f "
+                        "(default from the config: pink)")
+    p.add_argument("--signal", choices=("random", "periodic-random"),
+                   help="Gaussian noise, or random-phase multisine blocks whose periods give "
+                        "an FRF without leakage (default from the config: random)")
     p.add_argument("--segment-s", type=float, metavar="S",
                    help="FRF segment length (s): the resolution is 1/S Hz")
     p.add_argument("--seed", type=int, help="seed of the excitation")

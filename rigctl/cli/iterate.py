@@ -46,7 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "identify first)")
     p.add_argument("--tolerance-pct", type=float, metavar="P",
                    help="RMS error goal per channel (%%, default from the config: 3)")
-    p.add_argument("--max-iterations", type=int, metavar="N")
+    p.add_argument("--max-iterations", type=int, metavar="N",
+                   help="stop after N iterations (default from the config: 8); with --resume, "
+                        "may extend a finished session")
     p.add_argument("--gain", type=float, metavar="G", help="update gain (0-2]")
     p.add_argument("--update", choices=("classic", "adaptive", "describing", "anderson", "newton"),
                    help="drive update: constant model, Broyden secant, the "
@@ -57,7 +59,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model-steps", type=int, metavar="N",
                    help="newton update: model steps before Anderson takes over (default from "
                         "the config: 2)")
-    p.add_argument("--initial-drive", choices=("frf", "model", "auto"))
+    p.add_argument("--initial-drive", choices=("frf", "model", "auto"),
+                   help="first drive: the inverse FRF applied to the target, the target "
+                        "file's model-based /drive, or both played and the better kept "
+                        "(default from the config: auto)")
     p.add_argument("--band", metavar="LO,HI",
                    help="correction band (Hz; default from the config: iteration.band_hz)")
     p.add_argument("--session", "-o", metavar="DIR",

@@ -16,24 +16,17 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rigctl.cli._common import add_json_option, emit_json
-from rigctl.config import load_vehicle_config
 from rigctl.errors import InputError
-from rigctl.vehicle import (
-    MATCHES,
-    PitchPlaneModel,
-    VehicleParameters,
-    estimate_vehicle,
-    load_modal_test,
-    sweep_cg,
-    vehicle_config_from_estimate,
-    vehicle_toml,
-)
-from rigctl.vehicle.response import shaker_transfer
+from rigctl.vehicle.response import MATCHES, shaker_transfer
+
+if TYPE_CHECKING:
+    from rigctl.vehicle.model import PitchPlaneModel
+    from rigctl.vehicle.params import VehicleParameters
 
 __all__ = ["parse_frequencies", "parse_number_list", "register"]
 
@@ -70,6 +63,9 @@ def parse_frequencies(text: str) -> np.ndarray:
 
 
 def _load_model(path: str) -> PitchPlaneModel:
+    from rigctl.config import load_vehicle_config
+    from rigctl.vehicle.model import PitchPlaneModel
+
     return PitchPlaneModel.from_config(load_vehicle_config(path))
 
 
@@ -225,6 +221,8 @@ def _cmd_sweep_cg(args: argparse.Namespace) -> int:
     if args.points < 2:
         raise InputError(f"--points must be >= 2, got {args.points}")
     model = _load_model(args.vehicle)
+    from rigctl.vehicle.sweep import sweep_cg
+
     sweep = sweep_cg(model.params, np.linspace(lo_hi[0], lo_hi[1], args.points))
     if args.output:
         _plot_sweep(args.output, sweep, model.params.name)
@@ -247,6 +245,14 @@ def _cmd_sweep_cg(args: argparse.Namespace) -> int:
 
 
 def _cmd_estimate(args: argparse.Namespace) -> int:
+    from rigctl.vehicle.modaltest import (
+        estimate_vehicle,
+        load_modal_test,
+        vehicle_config_from_estimate,
+        vehicle_toml,
+    )
+    from rigctl.vehicle.model import PitchPlaneModel
+
     test = load_modal_test(args.modal_test)
     estimate = estimate_vehicle(test)
     config = vehicle_config_from_estimate(test, estimate)
@@ -298,12 +304,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sub = parser.add_subparsers(dest="model_command", metavar="MODEL_COMMAND", required=True)
 
     p = sub.add_parser("modes", help="natural frequencies, damping, mode shapes, p_i and K_i")
-    p.add_argument("vehicle", metavar="VEHICLE.toml")
+    p.add_argument("vehicle", metavar="VEHICLE.toml", help="vehicle parameter file")
     add_json_option(p)
     p.set_defaults(func=_cmd_modes)
 
     p = sub.add_parser("transfer", help="road-to-shaker transfer functions Y_F/X_F, Z_F/X_F")
-    p.add_argument("vehicle", metavar="VEHICLE.toml")
+    p.add_argument("vehicle", metavar="VEHICLE.toml", help="vehicle parameter file")
     p.add_argument("--speed-kmh", required=True, metavar="V[,V...]",
                    help="vehicle speed(s) in km/h, e.g. 85 or 85,55")
     p.add_argument("--freq", default=DEFAULT_FREQUENCIES, metavar="F1,F2,...",
@@ -317,7 +323,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_transfer)
 
     p = sub.add_parser("sweep-cg", help="p_i and natural frequencies against the Cg position")
-    p.add_argument("vehicle", metavar="VEHICLE.toml")
+    p.add_argument("vehicle", metavar="VEHICLE.toml", help="vehicle parameter file")
     p.add_argument("-o", "--output", metavar="plot.png", help="write the plot (figures 2-3)")
     p.add_argument("--alpha-range", default="0.3,0.8", metavar="LOW,HIGH",
                    help="range of alpha (default 0.3,0.8)")
@@ -326,7 +332,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_sweep_cg)
 
     p = sub.add_parser("estimate", help="vehicle parameters from axle loads and a modal test")
-    p.add_argument("modal_test", metavar="MODALTEST.toml")
+    p.add_argument("modal_test", metavar="MODALTEST.toml",
+                   help="axle loads and measured modes (see config/modal-test-example.toml)")
     p.add_argument("-o", "--output", metavar="VEHICLE.toml", help="write a vehicle file")
     add_json_option(p)
     p.set_defaults(func=_cmd_estimate)

@@ -50,10 +50,14 @@ def read_drive(path: str | Path) -> TimeHistory:
     if p.is_dir():
         raise InputError(f"{p}: is a directory, not a drive file")
     if p.suffix.lower() == ".mcap":
-        from rigctl.io.mcap import list_topics
+        from rigctl.io.mcap import describe_topics
 
-        topics = list_topics(p)
-        return read_time_history(p, DRIVE_TOPIC if DRIVE_TOPIC in topics else None)
+        series = [t.topic for t in describe_topics(p) if t.kind == "time_history"]
+        if DRIVE_TOPIC not in series and len(series) > 1:
+            raise InputError(f"{p}: no {DRIVE_TOPIC} topic and {len(series)} time-history "
+                             f"topics ({', '.join(series)}); write the drive as {DRIVE_TOPIC} "
+                             "(rigctl convert --topic ... --out-topic /drive)")
+        return read_time_history(p, DRIVE_TOPIC if DRIVE_TOPIC in series else None)
     return read_time_history(p)
 
 

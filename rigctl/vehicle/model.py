@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from rigctl.vehicle.params import VehicleParameters
 
@@ -161,6 +160,8 @@ class PitchPlaneModel:
         non-zero, so ``L theta + p_j x = 0`` for the other ``j`` and, with
         ``I_r = -1/(p_1 p_2)`` (B2), ``L theta_i / x_i = 1/(I_r p_i)``.
         """
+        import scipy.linalg  # here: building a model (and a drive) must not wait for scipy
+
         w2, phi = scipy.linalg.eigh(self.K, self.M)
         w2 = np.clip(w2, 0.0, None)
         w = np.sqrt(w2)

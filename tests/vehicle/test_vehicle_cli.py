@@ -28,32 +28,10 @@ damping_lambda_s = 0.011
 """
 
 
-@pytest.fixture(autouse=True)
-def only_the_model_command(monkeypatch):
-    """Discover only ``rigctl.cli.model``: the other subcommand modules are
-    written in parallel and may be mid-edit; their import errors must not
-    fail these tests (test_full_command_line_has_model checks discovery)."""
-    import pkgutil
-
-    import rigctl.cli
-
-    real = pkgutil.iter_modules
-
-    def model_only(path=None, prefix=""):
-        return [m for m in real(path, prefix) if m.name == "model"]
-
-    monkeypatch.setattr(rigctl.cli.pkgutil, "iter_modules", model_only)
-
-
-def test_full_command_line_has_model(monkeypatch):
-    monkeypatch.undo()
+def test_full_command_line_has_model():
     from rigctl.cli import build_parser
 
-    try:
-        parser = build_parser()
-    except Exception as exc:  # another engineer's module mid-edit
-        pytest.skip(f"another subcommand module does not import: {exc!r}")
-    args = parser.parse_args(["model", "modes", "x.toml"])
+    args = build_parser("model").parse_args(["model", "modes", "x.toml"])
     assert args.model_command == "modes"
 
 
