@@ -4,13 +4,15 @@ the Zenoh monitor of a session and the session's one supervisor."""
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 from contextlib import nullcontext
 from typing import Any
 
 from rigctl.errors import InputError
 
 __all__ = ["attach_supervisor", "open_monitor_for", "parse_band"]
+
+logger = logging.getLogger(__name__)
 
 
 def parse_band(text: str | None) -> tuple[float, float] | None:
@@ -46,5 +48,5 @@ def attach_supervisor(monitor: Any, rig: Any, play_options: dict[str, Any]) -> N
     play_options["consumers"] = tuple(getattr(monitor, "consumers", ()) or ())
     if monitor is not None:
         if getattr(monitor, "error", None):
-            print(f"WARNING: {monitor.error}", file=sys.stderr)
+            logger.warning("%s", monitor.error)
         monitor.attach(supervisor)

@@ -13,6 +13,7 @@ cannot run in virtual time exits 2 before anything moves. Exit 0 after a clean r
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
@@ -27,6 +28,8 @@ from rigctl.errors import InputError
 from rigctl.signals import TimeHistory
 
 __all__ = ["read_drive", "register", "run"]
+
+logger = logging.getLogger(__name__)
 
 #: Topic of the drive in MCAP files made by ``rigctl target from-road``.
 DRIVE_TOPIC = "/drive"
@@ -149,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     with open_monitor(rig, enabled=not args.no_monitor, activity=f"play {args.drive}",
                       supervisor=supervisor) as monitor:
         if monitor.error:
-            print(f"rigctl play: WARNING: {monitor.error}", file=sys.stderr)
+            logger.warning("%s", monitor.error)
         result = play_drive(
             rig, drive, clock=args.clock, output=args.output, progress=progress,
             consumers=monitor.consumers, supervisor=supervisor, join=args.join,

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
+import logging
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -25,6 +27,7 @@ from rigctl.iteration.identify import IdentifySettings, identify_rig, load_frf, 
 from rigctl.iteration.limits import enforce_drive_limits
 from rigctl.iteration.target import IterationTarget, check_target_length, load_target
 from rigctl.iteration.update import DriveIterator, IterationSettings, StepResult
+from rigctl.runtime.runlog import run_log
 from rigctl.signals import TimeHistory
 
 if TYPE_CHECKING:
@@ -34,6 +37,8 @@ if TYPE_CHECKING:
 __all__ = ["SessionResult", "resume_session", "run_session"]
 
 Event = Callable[[str, dict[str, Any]], None]
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -129,6 +134,18 @@ class _Runner:
     def emit(self, kind: str, **data: Any) -> None:
         if kind == "notice":
             self.notices.append(data["message"])
+            logger.info("notice: %s", data["message"])
+        elif kind == "identify":
+            logger.info("identifying the rig: %s", json.dumps(data["settings"]))
+        elif kind == "play":
+            logger.info("playing %s (%.3f s)", data["label"], data["duration_s"])
+        elif kind == "iteration":
+            rec = data["record"]
+            logger.info("iteration %d: RMS error %s; gain %.4g, next gain %s%s",
+                        rec["iteration"], ", ".join(f"{c} {v:.3f}%" for c, v in
+                                                   rec["rms_error_pct"].items()),
+                        rec["gain"], rec["next_gain"],
+                        " (converged)" if rec["converged"] else "")
         self.on_event(kind, data)
 
     def play(self, driver: RigDriver, drive: TimeHistory, label: str):
@@ -152,6 +169,10 @@ class _Runner:
         converged = bool(self.history) and stopped == "converged"
         res = SessionResult(self.path, converged, len(self.history), self.history, best,
                             tripped, stopped, list(self.notices), self.initial_info, self.clock)
+        if done:
+            logger.info("session %s: %s after %d iterations (stopped: %s), best iteration %s",
+                        self.path, "converged" if converged else "not converged",
+                        len(self.history), stopped, best)
         ses.write_json_atomic(self.path / ses.SUMMARY_FILE,
                               {**res.to_dict(), "finished": done, "updated": time.time()})
         return res
@@ -360,18 +381,33 @@ def run_session(
     options = dict(play_options or {})
     with _session_driver(rig, driver, options) as drv:
         path.mkdir(parents=True, exist_ok=True)
-        from rigctl.io.mcap import write_mcap
+        with run_log(path / ses.LOG_FILE):
+            _log_start("new session", path, rig, settings=settings, ident=ident,
+                       target_path=target_path, frf=frf_file)
+            from rigctl.io.mcap import write_mcap
 
-        topics = {"/target": target.target}
-        if target.model_drive is not None:
-            topics["/drive"] = target.model_drive
-        with ses.atomic_path(path / ses.TARGET_FILE) as tmp:
-            write_mcap(tmp, topics, metadata={"source": str(target_path)})
-        ses.write_json_atomic(path / ses.SESSION_FILE, _session_record(
-            rig, settings, ident, Path(target_path), None if frf_file is None else str(frf_file)))
-        runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
-                         play_options=options)
-        return _drive(runner, drv, ident, frf_file, completed=[])
+            topics = {"/target": target.target}
+            if target.model_drive is not None:
+                topics["/drive"] = target.model_drive
+            with ses.atomic_path(path / ses.TARGET_FILE) as tmp:
+                write_mcap(tmp, topics, metadata={"source": str(target_path)})
+            frf_source = None if frf_file is None else str(frf_file)
+            ses.write_json_atomic(path / ses.SESSION_FILE, _session_record(
+                rig, settings, ident, Path(target_path), frf_source))
+            runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
+                             play_options=options)
+            return _drive(runner, drv, ident, frf_file, completed=[])
+
+
+def _log_start(what: str, path: Path, rig: RigConfig, *, settings: IterationSettings,
+               ident: IdentifySettings, target_path: str | Path, frf: Path | None) -> None:
+    """The session's settings in its log."""
+    logger.info("%s %s: rigctl %s, target %s, FRF %s", what, path, __version__, target_path,
+                "identified in the session" if frf is None else frf)
+    logger.info("iteration settings: %s", json.dumps(settings.to_dict()))
+    logger.info("identification settings: %s", json.dumps(ident.to_dict()))
+    logger.info("rig %r: driver %s, %g Hz, drives %s", rig.name, rig.driver.name,
+                rig.sample_rate_hz, ", ".join(rig.drive_channels))
 
 
 @contextlib.contextmanager
@@ -480,9 +516,12 @@ def resume_session(
                                                 "max_iterations": max_iterations})
     target = load_target(path / ses.TARGET_FILE, rig)
     options = dict(play_options or {})
-    with _session_driver(rig, driver, options) as drv:
+    with _session_driver(rig, driver, options) as drv, run_log(path / ses.LOG_FILE):
+        frf_src = rec.get("frf_source")
+        _log_start("resuming session", path, rig, settings=settings, ident=ident,
+                   target_path=path / ses.TARGET_FILE,
+                   frf=None if frf_src is None else Path(frf_src))
         runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
                          play_options=options)
-        frf_src = rec.get("frf_source")
         return _drive(runner, drv, ident, None if frf_src is None else Path(frf_src),
                       completed=ses.completed_iterations(path))

@@ -12,6 +12,8 @@ Layout (``SESSION/``)::
         metrics.json      per-channel metrics, gain, notices, clipping
         rig-state.pkl     the rig's state after the play (drivers with state_snapshot)
     summary.json        the latest summary, rewritten after every iteration
+    session.log         the session's log: settings, notices, plays, trips, with UTC
+                        timestamps (appended to on resume)
 
 Crash safety: every file is written to a temporary name, flushed with
 ``fsync`` and renamed; an iteration is written into ``iter-NNN.partial/``
@@ -66,6 +68,7 @@ DRIVE_FILE = "drive.mcap"
 RESPONSE_FILE = "response.mcap"
 METRICS_FILE = "metrics.json"
 STATE_FILE = "rig-state.pkl"
+LOG_FILE = "session.log"
 FORMAT_VERSION = 1
 
 

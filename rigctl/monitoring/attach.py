@@ -9,7 +9,7 @@ Usage in a procedure (``rigctl play``, ``identify``, ``iterate``)::
     supervisor = Supervisor(rig)
     with open_monitor(rig, enabled=not args.no_monitor, activity="iterate") as monitor:
         if monitor.error:                      # monitoring is never required to move
-            print(f"WARNING: {monitor.error}", file=sys.stderr)
+            logger.warning("%s", monitor.error)
         monitor.attach(supervisor)             # <prefix>/cmd/abort -> controlled ramp
         for i in range(n_iterations):
             if supervisor.abort_requested:     # a remote abort between plays stops too

@@ -4,8 +4,8 @@ controlled stop (ramp to rest, then home); a second signal does not skip the ram
 from __future__ import annotations
 
 import contextlib
+import logging
 import signal
-import sys
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -15,6 +15,8 @@ if TYPE_CHECKING:
     from rigctl.runtime.safety import Supervisor
 
 __all__ = ["abort_on_signals"]
+
+logger = logging.getLogger(__name__)
 
 
 @contextmanager
@@ -26,15 +28,15 @@ def abort_on_signals(
     """Turn SIGINT/SIGTERM into :meth:`Supervisor.request_abort` while the
     block runs; the previous handlers are restored afterwards.
 
-    The first signal starts the controlled ramp to home and says so on
-    ``stream`` (default stderr); further signals do **not** skip the ramp, they
-    only repeat that it is running. Outside the main thread (where Python
-    cannot install handlers) this does nothing.
+    The first signal starts the controlled ramp to home and says so, as a
+    warning of this module's logger (the CLI shows it on stderr) and, if
+    given, on ``stream``; further signals do **not** skip the ramp, they only
+    repeat that it is running. Outside the main thread (where Python cannot
+    install handlers) this does nothing.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    out = sys.stderr if stream is None else stream
     count = 0
 
     def handler(signum: int, _frame: object) -> None:
@@ -43,11 +45,16 @@ def abort_on_signals(
         name = signal.Signals(signum).name
         supervisor.request_abort(f"operator abort ({name})", "signal")
         if count == 1:
-            msg = f"rigctl: {name}: aborting, ramping the actuators to home; please wait"
+            msg = f"{name}: aborting, ramping the actuators to home; please wait"
         else:
-            msg = f"rigctl: {name}: still ramping to home; the ramp is not skipped"
-        with contextlib.suppress(OSError, ValueError):  # a closed stream must not stop the ramp
-            print(msg, file=out, flush=True)
+            msg = f"{name}: still ramping to home; the ramp is not skipped"
+        # Logging from a signal handler is safe here: the handler runs in the
+        # main thread and logging's locks are re-entrant.
+        logger.warning("%s", msg)
+        if stream is not None:
+            with contextlib.suppress(OSError, ValueError):  # a closed stream must not stop the ramp
+                stream.write(msg + "\n")
+                stream.flush()
 
     previous = {s: signal.signal(s, handler) for s in signals}
     try:

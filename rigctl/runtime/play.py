@@ -19,6 +19,9 @@ configured: asking virtual time of a driver that cannot run in it raises
 
 from __future__ import annotations
 
+import contextlib
+import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -30,6 +33,7 @@ from rigctl.errors import DriverStateError
 from rigctl.runtime.abort import abort_on_signals
 from rigctl.runtime.loop import BlockConsumer, Clock, DriveLoop, clock_for
 from rigctl.runtime.record import McapRecorder
+from rigctl.runtime.runlog import log_path_for, run_log
 from rigctl.runtime.safety import (
     Supervisor,
     TripRecord,
@@ -46,7 +50,9 @@ if TYPE_CHECKING:
     from rigctl.runtime.loop import TimingStats
     from rigctl.runtime.safety import Program
 
-__all__ = ["PlayResult", "play_drive", "preflight"]
+__all__ = ["PlayResult", "log_trip", "play_drive", "preflight"]
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -183,7 +189,9 @@ def play_drive(
         that declares it, the driver's own clock for a hardware-timed one, the
         wall clock otherwise.
     output : path, optional
-        MCAP file to record the whole run to.
+        MCAP file to record the whole run to; the run's log (settings,
+        warnings, the trip) is written beside it, ``OUT.log`` for ``OUT.mcap``
+        (:mod:`rigctl.runtime.runlog`).
     consumers : sequence of BlockConsumer
         More receivers of the sample blocks (e.g. a Zenoh publisher).
     progress : BlockConsumer, optional
@@ -212,6 +220,27 @@ def play_drive(
     """
     join = join or rig.safety.join
     setpoints, _ = preflight(rig, drive, join=join)
+    log = contextlib.nullcontext() if output is None else run_log(log_path_for(output), mode="w")
+    with log:
+        return _play(rig, drive, setpoints, driver=driver, clock=clock, output=output,
+                     consumers=consumers, progress=progress, supervisor=supervisor,
+                     handle_signals=handle_signals, metadata=metadata, join=join)
+
+
+def log_trip(trip: TripRecord, log: logging.Logger = logger) -> None:
+    """The trip or abort as one warning: reason, channel, value, limit, time."""
+    word = "aborted" if trip.kind == "abort" else "tripped"
+    log.warning("%s at t = %.3f s (cycle %d): reason %s, channel %s, value %s, limit %s, "
+                "source %s: %s", word, trip.time_s, trip.cycle, trip.reason, trip.channel,
+                "-" if trip.value is None else f"{trip.value:.6g}",
+                "-" if trip.limit is None else f"{trip.limit:.6g}", trip.source, trip.message)
+
+
+def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
+          driver: RigDriver | None, clock: str | Clock | None, output: str | Path | None,
+          consumers: Sequence[BlockConsumer], progress: BlockConsumer | None,
+          supervisor: Supervisor | None, handle_signals: bool,
+          metadata: dict[str, Any] | None, join: str) -> PlayResult:
     own = driver is None
     if driver is not None and driver.state in (State.FAULT, State.ACTIVE):
         raise DriverStateError(
@@ -223,6 +252,17 @@ def play_drive(
         driver = create_driver(rig)  # no I/O until configured
     try:
         clock_obj = clock_for(driver, clock)
+        logger.info(
+            "play: drive %s, %d samples at %g Hz (%.3f s), on rig %r, driver %s, clock %s, "
+            "join %s, output %s%s", drive.metadata.get("source", "(in memory)"),
+            drive.n_samples, drive.sample_rate, drive.duration, rig.name, driver.driver_name,
+            clock_obj.kind, join, output,
+            "".join(f", {k} {v}" for k, v in (metadata or {}).items()))
+        logger.info("safety settings: %s", json.dumps(rig.safety.model_dump(mode="json")))
+        logger.info("actuator limits: %s", "; ".join(
+            f"{a.name}: stroke +-{a.stroke_m:g} m, velocity {a.velocity_m_s:g} m/s, "
+            f"acceleration {a.acceleration_m_s2:g} m/s^2, force {a.force_n:g} N, "
+            f"home {a.home_m:g} m" for a in rig.actuators))
         if driver.state is State.UNCONFIGURED:
             driver.configure()
         sinks: list[BlockConsumer] = []
@@ -257,6 +297,16 @@ def play_drive(
         start_time=drive.start_time, allow_nonfinite=True,
     )
     fs = float(rig.sample_rate_hz)
+    for name, err in result.consumer_errors.items():
+        logger.warning("consumer %s failed (the run went on): %s", name, err)
+    if result.dropped_blocks:
+        logger.warning("%d blocks dropped by slow consumers", result.dropped_blocks)
+    if result.trip is not None:
+        log_trip(result.trip)
+    logger.info("played %d samples (%.3f s); ramp in %.3f s, ramp out %.3f s; %d cycles, "
+                "%d overruns%s", result.drive_samples_played, result.drive_samples_played / fs,
+                result.ramp_in_samples / fs, result.ramp_out_samples / fs, result.timing.cycles,
+                result.timing.overruns, "" if recorder is None else f"; recording {recorder.path}")
     return PlayResult(
         response=response,
         recording=None if recorder is None else recorder.path,

@@ -20,7 +20,11 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from rigctl.errors import FormatError
+
 __all__ = ["LOGGERS", "file_handler", "log_path_for", "run_log"]
+
+logger = logging.getLogger(__name__)
 
 #: The loggers a run log and the CLI attach to (the library's top-level packages).
 LOGGERS = ("rigctl", "drivers")
@@ -66,11 +70,14 @@ def run_log(path: str | Path, *, mode: str = "a",
 
     Raises
     ------
-    OSError
-        When the file cannot be opened (before the block runs).
+    FormatError
+        When the file cannot be created (before the block runs).
     """
     path = Path(path)
-    handler = file_handler(path, level=level, mode=mode)
+    try:
+        handler = file_handler(path, level=level, mode=mode)
+    except OSError as exc:
+        raise FormatError(path, f"cannot create the log: {exc.strerror or exc}") from None
     loggers = [logging.getLogger(name) for name in LOGGERS]
     saved = [lg.level for lg in loggers]
     for lg in loggers:
@@ -79,6 +86,10 @@ def run_log(path: str | Path, *, mode: str = "a",
             lg.setLevel(level)
     try:
         yield path
+    except BaseException as exc:
+        # The log says why the run ended early, whoever catches the error.
+        logger.error("stopped by %s: %s", type(exc).__name__, exc)
+        raise
     finally:
         for lg, lvl in zip(loggers, saved, strict=True):
             lg.removeHandler(handler)

@@ -358,7 +358,7 @@ def test_abort_from_a_thread_ramps_home_and_leaves_inactive(rig_config):
     np.testing.assert_array_equal(col.sp[-1], [0.0, 0.0])
 
 
-def test_ctrl_c_twice_does_not_skip_the_ramp(rig_config, capsys):
+def test_ctrl_c_twice_does_not_skip_the_ramp(rig_config, caplog):
     sent = []
 
     def interrupt(block):
@@ -376,8 +376,11 @@ def test_ctrl_c_twice_does_not_skip_the_ramp(rig_config, capsys):
     rig = rig_config.model_copy(deep=True)
     rig.safety.ramp_min_time_s = 0.3
     res = play_drive(rig, sine_drive(0.6), driver=drv, clock=RealTimeClock(), consumers=[col])
-    err = capsys.readouterr().err
-    assert "ramping the actuators to home" in err and "the ramp is not skipped" in err
+    # said as warnings of rigctl.runtime.abort (the CLI shows them on stderr)
+    said = [r.getMessage() for r in caplog.records if r.name == "rigctl.runtime.abort"]
+    assert all(r.levelname == "WARNING" for r in caplog.records if r.name == "rigctl.runtime.abort")
+    assert any("ramping the actuators to home" in m for m in said)
+    assert any("the ramp is not skipped" in m for m in said)
     assert len(sent) == 2
     assert res.trip.kind == "abort" and "SIGINT" in res.trip.message
     sp = col.sp
