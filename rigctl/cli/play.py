@@ -13,6 +13,7 @@ cannot run in virtual time exits 2 before anything moves. Exit 0 after a clean r
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
@@ -27,6 +28,8 @@ from rigctl.errors import InputError
 from rigctl.signals import TimeHistory
 
 __all__ = ["read_drive", "register", "run"]
+
+logger = logging.getLogger(__name__)
 
 #: Topic of the drive in MCAP files made by ``rigctl target from-road``.
 DRIVE_TOPIC = "/drive"
@@ -50,10 +53,14 @@ def read_drive(path: str | Path) -> TimeHistory:
     if p.is_dir():
         raise InputError(f"{p}: is a directory, not a drive file")
     if p.suffix.lower() == ".mcap":
-        from rigctl.io.mcap import list_topics
+        from rigctl.io.mcap import describe_topics
 
-        topics = list_topics(p)
-        return read_time_history(p, DRIVE_TOPIC if DRIVE_TOPIC in topics else None)
+        series = [t.topic for t in describe_topics(p) if t.kind == "time_history"]
+        if DRIVE_TOPIC not in series and len(series) > 1:
+            raise InputError(f"{p}: no {DRIVE_TOPIC} topic and {len(series)} time-history "
+                             f"topics ({', '.join(series)}); write the drive as {DRIVE_TOPIC} "
+                             "(rigctl convert --topic ... --out-topic /drive)")
+        return read_time_history(p, DRIVE_TOPIC if DRIVE_TOPIC in series else None)
     return read_time_history(p)
 
 
@@ -145,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     with open_monitor(rig, enabled=not args.no_monitor, activity=f"play {args.drive}",
                       supervisor=supervisor) as monitor:
         if monitor.error:
-            print(f"rigctl play: WARNING: {monitor.error}", file=sys.stderr)
+            logger.warning("%s", monitor.error)
         result = play_drive(
             rig, drive, clock=args.clock, output=args.output, progress=progress,
             consumers=monitor.consumers, supervisor=supervisor, join=args.join,

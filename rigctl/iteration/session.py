@@ -16,6 +16,8 @@ Layout (``SESSION/``)::
     repeat-response.mcap  the best drive played once more (repeatability)
     budget.json         the best iteration's error budget (rigctl.iteration.budget)
     summary.json        the latest summary, rewritten after every iteration
+    session.log         the session's log: settings, notices, plays, trips, with UTC
+                        timestamps (appended to on resume)
 
 Crash safety: every file is written to a temporary name, flushed with
 ``fsync`` and renamed; an iteration is written into ``iter-NNN.partial/``
@@ -70,6 +72,7 @@ DRIVE_FILE = "drive.mcap"
 RESPONSE_FILE = "response.mcap"
 METRICS_FILE = "metrics.json"
 STATE_FILE = "rig-state.pkl"
+LOG_FILE = "session.log"
 FORMAT_VERSION = 1
 
 
