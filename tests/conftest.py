@@ -1,4 +1,6 @@
-"""Shared fixtures: the real data files in ../shared/data and a default rig."""
+"""Shared fixtures: the real data files of the developers' test data (a sibling
+folder ``shared/data`` of the repository, absent from a user's clone: those
+tests skip) and a default rig."""
 
 from __future__ import annotations
 

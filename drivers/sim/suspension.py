@@ -3,7 +3,7 @@ masses on tyres (middle and rear axles, on the posts) and a front axle
 clamped to a fixed stand, with the static equilibrium and the suspension
 nonlinearity.
 
-Coordinates follow ``model-notes.md``: ``q = [x, L*theta]`` (bounce of the
+Coordinates follow ``docs/model.md``: ``q = [x, L*theta]`` (bounce of the
 Cg up, pitch times wheelbase, rear up), axle points ``z_i = x + s_i*L*theta``
 with ``s = (-alpha, beta, gamma)``, suspension deflection
 ``d_i = z_i - w_i`` (extension positive) where ``w_i`` is the axle position

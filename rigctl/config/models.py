@@ -90,7 +90,7 @@ def _check_triple(name: str, unit: str, v: Any, lo: float, hi: float, *, lo_open
 class VehicleConfig(_Model):
     """Pitch-plane parameters of the vehicle (the paper's Tables 1-3).
 
-    Geometry follows ``model-notes.md``: the front axle is ``alpha*L`` ahead
+    Geometry follows ``docs/model.md``: the front axle is ``alpha*L`` ahead
     of the centre of gravity, the middle axle ``beta*L`` and the rear axle
     ``gamma*L`` behind it, ``alpha + gamma = 1``. Stiffness is per unit
     sprung mass, damping is stiffness-proportional (``c_i = lambda*k_i``).

@@ -1,6 +1,6 @@
 """Band-limited random drives for system identification, and their limit check.
 
-Step 1 of drive-file iteration (``domain.md``): all drives play mutually
+Step 1 of drive-file iteration (``docs/iteration.md``): all drives play mutually
 uncorrelated noise at once while the responses are recorded, and the MIMO
 FRF ``H(f)`` is estimated from the pair (:mod:`rigctl.dsp.frf`).
 

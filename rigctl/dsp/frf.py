@@ -1,6 +1,6 @@
 """MIMO frequency-response estimation from drive and response records.
 
-Step 1 of drive-file iteration (``domain.md``): from drives ``x`` (the
+Step 1 of drive-file iteration (``docs/iteration.md``): from drives ``x`` (the
 inputs) and responses ``y`` (the outputs) recorded together, estimate
 ``H(f)`` with ``Y(f) = H(f) X(f)`` by Welch-style cross-spectral averaging
 over (overlapping, windowed) segments. Shape convention (as python-control):

@@ -1,6 +1,6 @@
 """Regularised inverse of a MIMO FRF, per frequency line.
 
-Step 2 of drive-file iteration (``domain.md``): the drive correction is
+Step 2 of drive-file iteration (``docs/iteration.md``): the drive correction is
 ``H^-1 (target - response)``, so ``H (n_outputs, n_inputs, n_f)`` (responses
 x drives) is inverted per line into ``H^-1 (n_inputs, n_outputs, n_f)``
 (drives x responses). A raw inverse amplifies noise wherever ``H`` is nearly

@@ -1,5 +1,5 @@
 """How well a response reproduces its target: the acceptance figures of
-drive-file iteration (step 5 of ``domain.md``).
+drive-file iteration (step 5 of ``docs/iteration.md``).
 
 All functions are vectorised over channels: ``target`` and ``response`` are
 ``(n_samples, n_channels)`` arrays (or 1-D for one channel) or time histories

@@ -1,6 +1,6 @@
 """The classic drive update of drive-file iteration.
 
-Steps 3 and 4 of ``domain.md``: the first drive is ``d_1 = H^-1 target`` and
+Steps 3 and 4 of ``docs/iteration.md``: the first drive is ``d_1 = H^-1 target`` and
 each iteration corrects it with the response error,
 
     d_{k+1} = d_k + g * H^-1 (target - response_k),

@@ -2,7 +2,7 @@
 pair to the next drive, with the divergence guard.
 
 :class:`DriveIterator` is pure numerics over ``play(drive) -> response``
-(steps 3-5 of ``domain.md``): it proposes the first drive, takes each drive
+(steps 3-5 of ``docs/iteration.md``): it proposes the first drive, takes each drive
 and the response it produced, measures the error (RMS %, peak %, correlation
 per channel), and proposes the next drive with
 

@@ -15,7 +15,7 @@ parameter estimation.
 - :mod:`~rigctl.vehicle.sweep`: natural frequencies and ``p_i`` against the
   Cg position (figures 2-3).
 
-Conventions and errata: ``/work/shared/docs/model-notes.md``.
+Conventions, the paper's misprints and the numbers the tests check: ``docs/model.md``.
 """
 
 from rigctl.vehicle.estimate import (

@@ -2,7 +2,7 @@
 paper's modal quantities.
 
 Coordinates ``q = [x, L*theta]`` (bounce of the Cg and pitch times the
-wheelbase), per unit sprung mass, as in ``model-notes.md``::
+wheelbase), per unit sprung mass, as in ``docs/model.md``::
 
     M = [[1, 0], [0, I_r]]
     K = [[sum k_i, sum k_i s_i], [sum k_i s_i, sum k_i s_i^2]],  s = (-alpha, beta, gamma)

@@ -2,7 +2,7 @@
 
 The model of de Pont, Thakur & Costache is written per unit sprung mass:
 geometry ``alpha, beta, gamma`` (fractions of the wheelbase ``L``, see
-``model-notes.md``), the inertia ratio ``I_r = I/(m L^2)``, the stiffness per
+``docs/model.md``), the inertia ratio ``I_r = I/(m L^2)``, the stiffness per
 unit mass ``k_i/m`` of the front, middle and rear suspension and the
 stiffness-proportional damping constant ``lambda = c_i/k_i`` (EQ A8).
 

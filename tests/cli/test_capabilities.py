@@ -1,4 +1,4 @@
-"""The CLI asks drivers what they can do, never their names (issue 12 item 1):
+"""The CLI asks drivers what they can do, never their names:
 ``--virtual`` is refused, exit 2 and nothing moved, on a driver that cannot
 run in virtual time (the CAN driver with the lock-step emulator, a lab's
 hardware-like driver); a lab's own simulation loaded by ``package.module:Class``

@@ -47,7 +47,7 @@ def lock_in(x: np.ndarray, f_hz: float, fs: float) -> complex:
 def vehicle_matrices(v):
     """M, K, C of [x, L*theta, w2, w3] with the posts fixed, and the post
     coupling (tyre stiffness and damping per post), written from the
-    equations of model-notes.md (not from the plant's code)."""
+    equations of docs/model.md (not from the plant's code)."""
     m, ir = v.mass_kg, v.inertia_ratio
     k = m * np.array(v.stiffness_per_mass)
     c = v.damping_lambda_s * k
@@ -156,7 +156,7 @@ def test_wheel_hop_and_body_modes_in_range(rig):
     mass, stiff, _, _, _, _ = vehicle_matrices(rig.vehicle)
     w2 = np.linalg.eigvals(np.linalg.solve(mass, stiff)).real
     f = np.sort(np.sqrt(w2) / (2 * np.pi))
-    assert 1.5 < f[0] < f[1] < 4.0, f  # body bounce and pitch (domain.md 1.5-4 Hz)
+    assert 1.5 < f[0] < f[1] < 4.0, f  # body bounce and pitch (docs/model.md: 1.5-4 Hz)
     assert 10.0 < f[2] <= f[3] < 15.0, f  # wheel hop of middle and rear axles
     # the plant's own linearised system (posts held by their position loops) agrees
     plant = SimulatedRig(rig, QUIET)

@@ -1,7 +1,7 @@
 """The simulated posts: the platen between load cell and tyre (the load cell
 reads the tyre force plus the platen's inertia, the truth available as a
 channel of its own), accelerometers on the posts, and the closed-loop
-bandwidth over the 15-40 Hz, 1-5 ms range of issue 13."""
+bandwidth over a 15-40 Hz, 1-5 ms range of post bandwidths and lags."""
 
 from __future__ import annotations
 
@@ -111,7 +111,7 @@ def test_measures_on_an_actuator_channel_is_refused(rig):
 @pytest.mark.parametrize("platen", [100.0, (60.0, 180.0)])
 def test_load_cell_is_tyre_force_plus_platen_inertia(rig, platen):
     """Everywhere, lift-off included: load cell = tyre force + platen mass x the
-    post accelerometer (what issue 16's correction inverts), and the tyre
+    post accelerometer (what a correction for the platen's inertia inverts), and the tyre
     never pulls while the load cell can read below zero (the platen decelerating
     with the wheel in the air)."""
     fs = rig.sample_rate_hz

@@ -513,7 +513,7 @@ class SlowStart(BlockConsumer):
 
 
 def test_cycle_0_is_on_time_after_a_costly_start_up(rig_config):
-    """Issue 12 item 7: the collection and the consumers' start came after the
+    """A regression: the collection and the consumers' start came after the
     schedule had started, so every real-time play began tens of ms late (more
     than the CAN heartbeat timeout). With a heap worth collecting and a slow
     consumer start, the first cycles must still start on time."""

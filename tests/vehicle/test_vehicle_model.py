@@ -1,5 +1,5 @@
 """Matrices, natural modes and the paper's modal quantities, against the
-checked numbers of model-notes.md."""
+numbers of docs/model.md."""
 
 from __future__ import annotations
 

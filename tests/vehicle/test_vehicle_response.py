@@ -1,6 +1,6 @@
 """Frequency responses: the physical solve against the paper's modal route
 (a second, independent computation), analytic limits, and the qualitative
-facts of model-notes.md."""
+facts of docs/model.md."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Benchmark: drive iteration on the default simulated rig (issue 6 figures).
+"""Benchmark: drive iteration on the default simulated rig (the 3%-in-5-iterations goal).
 
 Everything runs on the default simulated rig (nonlinear, sensor noise) and
 the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
@@ -29,17 +29,19 @@ the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
    ``noise_std / rms(target)`` (:func:`rigctl.dsp.metrics.noise_floor_pct`);
 5. the first-iteration error of the model-based drive (``/drive`` of the
    target file) against the FRF-inverse drive;
-6. the acceleration target: the middle and rear axle vertical accelerations
-   of ``belgian-pave-20kph-6ch.rsp`` (mean of left and right wheel of axles
-   2 and 3, g -> m/s^2, 256 Hz -> 1000 Hz, band-limited), iterated on the
-   sim's ``middle_accel``/``rear_accel``;
+6. with ``--accel-rsp FILE.rsp`` (a measured RPC III file of wheel
+   accelerations in g, such as a Belgian pave recording at 256 Hz), the
+   acceleration target: the middle and rear axle vertical accelerations
+   (mean of left and right wheel of axles 2 and 3, g -> m/s^2, resampled to
+   the rig rate, band-limited), iterated on the sim's
+   ``middle_accel``/``rear_accel``;
 7. the compute time and peak memory of identify + update on a 1 hour,
-   1 kHz record, by calling ``tools/bench/iterate_dsp.py`` (H's benchmark),
+   1 kHz record, by calling ``tools/bench/iterate_dsp.py``,
    and of one step of each of rigctl iterate's updates on such a record.
 
 Prints a table (``--json``: one JSON object). Usage::
 
-    python tools/bench/iterate.py [--iterations 5] [--skip-dsp] [--json]
+    python tools/bench/iterate.py [--iterations 5] [--skip-dsp] [--accel-rsp FILE.rsp] [--json]
 """
 
 from __future__ import annotations
@@ -67,7 +69,6 @@ from rigctl.signals import Channel, TimeHistory
 
 ROOT = Path(__file__).resolve().parents[2]
 TARGET = ROOT / "config" / "examples" / "iso8608-c-85kmh.mcap"
-PAVE = ROOT.parent / "shared" / "data" / "rpc3" / "belgian-pave-20kph-6ch.rsp"
 G = 9.80665
 LVDT_NOISE_STD_M = 2e-5  # the sim's default LVDT noise (drivers/sim/sensors.py)
 ACCEL_BAND_HZ = (2.0, 25.0)
@@ -152,11 +153,12 @@ def _vehicle_data_off():
         run_module._iterator = real
 
 
-def _accel_target(rig, tmp: Path) -> Path:
-    """Middle/rear axle vertical acceleration (m/s^2) at the rig rate, band-limited."""
+def _accel_target(rig, tmp: Path, source: Path) -> Path:
+    """Middle/rear axle vertical acceleration (m/s^2) at the rig rate, band-limited,
+    from an RPC III file of wheel accelerations in g (``source``)."""
     from rigctl.dsp.bands import band_weight
 
-    rec = read_time_history(PAVE)
+    rec = read_time_history(source)
     names = rec.names
 
     def mean_of(tag_l: str, tag_r: str) -> np.ndarray:
@@ -176,9 +178,9 @@ def _accel_target(rig, tmp: Path) -> Path:
     env = np.ones(n)
     env[:k] = np.sin(np.linspace(0, np.pi / 2, k)) ** 2
     env[-k:] = env[:k][::-1]
-    chans = [Channel(c, "m/s^2", "accel", f"{c} from {PAVE.name}") for c in th.names]
+    chans = [Channel(c, "m/s^2", "accel", f"{c} from {source.name}") for c in th.names]
     out = TimeHistory(th.sample_rate, chans, y * env[:, None],
-                      {"source": str(PAVE), "band_hz": list(ACCEL_BAND_HZ)})
+                      {"source": str(source), "band_hz": list(ACCEL_BAND_HZ)})
     p = tmp / "pave-accel.mcap"
     write_mcap(p, {"/target": out})
     return p
@@ -307,6 +309,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=5)
     ap.add_argument("--skip-dsp", action="store_true", help="skip the 1 h DSP benchmark")
+    ap.add_argument("--accel-rsp", type=Path, default=None, metavar="FILE.rsp",
+                    help="an RPC III file of wheel accelerations in g with channels named "
+                    "@LM_/@RM_/@LR_/@RR_ (middle and rear, left and right) for step 6")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     rig = load_rig_config(env={})
@@ -385,8 +390,8 @@ def main(argv=None) -> int:
         best = min((res_c, res_a, res_d, res_n, res_n1, res_m),
                    key=lambda r: max(r.rms_error_pct.values()))
         out["noise_floor"] = _noise_floor(rig, best)
-        if PAVE.exists():
-            acc = _accel_target(rig, tmp)
+        if args.accel_rsp is not None:
+            acc = _accel_target(rig, tmp, args.accel_rsp)
             res, w = _session(rig, acc, frf, tmp, "accel", update="classic",
                               initial_drive="frf", max_iterations=n)
             out["acceleration"] = {**_row("pave accelerations, classic", res, tol, w),

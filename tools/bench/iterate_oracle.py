@@ -1,6 +1,6 @@
 """Benchmark: how far could a drive update go with the simulated rig's exact model?
 
-Issue 6 asks for 3% RMS error on both LVDTs within 5 iterations on the
+The goal is 3% RMS error on both LVDTs within 5 iterations on the
 default simulated rig and the shipped target. rigctl's updates only know
 what they measure: a low-level FRF and the iterations' own pairs. This
 script asks what exact knowledge of the sim would buy. It replaces the

@@ -8,7 +8,7 @@ on both posts and prints samples per second and the multiple of real time
 
     python tools/bench/sim_speed.py [--seconds 10] [--repeats 5] [--block 1000] [--json]
 
-The requirement (issue 4) is at least 200x real time for the default
+The requirement is at least 200x real time for the default
 nonlinear rig at 1 kHz. Timings on a shared machine vary: read the median,
 and the best repeat, which other processes on the machine disturb least.
 """
