@@ -10,6 +10,13 @@ sample block, with its sequence number), ``"event"`` and ``"iteration"``.
 Ctrl-C (or SIGTERM) stops it cleanly; so do ``--duration`` and ``--count``.
 ``--abort REASON`` sends a remote abort instead (exit 0 when a rig
 acknowledged it, 1 when none did). Exit 0, or 2 on bad input.
+
+The monitor holds at most ``--queue`` messages that it has not shown yet
+(:class:`rigctl.monitoring.client.MonitorClient`). A monitor that falls
+behind (a slow terminal, a slow ``--json`` pipe) drops the oldest sample
+blocks and says so: a line on stderr at most once per :data:`DROP_REPORT_S`,
+a ``{"kind": "monitor", "status": "dropping"}`` line with ``--json``, the
+view's ``DROPPED`` line, and ``blocks_dropped`` in the closing summary.
 """
 
 from __future__ import annotations
@@ -35,6 +42,13 @@ ABORT_SETTLE_S = 0.2
 RETRY_S = 0.2
 #: Wait for the info reply at start (s).
 INFO_TIMEOUT_S = 1.0
+#: Default queue bound (messages): 5 s of blocks at the default 20 ms block
+#: period for a live view, 30 s with --record (a recording rides out longer
+#: stalls of the disk or the pipe before it loses data).
+QUEUE_VIEW = 250
+QUEUE_RECORD = 1500
+#: Shortest interval between two reports of dropped messages (s).
+DROP_REPORT_S = 1.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -60,6 +74,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--count", metavar="N", type=int, help="stop after N sample blocks")
     p.add_argument("--record", metavar="OUT.mcap",
                    help="record the live stream into an MCAP file (the layout of rigctl play -o)")
+    p.add_argument("--queue", metavar="N", type=int, default=None,
+                   help=f"messages held for the view before the oldest blocks are dropped "
+                        f"(default {QUEUE_VIEW}, {QUEUE_RECORD} with --record)")
     p.add_argument("--abort", metavar="REASON",
                    help="instead of watching: ask the rig for a controlled ramp to home, wait "
                         "for its acknowledgement (exit 0) or not (exit 1)")
@@ -74,6 +91,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise InputError(f"--duration must be > 0 s, got {args.duration}")
     if args.count is not None and args.count < 1:
         raise InputError(f"--count must be >= 1 block, got {args.count}")
+    if args.queue is not None and not 1 <= args.queue <= 1_000_000:
+        raise InputError(f"--queue must be 1-1000000 messages, got {args.queue}")
 
 
 class _Stop:
@@ -123,7 +142,8 @@ def run(args: argparse.Namespace) -> int:
     client = None
     try:
         with _Stop() as stop:
-            client = _open_client(mon, config_args, keys, stop, deadline)
+            max_queued = args.queue or (QUEUE_RECORD if args.record else QUEUE_VIEW)
+            client = _open_client(mon, config_args, keys, stop, deadline, max_queued=max_queued)
             if client is None:
                 if args.abort is not None:
                     print("rigctl monitor: abort NOT sent: the rig could not be reached",
@@ -148,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
     return _closing(args, view, client=client, recorder=recorder, keys=keys, t0=t0)
 
 
-def _open_client(mon, config_args, keys, stop, deadline):
+def _open_client(mon, config_args, keys, stop, deadline, *, max_queued):
     """Open the session; a client retries until the rig (or router) is up
     (None: stopped or out of time before that)."""
     import zenoh
@@ -159,7 +179,8 @@ def _open_client(mon, config_args, keys, stop, deadline):
     said = False
     while True:
         try:
-            return MonitorClient(config_from_monitoring(mon, **config_args), keys)
+            return MonitorClient(config_from_monitoring(mon, **config_args), keys,
+                                 max_queued=max_queued)
         except zenoh.ZError as exc:
             why = zenoh_error_message(exc)
             if config_args["mode"] != "client" or "Unable to connect" not in why:
@@ -213,6 +234,7 @@ def _loop(args, client, view, *, recorder, keys, stop, deadline, tty) -> None:
                      daemon=True, name="rigctl-monitor-info").start()
     info_shown = False
     last_draw = 0.0
+    drops = _DropReport(client, view, as_json=args.json)
     while not stop.event.is_set():
         now = time.monotonic()
         if deadline is not None and now >= deadline:
@@ -223,6 +245,7 @@ def _loop(args, client, view, *, recorder, keys, stop, deadline, tty) -> None:
             if args.json and view.info is not None:
                 emit_json({**view.info, "kind": "info"})
         msg = drain(client, 0.05)
+        drops.check(now)
         if msg is not None:
             _handle(msg, view, recorder, args.json)
             if args.count is not None and view.blocks >= args.count:
@@ -236,12 +259,43 @@ def _loop(args, client, view, *, recorder, keys, stop, deadline, tty) -> None:
             sys.stdout.flush()
 
 
+class _DropReport:
+    """Tells, at most once per :data:`DROP_REPORT_S`, that the client dropped
+    messages because the monitor fell behind."""
+
+    def __init__(self, client, view, *, as_json: bool) -> None:
+        self.client, self.view, self.as_json = client, view, as_json
+        self.reported = (0, 0)
+        self.last_s = -float("inf")
+
+    def check(self, now: float) -> None:
+        c = self.client
+        counts = (c.dropped_blocks, c.dropped_other)
+        self.view.dropped_blocks, self.view.dropped_other = counts
+        if counts == self.reported or now - self.last_s < DROP_REPORT_S:
+            return
+        new = counts[0] - self.reported[0], counts[1] - self.reported[1]
+        self.reported, self.last_s = counts, now
+        if self.as_json:
+            emit_json({"kind": "monitor", "status": "dropping", "blocks_dropped": counts[0],
+                       "messages_dropped_other": counts[1], "new_blocks_dropped": new[0],
+                       "max_queued": c.max_queued, "queued_s": self.view.queued_s})
+        else:
+            print(f"rigctl monitor: fell behind the stream: dropped {new[0]} sample blocks"
+                  + (f" and {new[1]} other messages" if new[1] else "")
+                  + f" (oldest first; {counts[0]} blocks in all, queue of {c.max_queued})",
+                  file=sys.stderr, flush=True)
+
+
 def _closing(args, view, *, client, recorder, keys, t0) -> int:
     closing = {
         "kind": "monitor", "status": "closed", "prefix": keys.prefix,
         "duration_s": time.monotonic() - t0, "blocks_received": view.blocks,
         "blocks_missing": view.missing, "blocks_out_of_order": view.out_of_order,
         "runs": len(view.runs), "events": view.events_seen,
+        "blocks_dropped": client.dropped_blocks if client is not None else 0,
+        "messages_dropped_other": client.dropped_other if client is not None else 0,
+        "max_queued": client.max_queued if client is not None else None,
         "decode_errors": client.decode_errors if client is not None else 0,
         "recorded": [str(p) for p in recorder.files] if recorder else [],
     }
@@ -249,7 +303,9 @@ def _closing(args, view, *, client, recorder, keys, t0) -> int:
         emit_json(closing)
     else:
         sys.stdout.write(view.render(keys.prefix))
-        print(f"{view.blocks} blocks received, {view.missing} missing, "
+        dropped = f" ({client.dropped_blocks} dropped here: the monitor fell behind)" \
+            if client is not None and client.dropped_blocks else ""
+        print(f"{view.blocks} blocks received, {view.missing} missing{dropped}, "
               f"{view.out_of_order} out of order, {view.events_seen} events"
               + (f"; recorded {', '.join(closing['recorded'])}" if closing["recorded"] else ""))
     return 0
@@ -258,7 +314,7 @@ def _closing(args, view, *, client, recorder, keys, t0) -> int:
 def _handle(msg, view, recorder, as_json: bool) -> None:
     kind, body = msg.kind, msg.body
     if kind == "samples":
-        line = view.on_samples(body, msg.rows, msg.received_s)
+        line = view.on_samples(body, msg.rows, msg.received_s, msg.queued_s)
         if recorder is not None:
             recorder.on_samples(body, msg.rows)
         if as_json:

@@ -1,8 +1,15 @@
 """The subscriber side of live monitoring, used by ``rigctl monitor``.
 
 :class:`MonitorClient` subscribes to everything under a rig's prefix and
-hands the decoded messages to the caller's thread through a queue (Zenoh
-calls back from its own threads). :class:`LiveView` keeps what the terminal
+hands the decoded messages to the caller's thread through a bounded queue.
+zenoh-python runs a subscriber's callback on a thread of its own, fed by an
+unbounded channel: a callback slower than the stream makes that channel grow
+without limit and the subscriber falls behind, in order, with nothing to
+tell it. The callback here therefore only queues the raw payload; decoding
+happens in the caller's thread (:meth:`MonitorClient.get`), and when the
+caller falls ``max_queued`` messages behind, the oldest sample block is
+dropped and counted (:attr:`MonitorClient.dropped_blocks`), so the view
+stays current and the caller can say that it dropped. :class:`LiveView` keeps what the terminal
 view shows: the state, per-channel current value and min/max/RMS over the
 last second, iteration progress, recent events, and the block sequence
 bookkeeping (missing and out-of-order blocks per run). :class:`StreamRecorder`
@@ -13,7 +20,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import queue
+import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -30,23 +37,28 @@ if TYPE_CHECKING:
     from rigctl.io.mcap import McapWriter
     from rigctl.monitoring.session import KeyExpressions
 
-__all__ = ["LiveView", "Message", "MonitorClient", "StreamRecorder", "drain"]
+__all__ = ["DEFAULT_MAX_QUEUED", "LiveView", "Message", "MonitorClient", "StreamRecorder", "drain"]
 
 #: Recent events kept for the terminal view.
 _EVENTS_SHOWN = 6
+#: Default bound of a client's queue (messages): 20 s of sample blocks at the
+#: default block period of 20 ms, about 60 MB of payload at the worst.
+DEFAULT_MAX_QUEUED = 1000
 
 
 class Message:
     """One received message: ``kind`` is the last key chunk (``"samples"``,
     ``"state"``, ``"events"``, ``"iteration"``), ``body`` the decoded JSON (the
     header for samples), ``rows`` the samples (else None), ``received_s`` the
-    Unix time of arrival."""
+    Unix time of arrival, ``queued_s`` the time it waited in the client's
+    queue before the caller took it (s)."""
 
-    __slots__ = ("body", "kind", "received_s", "rows")
+    __slots__ = ("body", "kind", "queued_s", "received_s", "rows")
 
     def __init__(self, kind: str, body: dict[str, Any], rows: np.ndarray | None,
-                 received_s: float) -> None:
+                 received_s: float, queued_s: float = 0.0) -> None:
         self.kind, self.body, self.rows, self.received_s = kind, body, rows, received_s
+        self.queued_s = queued_s
 
 
 class MonitorClient:
@@ -56,15 +68,37 @@ class MonitorClient:
     ----------
     config : zenoh.Config
     keys : KeyExpressions
+    max_queued : int
+        Messages the client holds for a caller that has not taken them yet
+        (>= 1). When a new message arrives with the queue full, the oldest
+        queued sample block is dropped (or, with no block queued, the oldest
+        message), so a caller that cannot keep up sees the newest data and
+        loses the oldest, counted in :attr:`dropped_blocks` and
+        :attr:`dropped_other`.
+
+    Attributes
+    ----------
+    dropped_blocks : int
+        Sample blocks dropped because the queue was full.
+    dropped_other : int
+        Other messages (state, events, iteration) dropped for the same reason.
+    decode_errors : int
+        Payloads that did not decode (``last_decode_error`` says why).
     """
 
-    def __init__(self, config: zenoh.Config, keys: KeyExpressions) -> None:
+    def __init__(self, config: zenoh.Config, keys: KeyExpressions, *,
+                 max_queued: int = DEFAULT_MAX_QUEUED) -> None:
         import zenoh
 
+        if not isinstance(max_queued, int) or max_queued < 1:
+            raise ValueError(f"max_queued must be an integer >= 1, got {max_queued!r}")
         self.keys = keys
-        self.messages: queue.SimpleQueue[Message] = queue.SimpleQueue()
+        self.max_queued = max_queued
+        self.dropped_blocks = self.dropped_other = 0
         self.decode_errors = 0
         self.last_decode_error = ""
+        self._queue: collections.deque[tuple[str, bytes, float]] = collections.deque()
+        self._ready = threading.Condition()
         self._session = zenoh.open(config)
         try:
             self._sub = self._session.declare_subscriber(keys.all, self._on_sample)
@@ -74,22 +108,54 @@ class MonitorClient:
         self._closed = False
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        # Zenoh's callback thread: as little work as possible (no decoding).
         now = time.time()
         kind = str(sample.key_expr).rsplit("/", 1)[-1]
         if kind in ("abort", "info"):
             return  # commands and the queryable are not monitor data
-        data = sample.payload.to_bytes()
-        try:
-            if kind == "samples":
-                header, rows = decode_samples(data)
-                msg = Message(kind, header, rows, now)
-            else:
-                msg = Message(kind, decode_json(data, f"{kind} payload"), None, now)
-        except FormatError as exc:
-            self.decode_errors += 1
-            self.last_decode_error = str(exc)
-            return
-        self.messages.put(msg)
+        self._push(kind, sample.payload.to_bytes(), now)
+
+    def _push(self, kind: str, data: bytes, received_s: float) -> None:
+        with self._ready:
+            q = self._queue
+            if len(q) >= self.max_queued:
+                victim = next((i for i, m in enumerate(q) if m[0] == "samples"), 0)
+                if q[victim][0] == "samples":
+                    self.dropped_blocks += 1
+                else:
+                    self.dropped_other += 1
+                del q[victim]
+            q.append((kind, data, received_s))
+            self._ready.notify()
+
+    @property
+    def queued(self) -> int:
+        """Messages waiting for the caller."""
+        return len(self._queue)
+
+    def get(self, timeout_s: float) -> Message | None:
+        """The next message, decoded, or None when none arrives within
+        ``timeout_s``. Payloads that do not decode are counted in
+        :attr:`decode_errors` and skipped."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._ready:
+                while not self._queue:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        return None
+                    self._ready.wait(left)
+                kind, data, received = self._queue.popleft()
+            queued = max(0.0, time.time() - received)
+            try:
+                if kind == "samples":
+                    header, rows = decode_samples(data)
+                    return Message(kind, header, rows, received, queued)
+                return Message(kind, decode_json(data, f"{kind} payload"), None, received,
+                               queued)
+            except FormatError as exc:
+                self.decode_errors += 1
+                self.last_decode_error = str(exc)
 
     def query_info(self, timeout_s: float = 1.0) -> dict[str, Any] | None:
         """Ask the rig's ``info`` queryable; None when nobody answers in time."""
@@ -131,6 +197,12 @@ class LiveView:
         self.iteration: dict[str, Any] | None = None
         self.events: collections.deque[dict[str, Any]] = collections.deque(maxlen=_EVENTS_SHOWN)
         self.blocks = self.missing = self.out_of_order = self.events_seen = 0
+        #: Blocks and other messages the client dropped because this view fell
+        #: behind (set by the caller from :class:`MonitorClient`); the dropped
+        #: blocks are also counted in ``missing``.
+        self.dropped_blocks = self.dropped_other = 0
+        #: How long the last block waited in the client's queue (s).
+        self.queued_s = 0.0
         self.runs: list[str] = []
         self.latency_s: list[float] = []
         self._run_id: str | None = None
@@ -140,8 +212,11 @@ class LiveView:
         self._head = self._filled = 0
         self._last = np.zeros(0)
 
-    def on_samples(self, header: dict[str, Any], rows: np.ndarray, received_s: float) -> dict:
-        """Account for one block; returns its ``--json`` summary."""
+    def on_samples(self, header: dict[str, Any], rows: np.ndarray, received_s: float,
+                   queued_s: float = 0.0) -> dict:
+        """Account for one block (``queued_s``: the time it waited in the
+        client's queue); returns its ``--json`` summary."""
+        self.queued_s = float(queued_s)
         run_id = header.get("run_id")
         seq = int(header["seq"])
         gap = 0
@@ -175,7 +250,7 @@ class LiveView:
             "kind": "samples", "run": header.get("run"), "run_id": run_id, "seq": seq,
             "start_time_s": header["start_time_s"], "n_samples": header["n_samples"],
             "phase": header.get("phase"), "status": header.get("status"),
-            "missing_before": gap, "latency_s": latency,
+            "missing_before": gap, "latency_s": latency, "queued_s": self.queued_s,
             "last": {c["name"]: float(v) for c, v in zip(self._channels, self._last,
                                                            strict=False)},
         }
@@ -229,6 +304,12 @@ class LiveView:
             if self.latency_s else ""
         lines.append(f"blocks received {self.blocks}, missing {self.missing}, out of order "
                      f"{self.out_of_order}{lat}")
+        if self.dropped_blocks or self.dropped_other:
+            lines.append(f"DROPPED here {self.dropped_blocks} blocks"
+                         + (f" and {self.dropped_other} other messages" if self.dropped_other
+                            else "")
+                         + " (of the missing ones): this monitor fell behind the stream "
+                           f"(the last block waited {self.queued_s:.2f} s)")
         if self.iteration:
             it = self.iteration
             done, total = it.get("iteration"), it.get("iterations")
@@ -342,9 +423,6 @@ class StreamRecorder:
 
 
 def drain(client: MonitorClient, timeout_s: float) -> Message | None:
-    """The next message, or None after ``timeout_s``."""
-    try:
-        return client.messages.get(timeout=timeout_s)
-    except queue.Empty:
-        return None
+    """The next message, or None after ``timeout_s`` (:meth:`MonitorClient.get`)."""
+    return client.get(timeout_s)
 
