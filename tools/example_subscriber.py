@@ -9,7 +9,13 @@ and for ports to other languages. It prints one line per message:
     state running phase=drive
     event abort reason=abort source=zenoh:alice
 
-and, on exit, a line ``summary blocks=N missing=M out_of_order=K``.
+and, on exit, a line ``summary blocks=N missing=M out_of_order=K dropped=D``.
+
+zenoh-python runs the subscriber's callback on a thread of its own, fed by
+an unbounded channel, so the callback only queues the payload; the main
+thread decodes. The queue holds at most ``--queue`` messages: a main thread
+that falls behind drops the oldest ones and counts them (``dropped``, also
+among ``missing``) instead of falling further and further behind.
 
 Example::
 
@@ -61,9 +67,25 @@ def main() -> int:
     ap.add_argument("--prefix", default="rigctl/sim-rig", help="the rig's key prefix")
     ap.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     ap.add_argument("--count", type=int, default=None, help="stop after N sample blocks")
+    ap.add_argument("--queue", type=int, default=1000, help="messages held before dropping")
     args = ap.parse_args()
 
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    inbox: queue.Queue = queue.Queue(maxsize=max(1, args.queue))
+    dropped = [0]
+
+    def on_sample(s: zenoh.Sample) -> None:
+        item = (str(s.key_expr), s.payload.to_bytes())
+        while True:
+            try:
+                inbox.put_nowait(item)
+                return
+            except queue.Full:  # the main thread fell behind: drop the oldest
+                try:
+                    inbox.get_nowait()
+                    dropped[0] += 1
+                except queue.Empty:
+                    pass
+
     while True:  # a client waits for the rig or router to come up
         try:
             session = zenoh.open(session_config(args.connect, args.listen))
@@ -72,11 +94,8 @@ def main() -> int:
             if args.listen:
                 raise
             time.sleep(0.2)
-    # Zenoh calls back from its own threads; hand the samples to the main thread.
-    sub = session.declare_subscriber(
-        f"{args.prefix}/**",
-        lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes())),
-    )
+    # Zenoh calls back from its own thread; hand the payloads to the main thread.
+    sub = session.declare_subscriber(f"{args.prefix}/**", on_sample)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(1))
@@ -117,7 +136,8 @@ def main() -> int:
     finally:
         sub.undeclare()
         session.close()
-    print(f"summary blocks={blocks} missing={missing} out_of_order={out_of_order}", flush=True)
+    print(f"summary blocks={blocks} missing={missing} out_of_order={out_of_order} "
+          f"dropped={dropped[0]}", flush=True)
     return 0
 
 

@@ -121,13 +121,13 @@ def check_monitor_saw_every_block(objs: list[dict]) -> int:
     closing = objs[-1]
     assert closing["kind"] == "monitor" and closing["status"] == "closed"
     assert closing["blocks_missing"] == 0 and closing["blocks_out_of_order"] == 0
-    assert closing["decode_errors"] == 0
+    assert closing["decode_errors"] == 0 and closing["blocks_dropped"] == 0
     return published
 
 
 def check_example_saw(procs: Procs, n_blocks: int) -> None:
     lines = procs.lines("example")
-    assert lines[-1] == f"summary blocks={n_blocks} missing=0 out_of_order=0", lines[-3:]
+    assert lines[-1] == f"summary blocks={n_blocks} missing=0 out_of_order=0 dropped=0", lines[-3:]
     seqs = [int(line.split()[1].split("=")[1]) for line in lines if line.startswith("samples")]
     assert seqs == list(range(n_blocks))
     assert any(line.startswith("state finished") or line.startswith("state aborted")

@@ -113,3 +113,35 @@ def test_info_channels_are_the_mcap_channel_descriptions(rig_config, tmp_path):
         0.1, 1.0, 60.0, 250e3)
     assert info["keys"]["cmd/abort"] == "rigctl/sim-rig/cmd/abort"
     json.loads(encode_json(info))  # publishable as strict JSON
+
+
+def test_the_documented_info_fields(rig_config):
+    """docs/monitoring.md 2.5: setpoint_channels are channel descriptions, and
+    each actuator names its drive, position and force channels."""
+    info = rig_info(rig_config, key_prefix="rigctl/sim-rig", version="9.9")
+    assert info["setpoint_channels"][0] == {"name": "middle_drive", "unit": "m",
+                                            "kind": "setpoint",
+                                            "description": "middle actuator setpoint"}
+    assert set(info["actuators"][0]) == {
+        "name", "drive_channel", "position_channel", "force_channel", "home_m", "stroke_m",
+        "velocity_m_s", "acceleration_m_s2", "force_n"}
+    assert info["actuators"][1]["drive_channel"] == "rear_drive"
+    assert 2000 < len(encode_json(info)) < 3500  # "about 2.7 kB"
+
+
+@pytest.mark.parametrize("seq", [0, 12, 3110, 99_999])
+def test_the_documented_block_sizes_of_the_default_rig(rig_config, seq):
+    """docs/monitoring.md 2.1: on the default rig a header is 1317-1339 bytes
+    and a full 20-row block 3085-3107 bytes (what a live run measured)."""
+    import uuid
+
+    cols = [*rig_config.measured_channels(), *rig_config.setpoint_channels()]
+    head = SampleHeader(rig_config.name, rig_config.sample_rate_hz, cols, run=1,
+                        run_id=uuid.uuid4().hex)
+    h = head.header_bytes(seq, seq * 0.02 + 1 / 3, 20, phase="ramp_in", status=0,
+                          wall_time_s=1797271851.2157123)
+    buf = encode_samples(h, np.zeros((20, len(cols))))
+    assert len(cols) == 11
+    assert 1317 <= len(h) <= 1339
+    assert 3085 <= len(buf) <= 3107
+    assert len(buf) > 3072  # above Zenoh's default shared-memory threshold (docs 3)
