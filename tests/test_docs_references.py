@@ -114,3 +114,13 @@ def test_the_scan_catches_what_it_forbids(tmp_path):
     assert all(OUTSIDE.search(s) or ISSUE.search(s) for s in samples)
     assert not OUTSIDE.search("helpers shared by the subcommands")
     assert not ISSUE.search("a known issue with the valve")
+
+
+def test_the_pictures_are_small_and_shown():
+    """Every picture under docs/img is under 200 kB and shown by some page."""
+    pages = "".join(p.read_text(encoding="utf-8") for p in (ROOT / "docs").glob("*.md"))
+    images = sorted((ROOT / "docs" / "img").glob("*.png"))
+    assert images
+    for img in images:
+        assert img.stat().st_size < 200_000, img.name
+        assert f"img/{img.name}" in pages, f"{img.name} is shown by no page"
