@@ -23,6 +23,8 @@ ALLOWED = {
     "rigctl.monitoring": CORE | {"rigctl.config", "rigctl.io", "rigctl.runtime"},
     "rigctl.iteration": CORE | {"rigctl.config", "drivers", "rigctl.dsp", "rigctl.io",
                                 "rigctl.vehicle", "rigctl.runtime"},
+    "rigctl.assess": CORE | {"rigctl.config", "rigctl.dsp", "rigctl.io", "rigctl.vehicle",
+                             "rigctl.runtime"},
 }
 
 

@@ -58,12 +58,53 @@ def _load(session: Path) -> dict[str, Any]:
     responses = [(k, read_time_history(ses.iteration_dir(session, k) / ses.RESPONSE_FILE,
                                        "/response")) for k in sorted({ks[0], best, ks[-1]})]
     frf = load_frf(session / ses.FRF_FILE) if (session / ses.FRF_FILE).exists() else None
+    from rigctl.io.mcap import list_topics
+
+    model_drive = (read_time_history(session / ses.TARGET_FILE, "/drive")
+                   if "/drive" in list_topics(session / ses.TARGET_FILE) else None)
+    assessed = _assess(session, best)
     return {
+        "model_drive": model_drive, "assessment": assessed,
         "record": rec, "summary": summary, "history": history, "target": target, "best": best,
         "best_drive": read_time_history(bdir / ses.DRIVE_FILE, "/drive"),
         "best_response": read_time_history(bdir / ses.RESPONSE_FILE, "/response"),
         "responses": responses, "frf": frf,
     }  # fmt: skip
+
+
+def _assess(session: Path, best: int) -> tuple[Any, Any] | str:
+    """(wheel forces, assessment) of the best iteration, or why there are none."""
+    from rigctl.cli._assess_input import load_session_run
+    from rigctl.cli.assess import assess_input
+
+    try:
+        return assess_input(load_session_run(session, best))
+    except InputError as exc:  # a rig without load cells: the report goes on without
+        return str(exc)
+
+
+def drive_comparison(model: Any, iterated: Any) -> dict[str, dict[str, float]]:
+    """Per post: RMS of the model-based and the iterated drive (m), the RMS of
+    their difference over the iterated drive's RMS (%), their correlation,
+    and the lag (s) of the largest cross-correlation (iterated later: > 0)."""
+    import numpy as np
+
+    out = {}
+    for name in iterated.names:
+        if name not in model.names:
+            continue
+        n = min(model.n_samples, iterated.n_samples)
+        a, b = model[name][:n], iterated[name][:n]
+        rms_b = float(np.sqrt(np.mean(b**2)))
+        xc = np.correlate(b - b.mean(), a - a.mean(), mode="full")
+        lag = (int(np.argmax(xc)) - (n - 1)) / iterated.sample_rate
+        out[name] = {
+            "model_rms_m": float(np.sqrt(np.mean(a**2))), "iterated_rms_m": rms_b,
+            "difference_pct": float(100 * np.sqrt(np.mean((a - b) ** 2)) / rms_b)
+            if rms_b > 0 else float("nan"),
+            "correlation": float(np.corrcoef(a, b)[0, 1]), "lag_s": lag,
+        }  # fmt: skip
+    return out
 
 
 def build_figures(data: dict[str, Any]) -> dict[str, Any]:
@@ -82,6 +123,17 @@ def build_figures(data: dict[str, Any]) -> dict[str, Any]:
     if data["frf"] is not None:
         figs["frf"] = plots.plot_frf(data["frf"], outputs=list(t.names),
                                      band_hz=data["record"]["settings"]["band_hz"])
+    from rigctl.assess import plots as aplots
+
+    if not isinstance(data["assessment"], str):
+        forces, assessment = data["assessment"]
+        figs["wheel-forces"] = aplots.plot_wheel_forces(
+            forces, title=f"wheel forces, iteration {data['best']}")
+        figs["force-spectra"] = aplots.plot_force_spectra(assessment)
+    if data["model_drive"] is not None:
+        figs["model-vs-iterated-drive"] = aplots.plot_drive_comparison(
+            data["model_drive"], data["best_drive"],
+            title=f"model-based drive (EQ 24) vs iterated drive, iteration {data['best']}")
     return figs
 
 
@@ -117,6 +169,25 @@ def write_html(path: Path, data: dict[str, Any], figs: dict[str, Any]) -> None:
         return html.escape(str(v))
 
     status = "converged" if summary.get("converged") else "not converged"
+    from rigctl.assess.plots import measures_table_html
+
+    if isinstance(data["assessment"], str):
+        measures = f"<p>no wheel forces: {esc(data['assessment'])}</p>"
+    else:
+        a = data["assessment"][1]
+        measures = (f"<p>best iteration; static loads "
+                    f"{'measured at rest' if a.static_source == 'rest' else 'the run means'}; "
+                    f"platen masses {esc(a.platen_kg)} kg.</p>" + measures_table_html(a))
+    if data["model_drive"] is not None:
+        rows = "".join(
+            f"<tr><td>{esc(n)}</td><td>{1e3 * c['model_rms_m']:.2f}</td>"
+            f"<td>{1e3 * c['iterated_rms_m']:.2f}</td><td>{c['difference_pct']:.1f}</td>"
+            f"<td>{c['correlation']:.3f}</td><td>{1e3 * c['lag_s']:.0f}</td></tr>"
+            for n, c in drive_comparison(data["model_drive"], data["best_drive"]).items())
+        measures += ("<h2>model-based drive (EQ 24) vs iterated drive</h2><table><tr>"
+                     "<th>post</th><th>model RMS (mm)</th><th>iterated RMS (mm)</th>"
+                     "<th>difference RMS %</th><th>correlation</th><th>lag (ms)</th></tr>"
+                     f"{rows}</table>")
     body = f"""<!DOCTYPE html><html><head><meta charset="utf-8">
 <title>rigctl iteration report</title>
 <style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}
@@ -131,6 +202,8 @@ tolerance {s['tolerance_pct']:g}% RMS, update {esc(s['update'])}, gain {s['gain'
 band {s['band_hz'][0]:g}-{s['band_hz'][1]:g} Hz, initial drive {esc(s['initial_drive'])}.</p>
 {_table_html(data['history'], data['best'])}
 <h2>notices</h2><ul>{notices or '<li>none</li>'}</ul>
+<h2>road friendliness (wheel forces)</h2>
+{measures}
 {''.join(imgs)}
 </body></html>
 """
@@ -163,8 +236,15 @@ def run(args: argparse.Namespace) -> int:
     for fig in figs.values():
         plt.close(fig)
     if args.json:
-        emit_json({"session": str(session), "files": written, "figures": list(figs),
-                   "best_iteration": data["best"], "iterations": len(data["history"])})
+        assessed = data["assessment"]
+        emit_json({
+            "session": str(session), "files": written, "figures": list(figs),
+            "best_iteration": data["best"], "iterations": len(data["history"]),
+            "road_friendliness": (None if isinstance(assessed, str)
+                                  else assessed[1].to_dict()),
+            "drive_comparison": (None if data["model_drive"] is None
+                                 else drive_comparison(data["model_drive"], data["best_drive"])),
+        })
     else:
         print("wrote " + ", ".join(written))
     return 0

@@ -244,6 +244,16 @@ class ActuatorConfig(_Model):
                                      description="acceleration limit (m/s^2)")
     force_n: float = Field(250e3, gt=0, le=1e7, description="|load cell force| limit (N)")
     home_m: float = Field(0.0, ge=-1.0, le=1.0, description="home position (m)")
+    # 0 by default: a rig that does not state its platen gets no inertia
+    # correction (rigctl assess says so), rather than a guess.
+    platen_mass_kg: float = Field(
+        0.0, ge=0.0, le=2000.0,
+        description="moving mass between the load cell and the tyre (kg): the load cell reads "
+        "the wheel force plus this mass times the post's acceleration (rigctl assess)")
+    accel_channel: str | None = Field(
+        None, min_length=1,
+        description="an accelerometer on the post (channel of kind accel), for the platen's "
+        "inertia; None: the post's acceleration from its position channel")
 
 
 class DriverConfig(_Model):
@@ -424,10 +434,13 @@ def _default_channels() -> list[ChannelConfig]:
 
 def _default_actuators() -> list[ActuatorConfig]:
     return [
+        # the built-in simulated rig's posts carry 100 kg platens (the sim's default)
         ActuatorConfig(name="middle", drive_channel="middle_drive",
-                       position_channel="middle_actuator", force_channel="middle_load"),
+                       position_channel="middle_actuator", force_channel="middle_load",
+                       platen_mass_kg=100.0),
         ActuatorConfig(name="rear", drive_channel="rear_drive",
-                       position_channel="rear_actuator", force_channel="rear_load"),
+                       position_channel="rear_actuator", force_channel="rear_load",
+                       platen_mass_kg=100.0),
     ]
 
 

@@ -190,6 +190,12 @@ class _Runner:
                           f" on {trip.get('channel')}); stopping")
                 return self.summary(it, True, "tripped", tripped=True)
             step = it.step(k, drive, response)
+            # the load cells read at rest before this play: the static wheel
+            # loads of rigctl assess (actuator name -> N)
+            if played.static_load_n is not None:
+                extra["static_load_n"] = {
+                    a.name: float(v)
+                    for a, v in zip(self.rig.actuators, played.static_load_n, strict=True)}
             for n in step.notices:
                 self.emit("notice", message=n)
             rec = _step_record(step, extra)

@@ -98,6 +98,7 @@ class PlayResult:
     join: str = "refuse"
     join_in_s: float = 0.0
     join_out_s: float = 0.0
+    static_load_n: np.ndarray | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The ``rigctl play --json`` object."""
@@ -272,4 +273,5 @@ def play_drive(
         join=result.join,
         join_in_s=result.join_in_samples / fs,
         join_out_s=result.join_out_samples / fs,
+        static_load_n=np.asarray(result.static_load_n, dtype=float).copy(),
     )

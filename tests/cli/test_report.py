@@ -29,10 +29,11 @@ def test_html_report_is_self_contained(session, tmp_path, capsys):
     out = tmp_path / "report.html"
     assert main(["report", str(session), "-o", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["figures"] == ["overlay", "error-history", "error-spectra", "drive", "frf"]
+    assert summary["figures"] == ["overlay", "error-history", "error-spectra", "drive", "frf",
+                                  "wheel-forces", "force-spectra", "model-vs-iterated-drive"]
     text = out.read_text()
     images = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
-    assert len(images) == 5
+    assert len(images) == 8
     for img in images:
         assert base64.b64decode(img)[:8] == b"\x89PNG\r\n\x1a\n"
     assert "http" not in text.replace("http-equiv", "")  # nothing fetched from elsewhere
@@ -47,8 +48,8 @@ def test_png_directory_report(session, tmp_path, capsys):
     out = tmp_path / "figs"
     assert main(["report", str(session), "-o", f"{out}/"]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["drive.png", "error-history.png", "error-spectra.png", "frf.png",
-                     "overlay.png"]
+    assert names == ["drive.png", "error-history.png", "error-spectra.png", "force-spectra.png",
+                     "frf.png", "model-vs-iterated-drive.png", "overlay.png", "wheel-forces.png"]
     assert "wrote" in capsys.readouterr().out
 
 
@@ -70,3 +71,26 @@ def test_missing_matplotlib_is_a_clear_error(session, tmp_path, capsys, monkeypa
     monkeypatch.setattr(builtins, "__import__", no_mpl)
     assert main(["report", str(session), "-o", str(tmp_path / "r.html")]) == 2
     assert "pip install 'rigctl[plot]'" in capsys.readouterr().err
+
+
+def test_report_has_the_best_iterations_wheel_force_measures(session, tmp_path, capsys):
+    # the same numbers as `rigctl assess SESSION`, and the model drive compared
+    out = tmp_path / "report.html"
+    assert main(["report", str(session), "-o", str(out), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert main(["assess", str(session), "--json"]) == 0
+    ass = json.loads(capsys.readouterr().out)
+    assert rep["road_friendliness"]["axles"] == ass["axles"]
+    assert ass["static_load_source"] == "rest"  # the session stored the loads at rest
+    best = json.loads((session / f"iter-{rep['best_iteration']:03d}" / "metrics.json"
+                       ).read_text())
+    for axle, m in ass["axles"].items():
+        assert m["static_n"] == best["static_load_n"][axle]
+    text = out.read_text()
+    assert f"<td>{ass['axles']['rear']['dlc']:.4f}</td>" in text
+    comp = rep["drive_comparison"]
+    assert set(comp) == {"middle_drive", "rear_drive"}
+    for c in comp.values():
+        # the quick rig is the linear sim of the configured vehicle: the model
+        # drive is close to what iteration finds, not equal to it
+        assert 0.5 < c["correlation"] <= 1.0 and c["difference_pct"] > 0
