@@ -140,7 +140,7 @@ def plot_decay(analyses: Sequence[tuple[str, DecayAnalysis]], *, title: str = ""
         a.set_ylabel(f"{label} (mm)")
         a.grid(True, alpha=0.3)
         a.legend(fontsize=7, loc="upper right")
-    ax[-1, 0].set_xlabel("time from release (s)")
+    ax[-1, 0].set_xlabel("time from the end of the drop (s)")
     if title:
         ax[0, 0].set_title(title)
     fig.tight_layout()
