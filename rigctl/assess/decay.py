@@ -87,8 +87,9 @@ class AnnexEstimate:
     friction_fraction : float
         Share of the amplitude loss taken by a constant loss per cycle (see the module notes).
     friction_loss : float
-        That constant loss per cycle, ``b`` (the signal's unit); ``4 F / k`` for
-        a Coulomb friction ``F`` on a spring ``k``.
+        That constant loss per cycle, ``b`` (the signal's unit): for a Coulomb
+        friction ``F`` on a spring ``k``, ``(1 + q)^2 F / k`` with ``q`` the
+        viscous amplitude ratio of a half cycle (``4 F / k`` without viscous damping).
     """
 
     frequency_hz: float
