@@ -95,7 +95,7 @@ def test_bounce_on_linear_springs_matches_the_linearised_mode(sim):
 
 def test_the_nonlinear_default_sim_bounces_faster_than_its_linearisation():
     # the cubic springs stiffen with the deflection: a few tens of mm of
-    # bounce raise the frequency by about 1-2 % (docs/bounce-test.md)
+    # bounce raise the frequency by about 1-2 % (docs/road-friendliness.md)
     rig = _rig()
     fd, zeta = _body_mode(rig)
     d = run_bounce_test(rig, repeats=1, play_options={"handle_signals": False}).to_dict()
