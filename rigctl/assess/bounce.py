@@ -32,7 +32,7 @@ import numpy as np
 
 from rigctl.assess.bouncedrive import BounceDrive, bounce_drive
 from rigctl.assess.decay import DecayAnalysis, analyse_decay
-from rigctl.errors import InputError
+from rigctl.errors import InputError, SafetyError
 
 if TYPE_CHECKING:
     from collections.abc import Mapping
@@ -190,8 +190,9 @@ def analyse_bounce(
     Raises
     ------
     InputError
-        A decay too short for two peaks in the same direction, or a trip
-        before the first decay was recorded.
+        A decay too short for two peaks in the same direction.
+    SafetyError
+        The rig tripped (or was aborted) before the first decay was recorded.
     """
     from rigctl.assess.wheelforce import wheel_forces
 
@@ -202,8 +203,11 @@ def analyse_bounce(
     static = {n: float(v) for n, v in zip(names, played.static_load_n, strict=True)}
     complete = [k for k, e in enumerate(drive.end_rows) if e <= h.n_samples]
     if not complete:
-        raise InputError(f"the run stopped after {h.n_samples / fs:.2f} s, before the first "
-                         f"decay was recorded")
+        why = ("" if played.trip is None
+               else f" ({played.trip.reason}: {played.trip.message})")
+        # a trip is the rig's failure, not bad input (exit 1, not 2)
+        raise SafetyError(f"the run stopped after {h.n_samples / fs:.2f} s{why}, before the "
+                          f"first decay was recorded")
     forces = wheel_forces(h.replace(samples=h.samples[: drive.end_rows[complete[-1]]]), rig,
                           static_n=static)
     frac = rig.iteration.liftoff_fraction or 0.0

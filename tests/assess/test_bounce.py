@@ -164,3 +164,21 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     assert "--dampers-disabled" in capsys.readouterr().err
     assert main(["test", "bounce", "--repeats", "0"]) == 2
     assert "repeats" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("at_s", "analysed"), [(3.0, 0), (24.0, 1)])
+def test_a_trip_fails_the_test_with_what_was_recorded(tmp_path, capsys, at_s, analysed):
+    cfg = tmp_path / "fault.toml"
+    cfg.write_text('[monitoring]\nenabled = false\n[driver.settings]\nnonlinear = false\n'
+                   f'[[driver.settings.faults]]\nkind = "runaway"\nchannel = "rear"\n'
+                   f'at_s = {at_s}\n')
+    rc = main(["test", "bounce", "--config", str(cfg), "--repeats", "2", "--json"])
+    assert rc == 1  # the rig's failure, not bad input
+    out = capsys.readouterr()
+    if analysed == 0:
+        assert "before the first decay was recorded" in out.err and "runaway" not in out.out
+    else:
+        res = json.loads(out.out)
+        assert res["tripped"] and not res["pass"]
+        assert all(len(s["repeats"]) == 1 for s in res["axles"].values())
+        assert any("1 of 2 drops" in n for n in res["notes"])
