@@ -105,6 +105,8 @@ def test_a_stiffer_less_damped_suspension_has_a_higher_dlc(road_drives, seed, no
         rig = _rig(sim={"nonlinear": nonlinear, **sim})
         h, static = _play(rig, drive)
         a = assess_wheel_forces(wheel_forces(h, rig, static_n=static))
-        dlc[name] = [m.dlc for m in a.axles]
-    for nominal, stiff in zip(dlc["nominal"], dlc["stiff"], strict=True):
-        assert stiff > 1.1 * nominal
+        dlc[name] = [(m.dlc, m.fourth_power) for m in a.axles]
+    # measured: the DLC 1.75-1.96 times the nominal (docs/road-friendliness.md)
+    for (d0, f0), (d1, f1) in zip(dlc["nominal"], dlc["stiff"], strict=True):
+        assert d1 > 1.5 * d0
+        assert f1 > f0 > 1.0
