@@ -87,6 +87,9 @@ COMMANDS: tuple[Command, ...] = (
     Command("info", "files", "topics, channels, rate, duration and statistics of a "
             "time-history file"),
     Command("convert", "files", "convert a time-history file between MCAP, RPC III, CSV and ERD"),
+    Command("assess", "assess", "road-friendliness measures of a run's wheel forces (DLC, peaks, "
+            "fourth power)"),
+    Command("test", "rigtest", "standard tests on the rig (bounce)"),
     Command("recover", "recover", "rebuild a valid MCAP file from a broken one"),
     Command("monitor", "monitor", "watch a rig live over Zenoh (state, channels, iteration, "
             "events)"),
