@@ -1,4 +1,4 @@
-"""Road-friendliness of a run (issue 16): wheel forces from the load cells
+"""Road-friendliness of a run: wheel forces from the load cells
 and their measures (:mod:`~rigctl.assess.wheelforce`,
 :mod:`~rigctl.assess.measures`), and the bounce test of EU Directive 96/53/EC
 Annex II on the rig (:mod:`~rigctl.assess.decay`, :mod:`~rigctl.assess.bounce`).

@@ -1,4 +1,4 @@
-"""Road-friendliness measures of wheel forces (issue 16, part 1).
+"""Road-friendliness measures of wheel forces.
 
 Per axle, with ``F(t)`` the wheel force, ``F_s`` its static load and
 ``F_d = F - F_s`` the dynamic force:

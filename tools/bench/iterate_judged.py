@@ -1,4 +1,4 @@
-"""Benchmark: what ``rigctl iterate`` judges and when it refuses a step (issue 13.1-13.3).
+"""Benchmark: what ``rigctl iterate`` judges and when it refuses a step.
 
 On the default simulated rig and the shipped target
 ``config/examples/iso8608-c-85kmh.mcap`` (``newton``, the default update):

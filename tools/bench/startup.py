@@ -8,7 +8,7 @@ median wall time (s). Cases:
 - ``rigctl info <example mcap>`` (``config/examples/iso8608-c-85kmh.mcap``);
 - ``rigctl model transfer`` of the tanker at 20 speeds (10-105 km/h).
 
-The ratio is median / baseline median. Goals (issue 14.3): ``--help`` within
+The ratio is median / baseline median. Goals: ``--help`` within
 1.5x the baseline, ``info`` within 3x. The command runs ``rigctl.cli.main``
 from the source tree given by ``--root`` (default: this checkout), so the same
 script measures another checkout (an older commit in a ``git worktree``)
