@@ -35,9 +35,10 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import cantools
 import numpy as np
@@ -70,6 +71,8 @@ COUNTER = "counter"
 INVALID_CHOICE = "invalid"
 #: Classic CAN payload limit (bytes).
 CLASSIC_CAN_BYTES = 8
+#: A signal's value names by raw code (cantools' ``Signal.choices``).
+_Labels = Mapping[int, object]
 
 
 @dataclass(frozen=True)
@@ -174,6 +177,18 @@ class FeedbackFrame:
     slots: tuple[tuple[int, ScaledSignal], ...]
 
 
+def _decode_raw(message: cantools.database.can.Message, data: bytes | bytearray) -> dict[str, int]:
+    """The raw field values of one payload of ``message`` (no scaling, no choice names)."""
+    # cantools annotates ``data`` as bytes but reads any bytes-like payload;
+    # python-can hands frames over as bytearray.
+    raw = message.decode(data, decode_choices=False, scaling=False)  # type: ignore[arg-type]
+    if not isinstance(raw, dict):  # only container messages decode to a list
+        raise ValueError(f"CAN message {message.name}: container messages are not supported")
+    # Scaling and choices off: every value is the integer the DBC's bit field holds
+    # (the rig's DBC declares no float signals).
+    return cast(dict[str, int], raw)
+
+
 def _require(db_path: Path, message: cantools.database.can.Message, signals: Sequence[str]) -> None:
     have = {s.name for s in message.signals}
     missing = [s for s in signals if s not in have]
@@ -218,6 +233,8 @@ class RigCanCodec:
             raise ConfigError(f"{path}: DBC file not found") from None
         except Exception as exc:  # cantools raises a variety of parse errors
             raise ConfigError(f"{path}: not a valid DBC file: {exc}") from None
+        if not isinstance(db, cantools.database.can.Database):
+            raise ConfigError(f"{path}: not a CAN database")
         self.db = db
         by_name = {m.name: m for m in db.messages}
         msgs = {}
@@ -326,9 +343,9 @@ class RigCanCodec:
                 clamped |= 1 << i
         return self.setpoint_msg.encode(raw, scaling=False, strict=False), clamped
 
-    def decode_setpoints(self, data: bytes, out: np.ndarray) -> tuple[int, bool, bool]:
+    def decode_setpoints(self, data: bytes | bytearray, out: np.ndarray) -> tuple[int, bool, bool]:
         """Fill ``out`` with the setpoints (m); return (counter, active, reset_request)."""
-        raw = self.setpoint_msg.decode(data, decode_choices=False, scaling=False)
+        raw = _decode_raw(self.setpoint_msg, data)
         for i, sig in enumerate(self.setpoint_signals):
             out[i] = sig.to_physical(raw[sig.name])
         return int(raw[COUNTER]), bool(raw["active"]), bool(raw["reset_request"])
@@ -337,10 +354,10 @@ class RigCanCodec:
         msg = self.rig_heartbeat_msg if rig else self.controller_heartbeat_msg
         return msg.encode({"state": state, COUNTER: counter & 0xFF}, scaling=False, strict=False)
 
-    def decode_heartbeat(self, data: bytes, *, rig: bool) -> tuple[int, int]:
+    def decode_heartbeat(self, data: bytes | bytearray, *, rig: bool) -> tuple[int, int]:
         """(state, counter) of a heartbeat payload."""
         msg = self.rig_heartbeat_msg if rig else self.controller_heartbeat_msg
-        raw = msg.decode(data, decode_choices=False, scaling=False)
+        raw = _decode_raw(msg, data)
         return int(raw["state"]), int(raw[COUNTER])
 
     def encode_abort(self, reason_code: int, counter: int) -> bytes:
@@ -351,19 +368,19 @@ class RigCanCodec:
         )
 
     def abort_reason_name(self, reason_code: int) -> str:
-        choices = self.abort_msg.get_signal_by_name("reason_code").choices or {}
+        choices: _Labels = self.abort_msg.get_signal_by_name("reason_code").choices or {}
         return str(choices.get(reason_code, f"code {reason_code}"))
 
     def abort_reason_code(self, name: str) -> int:
         """The ``reason_code`` for a reason name (0, "unspecified", when unknown)."""
-        choices = self.abort_msg.get_signal_by_name("reason_code").choices or {}
+        choices: _Labels = self.abort_msg.get_signal_by_name("reason_code").choices or {}
         for code, label in choices.items():
             if str(label) == name:
                 return int(code)
         return 0
 
-    def decode_abort(self, data: bytes) -> tuple[int, int]:
-        raw = self.abort_msg.decode(data, decode_choices=False, scaling=False)
+    def decode_abort(self, data: bytes | bytearray) -> tuple[int, int]:
+        raw = _decode_raw(self.abort_msg, data)
         return int(raw["reason_code"]), int(raw[COUNTER])
 
     # -- rig -> controller -----------------------------------------------------------
@@ -382,7 +399,7 @@ class RigCanCodec:
         return out
 
     def decode_feedback(
-        self, frame: FeedbackFrame, data: bytes, out: np.ndarray
+        self, frame: FeedbackFrame, data: bytes | bytearray, out: np.ndarray
     ) -> tuple[int, int, int]:
         """Decode one feedback frame into ``out`` (engineering units).
 
@@ -392,7 +409,7 @@ class RigCanCodec:
             The rolling counter and bit masks over the frame's slots of values
             outside the DBC range and of invalid (NaN) readings.
         """
-        raw = frame.message.decode(data, decode_choices=False, scaling=False)
+        raw = _decode_raw(frame.message, data)
         bad = invalid = 0
         for k, (idx, sig) in enumerate(frame.slots):
             value = sig.to_physical(raw[sig.name])
@@ -426,16 +443,16 @@ class RigCanCodec:
             strict=False,
         )
 
-    def decode_state(self, data: bytes) -> dict[str, int]:
-        raw = self.state_msg.decode(data, decode_choices=False, scaling=False)
+    def decode_state(self, data: bytes | bytearray) -> dict[str, int]:
+        raw = _decode_raw(self.state_msg, data)
         return {k: int(v) for k, v in raw.items()}
 
     def fault_code_name(self, code: int) -> str:
-        choices = self.state_msg.get_signal_by_name("fault_code").choices or {}
+        choices: _Labels = self.state_msg.get_signal_by_name("fault_code").choices or {}
         return str(choices.get(code, f"code {code}"))
 
     def fault_code(self, name: str) -> int:
-        choices = self.state_msg.get_signal_by_name("fault_code").choices or {}
+        choices: _Labels = self.state_msg.get_signal_by_name("fault_code").choices or {}
         for code, label in choices.items():
             if str(label) == name:
                 return int(code)

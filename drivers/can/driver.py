@@ -211,6 +211,8 @@ class CanDriver(RigDriver):
         """Read frames until a RigHeartbeat arrives (configure, reset)."""
         if timeout_s <= 0:
             return
+        if self.bus is None:
+            raise DriverStateError("can: cannot wait for the rig, the bus is not open")
         deadline = time.monotonic() + timeout_s
         seen = self._heartbeat_check.last
         while time.monotonic() < deadline:
