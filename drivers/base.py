@@ -115,7 +115,7 @@ class Status(enum.IntFlag):
         """Names of the set bits, e.g. ``"COMM_LOST|SEQUENCE_ERROR"``."""
         if self == Status.OK:
             return "OK"
-        return "|".join(b.name for b in Status if b and b in self and b.name)
+        return "|".join(b.name for b in Status if b and b & self == b and b.name)
 
 
 class Frame:

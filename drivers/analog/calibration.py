@@ -57,6 +57,8 @@ class Calibration:
         lo, hi = self.volts_range
         if config.type == "linear":
             self.coefficients = np.array([config.offset, config.gain], dtype=float)
+        elif config.coefficients is None:
+            raise ConfigError(f"calibration of {name!r}: a polynomial needs coefficients")
         else:
             self.coefficients = (
                 np.trim_zeros(np.asarray(config.coefficients, dtype=float), "b")
@@ -127,6 +129,8 @@ class Calibration:
         if self.is_linear:
             offset, gain = self.coefficients
             volts = (u_c - offset) / gain
+        elif self._table_units is None or self._table_volts is None:
+            raise RuntimeError(f"calibration of {self.name!r}: no inverse table")
         else:
             volts = np.interp(u_c, self._table_units, self._table_volts)
             for _ in range(_NEWTON_STEPS):

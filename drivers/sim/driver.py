@@ -188,8 +188,10 @@ class SimDriver(RigDriver):
         frame.status = status
         return snap
 
-    def rewind(self, snapshot: tuple) -> None:
+    def rewind(self, snapshot: object) -> None:
         """Undo the cycles since :meth:`exchange_block_speculative` returned ``snapshot``."""
+        if not isinstance(snapshot, tuple):
+            raise TypeError(f"sim: rewind needs a snapshot of this driver, got {type(snapshot)}")
         self._require_plant().restore(snapshot)
 
     # -- state for iteration sessions -------------------------------------------------

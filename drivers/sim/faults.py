@@ -304,15 +304,17 @@ class FaultSet:
                 continue
             mask = (steps >= f.start_step) & (steps < f.end_step)
             cols = list(f.targets)
+            # numpy's stub wants one kind for all arguments; ix_ takes a mask with column indices
+            cells = np.ix_(mask, cols)  # type: ignore[arg-type]
             if f.kind == "nan":
-                values[np.ix_(mask, cols)] = np.nan
+                values[cells] = np.nan
             elif f.kind == "dropout":
-                values[np.ix_(mask, cols)] = 0.0
+                values[cells] = 0.0
                 status[mask] |= int(Status.SENSOR_FAULT)
             elif f.kind == "out_of_range":  # after the sensor chain's clamp: raw, no bit
-                values[np.ix_(mask, cols)] = f.readings
+                values[cells] = f.readings
             else:  # stuck: the reading just before the fault started
                 if f.frozen is None:
                     i0 = f.start_step - k0
                     f.frozen = (previous if i0 <= 0 else values[i0 - 1])[cols].copy()
-                values[np.ix_(mask, cols)] = f.frozen
+                values[cells] = f.frozen

@@ -47,7 +47,7 @@ import math
 import struct
 from collections.abc import Mapping
 from math import isfinite
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 
@@ -369,6 +369,14 @@ class SimulatedRig:
         self._last_time = t
         return status, t
 
+    @overload
+    def _advance(self, cmds: list | None, n: int, stalled: tuple[bool, ...],
+                 capacity: tuple[float, ...], rows: Literal[True] = ..., *,
+                 runaway: tuple[float, ...] = ...) -> np.ndarray: ...
+    @overload
+    def _advance(self, cmds: list | None, n: int, stalled: tuple[bool, ...],
+                 capacity: tuple[float, ...], rows: Literal[False], *,
+                 runaway: tuple[float, ...] = ...) -> None: ...
     def _advance(self, cmds: list | None, n: int, stalled: tuple[bool, ...],
                  capacity: tuple[float, ...], rows: bool = True, *,
                  runaway: tuple[float, ...] = (0.0, 0.0)) -> np.ndarray | None:

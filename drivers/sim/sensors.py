@@ -25,8 +25,10 @@ sample or in blocks of any size.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 
 from drivers.sim.settings import SimSettings
 from rigctl.config import ChannelConfig, RigConfig
@@ -270,7 +272,8 @@ class SensorChain:
             if plain.any():
                 saturated |= plain
                 np.copyto(values, np.clip(values, self.low, self.high), where=plain)
-        return saturated.any(axis=1)
+        # numpy's stub allows a scalar for any reduction; one axis of a 2-D array is an array
+        return cast(npt.NDArray[np.bool_], saturated.any(axis=1))
 
     def apply_one(self, values: np.ndarray) -> bool:
         """:meth:`apply` for one reading (n_channels,), in place (real-time

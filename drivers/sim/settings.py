@@ -267,7 +267,9 @@ class VehicleTruthSettings(_Model):
     def stiffness_scales(self) -> tuple[float, float, float]:
         """The stiffness factor of the front, middle and rear suspension."""
         v = self.stiffness_scale
-        return (float(v),) * 3 if isinstance(v, float | int) else tuple(float(x) for x in v)
+        if isinstance(v, float | int):
+            return (float(v),) * 3
+        return (float(v[0]), float(v[1]), float(v[2]))
 
     @property
     def is_identity(self) -> bool:
