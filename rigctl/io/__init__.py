@@ -88,7 +88,7 @@ def read_time_history(path: str | os.PathLike[str], topic: str | None = None) ->
     if fmt == "mcap":
         from rigctl.io import mcap
 
-        return mcap.read_time_history(path, topic=topic)
+        return mcap.read_time_history(os.fspath(path), topic=topic)
     if topic is not None:
         raise FormatError(path, f"topic {topic!r} given, but {fmt} files have no topics")
     reader: Callable[[Any], TimeHistory]
@@ -127,7 +127,7 @@ def write_time_history(path: str | os.PathLike[str], th: TimeHistory, **opts: An
 
         _check_options(path, fmt, opts, {"topic", "metadata"})
         topic = opts.get("topic") or DEFAULT_MCAP_TOPIC
-        mcap.write_mcap(path, {topic: th}, metadata=opts.get("metadata"))
+        mcap.write_mcap(os.fspath(path), {topic: th}, metadata=opts.get("metadata"))
         return
     writer: Callable[..., None]
     if fmt == "rpc3":

@@ -19,12 +19,14 @@ from __future__ import annotations
 
 import itertools
 import struct
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass
+from io import BufferedReader
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from rigctl.errors import FormatError
 from rigctl.io._mcap_scan import (
@@ -52,7 +54,6 @@ _OP_ATTACHMENT = 0x09
 # A varint of this many bytes holds 63 bits: larger first-sample indices
 # are decoded one message at a time.
 _MAX_VARINT = 9
-_UNSEEN = object()
 
 
 @dataclass
@@ -108,6 +109,15 @@ class _Layout:
     __slots__ = (
         "dtype", "first_at", "first_len", "fixed", "fixed_at", "has_start", "n", "rows", "size",
     )  # fmt: skip
+    dtype: np.dtype[np.void]  # one record: start, samples or c0, c1, ... at their offsets
+    first_at: int
+    first_len: int
+    fixed: npt.NDArray[np.uint8]
+    fixed_at: npt.NDArray[np.intp]
+    has_start: bool
+    n: int
+    rows: bool
+    size: int
 
     def decode(self, raw: memoryview, at: int, k: int) -> Run | None:
         """The ``k`` records at ``raw[at:]`` as a run, or None when one of them
@@ -130,7 +140,7 @@ class _Layout:
         if self.rows:
             values: np.ndarray | list[np.ndarray] = recs["samples"]
         else:
-            values = [recs[name] for name in self.dtype.names if name[0] == "c"]
+            values = [recs[name] for name in self.dtype.names or () if name[0] == "c"]
         return Run(0, first, start, self.n, values)
 
 
@@ -248,10 +258,10 @@ class _TopicDecoder:
 
     def decode(self, raw: memoryview, at: int, k: int, size: int) -> Iterator[Run]:
         """The ``k`` message records of ``size`` bytes at ``raw[at:]``."""
-        cached = self._layouts.get(size, _UNSEEN)
-        layout = self._learned(raw, at, size) if cached is _UNSEEN else cached
+        cached = size in self._layouts
+        layout = self._layouts[size] if cached else self._learned(raw, at, size)
         run = layout.decode(raw, at, k) if layout else None
-        if run is None and cached is not _UNSEEN:
+        if run is None and cached:
             # The cached layout came from other blocks: learn this run's.
             layout = self._learned(raw, at, size)
             run = layout.decode(raw, at, k) if layout else None
@@ -326,8 +336,8 @@ class _TopicDecoder:
 
 
 def iter_runs(
-    f: BinaryIO, path: str | Path, ch: ChannelRec, *, rate: float, chans: tuple, data_end: int
-) -> Iterator[Run]:
+    f: BufferedReader, path: str | Path, ch: ChannelRec, *, rate: float, chans: tuple, data_end: int
+) -> Generator[Run, None, None]:
     """The runs of blocks of one time-history topic, in file order.
 
     Parameters
@@ -360,6 +370,8 @@ def iter_runs(
         for offset, opcode, body, length in scan_top(f, stop=data_end, skip=skip):
             if opcode == OP_CHUNK:
                 yield from dec.chunk(chunks.read(f, offset, length), offset)
+            elif body is None:  # a record of a kind in ``skip``: not read
+                continue
             elif opcode == OP_MESSAGE:  # a message outside chunks (allowed, rare)
                 if len(body) < 22:
                     raise Corrupt("message record too short", offset)
@@ -452,7 +464,7 @@ def assemble(
 
 
 def assemble_sorted(
-    f: BinaryIO,
+    f: BufferedReader,
     path: str | Path,
     ch: ChannelRec,
     *,

@@ -17,6 +17,7 @@ import struct
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from io import BufferedReader
 from typing import BinaryIO
 
 __all__ = [
@@ -200,7 +201,7 @@ def chunk_payload(body: memoryview, offset: int) -> memoryview:
     if uncompressed_size > _MAX_CHUNK_UNCOMPRESSED:
         raise Corrupt(f"chunk claims {uncompressed_size} uncompressed bytes", offset)
     if compression == "":
-        raw = data
+        raw: memoryview | bytes = data
     elif compression == "zstd":
         import zstandard
 
@@ -244,7 +245,7 @@ class ChunkReader:
     def __init__(self) -> None:
         self._buf = bytearray()
 
-    def read(self, f: BinaryIO, offset: int, length: int) -> memoryview:
+    def read(self, f: BufferedReader, offset: int, length: int) -> memoryview:
         """The records of the chunk at ``offset`` (record length ``length``),
         CRC checked; valid until the next call. The file is left at the end
         of the record.

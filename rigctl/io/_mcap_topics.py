@@ -70,7 +70,7 @@ class TimeHistoryTopic:
         self._row_bytes = 8 * self.n_channels
         if self.max_rows is not None:
             self._rows = np.empty((self.max_rows, self.n_channels), "<f8")
-            self._bytes = memoryview(self._rows).cast("B")
+            self._bytes = self._rows.data.cast("B")
 
     def place(self, t: float, n: int) -> int:
         """The index of the first sample of a block of ``n`` samples starting
@@ -107,19 +107,19 @@ class TimeHistoryTopic:
         n = len(x)
         waiting = self.pend_n
         rows = self.max_rows
-        if waiting and (first != self.pend_first + waiting or waiting + n > rows):
+        if waiting and (first != self.pend_first + waiting or rows is None or waiting + n > rows):
             self.drain(emit)
             waiting = 0
         if rows is None or (n >= rows and not waiting):
             values = x if x.flags.c_contiguous else np.ascontiguousarray(x)
-            emit(self, t, self.codec.head(t, first, n), memoryview(values).cast("B"))
+            emit(self, t, self.codec.head(t, first, n), values.data.cast("B"))
             return
         if not waiting:
             self.pend_t, self.pend_first = t, first
         assert self._rows is not None and self._bytes is not None
         if x.flags.c_contiguous:  # a byte copy costs a third of numpy's for small blocks
             width = self._row_bytes
-            self._bytes[waiting * width : (waiting + n) * width] = memoryview(x).cast("B")
+            self._bytes[waiting * width : (waiting + n) * width] = x.data.cast("B")
         else:
             self._rows[waiting : waiting + n] = x
         self.pend_n = waiting + n

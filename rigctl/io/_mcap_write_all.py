@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -75,15 +76,13 @@ def write_mcap(
             for i in range(0, th.n_samples, step):
                 t = th.start_time + i / th.sample_rate if i else th.start_time
                 block = th.samples[i : i + step]
-                plan.append((t, len(plan), lambda h=h, t=t, b=block: w.write_block(h, t, b)))
+                plan.append((t, len(plan), partial(w.write_block, h, t, block)))
         for topic, recs in (records or {}).items():
             w.add_record_topic(topic)
             for rec in recs:
-                t = rec.get("time_s") if isinstance(rec, Mapping) else None
-                key = t if isinstance(t, int | float) and math.isfinite(t) else 0.0
-                plan.append(
-                    (float(key), len(plan), lambda tp=topic, r=rec, k=key: w.write_record(tp, r, k))
-                )
+                when = rec.get("time_s") if isinstance(rec, Mapping) else None
+                key = when if isinstance(when, int | float) and math.isfinite(when) else 0.0
+                plan.append((float(key), len(plan), partial(w.write_record, topic, rec, key)))
         plan.sort(key=lambda p: (p[0], p[1]))
         for _, _, act in plan:
             act()

@@ -311,7 +311,7 @@ class McapWriter:
         SignalError
             For a wrong shape, a start off the sample grid or an overlap.
         """
-        h = topic if type(topic) is TimeHistoryTopic else self._topics.get(topic)
+        h = topic if isinstance(topic, TimeHistoryTopic) else self._topics.get(topic)
         if not isinstance(h, TimeHistoryTopic):
             raise InputError(f"{self.path}: {topic!r} is not a declared time-history topic")
         if self._closed:

@@ -28,6 +28,7 @@ import json
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from io import BufferedReader
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -117,7 +118,7 @@ class StoredBlock:
 
 
 @contextmanager
-def _open(path: str | Path) -> Iterator[BinaryIO]:
+def _open(path: str | Path) -> Iterator[BufferedReader]:
     try:
         f = open(path, "rb")  # noqa: SIM115 (closed below)
     except OSError as exc:
@@ -147,7 +148,7 @@ def describe_topics(path: str | Path) -> list[TopicInfo]:
         tp = FileTopics(f, path)
         for ch in tp.channels.values():
             schema = tp.schemas.get(ch.schema_id)
-            info = dict(
+            info: dict[str, Any] = dict(
                 topic=ch.topic,
                 kind=tp.kind(ch),
                 schema_name=schema.name if schema else "",

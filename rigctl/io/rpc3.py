@@ -58,7 +58,9 @@ VALUE_BYTES = RECORD_BYTES - KEY_BYTES
 #: Full-scale int16 count when ``INT_FULL_SCALE`` is absent (the RPC III default).
 DEFAULT_INT_FULL_SCALE = 32752
 
-_BYTE_ORDER = {"BINARY_IEEE_LITTLE_END": "<", "BINARY_IEEE_BIG_END": ">", "BINARY": "<"}
+_BYTE_ORDER: dict[str, Literal["<", ">"]] = {
+    "BINARY_IEEE_LITTLE_END": "<", "BINARY_IEEE_BIG_END": ">", "BINARY": "<"
+}
 _DTYPE = {"SHORT_INTEGER": "i2", "FLOATING_POINT": "f4"}
 # Keys this module computes on write; a passed-through header must not repeat them.
 _STRUCTURAL = {
@@ -82,8 +84,8 @@ def _parse_header(raw: bytes, path: Path) -> dict[str, str]:
     expected = ("FORMAT", "NUM_HEADER_BLOCKS", "NUM_PARAMS")
     for i, want in enumerate(expected):
         # The magic check comes first: a PNG or a zip must be called "not RPC III".
-        key = raw[i * RECORD_BYTES:i * RECORD_BYTES + KEY_BYTES].split(b"\0", 1)[0]
-        key = key.decode("latin-1").strip()
+        field = raw[i * RECORD_BYTES:i * RECORD_BYTES + KEY_BYTES].split(b"\0", 1)[0]
+        key = field.decode("latin-1").strip()
         if key != want:
             raise FormatError(
                 path,
@@ -401,9 +403,9 @@ def write_rpc3(
     else:
         scales = np.ones(n_ch)
         data = padded.astype(np.float32)
-    bo = "<" if byteorder == "little" else ">"
-    body = data.reshape(n_groups, pts_per_group, n_ch).transpose(0, 2, 1)
-    body = np.ascontiguousarray(body).astype(data.dtype.newbyteorder(bo)).tobytes()
+    bo: Literal["<", ">"] = "<" if byteorder == "little" else ">"
+    groups = data.reshape(n_groups, pts_per_group, n_ch).transpose(0, 2, 1)
+    body = np.ascontiguousarray(groups).astype(data.dtype.newbyteorder(bo)).tobytes()
 
     header = _header_for(
         th, p, data_type=data_type, byteorder=byteorder, pts_per_frame=pts_per_frame,
@@ -426,7 +428,8 @@ def _header_for(
     pts_per_group: int, frames: int, int_full_scale: int, scales: np.ndarray,
     time_type: str | None,
 ) -> bytes:
-    passthrough = th.metadata.get("rpc3") if isinstance(th.metadata.get("rpc3"), dict) else {}
+    stored = th.metadata.get("rpc3")
+    passthrough = stored if isinstance(stored, dict) else {}
     if time_type is None:
         time_type = str(passthrough.get("TIME_TYPE") or
                         ("DRIVE" if path.suffix.lower() == ".drv" else "RESPONSE"))
