@@ -244,7 +244,7 @@ class TimeHistory:
     def replace(self, **changes: Any) -> TimeHistory:
         """A copy with some of ``sample_rate``, ``channels``, ``samples``,
         ``metadata``, ``start_time`` replaced."""
-        args = {
+        args: dict[str, Any] = {
             "sample_rate": self.sample_rate,
             "channels": self._channels,
             "samples": self._samples,

@@ -148,7 +148,7 @@ class _Response:
         if callable(response):
             if freq_hz is not None:
                 raise ModelError("freq_hz is only for a sampled response, not for a callable")
-            self._func = response
+            self._func: Callable[[np.ndarray], Any] | None = response
             probe = self._call(np.array([0.0, 1.0]))
             self.n_out, self.n_in = probe.shape[:2]
             return
@@ -176,6 +176,8 @@ class _Response:
         self.n_out, self.n_in = h.shape[:2]
 
     def _call(self, f: np.ndarray) -> np.ndarray:
+        if self._func is None:
+            raise ModelError("this response is sampled, not a callable")
         h = np.asarray(self._func(f))
         if h.ndim == 1 and h.shape[0] == f.size:
             h = h[None, None, :]

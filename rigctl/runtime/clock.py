@@ -171,7 +171,7 @@ class HardwareClock(Clock):
     def start(self, period_s: float) -> None:
         super().start(period_s)
         self._t0 = time.perf_counter()
-        self._prev = None
+        self._prev: float | None = None
 
     def wait(self) -> float:
         now = time.perf_counter()

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from rigctl.errors import DriveLimitError
 
@@ -42,6 +43,8 @@ _UNITS = {"stroke": "m", "velocity": "m/s", "acceleration": "m/s^2"}
 #: Relative tolerance on the velocity and acceleration limits: a sequence
 #: built to meet a limit exactly must not be refused for a rounding error.
 LIMIT_RTOL = 1e-9
+#: One position per actuator (m).
+Positions = Sequence[float] | npt.NDArray[np.float64]
 
 
 def limit_violation(
@@ -169,7 +172,7 @@ def validate_drive(rig: RigConfig, drive: TimeHistory) -> np.ndarray:
 # ----------------------------------------------------------------------------- ramps
 
 
-def ramp_duration_s(rig: RigConfig, start: Sequence[float], end: Sequence[float]) -> float:
+def ramp_duration_s(rig: RigConfig, start: Positions, end: Positions) -> float:
     """Duration (s) of the ramp from ``start`` to ``end`` (m, one per actuator):
     the shortest minimum-jerk move within ``ramp_velocity_fraction`` of every
     velocity limit and within every acceleration limit, and at least
@@ -190,7 +193,7 @@ def ramp_duration_s(rig: RigConfig, start: Sequence[float], end: Sequence[float]
     return duration
 
 
-def ramp(rig: RigConfig, start: Sequence[float], end: Sequence[float]) -> np.ndarray:
+def ramp(rig: RigConfig, start: Positions, end: Positions) -> np.ndarray:
     """A minimum-jerk move of every actuator from ``start`` to ``end`` (m).
 
     Returns

@@ -26,11 +26,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rigctl.errors import DriveJoinError, DriveLimitError, InputError
-from rigctl.runtime.preflight import LIMIT_RTOL, limit_violation, ramp
+from rigctl.runtime.preflight import LIMIT_RTOL, Positions, limit_violation, ramp
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
-
     from rigctl.config import ActuatorConfig, RigConfig
 
 __all__ = [
@@ -358,7 +356,7 @@ def _stroke_error(
 def build_program(
     rig: RigConfig,
     drive: np.ndarray,
-    start_position: Sequence[float],
+    start_position: Positions,
     *,
     join: str = "refuse",
     start_time: float = 0.0,

@@ -145,7 +145,7 @@ def geometry_from_axle_loads(
         alpha=alpha,
         beta=float(x[1] - x[0]) / L - alpha,
         gamma=1.0 - alpha,
-        sprung_axle_loads_kg=tuple(float(v) for v in sprung),
+        sprung_axle_loads_kg=(float(sprung[0]), float(sprung[1]), float(sprung[2])),
     )
 
 

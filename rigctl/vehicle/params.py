@@ -146,7 +146,8 @@ class VehicleParameters:
     @property
     def stiffness_n_m(self) -> tuple[float, float, float]:
         """Suspension stiffness ``k_i`` (N/m) = ``(k_i/m) * m``."""
-        return tuple(k * self.mass_kg for k in self.stiffness_per_mass)
+        k1, k2, k3 = self.stiffness_per_mass
+        return (k1 * self.mass_kg, k2 * self.mass_kg, k3 * self.mass_kg)
 
     def with_values(self, **changes: Any) -> VehicleParameters:
         """A copy with some parameters changed (validated again)."""

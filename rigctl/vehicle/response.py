@@ -23,7 +23,7 @@ computation and raise :class:`ModelError` where the modal route is singular
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -180,7 +180,8 @@ def road_deflections(model: PitchPlaneModel, freq_hz: Any, speed_m_s: Any) -> np
 
 def _apply(G: np.ndarray, u: np.ndarray) -> np.ndarray:
     """``G (3, 3, n_f)`` times inputs ``u (..., 3, n_f)`` per frequency."""
-    return sum(G[:, j] * u[..., None, j, :] for j in range(3))
+    # sum() starts from int 0, but three array terms make an array.
+    return cast(np.ndarray, sum(G[:, j] * u[..., None, j, :] for j in range(3)))
 
 
 def lab_response(model: PitchPlaneModel, freq_hz: Any) -> np.ndarray:
