@@ -85,6 +85,13 @@ def test_constant_polynomial_is_refused():
         Calibration(CalibrationConfig(type="polynomial", coefficients=(3.0, 0.0)), "x")
 
 
+def test_polynomial_without_coefficients_is_refused():
+    # The config model refuses this too; a config built without validation must not slip through.
+    cfg = CalibrationConfig.model_construct(type="polynomial", coefficients=None)
+    with pytest.raises(ConfigError, match=r"calibration of 'x': a polynomial needs coefficients"):
+        Calibration(cfg, "x")
+
+
 def test_config_rejects_a_linear_zero_gain():
     with pytest.raises(ValueError, match=r"non-zero 'gain'"):
         CalibrationConfig(gain=0.0)

@@ -104,3 +104,12 @@ def test_a_refused_block_leaves_the_rig_untouched(rig_config):
     np.testing.assert_array_equal(d.plant.state, before)
     assert d.plant.time_s == 0.0 and d.state is State.ACTIVE
     d.close()
+
+
+def test_rewind_refuses_what_is_not_a_snapshot(rig_config):
+    d = _driver(rig_config, [])
+    d.exchange(_setpoints(1)[0])
+    with pytest.raises(TypeError, match=r"sim: rewind needs a snapshot of this driver.*NoneType"):
+        d.rewind(None)
+    assert d.plant.time_s == pytest.approx(1.0 / FS)  # the rig did not move back
+    d.close()
