@@ -1,6 +1,6 @@
 """Encoding and decoding of the rig's CAN frames from the DBC description.
 
-The DBC (``config/can/rig.dbc``, loaded with cantools) is the single source of
+The DBC (``drivers/can/rig.dbc``, loaded with cantools) is the single source of
 the layout: identifiers, bit positions, scale, offset and the physical range
 of every signal. This module compiles it once into a :class:`RigCanCodec`
 that the controller side (:class:`drivers.can.CanDriver`) and the rig side

@@ -20,15 +20,17 @@ from rigctl.errors import ConfigError, DriverDependencyError, DriverError
 
 __all__ = ["DEFAULT_DBC", "CanSettings", "open_bus", "parse_can_settings"]
 
-#: The repository's DBC, relative to :data:`rigctl.config.CONFIG_DIR`.
-DEFAULT_DBC = "can/rig.dbc"
+#: The rig's DBC, shipped inside the package (so a wheel has it too): the
+#: layout that ``config/can/PROTOCOL.md`` documents.
+DEFAULT_DBC = Path(__file__).with_name("rig.dbc")
 
 
 class CanSettings(BaseModel):
     """``[driver.settings]`` of a CAN rig.
 
-    Times are in seconds. ``dbc`` is resolved against the configuration
-    folder (``rigctl.config.CONFIG_DIR``) when relative.
+    Times are in seconds. ``dbc`` defaults to the DBC shipped with the driver
+    (:data:`DEFAULT_DBC`); a relative path is resolved against the
+    configuration folder of a source checkout (``rigctl.config.CONFIG_DIR``).
     """
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -38,7 +40,8 @@ class CanSettings(BaseModel):
     bitrate: int | None = Field(1_000_000, gt=0, le=20_000_000,
                                 description="nominal bit rate (bit/s)")
     bus_options: dict[str, Any] = Field(default_factory=dict, description="extra can.Bus kwargs")
-    dbc: str = Field(DEFAULT_DBC, min_length=1, description="DBC file of the rig's layout")
+    dbc: str | None = Field(None, min_length=1,
+                            description="DBC file of the rig's layout (default: the shipped one)")
     heartbeat_period_s: float = Field(0.01, gt=0, le=10.0,
                                       description="ControllerHeartbeat period (s)")
     heartbeat_timeout_s: float | None = Field(
@@ -64,7 +67,10 @@ class CanSettings(BaseModel):
     )
 
     def dbc_path(self) -> Path:
-        """The DBC file, relative paths resolved against the config folder."""
+        """The DBC file: the shipped one by default, relative paths resolved
+        against the config folder."""
+        if self.dbc is None:
+            return DEFAULT_DBC
         p = Path(self.dbc).expanduser()
         return p if p.is_absolute() else CONFIG_DIR / p
 

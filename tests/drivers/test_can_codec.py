@@ -11,11 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.can.codec import RigCanCodec
-from drivers.can.settings import CanSettings
+from drivers.can.settings import DEFAULT_DBC, CanSettings
 from rigctl.config import CONFIG_DIR, load_rig_config
 from rigctl.errors import ConfigError
 
-DBC = CONFIG_DIR / "can" / "rig.dbc"
+DBC = DEFAULT_DBC
 
 
 @pytest.fixture(scope="module")
@@ -38,10 +38,12 @@ def _signal(codec, name):
     raise AssertionError(name)
 
 
-def test_default_settings_find_the_repository_dbc():
+def test_default_settings_find_the_shipped_dbc():
     assert CanSettings().dbc_path() == DBC
     assert DBC.is_file()
+    assert DBC.parent.name == "can" and DBC.parent.parent.name == "drivers"
     assert CanSettings(dbc="/tmp/x.dbc").dbc_path().as_posix() == "/tmp/x.dbc"
+    assert CanSettings(dbc="can/mine.dbc").dbc_path() == CONFIG_DIR / "can" / "mine.dbc"
 
 
 @pytest.mark.parametrize(
