@@ -23,6 +23,9 @@ ALLOWED = {
     "rigctl.monitoring": CORE | {"rigctl.config", "rigctl.io", "rigctl.runtime"},
     "rigctl.iteration": CORE | {"rigctl.config", "drivers", "rigctl.dsp", "rigctl.io",
                                 "rigctl.vehicle", "rigctl.runtime"},
+    "rigctl.service": CORE | {"rigctl.config", "drivers", "rigctl.io", "rigctl.runtime",
+                              "rigctl.monitoring", "rigctl.iteration"},
+    "rigctl.client": CORE | {"rigctl.config", "rigctl.monitoring"},
 }
 
 

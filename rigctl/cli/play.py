@@ -23,39 +23,9 @@ from rigctl.cli._common import (
     emit_json,
     load_config,
 )
-from rigctl.errors import InputError
-from rigctl.signals import TimeHistory
+from rigctl.io.drives import DRIVE_TOPIC, read_drive
 
-__all__ = ["read_drive", "register", "run"]
-
-#: Topic of the drive in MCAP files made by ``rigctl target from-road``.
-DRIVE_TOPIC = "/drive"
-
-
-def read_drive(path: str | Path) -> TimeHistory:
-    """Read a drive file in any format :func:`rigctl.io.read_time_history`
-    reads; for MCAP the topic ``"/drive"`` if there is one, else the only
-    time-history topic.
-
-    Raises
-    ------
-    InputError
-        For a missing file or one that cannot be read as a drive.
-    """
-    from rigctl.io import read_time_history
-
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f"{p}: no such drive file")
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory, not a drive file")
-    if p.suffix.lower() == ".mcap":
-        from rigctl.io.mcap import list_topics
-
-        topics = list_topics(p)
-        return read_time_history(p, DRIVE_TOPIC if DRIVE_TOPIC in topics else None)
-    return read_time_history(p)
-
+__all__ = ["DRIVE_TOPIC", "read_drive", "register", "run"]
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(

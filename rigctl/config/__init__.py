@@ -42,6 +42,7 @@ from rigctl.config.models import (
     RecordingConfig,
     RigConfig,
     SafetyConfig,
+    ServiceConfig,
     TlsConfig,
     VehicleConfig,
 )
@@ -65,6 +66,7 @@ __all__ = [
     "RecordingConfig",
     "RigConfig",
     "SafetyConfig",
+    "ServiceConfig",
     "TlsConfig",
     "VehicleConfig",
     "allowed_range",

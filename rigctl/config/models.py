@@ -31,6 +31,7 @@ __all__ = [
     "RecordingConfig",
     "RigConfig",
     "SafetyConfig",
+    "ServiceConfig",
     "TlsConfig",
     "VehicleConfig",
 ]
@@ -399,6 +400,38 @@ class RecordingConfig(_Model):
                               description="blocks the loop may queue before dropping")
 
 
+class ServiceConfig(_Model):
+    """``rigctl serve``: the rig as a long-running service (docs/service.md)."""
+
+    state_dir: str = Field(
+        "rigctl-service", min_length=1,
+        description="directory of the service's drives, recordings, sessions and log "
+        "(relative to the working directory)",
+    )
+    lock_dir: str | None = Field(
+        None, description="directory of the rig lock files (default $XDG_RUNTIME_DIR/rigctl, "
+        "else <tmp>/rigctl-<uid>)",
+    )
+    lease_timeout_s: float = Field(
+        3.0, ge=0.2, le=600.0,
+        description="a lease not renewed for this long expires: a moving rig ramps to rest (s)",
+    )
+    access: list[str] = Field(
+        default_factory=list, max_length=256,
+        description="who may take the lease when authentication is configured: 'cert:<CN>' "
+        "for a mutual-TLS client certificate, a user name for user/password logins",
+    )
+    hold_period_s: float = Field(
+        0.01, ge=0.001, le=0.05,
+        description="period of the supervised hold at rest between jobs (s)",
+    )
+    zero_frames: int = Field(500, ge=10, le=100_000,
+                             description="frames averaged by 'zero' at rest")
+    max_upload_bytes: int = Field(
+        64 * 2**20, ge=1024, le=2**30, description="largest drives/put request (bytes)"
+    )
+
+
 def _default_channels() -> list[ChannelConfig]:
     return [
         ChannelConfig(name="front_lvdt", unit="m", kind="lvdt", range=(-0.2, 0.2),
@@ -445,6 +478,7 @@ class RigConfig(_Model):
     iteration: IterationConfig = Field(default_factory=IterationConfig)
     monitoring: MonitoringConfig = Field(default_factory=MonitoringConfig)
     recording: RecordingConfig = Field(default_factory=RecordingConfig)
+    service: ServiceConfig = Field(default_factory=ServiceConfig)
 
     @model_validator(mode="after")
     def _motion_filter_below_nyquist(self) -> RigConfig:

@@ -383,15 +383,22 @@ def _session_driver(rig: RigConfig, driver: RigDriver | None,
     anything is written, configured or moved."""
     from drivers.base import create_driver
     from rigctl.runtime.loop import clock_for
+    from rigctl.runtime.riglock import RigLock
 
     own = driver is None
-    drv = create_driver(rig) if own else driver
+    # A driver made here holds the rig lock for the session (never two processes).
+    lock = RigLock(rig, "rigctl iterate").acquire() if own else None
     try:
-        play_options["clock"] = clock_for(drv, play_options.get("clock"))
-        yield drv
+        drv = create_driver(rig) if own else driver
+        try:
+            play_options["clock"] = clock_for(drv, play_options.get("clock"))
+            yield drv
+        finally:
+            if own:
+                drv.close()
     finally:
-        if own:
-            drv.close()
+        if lock is not None:
+            lock.release()
 
 
 def _drive(runner: _Runner, drv: RigDriver, ident: IdentifySettings,

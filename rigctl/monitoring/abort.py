@@ -30,6 +30,7 @@ __all__ = [
     "MAX_NUMBER_CHARS",
     "MAX_PARSED_BYTES",
     "AbortClaim",
+    "json_bounds_problem",
     "identity_text",
     "parse_abort_request",
     "session_identity",
@@ -108,6 +109,13 @@ def _nesting_and_numbers(text: str) -> str | None:
         elif ch in "]}":
             depth -= 1
     return None
+
+
+def json_bounds_problem(text: str) -> str | None:
+    """Why ``text`` would be unsafe to hand to ``json.loads`` (nesting deeper than
+    :data:`MAX_DEPTH`, a number literal longer than :data:`MAX_NUMBER_CHARS`), or
+    None. A linear scan; never raises. Shared with the service's requests."""
+    return _nesting_and_numbers(text)
 
 
 def _field(obj: dict[str, Any], key: str, limit: int) -> tuple[str, str | None]:

@@ -235,6 +235,11 @@ class Monitor:
     def enabled(self) -> bool:
         return True
 
+    @property
+    def session(self) -> zenoh.Session:
+        """The Zenoh session (a service declares its command queryables on it)."""
+        return self._session
+
     def attach(self, supervisor: Supervisor | None) -> None:
         """Send remote aborts to ``supervisor`` from now on (None: detach)."""
         self._supervisor = supervisor

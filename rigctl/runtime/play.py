@@ -30,6 +30,7 @@ from rigctl.errors import DriverStateError
 from rigctl.runtime.abort import abort_on_signals
 from rigctl.runtime.loop import BlockConsumer, Clock, DriveLoop, clock_for
 from rigctl.runtime.record import McapRecorder
+from rigctl.runtime.riglock import RigLock
 from rigctl.runtime.safety import (
     Supervisor,
     TripRecord,
@@ -207,6 +208,9 @@ def play_drive(
         for an end that is not at rest); the driver was not activated.
     DriverStateError
         A reused driver in FAULT (reset it first) or ACTIVE.
+    RigBusyError
+        No ``driver`` given and the rig is open in another process (its lock
+        is held, :mod:`rigctl.runtime.riglock`); nothing was touched.
     SafetyError
         The driver reported a fault before motion; nothing moved.
     """
@@ -219,8 +223,16 @@ def play_drive(
             + (f" ({driver.fault_reason})" if driver.fault_reason else "")
             + "; reset() it to INACTIVE before playing a drive"
         )
+    lock = None
     if driver is None:
-        driver = create_driver(rig)  # no I/O until configured
+        # A driver made here holds the rig lock while it is open: a rig is never
+        # opened by two processes (rigctl.runtime.riglock; a service passes its own).
+        lock = RigLock(rig, str((metadata or {}).get("command", "rigctl play"))).acquire()
+        try:
+            driver = create_driver(rig)  # no I/O until configured
+        except BaseException:
+            lock.release()
+            raise
     try:
         clock_obj = clock_for(driver, clock)
         if driver.state is State.UNCONFIGURED:
@@ -250,7 +262,11 @@ def play_drive(
             result = loop.run(setpoints, join=join)
     finally:
         if own:
-            driver.close()
+            try:
+                driver.close()
+            finally:
+                if lock is not None:
+                    lock.release()
     response = TimeHistory(
         rig.sample_rate_hz, rig.measured_channels(), result.response,
         {"source": "rigctl play", "drive_source": meta["drive_source"], "rig": rig.name},
