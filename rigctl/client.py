@@ -19,6 +19,7 @@ service's reason, no reply at all raises :class:`ServiceUnavailable`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
 import time
@@ -109,7 +110,9 @@ class RigClient:
 
         if self._session is not None:
             return self
-        cfg = build_zenoh_config(mode="peer", listen=[], connect=self.connect_endpoints,
+        # Client mode: opening fails when no endpoint accepts the session (a
+        # wrong password, no service), where a peer would wait and retry.
+        cfg = build_zenoh_config(mode="client", listen=[], connect=self.connect_endpoints,
                                  **self._auth)
         try:
             self._session = zenoh.open(cfg)
@@ -126,10 +129,8 @@ class RigClient:
             self._renewer.join(timeout=5.0)
             self._renewer = None
         if self.token is not None and self._session is not None:
-            try:
+            with contextlib.suppress(RigctlError):
                 self.release()
-            except RigctlError:
-                pass
         if self._session is not None:
             self._session.close()
             self._session = None

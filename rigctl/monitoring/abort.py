@@ -30,8 +30,8 @@ __all__ = [
     "MAX_NUMBER_CHARS",
     "MAX_PARSED_BYTES",
     "AbortClaim",
-    "json_bounds_problem",
     "identity_text",
+    "json_bounds_problem",
     "parse_abort_request",
     "session_identity",
 ]

@@ -127,7 +127,7 @@ class CommandHandlers:
         if len(data) > limit:
             raise RequestError(f"upload of {len(data)} bytes is over service.max_upload_bytes "
                                f"({limit})")
-        path, th = self.service.store.put(name, data)
+        _, th = self.service.store.put(name, data)
         join = self._join(req)
         try:
             preflight(self.rig, th, join=join)

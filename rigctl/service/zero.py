@@ -71,7 +71,7 @@ def measure_rest(hold: RestHold, frames: int, period_s: float,
              "min": float(good.min()), "max": float(good.max())}
             if len(good) else {"mean": None, "std": None, "min": None, "max": None}
         )
-        out[ch.name] = {"kind": ch.kind, "unit": ch.unit, "valid_frames": int(len(good)),
+        out[ch.name] = {"kind": ch.kind, "unit": ch.unit, "valid_frames": len(good),
                         **{k: (v if v is None or math.isfinite(v) else None)
                            for k, v in stats.items()}}
     return {"frames": int(frames), "channels": out}
