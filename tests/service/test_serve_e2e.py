@@ -271,7 +271,7 @@ def test_user_password_authentication_and_the_access_list(service_factory, tmp_p
         # a login, but not on the access list
         with RigClient([svc.endpoint], PREFIX, client="bob", user="bob",
                        password="hunter2") as b:
-            with pytest.raises(CommandRefused, match="not in service.access"):
+            with pytest.raises(CommandRefused, match=r"not in service\.access"):
                 b.acquire()
             assert b.status()["authentication"] == "usrpwd"
             assert b.abort()["accepted"]  # anyone connected may abort
