@@ -15,6 +15,9 @@ from typing import TYPE_CHECKING, Any
 
 from drivers.base import State
 from rigctl.errors import DriveLimitError, InputError
+from rigctl.iteration.identify import IdentifySettings, identify_rig, save_identification
+from rigctl.iteration.run import run_session
+from rigctl.iteration.update import IterationSettings
 from rigctl.runtime.play import preflight
 from rigctl.service.access import authentication, lease_identity
 from rigctl.service.jobs import Job, ServiceRecorder, home_drive, jog_drive
@@ -246,8 +249,6 @@ class CommandHandlers:
         return self._queue(req, "reset", {}, work)
 
     def cmd_identify(self, req: Request) -> tuple:
-        from rigctl.iteration.identify import IdentifySettings, identify_rig, save_identification
-
         changes = {
             "duration_s": optional_number(req.body, "duration_s", 1.0, 3600.0),
             "level_rms_m": optional_number(req.body, "level_rms_m", 1e-6, 0.5),
@@ -267,9 +268,6 @@ class CommandHandlers:
                            work)
 
     def cmd_iterate(self, req: Request) -> tuple:
-        from rigctl.iteration.run import run_session
-        from rigctl.iteration.update import IterationSettings
-
         svc = self.service
         target = optional_str(req.body, "target", 100)
         if not target:

@@ -107,16 +107,19 @@ class RigService:
             "listen": list(rig.monitoring.listen), "state_dir": str(self.store.root),
         }).acquire()
         try:
+            # The session first: opening it can hold the GIL for a while, which
+            # a configured driver's heartbeat thread (CAN) must not wait out.
+            self.monitor = Monitor(rig, activity="serve")
+            self.monitor.add_abort_handler(self._on_remote_abort)
             driver = create_driver(rig)
             self.runner = InProcessRunner(rig, driver, self.clock_request)
-            self.monitor = Monitor(rig, activity="serve", supervisor=self.runner.supervisor)
-            self.monitor.add_abort_handler(self._on_remote_abort)
+            self.monitor.attach(self.runner.supervisor)
+            self.runner.rearm()
             session = self.monitor.session
             for command in COMMANDS:
                 key = api_key(self.keys.prefix, command)
                 self._queryables.append(session.declare_queryable(
                     key, lambda q, c=command: self._on_query(c, q)))
-            self.runner.rearm()
             self.zero = measure_rest(self.runner.hold, rig.service.zero_frames,
                                      rig.service.hold_period_s)
             self._set_state("holding", "rig zeroed and held at rest")
@@ -164,6 +167,15 @@ class RigService:
                 next_t = time.monotonic()
                 continue
             trip = self.runner.hold_step()
+            drv = self.runner.driver
+            if trip is None and drv.state is State.FAULT and self.state != "fault":
+                # The driver faulted by itself (a lost link): no supervisor trip to report.
+                self._set_state("fault", f"driver fault at rest: {drv.fault_reason}")
+                self.publish_event({"type": "warning", "reason": "driver_fault",
+                                    "message": drv.fault_reason, "time_s": None,
+                                    "at_rest": True})
+                self.log({"command": "hold", "client": "service", "accepted": False,
+                          "reason": f"driver fault at rest: {drv.fault_reason}"})
             if trip is not None:
                 self._set_state("fault", f"tripped at rest: {trip.message}")
                 self.publish_event({**trip.to_event(), "at_rest": True})

@@ -1,0 +1,147 @@
+"""The service SIGKILLed mid-drive on a CAN rig: the emulator's own heartbeat
+watch brings its rig to rest, and the service's recording is recoverable.
+
+Three processes (the CAN emulator, `RigService` on the CAN driver, this test
+with `RigClient`) over python-can's ``udp_multicast`` inside a private
+network namespace, as in tests/drivers/test_can_netns.py: the outer test
+re-executes this file under ``unshare -n`` with loopback up; the inner test
+first checks that loopback is the only interface. Skipped where namespaces
+are not permitted or msgpack is missing."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.drivers.test_can_netns import GROUP, NS_SETUP, _why_no_netns
+
+ROOT = Path(__file__).resolve().parents[2]
+INNER = "SERVE_CAN_NETNS_INNER_TEST"  # not RIGCTL_*: those are configuration overrides
+
+SERVE = """
+import json, sys
+from rigctl.config import RigConfig
+from rigctl.service.service import RigService
+rig = RigConfig.model_validate(json.loads(sys.argv[1]))
+svc = RigService(rig)
+svc.install_signal_handlers()
+svc.start()
+print("held at rest", flush=True)
+try:
+    svc.serve_forever()
+finally:
+    svc.close()
+"""
+
+
+@pytest.mark.netns
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+@pytest.mark.xfail(strict=False, reason=(
+    "not reached yet: the in-process service misses the CAN heartbeat (16 RigHeartbeat frames "
+    "lost, 'controller_heartbeat_lost') around drives/put and play on this 2-core machine, so "
+    "the drive never starts; the real-time loop in its own process is meant to fix that"))
+def test_service_killed_mid_drive_on_a_can_rig():
+    if os.environ.get(INNER):
+        pytest.skip("already inside the namespace")
+    reason = _why_no_netns()
+    if reason:
+        pytest.skip(reason)
+    inner = f"{Path(__file__).resolve()}::test_inside_the_namespace"
+    cmd = ["unshare", "-n", "sh", "-c",
+           f"{NS_SETUP} && exec {sys.executable} -m pytest {inner} -q -x -p no:cacheprovider"]
+    r = subprocess.run(cmd, check=False, env={**os.environ, INNER: "1"}, cwd=ROOT,
+                       capture_output=True, text=True, timeout=280)
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-3000:]
+    assert "1 passed" in r.stdout
+
+
+def test_inside_the_namespace(tmp_path):
+    if not os.environ.get(INNER):
+        pytest.skip("runs only inside the private network namespace the outer test makes")
+    assert [name for _i, name in socket.if_nameindex()] == ["lo"]
+    from drivers.can import CanDriver
+    from rigctl.client import RigClient
+    from rigctl.config import RigConfig
+    from rigctl.io.mcap import read_time_history, recover
+    from tests.service_support import free_port, wait_running, write_drive
+
+    can_port = 44000 + os.getpid() % 1000
+    zport = free_port()
+    settings = {"interface": "udp_multicast", "channel": GROUP, "bitrate": None,
+                "bus_options": {"port": can_port}, "connect_timeout_s": 10.0,
+                "rx_timeout_s": 0.05}
+    # 0.25 s of heartbeat on both sides: three Python processes on two shared
+    # cores saw a 52 ms gap in the feedback with the default 50 ms.
+    safety = {"heartbeat_timeout_s": 0.25}
+    rig = {"driver": {"name": "can", "settings": settings}, "safety": safety,
+           "monitoring": {"listen": [f"tcp/127.0.0.1:{zport}"]},
+           "service": {"state_dir": str(tmp_path / "state"), "lock_dir": str(tmp_path / "lock"),
+                       "zero_frames": 50, "lease_timeout_s": 2.0}}
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    emu_cfg = tmp_path / "emulator.toml"
+    emu_cfg.write_text("[safety]\nheartbeat_timeout_s = 0.25\n")
+    emu = subprocess.Popen(
+        [sys.executable, "-m", "drivers.can.emulator", "--config", str(emu_cfg),
+         "--interface", "udp_multicast",
+         "--channel", GROUP, "--port", str(can_port), "--mode", "paced", "--duration", "200"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    serve = None
+    try:
+        line = emu.stdout.readline()
+        assert line.startswith("emulator: paced on udp_multicast"), line + emu.stderr.read()
+        serve = subprocess.Popen([sys.executable, "-c", SERVE, json.dumps(rig)], cwd=tmp_path,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                 env=env)
+        line = serve.stdout.readline()
+        assert "held at rest" in line, line + serve.stderr.read()[-3000:]
+        write_drive(tmp_path / "long.mcap", 30.0, amp=0.01, f=1.0)
+        with RigClient([f"tcp/127.0.0.1:{zport}"], "rigctl/sim-rig", client="lab",
+                       timeout_s=10.0) as c:
+            c.acquire()
+            c.upload(tmp_path / "long.mcap")
+            if c.status()["state"] == "fault":
+                # Seen here: the in-process hold missed the CAN feedback timeout
+                # while drives/put was handled (a stall of the service process,
+                # which the separate real-time process is meant to remove). Not
+                # what this test is about: reset and go on, as an operator would.
+                c.wait(c.reset(), timeout_s=30)
+            job = c.play("long.mcap")
+            running = wait_running(c, job, after_s=2.0)
+            assert running["status"] == "running", running["error"]
+            serve.send_signal(signal.SIGKILL)
+            serve.wait(timeout=10)
+        time.sleep(1.5)  # the emulator's heartbeat timeout (0.25 s) and its ramp home
+        cfg = RigConfig.model_validate({"driver": {"name": "can", "settings": settings},
+                                        "safety": safety})
+        with CanDriver(cfg) as drv:
+            drv.configure()
+            frames = []
+            for _ in range(50):
+                f = drv.exchange(np.zeros(2))
+                frames.append((f.values.copy(), int(f.status)))
+        pos = np.array([v[[5, 6]] for v, _s in frames])
+        # the emulator's rig came to rest at home by itself, the controller gone
+        assert np.abs(pos).max() < 1e-3, pos[-1]
+        assert np.ptp(pos, axis=0).max() < 2e-4
+        rec = next((tmp_path / "state" / "recordings").glob("*.mcap"))
+        fixed = tmp_path / "fixed.mcap"
+        recover(rec, fixed)
+        th = read_time_history(fixed, "/samples")
+        # up to the kill, less at most the open chunk: > 1 s of the drive
+        assert th.duration > 1.5
+        assert np.abs(th["middle_drive"]).max() > 0.005  # it was moving
+    finally:
+        for p in (serve, emu):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
