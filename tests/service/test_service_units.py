@@ -145,7 +145,7 @@ def test_rig_lock_is_exclusive_across_processes_and_released_by_death(tmp_path):
 def test_jog_and_home_drives_pass_the_real_pre_flight(offsets):
     rig = RigConfig()
     drive = jog_drive(rig, offsets, 0.3)
-    setpoints, program = preflight(rig, drive)
+    setpoints, _ = preflight(rig, drive)
     names = {a.name: j for j, a in enumerate(rig.actuators)}
     names.update({a.drive_channel: j for j, a in enumerate(rig.actuators)})
     for key, off in offsets.items():
