@@ -25,6 +25,9 @@ ALLOWED = {
                                 "rigctl.vehicle", "rigctl.runtime"},
     "rigctl.assess": CORE | {"rigctl.config", "rigctl.dsp", "rigctl.io", "rigctl.vehicle",
                              "rigctl.runtime"},
+    "rigctl.service": CORE | {"rigctl.config", "drivers", "rigctl.io", "rigctl.runtime",
+                              "rigctl.monitoring", "rigctl.iteration"},
+    "rigctl.client": CORE | {"rigctl.config", "rigctl.monitoring"},
 }
 
 

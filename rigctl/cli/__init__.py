@@ -90,6 +90,8 @@ COMMANDS: tuple[Command, ...] = (
     Command("assess", "assess", "road-friendliness measures of a run's wheel forces (DLC, peaks, "
             "fourth power)"),
     Command("test", "rigtest", "standard tests on the rig (bounce)"),
+    Command("serve", "serve", "run the rig as a service: hold it supervised at rest, take "
+            "commands over Zenoh"),
     Command("recover", "recover", "rebuild a valid MCAP file from a broken one"),
     Command("monitor", "monitor", "watch a rig live over Zenoh (state, channels, iteration, "
             "events)"),

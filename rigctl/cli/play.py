@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from pathlib import Path
 
 from rigctl.cli._common import (
     add_clock_options,
@@ -24,44 +23,11 @@ from rigctl.cli._common import (
     emit_json,
     load_config,
 )
-from rigctl.errors import InputError
-from rigctl.signals import TimeHistory
+from rigctl.io.drives import DRIVE_TOPIC, read_drive
 
-__all__ = ["read_drive", "register", "run"]
+__all__ = ["DRIVE_TOPIC", "read_drive", "register", "run"]
 
 logger = logging.getLogger(__name__)
-
-#: Topic of the drive in MCAP files made by ``rigctl target from-road``.
-DRIVE_TOPIC = "/drive"
-
-
-def read_drive(path: str | Path) -> TimeHistory:
-    """Read a drive file in any format :func:`rigctl.io.read_time_history`
-    reads; for MCAP the topic ``"/drive"`` if there is one, else the only
-    time-history topic.
-
-    Raises
-    ------
-    InputError
-        For a missing file or one that cannot be read as a drive.
-    """
-    from rigctl.io import read_time_history
-
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f"{p}: no such drive file")
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory, not a drive file")
-    if p.suffix.lower() == ".mcap":
-        from rigctl.io.mcap import describe_topics
-
-        series = [t.topic for t in describe_topics(p) if t.kind == "time_history"]
-        if DRIVE_TOPIC not in series and len(series) > 1:
-            raise InputError(f"{p}: no {DRIVE_TOPIC} topic and {len(series)} time-history "
-                             f"topics ({', '.join(series)}); write the drive as {DRIVE_TOPIC} "
-                             "(rigctl convert --topic ... --out-topic /drive)")
-        return read_time_history(p, DRIVE_TOPIC if DRIVE_TOPIC in series else None)
-    return read_time_history(p)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

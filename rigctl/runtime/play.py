@@ -33,6 +33,7 @@ from rigctl.errors import DriverStateError
 from rigctl.runtime.abort import abort_on_signals
 from rigctl.runtime.loop import BlockConsumer, Clock, DriveLoop, clock_for
 from rigctl.runtime.record import McapRecorder
+from rigctl.runtime.riglock import RigLock
 from rigctl.runtime.runlog import log_path_for, run_log
 from rigctl.runtime.safety import (
     Supervisor,
@@ -216,6 +217,9 @@ def play_drive(
         for an end that is not at rest); the driver was not activated.
     DriverStateError
         A reused driver in FAULT (reset it first) or ACTIVE.
+    RigBusyError
+        No ``driver`` given and the rig is open in another process (its lock
+        is held, :mod:`rigctl.runtime.riglock`); nothing was touched.
     SafetyError
         The driver reported a fault before motion; nothing moved.
     """
@@ -249,8 +253,16 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
             + (f" ({driver.fault_reason})" if driver.fault_reason else "")
             + "; reset() it to INACTIVE before playing a drive"
         )
+    lock = None
     if driver is None:
-        driver = create_driver(rig)  # no I/O until configured
+        # A driver made here holds the rig lock while it is open: a rig is never
+        # opened by two processes (rigctl.runtime.riglock; a service passes its own).
+        lock = RigLock(rig, str((metadata or {}).get("command", "rigctl play"))).acquire()
+        try:
+            driver = create_driver(rig)  # no I/O until configured
+        except BaseException:
+            lock.release()
+            raise
     try:
         clock_obj = clock_for(driver, clock)
         logger.info(
@@ -291,7 +303,11 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
             result = loop.run(setpoints, join=join)
     finally:
         if own:
-            driver.close()
+            try:
+                driver.close()
+            finally:
+                if lock is not None:
+                    lock.release()
     response = TimeHistory(
         rig.sample_rate_hz, rig.measured_channels(), result.response,
         {"source": "rigctl play", "drive_source": meta["drive_source"], "rig": rig.name},

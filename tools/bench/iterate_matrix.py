@@ -164,13 +164,14 @@ def aggregate(rows: list[dict[str, Any]], updates: list[str], tol: float,
         hit = [r for r in ok if r["iterations_to_tolerance"] is not None
                and r["iterations_to_tolerance"] <= within]
         its = [r["iterations_to_tolerance"] for r in hit]
+        best = [r["best_band_pct"] for r in ok if r["best_band_pct"] is not None]
         agg[upd] = {
             "cases": len(res), "ran": len(ok),
             "within_tolerance_pct": 100.0 * len(hit) / len(res) if res else 0.0,
             "median_iterations": statistics.median(its) if its else None,
-            "worst_best_band_pct": max((r["best_band_pct"] for r in ok), default=None),
-            "median_best_band_pct": statistics.median([r["best_band_pct"] for r in ok])
-            if ok else None,
+            "worst_best_band_pct": max(best, default=None),
+            "median_best_band_pct": statistics.median(best) if best else None,
+            "no_best": sum(r["best_band_pct"] is None for r in ok),
             "trips": sum(r["tripped"] for r in ok), "errors": len(res) - len(ok),
             "missed": [rows[i]["index"] for i, r in enumerate(res)
                        if r and "error" not in r and r not in hit],
@@ -236,10 +237,14 @@ def main(argv: list[str] | None = None) -> int:
              "updates": updates, "iterations": args.iterations, "road_s": args.road_s}
             for i in indices]  # fmt: skip
     t0 = time.perf_counter()
+    partial = Path(args.out).with_suffix(".partial.jsonl") if args.out else None
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         rows = []
         for row in pool.map(run_case, jobs):
             rows.append(row)
+            if partial is not None:  # a long run keeps what it has, whatever happens after
+                with partial.open("a") as fh:
+                    fh.write(json.dumps(row, default=str) + "\n")
             if not args.json:
                 print(f"case {row['index']} done ({time.perf_counter() - t0:.0f} s)",
                       file=sys.stderr, flush=True)
