@@ -32,8 +32,8 @@ the backend's own means) and subclasses :class:`DriverConformance`::
 
 and runs pytest. rigctl's own drivers are checked the same way: one factory
 function per backend in ``BACKEND_FACTORIES`` of
-``tests/drivers/test_conformance.py``. Every test only uses the public :class:`drivers.base.RigDriver`
-interface, exchanging one frame per cycle, the way the drive loop does. What
+``tests/drivers/test_conformance.py``. Every test only uses the public
+:class:`drivers.base.RigDriver` interface, exchanging one frame per cycle, the way the drive loop does. What
 the driver declares in its :class:`drivers.base.Capabilities` is checked too
 (virtual time, rewind, hardware timing, state snapshots); a capability it does
 not declare is skipped.

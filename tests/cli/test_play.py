@@ -273,8 +273,8 @@ def test_progress_rms_is_the_last_second(rig_config):
     import io
     import re
 
-    from rigctl.runtime.loop import BlockConsumer
     from rigctl.cli.progress import ProgressDisplay
+    from rigctl.runtime.loop import BlockConsumer
     from rigctl.runtime.play import play_drive
 
     class Keep(BlockConsumer):

@@ -94,7 +94,7 @@ def _summary(res: Any, tol: float, wall_s: float) -> dict[str, Any]:
     hist = res.history
     band = [_worst(h.get("rms_error_pct")) for h in hist]
     full = [_worst(h.get("rms_error_full_pct", h.get("rms_error_pct"))) for h in hist]
-    reached = next((h["iteration"] for h, b in zip(hist, band) if b is not None and b <= tol),
+    reached = next((h["iteration"] for h, b in zip(hist, band, strict=True) if b is not None and b <= tol),
                    None)
     budget = getattr(res, "budget", None) or {}
     floor = None
@@ -197,7 +197,7 @@ def print_table(rows: list[dict[str, Any]], agg: dict[str, Any], tol: float, fil
                 print(f"  {upd:<10} ERROR {s['error']}", file=file)
                 continue
             cells = " ".join(f"{_fmt(b, 5)}/{_fmt(f, 5).strip():<5}"
-                             for b, f in list(zip(s["band_pct"], s["full_pct"]))[:5])
+                             for b, f in list(zip(s["band_pct"], s["full_pct"], strict=True))[:5])
             floor = "" if s["best_over_floor"] is None else f" x{s['best_over_floor']:.1f} floor"
             flags = ("TRIP " if s["tripped"] else "") + (
                 f"clip{s['clipped']} " if s["clipped"] else "") + (
