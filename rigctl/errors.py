@@ -27,6 +27,7 @@ __all__ = [
     "InputError",
     "IterationError",
     "ModelError",
+    "RealtimeProcessError",
     "RigctlError",
     "SafetyError",
     "SignalError",
@@ -122,6 +123,12 @@ class DriveJoinError(DriveLimitError):
 
 class SafetyError(RigctlError, RuntimeError):
     """A safety condition that ended a run (a trip, an abort)."""
+
+
+class RealtimeProcessError(SafetyError):
+    """The real-time process (see :mod:`rigctl.runtime.rtprocess`) died, did
+    not start or stopped answering: the run ended without the supervisor's
+    ramp, and the rig is no longer commanded by rigctl."""
 
 
 class IterationError(RigctlError, RuntimeError):

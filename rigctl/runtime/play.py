@@ -11,6 +11,12 @@ caller owns (``driver=...``, a long-running service): a reused driver is left
 INACTIVE after a clean run or an abort, and in FAULT after a trip (the caller
 decides when to ``reset()`` it).
 
+The loop runs in a process of its own (:mod:`rigctl.runtime.rtprocess`)
+for a real-time clock when ``play_drive`` makes the driver itself
+(``process="separate"``), and in this process in virtual time or with a
+driver the caller owns (``process="inline"``): virtual time stays as fast
+as before, and a driver object cannot move to another process.
+
 The clock comes from the driver's declared capabilities
 (:func:`rigctl.runtime.loop.clock_for`), chosen before a driver made here is even
 configured: asking virtual time of a driver that cannot run in it raises
@@ -19,6 +25,7 @@ configured: asking virtual time of a driver that cannot run in it raises
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -26,10 +33,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drivers.base import State, create_driver
-from rigctl.errors import DriverStateError
+from rigctl.errors import DriverStateError, InputError
 from rigctl.runtime.abort import abort_on_signals
 from rigctl.runtime.loop import BlockConsumer, Clock, DriveLoop, clock_for
 from rigctl.runtime.record import McapRecorder
+from rigctl.runtime.rtprocess import PROCESS_MODES, RealtimeRunner
 from rigctl.runtime.safety import (
     Supervisor,
     TripRecord,
@@ -98,6 +106,7 @@ class PlayResult:
     join: str = "refuse"
     join_in_s: float = 0.0
     join_out_s: float = 0.0
+    process: str = "inline"
 
     def to_dict(self) -> dict[str, Any]:
         """The ``rigctl play --json`` object."""
@@ -119,6 +128,7 @@ class PlayResult:
             "join_in_s": self.join_in_s,
             "join_out_s": self.join_out_s,
             "clock": self.clock,
+            "process": self.process,
             "output": None if self.recording is None else str(self.recording),
             "consumer_errors": dict(self.consumer_errors),
         }
@@ -167,6 +177,7 @@ def play_drive(
     handle_signals: bool = True,
     metadata: dict[str, Any] | None = None,
     join: str | None = None,
+    process: str | None = None,
 ) -> PlayResult:
     """Validate, ramp in, play, ramp out; record; return the response.
 
@@ -196,6 +207,12 @@ def play_drive(
     join : {"refuse", "ramp"}, optional
         What to do with a drive end that is not at rest (see
         :mod:`rigctl.runtime.safety`, "Joins"); default ``rig.safety.join``.
+    process : {"separate", "inline"}, optional
+        Where the loop runs: ``"separate"`` in a real-time process of its own
+        (:class:`~rigctl.runtime.rtprocess.RealtimeRunner`, which creates the
+        driver there; not with ``driver=``), ``"inline"`` in this one. Default:
+        separate for a real-time (or hardware) clock when no driver is given,
+        inline otherwise. ``supervisor`` then only passes aborts on.
 
     Raises
     ------
@@ -209,8 +226,19 @@ def play_drive(
         A reused driver in FAULT (reset it first) or ACTIVE.
     SafetyError
         The driver reported a fault before motion; nothing moved.
+    RealtimeProcessError
+        The real-time process died during the run (the recording is closed).
+    InputError
+        An unknown ``process``, or ``"separate"`` with ``driver=``.
     """
     join = join or rig.safety.join
+    if process is not None and process not in PROCESS_MODES:
+        raise InputError(f"process must be one of {', '.join(PROCESS_MODES)}, got {process!r}")
+    if process == "separate" and driver is not None:
+        raise InputError(
+            "process='separate' creates the driver in the real-time process (a rig is opened "
+            "by one process only): pass no driver, or use process='inline'"
+        )
     setpoints, _ = preflight(rig, drive, join=join)
     own = driver is None
     if driver is not None and driver.state in (State.FAULT, State.ACTIVE):
@@ -223,7 +251,12 @@ def play_drive(
         driver = create_driver(rig)  # no I/O until configured
     try:
         clock_obj = clock_for(driver, clock)
-        if driver.state is State.UNCONFIGURED:
+        if process is None:
+            process = "separate" if own and clock_obj.realtime else "inline"
+        if process == "separate":
+            # This copy only told the clock; the real-time process opens the rig.
+            driver.close()
+        elif driver.state is State.UNCONFIGURED:
             driver.configure()
         sinks: list[BlockConsumer] = []
         recorder = None
@@ -241,13 +274,21 @@ def play_drive(
         if progress is not None:
             sinks.append(progress)
         sinks.extend(consumers)
-        loop = DriveLoop(rig, driver, supervisor=supervisor, clock=clock_obj, consumers=sinks,
-                         metadata=meta)
-        if handle_signals:
-            with abort_on_signals(loop.supervisor):
-                result = loop.run(setpoints, join=join)
+        if process == "separate":
+            sup = supervisor or Supervisor(rig)
+            with contextlib.ExitStack() as stack:
+                runner = stack.enter_context(RealtimeRunner(rig, clock=clock_obj))
+                if handle_signals:
+                    stack.enter_context(abort_on_signals(sup))
+                result = runner.run(setpoints, sinks, join=join, metadata=meta, abort_source=sup)
         else:
-            result = loop.run(setpoints, join=join)
+            loop = DriveLoop(rig, driver, supervisor=supervisor, clock=clock_obj,
+                             consumers=sinks, metadata=meta)
+            if handle_signals:
+                with abort_on_signals(loop.supervisor):
+                    result = loop.run(setpoints, join=join)
+            else:
+                result = loop.run(setpoints, join=join)
     finally:
         if own:
             driver.close()
@@ -272,4 +313,5 @@ def play_drive(
         join=result.join,
         join_in_s=result.join_in_samples / fs,
         join_out_s=result.join_out_samples / fs,
+        process=process,
     )

@@ -1,0 +1,516 @@
+"""The real-time loop in a process of its own: :class:`RealtimeRunner`.
+
+In one process the loop shares the interpreter's GIL with the recorder, the
+Zenoh publisher and the displays, and any of them can hold it for tens of
+ms past a deadline. The runner moves the real-time part (driver exchange,
+supervisor, setpoint stream) to a child process that does nothing else
+(:mod:`rigctl.runtime.rtchild`: no other Python thread, garbage collection
+frozen after start-up, memory locked, pinned and SCHED_FIFO where
+permitted), and keeps the consumers in the calling process::
+
+    child (real time)                         parent (this object)
+    DriveLoop -> RingSink --block ring-->  relay thread -> BlockConsumers
+    Supervisor <- SIGUSR1 <--command ring-- abort(), status()
+               --reply ring-->               status()
+               --control pipe (not RT)-->    run info, LoopResult, errors
+
+The rings are :class:`rigctl.runtime.shm_ring.ShmRing` segments (one
+producer, one consumer, lock-free); a full block ring drops blocks on the
+child's side and counts them, it never makes the loop wait. The child is
+started with the ``spawn`` (or ``forkserver``) method, never ``fork``: a
+forked copy of a process with a Zenoh session or recorder threads inherits
+their locks in whatever state they were, without the threads that would
+release them.
+
+Usage (a long-running service keeps one runner, and so one open rig)::
+
+    with RealtimeRunner(rig, clock="realtime") as runner:
+        result = runner.run(setpoints, consumers=[recorder, monitor])
+        # from another thread, at any time: runner.abort("remote abort", "zenoh")
+
+Failure handling:
+
+* the child dies (killed, crashed): :meth:`RealtimeRunner.run` drains what
+  the ring still holds, gives the consumers an ``"error"`` event and a
+  summary with ``"error"`` (a recording is closed and readable), and raises
+  :class:`~rigctl.errors.RealtimeProcessError`; the rig is no longer
+  commanded (a CAN rig's own heartbeat timeout holds it);
+* the parent dies: the child aborts the run (a ramp home by the same
+  supervisor, source ``"parent"``), writes its journal and exits;
+* an error in the child (a refused drive, a fault before motion) is raised
+  again in the parent with its class and message.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import itertools
+import logging
+import multiprocessing as mp
+import os
+import pickle
+import threading
+import time
+from multiprocessing.connection import wait as mp_wait
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from rigctl.errors import InputError, RealtimeProcessError
+from rigctl.runtime.blocks import SampleBlock
+from rigctl.runtime.rtchild import (
+    COMMAND_SIGNAL,
+    child_main,
+    rebuild_exception,
+)
+from rigctl.runtime.shm_ring import BLOCK, FINISH, MESSAGE, ShmRing
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from rigctl.config import RigConfig
+    from rigctl.runtime.blocks import BlockConsumer, RunInfo
+    from rigctl.runtime.clock import Clock
+    from rigctl.runtime.results import LoopResult
+    from rigctl.runtime.safety import Supervisor
+
+__all__ = ["PROCESS_MODES", "RealtimeRunner"]
+
+log = logging.getLogger(__name__)
+
+#: play_drive's ``process`` choices.
+PROCESS_MODES = ("separate", "inline")
+#: Start methods that do not copy the parent's threads' locks (see module notes).
+START_METHODS = ("spawn", "forkserver")
+#: Longest wait for the child to import, create and configure its driver (s).
+START_TIMEOUT_S = 60.0
+
+
+class RealtimeRunner:
+    """Runs drives through :class:`~rigctl.runtime.loop.DriveLoop` in a child process.
+
+    Parameters
+    ----------
+    rig : RigConfig
+        The child creates and configures the driver from ``rig.driver``
+        (:meth:`start`) and keeps it across runs, INACTIVE between them (in
+        FAULT after a trip: :meth:`reset`).
+    clock : {"virtual", "realtime"} or Clock, optional
+        As :func:`rigctl.runtime.clock.clock_for`, evaluated in the child.
+    start_method : {"spawn", "forkserver"}
+    ring_slots : int, optional
+        Blocks the ring holds (default ``rig.recording.queue_blocks``): the
+        parent may fall this many blocks behind before blocks are dropped.
+    realtime_priority : int or None
+        SCHED_FIFO priority of the loop (None: do not ask).
+    lock_memory : bool
+        ``mlockall`` in the child where permitted.
+    journal : path, optional
+        The child writes each run's summary, last setpoint and last reading
+        there (JSON): the record of a run whose parent is gone.
+    poll_s : float
+        Sleep of the parent's relay thread when the ring is empty (s).
+    """
+
+    def __init__(
+        self,
+        rig: RigConfig,
+        *,
+        clock: str | Clock | None = None,
+        start_method: str = "spawn",
+        ring_slots: int | None = None,
+        realtime_priority: int | None = 10,
+        lock_memory: bool = True,
+        journal: str | Path | None = None,
+        poll_s: float = 0.001,
+    ) -> None:
+        if start_method not in START_METHODS:
+            raise InputError(f"start_method must be one of {', '.join(START_METHODS)} "
+                             f"(fork would copy other threads' locks), got {start_method!r}")
+        self.rig = rig
+        self.clock = clock
+        self.start_method = start_method
+        self.ring_slots = int(ring_slots or rig.recording.queue_blocks)
+        self.realtime_priority = realtime_priority
+        self.lock_memory = lock_memory
+        self.journal = None if journal is None else str(journal)
+        self.poll_s = float(poll_s)
+        self._process: Any = None
+        self._conn: Any = None
+        self._rings: dict[str, ShmRing] = {}
+        self._cmd_lock = threading.Lock()
+        self._ids = itertools.count(1)
+        self._running = False
+        #: What the child reported when it was ready (pid, memory locking).
+        self.child_info: dict[str, Any] = {}
+
+    # -- life cycle -----------------------------------------------------------------
+
+    @property
+    def pid(self) -> int | None:
+        """The real-time process's pid (None before :meth:`start`)."""
+        return None if self._process is None else self._process.pid
+
+    def alive(self) -> bool:
+        return self._process is not None and self._process.is_alive()
+
+    def start(self) -> None:
+        """Start the child: it imports rigctl, creates and configures the driver.
+
+        Raises
+        ------
+        Exception
+            The child's error (e.g. :class:`~rigctl.errors.ConfigError`,
+            :class:`~rigctl.errors.CapabilityError`), raised again here.
+        RealtimeProcessError
+            The child died or did not get ready within :data:`START_TIMEOUT_S`.
+        """
+        if self._process is not None:
+            return
+        rig = self.rig
+        rows = max(1, round(rig.monitoring.block_period_s * rig.sample_rate_hz))
+        try:
+            self._rings = {
+                "blocks": ShmRing.create(self.ring_slots, rows, len(rig.channels),
+                                         len(rig.actuators)),
+                "commands": ShmRing.create(16, 0, 0, 0, message_bytes=4096),
+                "replies": ShmRing.create(16, 0, 0, 0, message_bytes=4096),
+            }
+            ctx = mp.get_context(self.start_method)
+            parent_conn, child_conn = ctx.Pipe(duplex=True)
+            options = {
+                "parent_pid": os.getpid(), "clock": self.clock,
+                "realtime_priority": self.realtime_priority, "lock_memory": self.lock_memory,
+                "journal": self.journal,
+            }
+            names = {k: r.name for k, r in self._rings.items()}
+            proc = ctx.Process(target=child_main, args=(rig, child_conn, names, options),
+                               name="rigctl-rt", daemon=False)
+            proc.start()
+            child_conn.close()
+            self._process, self._conn = proc, parent_conn
+            msg = self._recv(START_TIMEOUT_S, "starting")
+        except BaseException:
+            self._teardown()
+            raise
+        if msg[0] == "error":
+            self._teardown()
+            raise rebuild_exception(msg[1])
+        self.child_info = dict(msg[1])
+        log.info("real-time process %d ready (%s)", proc.pid, self.child_info.get("memory"))
+
+    def close(self) -> None:
+        """Ask the child to close the driver and exit; free the rings."""
+        if self._process is None:
+            return
+        with contextlib.suppress(OSError, BrokenPipeError):
+            self._conn.send(("close",))
+        self._process.join(10.0)
+        if self._process.is_alive():  # pragma: no cover - a child that hangs on close
+            log.warning("real-time process %d did not exit; terminating it", self._process.pid)
+            self._process.terminate()
+            self._process.join(5.0)
+        self._teardown()
+
+    def _teardown(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+        self._conn = None
+        if self._process is not None and not self._process.is_alive():
+            self._process.join()
+        self._process = None
+        for ring in self._rings.values():
+            ring.close()
+        self._rings = {}
+
+    def __enter__(self) -> RealtimeRunner:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _dead_error(self, when: str) -> RealtimeProcessError:
+        proc = self._process
+        code = proc.exitcode if proc is not None else None
+        how = (f"killed by signal {-code}" if code is not None and code < 0
+               else f"exit code {code}")
+        return RealtimeProcessError(
+            f"the real-time process (pid {self.pid}) died {when} ({how}); the rig is no "
+            f"longer commanded (a rig with a heartbeat timeout holds itself)"
+        )
+
+    def _recv(self, timeout_s: float | None, when: str) -> tuple:
+        """The next control message, or the child's death as an error."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            ready = mp_wait([self._conn, self._process.sentinel], timeout=left)
+            if self._conn in ready:
+                try:
+                    return self._conn.recv()
+                except (EOFError, OSError):
+                    pass
+            if ready:
+                self._process.join(1.0)
+                raise self._dead_error(when)
+            if deadline is not None and time.monotonic() >= deadline:
+                raise RealtimeProcessError(
+                    f"the real-time process (pid {self.pid}) did not answer within "
+                    f"{timeout_s:g} s while {when}")
+
+    # -- commands (any thread) ------------------------------------------------------
+
+    def _command(self, cmd: dict[str, Any]) -> None:
+        data = pickle.dumps(cmd, protocol=pickle.HIGHEST_PROTOCOL)
+        with self._cmd_lock:
+            ring = self._rings.get("commands")
+            if ring is None or not self.alive():
+                raise RealtimeProcessError("the real-time process is not running")
+            deadline = time.monotonic() + 1.0
+            while not ring.push_message(data):  # 16 slots: full only if the child is stuck
+                if time.monotonic() > deadline:
+                    raise RealtimeProcessError(
+                        f"the real-time process (pid {self.pid}) takes no commands")
+                time.sleep(0.001)
+            os.kill(self._process.pid, COMMAND_SIGNAL)
+
+    def abort(self, reason: str = "operator abort", source: str = "operator",
+              details: dict[str, Any] | None = None) -> None:
+        """Stop the running drive with the supervisor's ramp to home.
+
+        Thread-safe (not from a signal handler: pass a supervisor as
+        ``abort_source`` to :meth:`run` for that). The child applies it within
+        one cycle of receiving it; between runs it stops the next run before
+        motion, as :meth:`Supervisor.request_abort
+        <rigctl.runtime.safety.Supervisor.request_abort>` does in process.
+        """
+        self._command({"op": "abort", "reason": str(reason), "source": str(source),
+                       "details": None if details is None else dict(details)})
+
+    def status(self, timeout_s: float = 1.0) -> dict[str, Any]:
+        """The child's state, answered from its signal handler.
+
+        Returns
+        -------
+        dict
+            ``pid``, ``threads`` (Python threads in the child: 1), ``running``,
+            ``driver_state``, ``abort_requested``, ``blocks_published``,
+            ``dropped_blocks``, ``gc_frozen`` (objects frozen), ``memory``.
+        """
+        ident = next(self._ids)
+        replies = self._rings["replies"]
+        self._command({"op": "status", "id": ident})
+        deadline = time.monotonic() + timeout_s
+        scratch = SampleBlock(0, 0, 0, 1.0)
+        while time.monotonic() < deadline:
+            kind, data = replies.pop(scratch)
+            if kind == MESSAGE:
+                reply = pickle.loads(data)
+                if reply.get("id") == ident:
+                    reply.pop("id")
+                    return reply
+                continue
+            time.sleep(0.001)
+        raise RealtimeProcessError(f"the real-time process (pid {self.pid}) did not answer a "
+                                   f"status request within {timeout_s:g} s")
+
+    def reset(self) -> str:
+        """``reset()`` the child's driver after a trip; returns its state name."""
+        self.start()
+        self._conn.send(("reset",))
+        msg = self._recv(30.0, "resetting the driver")
+        if msg[0] == "error":
+            raise rebuild_exception(msg[1])
+        return str(msg[1])
+
+    # -- a run ----------------------------------------------------------------------
+
+    def run(
+        self,
+        drive: np.ndarray,
+        consumers: Sequence[BlockConsumer] = (),
+        *,
+        join: str | None = None,
+        metadata: dict[str, Any] | None = None,
+        abort_source: Supervisor | None = None,
+    ) -> LoopResult:
+        """Play ``drive`` in the child; feed the blocks to ``consumers`` here.
+
+        Parameters
+        ----------
+        drive : numpy.ndarray, shape (n_samples, n_actuators)
+            Setpoints (m), as :meth:`DriveLoop.run <rigctl.runtime.loop.DriveLoop.run>`
+            takes them (it checks them again in the child).
+        consumers : sequence of BlockConsumer
+            Started when the child has passed its pre-motion checks and
+            before its motion schedule starts, given every block and event
+            in order, finished with the run summary (as in process; its
+            ``dropped_blocks`` counts the ring's drops and theirs).
+        join : {"refuse", "ramp"}, optional
+        metadata : dict, optional
+            For the consumers' :class:`RunInfo`.
+        abort_source : Supervisor, optional
+            An abort requested on it (a signal handler, a remote abort) is
+            passed on to the child; one pending before the run stops it
+            before motion.
+
+        Returns
+        -------
+        LoopResult
+            The child's, with ``dropped_blocks`` and ``consumer_errors``
+            covering the consumers here.
+
+        Raises
+        ------
+        RealtimeProcessError
+            The child died (the consumers are finished with an error first).
+        Exception
+            What the loop raised in the child (DriveLimitError, SafetyError...).
+        """
+        if self._running:
+            raise RealtimeProcessError("this runner is already playing a drive")
+        self.start()
+        consumers = tuple(consumers)
+        job = {
+            "drive": np.ascontiguousarray(drive, dtype=np.float64), "join": join,
+            "metadata": dict(metadata or {}),
+            "abort": (None if abort_source is None or abort_source._abort is None
+                      else abort_source._abort),
+        }
+        self._running = True
+        try:
+            return self._run(job, consumers, abort_source)
+        finally:
+            self._running = False
+
+    def _run(self, job: dict[str, Any], consumers: tuple[BlockConsumer, ...],
+             abort_source: Supervisor | None) -> LoopResult:
+        self._conn.send(("run", job))
+        msg = self._recv(None, "checking the drive")
+        if msg[0] != "start":
+            if msg[0] == "error":
+                raise rebuild_exception(msg[1])
+            raise RealtimeProcessError(f"unexpected message {msg[0]!r} from the real-time process")
+        info: RunInfo = dataclasses.replace(msg[1], worker_priority=None)
+        started: list[BlockConsumer] = []
+        try:
+            for c in consumers:
+                c.start(info)
+                started.append(c)
+        except BaseException as exc:
+            for c in started:
+                c.finish({"error": "run not started: a consumer failed to start"})
+            with contextlib.suppress(OSError):
+                self._conn.send(("start_failed", f"{type(exc).__name__}: {exc}"))
+            with contextlib.suppress(RealtimeProcessError):
+                self._recv(30.0, "refusing the run")  # the child's error, expected
+            raise
+        relay = _Relay(self, info, consumers, abort_source)
+        relay.start()
+        self._conn.send(("started", None))
+        try:
+            msg = self._recv(None, "playing a drive")
+        except RealtimeProcessError as exc:
+            relay.stop(wait_for_finish=False)
+            event = {"type": "error", "time_s": relay.last_time_s, "reason": "rt_process_died",
+                     "message": str(exc), "source": "runner"}
+            for c in consumers:
+                c.offer_event(event)
+            summary = {"error": str(exc), "tripped": True, "trip": event,
+                       "dropped_blocks": relay.dropped + sum(c.dropped for c in consumers)}
+            for c in consumers:
+                c.finish(summary)
+            raise
+        relay.stop(wait_for_finish=True)
+        kind, payload, summary = msg
+        dropped = relay.dropped + sum(c.dropped for c in consumers)
+        summary = {**(summary or {"error": "loop failed"}), "dropped_blocks": dropped}
+        for c in consumers:
+            c.finish(summary)
+        if kind == "error":
+            raise rebuild_exception(payload)
+        result: LoopResult = payload
+        errors = {**result.consumer_errors,
+                  **{c.name: repr(c.error) for c in consumers if c.error}}
+        return dataclasses.replace(result, dropped_blocks=dropped, consumer_errors=errors)
+
+
+class _Relay(threading.Thread):
+    """The parent's side of the block ring: hands blocks and events to the
+    consumers (whose own queues and threads do the work), and passes an
+    abort requested on ``abort_source`` to the child."""
+
+    def __init__(self, runner: RealtimeRunner, info: RunInfo,
+                 consumers: tuple[BlockConsumer, ...], abort_source: Supervisor | None) -> None:
+        super().__init__(name="rigctl-rt-relay", daemon=True)
+        self.ring = ring = runner._rings["blocks"]
+        self.consumers = consumers
+        self.poll_s = runner.poll_s
+        self.block = SampleBlock(info.block_rows, len(info.channels),
+                                 len(info.setpoint_channels), info.sample_rate)
+        self.runner = runner
+        self.abort_source = abort_source
+        self._abort_sent = abort_source is not None and abort_source.abort_requested
+        self._halt = threading.Event()
+        self.finished = threading.Event()
+        self.last_time_s = 0.0
+        self.dropped0 = ring.dropped
+        self.blocks = 0
+
+    @property
+    def dropped(self) -> int:
+        """Blocks the child dropped in this run (the ring was full)."""
+        return self.ring.dropped - self.dropped0
+
+    def _drain(self) -> bool:
+        """Hand over everything published; True once the run's end was seen."""
+        ring, block, consumers = self.ring, self.block, self.consumers
+        while True:
+            kind, data = ring.pop(block)
+            if kind == 0:
+                return False
+            if kind == BLOCK:
+                self.last_time_s = block.start_time + block.n / block.sample_rate
+                self.blocks += 1
+                for c in consumers:
+                    c.offer(block)
+            elif kind == MESSAGE:
+                event = pickle.loads(data)
+                for c in consumers:
+                    c.offer_event(event)
+            elif kind == FINISH:
+                return True
+
+    def _forward_abort(self) -> None:
+        src = self.abort_source
+        if self._abort_sent or src is None or src._abort is None:
+            return
+        self._abort_sent = True
+        reason, source, details = src._abort
+        try:
+            self.runner.abort(reason, source, details)
+        except RealtimeProcessError:
+            log.warning("abort %r could not reach the real-time process", reason)
+
+    def run(self) -> None:
+        try:
+            while not self._halt.is_set():
+                self._forward_abort()
+                if self._drain():
+                    self.finished.set()
+                    return
+                time.sleep(self.poll_s)
+            self._drain()  # what a dead child left
+        except Exception:  # pragma: no cover - a bug here must not hang run()
+            log.exception("real-time relay failed")
+            self.finished.set()
+
+    def stop(self, wait_for_finish: bool) -> None:
+        if wait_for_finish:
+            # The child sent its result after the finish mark: it is there or coming.
+            self.finished.wait(5.0)
+        self._halt.set()
+        self.join()
