@@ -53,12 +53,18 @@ class Capabilities:
         :meth:`~drivers.base.RigDriver.restore_state` are implemented: an
         iteration session saves the rig's state after each play and a resumed
         session continues from exactly that state.
+    process_bound : bool
+        The driver reaches its rig only from the process that made it
+        (python-can's in-process ``virtual`` bus, an emulator living in the
+        same process): the loop cannot move to a real-time process of its
+        own (:mod:`rigctl.runtime.rtprocess`) and plays in the caller's.
     """
 
     virtual_time: bool = False
     rewind: bool = False
     hardware_timed: bool = False
     state_snapshot: bool = False
+    process_bound: bool = False
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -104,7 +104,9 @@ class CanDriver(RigDriver):
         # virtual time: even a lock-step rig (or the emulator) is a rig that
         # moves on the wall clock, so a loop that does not sleep would play
         # the drive faster than real time.
-        self.capabilities = Capabilities(hardware_timed=s.rig_clock)
+        # python-can's "virtual" bus exists only inside this process.
+        self.capabilities = Capabilities(hardware_timed=s.rig_clock,
+                                         process_bound=s.interface == "virtual")
         self.codec = RigCanCodec(
             s.dbc_path(),
             [c.address or c.name for c in rig.channels],

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drivers.base import State, create_driver
-from rigctl.errors import DriverStateError, InputError
+from rigctl.errors import CapabilityError, DriverStateError, InputError
 from rigctl.runtime.abort import abort_on_signals
 from rigctl.runtime.loop import BlockConsumer, Clock, DriveLoop, clock_for
 from rigctl.runtime.record import McapRecorder
@@ -211,8 +211,9 @@ def play_drive(
         Where the loop runs: ``"separate"`` in a real-time process of its own
         (:class:`~rigctl.runtime.rtprocess.RealtimeRunner`, which creates the
         driver there; not with ``driver=``), ``"inline"`` in this one. Default:
-        separate for a real-time (or hardware) clock when no driver is given,
-        inline otherwise. ``supervisor`` then only passes aborts on.
+        separate for a real-time (or hardware) clock when no driver is given
+        and the driver is not ``process_bound``, inline otherwise.
+        ``supervisor`` then only passes aborts on.
 
     Raises
     ------
@@ -248,12 +249,20 @@ def play_drive(
             + "; reset() it to INACTIVE before playing a drive"
         )
     if driver is None:
-        driver = create_driver(rig)  # no I/O until configured
+        # No I/O until configured; a separate run closes this copy unconfigured.
+        driver = create_driver(rig)
     try:
         clock_obj = clock_for(driver, clock)
+        bound = driver.check_capabilities().process_bound
         if process is None:
-            process = "separate" if own and clock_obj.realtime else "inline"
+            process = "separate" if own and clock_obj.realtime and not bound else "inline"
         if process == "separate":
+            if bound:
+                raise CapabilityError(
+                    f"driver {driver.driver_name!r} declares process_bound: it reaches its rig "
+                    f"only from this process, so the loop cannot run in a process of its own "
+                    f"(use process='inline'); nothing moved"
+                )
             # This copy only told the clock; the real-time process opens the rig.
             driver.close()
         elif driver.state is State.UNCONFIGURED:
@@ -278,12 +287,14 @@ def play_drive(
             sup = supervisor or Supervisor(rig)
             with contextlib.ExitStack() as stack:
                 runner = stack.enter_context(RealtimeRunner(rig, clock=clock_obj))
+                clock_kind = runner.child_info["clock"]
                 if handle_signals:
                     stack.enter_context(abort_on_signals(sup))
                 result = runner.run(setpoints, sinks, join=join, metadata=meta, abort_source=sup)
         else:
             loop = DriveLoop(rig, driver, supervisor=supervisor, clock=clock_obj,
                              consumers=sinks, metadata=meta)
+            clock_kind = loop.clock.kind
             if handle_signals:
                 with abort_on_signals(loop.supervisor):
                     result = loop.run(setpoints, join=join)
@@ -308,7 +319,7 @@ def play_drive(
         samples=result.drive_samples_played,
         ramp_in_s=result.ramp_in_samples / fs,
         ramp_out_s=result.ramp_out_samples / fs,
-        clock=clock_obj.kind,
+        clock=clock_kind,
         consumer_errors=result.consumer_errors,
         join=result.join,
         join_in_s=result.join_in_samples / fs,

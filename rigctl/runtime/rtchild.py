@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drivers.base import State, create_driver
-from rigctl.errors import DriverStateError, RigctlError
+from rigctl.errors import CapabilityError, DriverStateError, RigctlError
 from rigctl.runtime.blocks import BlockConsumer, RunInfo, SampleBlock
 from rigctl.runtime.clock import clock_for
 from rigctl.runtime.loop import DriveLoop
@@ -220,6 +220,7 @@ class _Child:
         self.supervisor = Supervisor(rig)
         self.sink = RingSink(self.ring, conn, self.parent_pid, self._parent_gone)
         self.driver = None
+        self.clock_kind = ""
         self.running = False
         self._in_handler = False
         self._again = False
@@ -308,8 +309,19 @@ class _Child:
 
     def open_driver(self) -> None:
         driver = create_driver(self.rig)
-        clock_for(driver, self.options.get("clock"))  # refused before it is configured
-        driver.configure()
+        try:
+            # refused before the driver is configured: the rig is untouched
+            self.clock_kind = clock_for(driver, self.options.get("clock")).kind
+            if driver.check_capabilities().process_bound:
+                raise CapabilityError(
+                    f"driver {driver.driver_name!r} declares process_bound: it reaches its "
+                    f"rig only from the process that made it, not from a real-time process "
+                    f"of its own; nothing moved"
+                )
+            driver.configure()
+        except BaseException:
+            driver.close()
+            raise
         self.driver = driver
 
     # -- jobs ---------------------------------------------------------------------
@@ -420,7 +432,8 @@ def child_main(rig: RigConfig, conn: Connection, names: dict[str, str],
         gc.collect()
         gc.freeze()
         child.lock_memory()
-        child._send(("ready", {"pid": os.getpid(), "memory": child.memory}))
+        child._send(("ready", {"pid": os.getpid(), "memory": child.memory,
+                               "clock": child.clock_kind}))
         child.serve()
     finally:
         child.close()

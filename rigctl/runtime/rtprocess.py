@@ -75,6 +75,7 @@ if TYPE_CHECKING:
     from rigctl.runtime.clock import Clock
     from rigctl.runtime.results import LoopResult
     from rigctl.runtime.safety import Supervisor
+    from rigctl.runtime.trips import TripRecord
 
 __all__ = ["PROCESS_MODES", "RealtimeRunner"]
 
@@ -428,6 +429,9 @@ class RealtimeRunner:
         kind, payload, summary = msg
         dropped = relay.dropped + sum(c.dropped for c in consumers)
         summary = {**(summary or {"error": "loop failed"}), "dropped_blocks": dropped}
+        if kind == "result" and summary.get("trip") is not None:
+            trip = _requester_details(payload.trip, abort_source)
+            summary["trip"] = trip.to_event()
         for c in consumers:
             c.finish(summary)
         if kind == "error":
@@ -435,7 +439,22 @@ class RealtimeRunner:
         result: LoopResult = payload
         errors = {**result.consumer_errors,
                   **{c.name: repr(c.error) for c in consumers if c.error}}
-        return dataclasses.replace(result, dropped_blocks=dropped, consumer_errors=errors)
+        return dataclasses.replace(result, dropped_blocks=dropped, consumer_errors=errors,
+                                   trip=_requester_details(result.trip, abort_source))
+
+
+def _requester_details(trip: TripRecord | None, abort_source: Supervisor | None
+                       ) -> TripRecord | None:
+    """The trip with the requester's own ``details`` dict when the abort
+    came from ``abort_source``: the requester may complete that dict after
+    its request (see :meth:`Supervisor.request_abort
+    <rigctl.runtime.safety.Supervisor.request_abort>`), which the copy the
+    child got cannot show; in process the trip holds the same dict."""
+    pending = None if abort_source is None else abort_source._abort
+    if (trip is None or trip.kind != "abort" or pending is None or pending[2] is None
+            or (trip.message, trip.source) != (f"{pending[0]} (from {pending[1]})", pending[1])):
+        return trip
+    return dataclasses.replace(trip, details=pending[2])
 
 
 class _Relay(threading.Thread):

@@ -118,8 +118,11 @@ def test_a_lab_driver_declaring_nothing_plays_on_the_wall_clock(tmp_path, capsys
     assert code == 0 and res["clock"] == "realtime" and res["samples"] == 300
     # paced: the command took at least the run's cycles of wall time
     assert elapsed >= 0.9 * res["cycles"] / FS
+    # On the wall clock the loop runs in a real-time process of its own, which
+    # makes its own driver: the copy here only told the clock and never moved.
+    assert res["process"] == "separate"
     (drv,) = lab_rig.INSTANCES
-    assert drv.activated == 1 and drv.exchanges >= res["cycles"]
+    assert drv.activated == 0 and drv.exchanges == 0
 
 
 @pytest.mark.parametrize("command", ["play", "iterate", "identify"])

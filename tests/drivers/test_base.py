@@ -243,7 +243,8 @@ def test_capabilities_default_to_none_and_are_described(rig_config):
     assert Capabilities().declared() == ()
     d = EchoDriver(rig_config)
     assert d.capabilities.to_dict() == {"virtual_time": False, "rewind": False,
-                                        "hardware_timed": False, "state_snapshot": False}
+                                        "hardware_timed": False, "state_snapshot": False,
+                                        "process_bound": False}
     assert d.describe()["capabilities"] == d.capabilities.to_dict()
     assert Capabilities(virtual_time=True, rewind=True).declared() == ("virtual_time", "rewind")
     with pytest.raises(TypeError, match=r"Capabilities\.rewind must be True or False, got 1"):

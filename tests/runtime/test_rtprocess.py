@@ -454,3 +454,23 @@ def test_ring_overflow_in_a_run_is_counted_and_never_blocks(rig_config):
     # what arrived is in order; the events all arrived
     assert [s for s, _ in col.starts] == sorted(s for s, _ in col.starts)
     assert col.events == ref[1].events
+
+
+def test_a_process_bound_driver_stays_in_process(rig_config):
+    """python-can's virtual bus exists only in the process that opened it: the
+    CAN driver on it declares process_bound, and neither play_drive nor the
+    runner moves its loop to another process (nothing is configured)."""
+    from rigctl.errors import CapabilityError
+
+    rig = rig_config.model_copy(deep=True)
+    rig.driver.name = "can"
+    rig.driver.settings = {"channel": "rtprocess-bound", "interface": "virtual"}
+    assert create_driver(rig).check_capabilities().process_bound
+    with pytest.raises(CapabilityError, match="process_bound"):
+        play_drive(rig, sine_drive(0.2), clock="realtime", process="separate",
+                   handle_signals=False)
+    with pytest.raises(CapabilityError, match="process_bound"):
+        RealtimeRunner(rig, clock="realtime").start()
+    other = rig.model_copy(deep=True)
+    other.driver.settings = {"channel": "can0", "interface": "socketcan"}
+    assert not create_driver(other).check_capabilities().process_bound
