@@ -158,7 +158,8 @@ class RealtimeRunner:
         return self._process is not None and self._process.is_alive()
 
     def start(self) -> None:
-        """Start the child: it imports rigctl, creates and configures the driver.
+        """Start the child: it imports rigctl, creates and configures the driver
+        (nothing when it runs; a new child after one that died).
 
         Raises
         ------
@@ -169,7 +170,11 @@ class RealtimeRunner:
             The child died or did not get ready within :data:`START_TIMEOUT_S`.
         """
         if self._process is not None:
-            return
+            if self._process.is_alive():
+                return
+            log.warning("real-time process %d had died (exit code %s); starting a new one",
+                        self._process.pid, self._process.exitcode)
+            self._teardown()
         rig = self.rig
         rows = max(1, round(rig.monitoring.block_period_s * rig.sample_rate_hz))
         try:
@@ -210,8 +215,8 @@ class RealtimeRunner:
             self._conn.send(("close",))
         self._process.join(10.0)
         if self._process.is_alive():  # pragma: no cover - a child that hangs on close
-            log.warning("real-time process %d did not exit; terminating it", self._process.pid)
-            self._process.terminate()
+            log.warning("real-time process %d did not exit; killing it", self._process.pid)
+            self._process.kill()  # SIGTERM would only ask it for an abort
             self._process.join(5.0)
         self._teardown()
 
@@ -389,7 +394,8 @@ class RealtimeRunner:
 
     def _run(self, job: dict[str, Any], consumers: tuple[BlockConsumer, ...],
              abort_source: Supervisor | None) -> LoopResult:
-        self._conn.send(("run", job))
+        with contextlib.suppress(OSError):  # a child that died just now: _recv says so
+            self._conn.send(("run", job))
         msg = self._recv(None, "checking the drive")
         if msg[0] != "start":
             if msg[0] == "error":
@@ -424,6 +430,7 @@ class RealtimeRunner:
                        "dropped_blocks": relay.dropped + sum(c.dropped for c in consumers)}
             for c in consumers:
                 c.finish(summary)
+            self._teardown()  # the next run starts a new child
             raise
         relay.stop(wait_for_finish=True)
         kind, payload, summary = msg

@@ -474,3 +474,14 @@ def test_a_process_bound_driver_stays_in_process(rig_config):
     other = rig.model_copy(deep=True)
     other.driver.settings = {"channel": "can0", "interface": "socketcan"}
     assert not create_driver(other).check_capabilities().process_bound
+
+
+def test_a_child_killed_between_runs_is_replaced(rig_config):
+    with RealtimeRunner(rig_config, clock="virtual") as runner:
+        first = runner.pid
+        os.kill(first, signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while runner.alive() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        res = runner.run(_setpoints(rig_config, sine_drive(0.2)), [])
+        assert res.drive_samples_played == 200 and runner.pid != first
