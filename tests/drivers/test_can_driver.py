@@ -290,9 +290,10 @@ def test_sample_index_unwraps_past_16_bits(rig, channel):
 
 def test_paced_rig_runs_on_its_own_clock(rig, channel):
     with link(rig, channel, mode="paced", rig_clock=True) as (emu, drv):
-        # rig_clock makes the driver hardware-timed; never virtual time, paced or not
-        assert drv.capabilities == Capabilities(hardware_timed=True)
-        assert CanDriver(rig).capabilities == Capabilities()
+        # rig_clock makes the driver hardware-timed; never virtual time, paced or not.
+        # python-can's virtual bus lives in this process only: process_bound.
+        assert drv.capabilities == Capabilities(hardware_timed=True, process_bound=True)
+        assert CanDriver(rig).capabilities == Capabilities(process_bound=True)
         drv.activate()
         stamps = []
         t0 = time.monotonic()
