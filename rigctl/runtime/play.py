@@ -11,6 +11,12 @@ caller owns (``driver=...``, a long-running service): a reused driver is left
 INACTIVE after a clean run or an abort, and in FAULT after a trip (the caller
 decides when to ``reset()`` it).
 
+The loop runs in a process of its own (:mod:`rigctl.runtime.rtprocess`)
+for a real-time clock when ``play_drive`` makes the driver itself
+(``process="separate"``), and in this process in virtual time or with a
+driver the caller owns (``process="inline"``): virtual time stays as fast
+as before, and a driver object cannot move to another process.
+
 The clock comes from the driver's declared capabilities
 (:func:`rigctl.runtime.loop.clock_for`), chosen before a driver made here is even
 configured: asking virtual time of a driver that cannot run in it raises
@@ -29,11 +35,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drivers.base import State, create_driver
-from rigctl.errors import DriverStateError
+from rigctl.errors import CapabilityError, DriverStateError, InputError
 from rigctl.runtime.abort import abort_on_signals
 from rigctl.runtime.loop import BlockConsumer, Clock, DriveLoop, clock_for
 from rigctl.runtime.record import McapRecorder
 from rigctl.runtime.riglock import RigLock
+from rigctl.runtime.rtprocess import PROCESS_MODES, RealtimeRunner
 from rigctl.runtime.runlog import log_path_for, run_log
 from rigctl.runtime.safety import (
     Supervisor,
@@ -106,6 +113,7 @@ class PlayResult:
     join_in_s: float = 0.0
     join_out_s: float = 0.0
     static_load_n: np.ndarray | None = None
+    process: str = "inline"
 
     def to_dict(self) -> dict[str, Any]:
         """The ``rigctl play --json`` object."""
@@ -127,6 +135,7 @@ class PlayResult:
             "join_in_s": self.join_in_s,
             "join_out_s": self.join_out_s,
             "clock": self.clock,
+            "process": self.process,
             "output": None if self.recording is None else str(self.recording),
             "consumer_errors": dict(self.consumer_errors),
         }
@@ -175,6 +184,7 @@ def play_drive(
     handle_signals: bool = True,
     metadata: dict[str, Any] | None = None,
     join: str | None = None,
+    process: str | None = None,
 ) -> PlayResult:
     """Validate, ramp in, play, ramp out; record; return the response.
 
@@ -206,6 +216,13 @@ def play_drive(
     join : {"refuse", "ramp"}, optional
         What to do with a drive end that is not at rest (see
         :mod:`rigctl.runtime.safety`, "Joins"); default ``rig.safety.join``.
+    process : {"separate", "inline"}, optional
+        Where the loop runs: ``"separate"`` in a real-time process of its own
+        (:class:`~rigctl.runtime.rtprocess.RealtimeRunner`, which creates the
+        driver there; not with ``driver=``), ``"inline"`` in this one. Default:
+        separate for a real-time (or hardware) clock when no driver is given
+        and the driver is not ``process_bound``, inline otherwise.
+        ``supervisor`` then only passes aborts on.
 
     Raises
     ------
@@ -222,14 +239,26 @@ def play_drive(
         is held, :mod:`rigctl.runtime.riglock`); nothing was touched.
     SafetyError
         The driver reported a fault before motion; nothing moved.
+    RealtimeProcessError
+        The real-time process died during the run (the recording is closed).
+    InputError
+        An unknown ``process``, or ``"separate"`` with ``driver=``.
     """
     join = join or rig.safety.join
+    if process is not None and process not in PROCESS_MODES:
+        raise InputError(f"process must be one of {', '.join(PROCESS_MODES)}, got {process!r}")
+    if process == "separate" and driver is not None:
+        raise InputError(
+            "process='separate' creates the driver in the real-time process (a rig is opened "
+            "by one process only): pass no driver, or use process='inline'"
+        )
     setpoints, _ = preflight(rig, drive, join=join)
     log = contextlib.nullcontext() if output is None else run_log(log_path_for(output), mode="w")
     with log:
         return _play(rig, drive, setpoints, driver=driver, clock=clock, output=output,
                      consumers=consumers, progress=progress, supervisor=supervisor,
-                     handle_signals=handle_signals, metadata=metadata, join=join)
+                     handle_signals=handle_signals, metadata=metadata, join=join,
+                     process=process)
 
 
 def log_trip(trip: TripRecord, log: logging.Logger = logger) -> None:
@@ -245,7 +274,7 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
           driver: RigDriver | None, clock: str | Clock | None, output: str | Path | None,
           consumers: Sequence[BlockConsumer], progress: BlockConsumer | None,
           supervisor: Supervisor | None, handle_signals: bool,
-          metadata: dict[str, Any] | None, join: str) -> PlayResult:
+          metadata: dict[str, Any] | None, join: str, process: str | None) -> PlayResult:
     own = driver is None
     if driver is not None and driver.state in (State.FAULT, State.ACTIVE):
         raise DriverStateError(
@@ -257,26 +286,39 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
     if driver is None:
         # A driver made here holds the rig lock while it is open: a rig is never
         # opened by two processes (rigctl.runtime.riglock; a service passes its own).
+        # No I/O until configured; a separate run closes this copy unconfigured.
         lock = RigLock(rig, str((metadata or {}).get("command", "rigctl play"))).acquire()
         try:
-            driver = create_driver(rig)  # no I/O until configured
+            driver = create_driver(rig)
         except BaseException:
             lock.release()
             raise
     try:
         clock_obj = clock_for(driver, clock)
+        bound = driver.check_capabilities().process_bound
+        if process is None:
+            process = "separate" if own and clock_obj.realtime and not bound else "inline"
         logger.info(
             "play: drive %s, %d samples at %g Hz (%.3f s), on rig %r, driver %s, clock %s, "
-            "join %s, output %s%s", drive.metadata.get("source", "(in memory)"),
+            "process %s, join %s, output %s%s", drive.metadata.get("source", "(in memory)"),
             drive.n_samples, drive.sample_rate, drive.duration, rig.name, driver.driver_name,
-            clock_obj.kind, join, output,
+            clock_obj.kind, process, join, output,
             "".join(f", {k} {v}" for k, v in (metadata or {}).items()))
         logger.info("safety settings: %s", json.dumps(rig.safety.model_dump(mode="json")))
         logger.info("actuator limits: %s", "; ".join(
             f"{a.name}: stroke +-{a.stroke_m:g} m, velocity {a.velocity_m_s:g} m/s, "
             f"acceleration {a.acceleration_m_s2:g} m/s^2, force {a.force_n:g} N, "
             f"home {a.home_m:g} m" for a in rig.actuators))
-        if driver.state is State.UNCONFIGURED:
+        if process == "separate":
+            if bound:
+                raise CapabilityError(
+                    f"driver {driver.driver_name!r} declares process_bound: it reaches its rig "
+                    f"only from this process, so the loop cannot run in a process of its own "
+                    f"(use process='inline'); nothing moved"
+                )
+            # This copy only told the clock; the real-time process opens the rig.
+            driver.close()
+        elif driver.state is State.UNCONFIGURED:
             driver.configure()
         sinks: list[BlockConsumer] = []
         recorder = None
@@ -294,13 +336,23 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
         if progress is not None:
             sinks.append(progress)
         sinks.extend(consumers)
-        loop = DriveLoop(rig, driver, supervisor=supervisor, clock=clock_obj, consumers=sinks,
-                         metadata=meta)
-        if handle_signals:
-            with abort_on_signals(loop.supervisor):
-                result = loop.run(setpoints, join=join)
+        if process == "separate":
+            sup = supervisor or Supervisor(rig)
+            with contextlib.ExitStack() as stack:
+                runner = stack.enter_context(RealtimeRunner(rig, clock=clock_obj))
+                clock_kind = runner.child_info["clock"]
+                if handle_signals:
+                    stack.enter_context(abort_on_signals(sup))
+                result = runner.run(setpoints, sinks, join=join, metadata=meta, abort_source=sup)
         else:
-            result = loop.run(setpoints, join=join)
+            loop = DriveLoop(rig, driver, supervisor=supervisor, clock=clock_obj,
+                             consumers=sinks, metadata=meta)
+            clock_kind = loop.clock.kind
+            if handle_signals:
+                with abort_on_signals(loop.supervisor):
+                    result = loop.run(setpoints, join=join)
+            else:
+                result = loop.run(setpoints, join=join)
     finally:
         if own:
             try:
@@ -334,10 +386,11 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
         samples=result.drive_samples_played,
         ramp_in_s=result.ramp_in_samples / fs,
         ramp_out_s=result.ramp_out_samples / fs,
-        clock=clock_obj.kind,
+        clock=clock_kind,
         consumer_errors=result.consumer_errors,
         join=result.join,
         join_in_s=result.join_in_samples / fs,
         join_out_s=result.join_out_samples / fs,
         static_load_n=np.asarray(result.static_load_n, dtype=float).copy(),
+        process=process,
     )

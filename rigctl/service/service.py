@@ -23,7 +23,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import signal
-import sys
 import threading
 import time
 from collections import OrderedDict
@@ -144,8 +143,10 @@ class RigService:
             msg = (f"rigctl serve: {name}: stopping; a moving rig ramps to home first"
                    if first else f"rigctl serve: {name}: still ramping to home; the ramp is "
                    "not skipped")
+            # logging's handler lock is re-entrant, so a signal arriving while
+            # this thread logs does not deadlock; the CLI shows warnings on stderr
             with contextlib.suppress(OSError, ValueError):
-                print(msg, file=sys.stderr, flush=True)
+                _log.warning(msg)
 
         for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, handler)

@@ -124,12 +124,15 @@ def run_case(job: dict[str, Any]) -> dict[str, Any]:
     case = Case(tuple(tuple(x) for x in job["levels"]))
     base = load_rig_config(env={})
     rig = case.rig(base)
-    rig = rig.model_validate({**rig.model_dump(), "monitoring": {"enabled": False}})
-    tol = rig.iteration.tolerance_pct
     out: dict[str, Any] = {"index": job["index"], "case": case.name, "road": job["road"],
                            "updates": {}}  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="rigctl-matrix-") as d:
         tmp = Path(d)
+        # Each case is a simulated rig of its own: its own rig lock, so that the
+        # cases run side by side (one lock per rig name would serialise them).
+        rig = rig.model_validate({**rig.model_dump(), "monitoring": {"enabled": False},
+                                  "service": {**rig.service.model_dump(), "lock_dir": str(tmp)}})
+        tol = rig.iteration.tolerance_pct
         road_class, speed, road_seed = job["road"]
         try:
             target = make_target(tmp / "target.mcap", road_class, speed, road_seed,
