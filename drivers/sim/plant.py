@@ -189,7 +189,13 @@ class SimulatedRig:
         self._one_t = np.zeros(1)
         self._home = tuple(self.home_m.tolist())
         self._stops = tuple(self.end_stop_m.tolist())
-        self._y0b = self._y0 + self.sensors.offset  # true value plus the sensor offsets
+        gain = self.sensors.gain
+        if np.any(gain != 1.0):
+            # a mis-wired or mis-scaled sensor: its reading rows scaled (a copy:
+            # the linear model's matrices are the truth, shared)
+            self._cy = self._cy * gain[:, None]
+        # true value (times the sensor gains) plus the sensor offsets
+        self._y0b = gain * self._y0 + self.sensors.offset
 
     @property
     def time_s(self) -> float:

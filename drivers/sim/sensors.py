@@ -201,6 +201,9 @@ class SensorChain:
     ----------
     offset : numpy.ndarray, shape (n_channels,)
         Constant offsets (channel units); the plant adds them with the true values.
+    gain : numpy.ndarray, shape (n_channels,)
+        Factors on the true values (1: a correctly calibrated sensor); the
+        plant scales its readings by them before adding the offsets.
     """
 
     def __init__(self, rig: RigConfig, settings: SimSettings, rng: np.random.Generator) -> None:
@@ -215,6 +218,7 @@ class SensorChain:
         scale = settings.noise_scale
         self.noise_std = np.zeros(n)
         self.offset = np.zeros(n)
+        self.gain = np.ones(n)
         lo = np.full(n, -np.inf)
         hi = np.full(n, np.inf)
         lsb = np.zeros(n)
@@ -225,6 +229,7 @@ class SensorChain:
                 std = DEFAULT_NOISE_STD.get(c.kind, 0.0)
             self.noise_std[i] = std * scale
             self.offset[i] = s.offset if s is not None else 0.0
+            self.gain[i] = s.gain if s is not None else 1.0
             bits = s.bits if s is not None and s.bits is not None else settings.default_bits
             if c.range is not None:
                 lo[i], hi[i] = c.range

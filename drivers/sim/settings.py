@@ -43,6 +43,9 @@ In a rig file::
     [driver.settings.sensors.rear_actuator]
     noise_std = 1e-4          # m: a noisy position transducer (0.1 mm RMS)
 
+    [driver.settings.sensors.rear_lvdt]
+    gain = -1.0               # wired the wrong way round (2.0: mis-scaled)
+
     [[driver.settings.faults]]
     kind = "dropout"
     channel = "middle_load"
@@ -287,6 +290,18 @@ class SensorSettings(_Model):
     noise_std: float | None = Field(None, ge=0, le=1e9,
                                     description="white noise std, channel unit")
     offset: float = Field(0.0, ge=-1e9, le=1e9, description="constant offset, channel unit")
+    gain: float = Field(
+        1.0, ge=-100.0, le=100.0,
+        description="factor on the true value (a sensor wired with the wrong sign: -1, "
+        "mis-scaled: 2); non-zero. What rigctl is told (the channel's unit) does not change, "
+        "as with a wrong calibration on a real rig")
+
+    @field_validator("gain")
+    @classmethod
+    def _gain(cls, v: float) -> float:
+        if v == 0:
+            raise ValueError("a sensor gain must be non-zero")
+        return v
     bits: int | None = Field(None, ge=0, le=32, description="ADC bits over the range; 0 = none")
     measures: Literal["axle_accel", "post_accel", "tyre_force"] | None = Field(
         None,

@@ -210,13 +210,14 @@ class CommandHandlers:
             return False, f"pre-flight refused {name}: {exc}", None
 
     def cmd_home(self, req: Request) -> tuple:
-        return self._play_job(req, "home", home_drive(self.rig), {}, None)
+        return self._play_job(req, "home", home_drive(self.rig, source="service home"), {}, None)
 
     def cmd_jog(self, req: Request) -> tuple:
         offsets = req.body.get("positions_m")
         dwell = optional_number(req.body, "dwell_s", 0.0, 60.0, 0.5)
         assert dwell is not None
-        drive = jog_drive(self.rig, offsets if isinstance(offsets, dict) else {}, dwell)
+        drive = jog_drive(self.rig, offsets if isinstance(offsets, dict) else {}, dwell,
+                          source="service jog")
         args = {"positions_m": offsets, "dwell_s": dwell}
         try:
             return self._play_job(req, "jog", drive, args, None)
