@@ -90,6 +90,12 @@ COMMANDS: tuple[Command, ...] = (
     Command("assess", "assess", "road-friendliness measures of a run's wheel forces (DLC, peaks, "
             "fourth power)"),
     Command("test", "rigtest", "standard tests on the rig (bounce)"),
+    Command("check", "bringup", "bring-up check: a small slow step on each actuator; signs, "
+            "scales and latency of every channel"),
+    Command("zero", "bringup", "measure the offsets at rest (LVDT offsets, static wheel loads)"),
+    Command("jog", "bringup", "move one actuator to a position and back, velocity-limited, "
+            "supervised"),
+    Command("home", "bringup", "ramp every actuator to home, velocity-limited, supervised"),
     Command("serve", "serve", "run the rig as a service: hold it supervised at rest, take "
             "commands over Zenoh"),
     Command("recover", "recover", "rebuild a valid MCAP file from a broken one"),

@@ -19,10 +19,11 @@ response is judged against independent expectations
   ``SIGNIFICANT`` times its noise at rest;
 * with a vehicle on, the LVDT of the actuator's axle (``kind = "lvdt"``, its
   name containing the actuator's name, as in ``docs/conventions.md``) reads
-  less: its change per metre of step, against the configured vehicle
-  model's static value (:func:`rigctl.vehicle.response.wheel_to_deflection`
-  at 0 Hz), has the model's sign and lies within ``lvdt_tolerance`` of it
-  (relative).
+  less: its change per metre of step, against the expected static value
+  given by the caller (the CLI takes the configured vehicle model's,
+  :func:`rigctl.vehicle.response.wheel_to_deflection` at 0 Hz), has its
+  sign and lies within ``lvdt_tolerance`` of it (relative); without one,
+  within (-1, 0).
 """
 
 from __future__ import annotations
@@ -131,20 +132,6 @@ def _lvdt_of(rig: RigConfig, name: str) -> int | None:
     return hits[0] if len(hits) == 1 else None
 
 
-def _expected_lvdt_ratio(rig: RigConfig, actuator: str) -> float | None:
-    """The configured vehicle's static deflection of the actuator's axle per
-    metre of its post (None without a vehicle model or an axle name)."""
-    from rigctl.vehicle.model import PitchPlaneModel
-    from rigctl.vehicle.params import AXLES
-    from rigctl.vehicle.response import wheel_to_deflection
-
-    if rig.vehicle is None or actuator not in AXLES:
-        return None
-    i = AXLES.index(actuator)
-    g = wheel_to_deflection(PitchPlaneModel.from_config(rig.vehicle), [0.0])
-    return float(g[i, i, 0].real)
-
-
 def _latency_s(setpoint: np.ndarray, position: np.ndarray, fs: float, max_s: float) -> float:
     """The delay (s) within ``[0, 2 max_s]`` that minimises the residual of
     ``position(t) = g setpoint(t - delay)`` (least-squares ``g`` per delay)."""
@@ -164,7 +151,8 @@ def _latency_s(setpoint: np.ndarray, position: np.ndarray, fs: float, max_s: flo
 
 def judge_step(rig: RigConfig, actuator: int, step_m: float, response: TimeHistory,
                drive: TimeHistory, *, vehicle: bool = True, position_tolerance: float = 0.2,
-               lvdt_tolerance: float = 0.5, max_latency_s: float = 0.05) -> ActuatorCheck:
+               lvdt_tolerance: float = 0.5, max_latency_s: float = 0.05,
+               lvdt_expected: float | None = None) -> ActuatorCheck:
     """Judge the response to :func:`check_drive`; see the module docstring.
 
     Parameters
@@ -173,6 +161,8 @@ def judge_step(rig: RigConfig, actuator: int, step_m: float, response: TimeHisto
         Every measured channel, row 0 at the drive's sample 0.
     vehicle : bool
         A vehicle stands on the posts: judge the load cells and LVDTs.
+    lvdt_expected : float, optional
+        The LVDT's expected static change per metre of step.
     """
     act = rig.actuators[actuator]
     fs = rig.sample_rate_hz
@@ -217,7 +207,7 @@ def judge_step(rig: RigConfig, actuator: int, step_m: float, response: TimeHisto
             name = rig.channels[lv].name
             d, _ = change(name)
             r = d / step_m
-            want = _expected_lvdt_ratio(rig, act.name)
+            want = lvdt_expected
             if want is None or want == 0:
                 out.findings.append(Finding(name, "lvdt", r, "(-1, 0)", -1 < r < 0))
             else:
@@ -229,6 +219,7 @@ def judge_step(rig: RigConfig, actuator: int, step_m: float, response: TimeHisto
 
 def check_rig(rig: RigConfig, *, fraction: float = 0.05, vehicle: bool = True,
               clock: str | None = None, driver: RigDriver | None = None,
+              lvdt_expected: dict[str, float] | None = None,
               **tolerances: float) -> CheckResult:
     """Step each actuator by ``fraction`` of its stroke and judge the response.
 
@@ -242,6 +233,8 @@ def check_rig(rig: RigConfig, *, fraction: float = 0.05, vehicle: bool = True,
         As :func:`rigctl.runtime.play.play_drive`.
     driver : RigDriver, optional
         A driver to reuse; default one made (and closed) per step.
+    lvdt_expected : dict, optional
+        Actuator name -> its LVDT's expected static change per metre of step.
     **tolerances
         ``position_tolerance``, ``lvdt_tolerance``, ``max_latency_s`` of
         :func:`judge_step`.
@@ -267,11 +260,15 @@ def check_rig(rig: RigConfig, *, fraction: float = 0.05, vehicle: bool = True,
         res = play_drive(rig, d, clock=clock, driver=driver,
                          metadata={"command": "rigctl check"})
         if res.tripped:
-            c = ActuatorCheck(rig.actuators[j].name, step,
-                              tripped=res.trip.message if res.trip else "tripped")
+            tr = res.trip
+            why = "tripped" if tr is None else (
+                f"{tr.reason}" + (f" on {tr.channel}" if tr.channel else "") + f": {tr.message}")
+            c = ActuatorCheck(rig.actuators[j].name, step, tripped=why)
             checks.append(c)
             break  # a tripped rig is not stepped again
-        c = judge_step(rig, j, step, res.response, d, vehicle=vehicle, **tolerances)
+        c = judge_step(rig, j, step, res.response, d, vehicle=vehicle,
+                       lvdt_expected=(lvdt_expected or {}).get(rig.actuators[j].name),
+                       **tolerances)
         logger.info("check %s: %s", c.actuator, "ok" if c.ok else "MISMATCH")
         checks.append(c)
     return CheckResult(checks, vehicle)

@@ -12,20 +12,17 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
-
-import numpy as np
 
 from rigctl.runtime.moves import HOME_HOLD_S, MAX_DWELL_S, home_drive, jog_drive
 from rigctl.runtime.record import McapRecorder
 
 if TYPE_CHECKING:
-    from rigctl.config import RigConfig
     from rigctl.runtime.loop import RunInfo
 
-__all__ = ["HOME_HOLD_S", "MAX_DWELL_S", "Job", "ServiceRecorder", "home_drive", "jog_drive"]  # moves re-exported
+__all__ = ["HOME_HOLD_S", "MAX_DWELL_S", "Job", "ServiceRecorder", "home_drive", "jog_drive"]
 
 
 @dataclass
