@@ -200,6 +200,9 @@ def analyse_bounce(
     h = played.response
     fs = h.sample_rate
     names = [a.name for a in rig.actuators]
+    if played.static_load_n is None:
+        raise InputError("the played bounce drive carries no static loads (N): the wheel "
+                         "forces need them")
     static = {n: float(v) for n, v in zip(names, played.static_load_n, strict=True)}
     complete = [k for k, e in enumerate(drive.end_rows) if e <= h.n_samples]
     if not complete:

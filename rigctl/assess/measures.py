@@ -199,5 +199,6 @@ def assess_wheel_forces(
         axles=axles, freq_hz=f, psd_n2_hz=psd, duration_s=forces.duration_s,
         static_source=forces.static_source, accel_source=dict(forces.accel_source),
         platen_kg={a: float(m) for a, m in zip(forces.axles, forces.platen_kg, strict=True)},
-        body_band_hz=tuple(body_band_hz), wheel_hop_band_hz=tuple(wheel_hop_band_hz),
+        body_band_hz=(body_band_hz[0], body_band_hz[1]),
+        wheel_hop_band_hz=(wheel_hop_band_hz[0], wheel_hop_band_hz[1]),
     )

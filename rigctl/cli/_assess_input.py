@@ -93,8 +93,9 @@ def _recording(path: Path, rig: RigConfig) -> AssessInput:
     return AssessInput(history, rig, static, f"recording {path}")
 
 
-def load_assess_input(path: str | Path, rig: RigConfig) -> AssessInput:
-    """A session directory (its best iteration; its own rig) or a recording (``rig``).
+def load_assess_input(path: str | Path, rig: RigConfig | None) -> AssessInput:
+    """A session directory (its best iteration; its own rig) or a recording (``rig``,
+    required for one).
 
     Raises
     ------
@@ -106,4 +107,6 @@ def load_assess_input(path: str | Path, rig: RigConfig) -> AssessInput:
         raise InputError(f"{p}: no such session or recording")
     if p.is_dir():
         return load_session_run(p)
+    if rig is None:
+        raise InputError(f"{p}: a recording needs the rig configuration")
     return _recording(p, rig)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -218,7 +218,7 @@ def _from_road(args: argparse.Namespace) -> int:
     profile = load_profile(
         args.profile, length_m=args.length_m, seed=args.seed, spacing_m=args.spacing_m
     )
-    detrend = args.detrend or ("mean" if iso else "parabola")
+    detrend: Literal["parabola", "mean", "none"] = args.detrend or ("mean" if iso else "parabola")
     model = PitchPlaneModel.from_config(vehicle)
     speed = args.speed_kmh / 3.6
     target, drive = target_from_road(

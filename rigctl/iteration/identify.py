@@ -99,7 +99,7 @@ class IdentifySettings:
     # The defaults are the configuration's (rigctl.config.IdentifyConfig), so
     # that the two cannot disagree.
     level_rms_m: float = _DEFAULTS.level_rms_m
-    band_hz: tuple[float, float] = tuple(_DEFAULTS.band_hz)
+    band_hz: tuple[float, float] = _DEFAULTS.band_hz
     duration_s: float = _DEFAULTS.duration_s
     spectrum: str = _DEFAULTS.spectrum
     signal: str = _DEFAULTS.signal
@@ -111,7 +111,7 @@ class IdentifySettings:
     @classmethod
     def from_config(cls, config: IdentifyConfig, **changes: Any) -> IdentifySettings:
         """From the rig configuration, with ``changes`` (``None`` values ignored)."""
-        base = {
+        base: dict[str, Any] = {
             "level_rms_m": config.level_rms_m, "band_hz": tuple(config.band_hz),
             "duration_s": config.duration_s, "spectrum": config.spectrum,
             "signal": config.signal, "segment_s": config.segment_s,

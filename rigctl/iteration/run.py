@@ -272,7 +272,7 @@ class _Runner:
             candidates["frf"] = it.frf_initial_drive()
         if choice == "model" or (choice == "auto" and model is not None):
             candidates["model"] = model  # type: ignore[assignment]
-        results: dict[str, tuple[TimeHistory, Any, dict[str, Any]]] = {}
+        results: dict[str, tuple[TimeHistory, Any, dict[str, dict[str, float]] | None]] = {}
         clips: dict[str, list[dict[str, Any]]] = {}
         for name, d in candidates.items():
             d, clips[name] = self.limit(d, 1)
@@ -281,12 +281,12 @@ class _Runner:
             results[name] = (d, played, m)
             if played.tripped:
                 break
-        ok = {n: r for n, r in results.items() if r[2] is not None}
+        ok = {n: r[2] for n, r in results.items() if r[2] is not None}
         if ok:
-            chosen = min(ok, key=lambda n: max(v["rms_error_pct"] for v in ok[n][2].values()))
+            chosen = min(ok, key=lambda n: max(v["rms_error_pct"] for v in ok[n].values()))
         else:
             chosen = next(iter(results))
-        info = {
+        info: dict[str, Any] = {
             "choice": choice, "chosen": chosen,
             "first_iteration_rms_error_pct": {
                 n: None if r[2] is None else {c: v["rms_error_pct"] for c, v in r[2].items()}
@@ -485,7 +485,7 @@ def _session_driver(rig: RigConfig, driver: RigDriver | None,
     # A driver made here holds the rig lock for the session (never two processes).
     lock = RigLock(rig, "rigctl iterate").acquire() if own else None
     try:
-        drv = create_driver(rig) if own else driver
+        drv = create_driver(rig) if driver is None else driver
         try:
             play_options["clock"] = clock_for(drv, play_options.get("clock"))
             yield drv

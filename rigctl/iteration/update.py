@@ -59,6 +59,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -190,6 +191,8 @@ class DriveIterator:
         self._weights: dict[int, np.ndarray | None] = {}
         self.target = target
         self.frf = frf.select(outputs=list(target.names), inputs=list(drive_channels))
+        # invert_frf's keywords (it checks the method named by the settings).
+        opts: dict[str, Any]
         opts = {"method": settings.inverse, "regularisation": settings.regularisation,
                 "condition_limit": settings.condition_limit, "band_hz": settings.band_hz}
         self.inverse_options = opts

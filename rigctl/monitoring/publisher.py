@@ -394,6 +394,7 @@ class Monitor:
 
     def _describe_abort(self, sample: zenoh.Sample, details: dict[str, Any],
                         sup: Supervisor | None, abort_error: str | None) -> None:
+        read_error: str | None
         try:
             payload = sample.payload.to_bytes()
         except Exception as exc:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, overload
 
 from rigctl.monitoring.abort import json_bounds_problem
 
@@ -149,6 +149,12 @@ def optional_str(obj: dict[str, Any], key: str, limit: int = MAX_TEXT,
     return _printable(value, limit)
 
 
+@overload
+def optional_number(obj: dict[str, Any], key: str, lo: float, hi: float,
+                    default: float) -> float: ...
+@overload
+def optional_number(obj: dict[str, Any], key: str, lo: float, hi: float,
+                    default: None = None) -> float | None: ...
 def optional_number(obj: dict[str, Any], key: str, lo: float, hi: float,
                     default: float | None = None) -> float | None:
     """A finite number field within ``[lo, hi]``, or ``default`` when absent.

@@ -21,6 +21,7 @@ the session and releases the lock.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import signal
 import sys
@@ -119,7 +120,7 @@ class RigService:
             for command in COMMANDS:
                 key = api_key(self.keys.prefix, command)
                 self._queryables.append(session.declare_queryable(
-                    key, lambda q, c=command: self._on_query(c, q)))
+                    key, functools.partial(self._on_query, command)))
             self.zero = measure_rest(self.runner.hold, rig.service.zero_frames,
                                      rig.service.hold_period_s)
             self._set_state("holding", "rig zeroed and held at rest")
@@ -263,7 +264,7 @@ class RigService:
         try:
             job.result = to_jsonable(job.work(job))
             trip = (job.result or {}).get("trip") or {}
-            job.status = {"abort": "aborted", "trip": "tripped"}.get(trip.get("type"), "done")
+            job.status = {"abort": "aborted", "trip": "tripped"}.get(trip.get("type", ""), "done")
             if job.result and job.result.get("stopped") in ("aborted", "tripped"):
                 job.status = job.result["stopped"]
         except RigctlError as exc:
@@ -324,12 +325,12 @@ class RigService:
                 client = "unknown" if isinstance(req, str) else req.client
                 reply = self.reply(command, True, aborted, {
                     "parse_error": req if isinstance(req, str) else None})
-                summary = {} if isinstance(req, str) else {
+                summary: dict[str, Any] = {} if isinstance(req, str) else {
                     k: v for k, v in req.body.items() if k != "token"}
             elif isinstance(req, str):
                 reply = self.reply(command, False, req)
                 client = "unknown"
-                summary: dict[str, Any] = {"bytes": len(payload)}
+                summary = {"bytes": len(payload)}
             else:
                 client = req.client
                 summary = {k: v for k, v in req.body.items() if k != "token"}

@@ -181,7 +181,7 @@ def describing_update(model: FrequencyResponse, drive: np.ndarray, target: np.nd
     """
     band = tuple(inverse_options["band_hz"])
     r = response - response.mean(axis=0)
-    f, a, fine = _fit(model, drive, r, fs_hz, band)  # type: ignore[arg-type]
+    f, a, fine = _fit(model, drive, r, fs_hz, band)
     H = fine.H
     H *= a.T[:, None, :]  # in place: the fine grid's copy is ours
     coh = fine.coherence

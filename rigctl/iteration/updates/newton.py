@@ -384,7 +384,7 @@ class NewtonModel:
 
     def calibrate(self) -> Calibration:
         """Fit the factors and the hardening to every pair added so far."""
-        if not self._pairs:
+        if not self._pairs or self._lines is None:
             raise InputError("no pair to calibrate the vehicle model from")
         _, _, f = self._lines
         a = self._actuator.interpolate(f, outside="edge").H
