@@ -85,3 +85,13 @@ def test_bad_paths_and_options_exit_2(recording, tmp_path, capsys):
     assert "ending in .html" in capsys.readouterr().err
     assert main(["assess", str(rec), "--config", str(rig), "--iteration", "2"]) == 2
     assert "session directory only" in capsys.readouterr().err
+
+
+def test_a_recording_without_a_rig_configuration_is_refused_by_name(tmp_path):
+    from rigctl.cli._assess_input import load_assess_input
+    from rigctl.errors import InputError
+
+    rec = tmp_path / "run.csv"
+    rec.write_text("t,x\n0,0\n")
+    with pytest.raises(InputError, match=r"run\.csv: a recording needs the rig configuration"):
+        load_assess_input(rec, None)
