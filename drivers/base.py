@@ -420,7 +420,10 @@ class RigDriver:
         )
 
     def exchange_block_speculative(
-        self, setpoints: np.ndarray, values: np.ndarray, timestamps: np.ndarray,
+        self,
+        setpoints: np.ndarray,
+        values: np.ndarray,
+        timestamps: np.ndarray,
         statuses: np.ndarray,
     ) -> object | None:
         """Exchange ``n`` cycles that :meth:`rewind` can take back (``rewind``
@@ -495,9 +498,7 @@ def _import_target(target: str, name: str) -> type[RigDriver]:
     except ModuleNotFoundError as exc:
         missing = exc.name or "?"
         if missing == module_name or module_name.startswith(missing + "."):
-            raise DriverNotFoundError(
-                f"driver {name!r}: module {module_name!r} not found"
-            ) from exc
+            raise DriverNotFoundError(f"driver {name!r}: module {module_name!r} not found") from exc
         raise DriverDependencyError(
             f"driver {name!r} (module {module_name!r}) needs the package {missing!r}, which is "
             f"not installed: {exc}"

@@ -33,7 +33,8 @@ the backend's own means) and subclasses :class:`DriverConformance`::
 and runs pytest. rigctl's own drivers are checked the same way: one factory
 function per backend in ``BACKEND_FACTORIES`` of
 ``tests/drivers/test_conformance.py``. Every test only uses the public
-:class:`drivers.base.RigDriver` interface, exchanging one frame per cycle, the way the drive loop does. What
+:class:`drivers.base.RigDriver` interface, exchanging one frame per cycle, the
+way the drive loop does. What
 the driver declares in its :class:`drivers.base.Capabilities` is checked too
 (virtual time, rewind, hardware timing, state snapshots); a capability it does
 not declare is skipped.
@@ -334,9 +335,15 @@ class DriverConformance:
         time.sleep(0.05)  # 50 periods of wall time: a virtual-time rig must not notice
         _, after, _ = run_cycles(d, home)
         steps = np.diff(np.concatenate([before, after]))
-        np.testing.assert_allclose(steps, d.period_s, rtol=1e-6, err_msg=(
-            "a virtual-time driver's frames must be one period apart per exchange, whatever "
-            "the wall clock did"))
+        np.testing.assert_allclose(
+            steps,
+            d.period_s,
+            rtol=1e-6,
+            err_msg=(
+                "a virtual-time driver's frames must be one period apart per exchange, whatever "
+                "the wall clock did"
+            ),
+        )
 
     def test_a_hardware_timed_driver_paces_the_exchange(self, backend: Backend) -> None:
         d = backend.driver
@@ -351,7 +358,8 @@ class DriverConformance:
         # The loop does not sleep for such a driver: its exchange must wait for
         # the hardware, or the rig would be driven faster than real time.
         assert elapsed >= 0.5 * n * d.period_s, (
-            f"{n} exchanges took {elapsed:.4f} s, under half of {n} periods: not paced")
+            f"{n} exchanges took {elapsed:.4f} s, under half of {n} periods: not paced"
+        )
 
     def test_rewind_takes_a_speculative_block_back(self, backend: Backend) -> None:
         d = backend.driver

@@ -69,9 +69,18 @@ class RigClient:
         ``"cert:<CN>"`` of this client's certificate, when several are connected.
     """
 
-    def __init__(self, connect: Sequence[str], prefix: str, *, client: str = "rigctl-client",
-                 timeout_s: float = 5.0, user: str | None = None, password: str | None = None,
-                 tls: Any = None, identity: str = "") -> None:
+    def __init__(
+        self,
+        connect: Sequence[str],
+        prefix: str,
+        *,
+        client: str = "rigctl-client",
+        timeout_s: float = 5.0,
+        user: str | None = None,
+        password: str | None = None,
+        tls: Any = None,
+        identity: str = "",
+    ) -> None:
         self.connect_endpoints = list(connect)
         self.prefix = prefix.strip("/")
         self.client = client
@@ -112,14 +121,15 @@ class RigClient:
             return self
         # Client mode: opening fails when no endpoint accepts the session (a
         # wrong password, no service), where a peer would wait and retry.
-        cfg = build_zenoh_config(mode="client", listen=[], connect=self.connect_endpoints,
-                                 **self._auth)
+        cfg = build_zenoh_config(
+            mode="client", listen=[], connect=self.connect_endpoints, **self._auth
+        )
         try:
             self._session = zenoh.open(cfg)
         except zenoh.ZError as exc:
             raise ServiceUnavailable(
-                f"cannot connect to {', '.join(self.connect_endpoints)}: "
-                f"{zenoh_error_message(exc)}") from None
+                f"cannot connect to {', '.join(self.connect_endpoints)}: {zenoh_error_message(exc)}"
+            ) from None
         return self
 
     def close(self) -> None:
@@ -143,9 +153,15 @@ class RigClient:
 
     # -- requests --------------------------------------------------------------------
 
-    def request(self, command: str, body: Mapping[str, Any] | None = None, *,
-                attachment: bytes | None = None, payload: bytes | None = None,
-                timeout_s: float | None = None) -> dict[str, Any]:
+    def request(
+        self,
+        command: str,
+        body: Mapping[str, Any] | None = None,
+        *,
+        attachment: bytes | None = None,
+        payload: bytes | None = None,
+        timeout_s: float | None = None,
+    ) -> dict[str, Any]:
         """Send one request and return the whole reply (accepted or not).
 
         ``payload`` sends raw bytes instead of ``body`` (to test the service).
@@ -173,8 +189,10 @@ class RigClient:
                     return json.loads(reply.ok.payload.to_bytes())
                 except ValueError as exc:
                     raise ServiceUnavailable(f"{key}: unreadable reply: {exc}") from None
-        raise ServiceUnavailable(f"no reply on {key} within {t:g} s (is `rigctl serve` running "
-                                 f"and reachable on {', '.join(self.connect_endpoints)}?)")
+        raise ServiceUnavailable(
+            f"no reply on {key} within {t:g} s (is `rigctl serve` running "
+            f"and reachable on {', '.join(self.connect_endpoints)}?)"
+        )
 
     def call(self, command: str, body: Mapping[str, Any] | None = None, **kwargs: Any) -> Any:
         """:meth:`request`, then the reply's ``result``; a refusal raises
@@ -194,8 +212,9 @@ class RigClient:
         self.lease_timeout_s = float(result["timeout_s"])
         if renew:
             self._stop.clear()
-            self._renewer = threading.Thread(target=self._renew_loop, name="rigctl-lease",
-                                             daemon=True)
+            self._renewer = threading.Thread(
+                target=self._renew_loop, name="rigctl-lease", daemon=True
+            )
             self._renewer.start()
         return result
 
@@ -231,15 +250,17 @@ class RigClient:
     def drives(self) -> list[dict[str, Any]]:
         return self.call("drives/list")["drives"]
 
-    def upload(self, path: str | Path, name: str | None = None,
-               join: str | None = None) -> dict[str, Any]:
+    def upload(
+        self, path: str | Path, name: str | None = None, join: str | None = None
+    ) -> dict[str, Any]:
         """Upload a drive (or target) file; the result says whether it passes pre-flight."""
         p = Path(path)
         body: dict[str, Any] = {"name": name or p.name}
         if join:
             body["join"] = join
-        return self.call("drives/put", body, attachment=p.read_bytes(),
-                         timeout_s=max(self.timeout_s, 30.0))
+        return self.call(
+            "drives/put", body, attachment=p.read_bytes(), timeout_s=max(self.timeout_s, 30.0)
+        )
 
     def play(self, drive: str, join: str | None = None) -> str:
         """Queue a play of an uploaded drive; returns the job id."""

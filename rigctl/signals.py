@@ -374,6 +374,7 @@ class TimeHistory:
     def slice(self, t_start: float | None = None, t_stop: float | None = None) -> TimeHistory:
         """Samples with ``t_start <= t < t_stop`` (s, on the record's own time
         axis, which begins at :attr:`start_time`)."""
+
         def to_index(t: float | None, default: int) -> int:
             if t is None:
                 return default

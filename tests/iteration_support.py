@@ -45,9 +45,26 @@ def make_short_target(path: Path, *, length_m: float = 500.0, seed: int = 2) -> 
     """A ~27 s class C target at 85 km/h from `rigctl target from-road`."""
     from rigctl.cli import main
 
-    rc = main(["target", "from-road", "iso8608:C", "--speed-kmh", "85", "--length-m",
-               str(length_m), "--seed", str(seed), "--settle-s", "3", "--wavelength-m",
-               "1.5,100", "-o", str(path), "--json"])
+    rc = main(
+        [
+            "target",
+            "from-road",
+            "iso8608:C",
+            "--speed-kmh",
+            "85",
+            "--length-m",
+            str(length_m),
+            "--seed",
+            str(seed),
+            "--settle-s",
+            "3",
+            "--wavelength-m",
+            "1.5,100",
+            "-o",
+            str(path),
+            "--json",
+        ]
+    )
     assert rc == 0
     return path
 
@@ -65,24 +82,37 @@ def second_order_frf(fs: float = 200.0, seconds: float = 8.0) -> FrequencyRespon
     H = np.empty((2, 2, f.size), dtype=complex)
     H[0, 0], H[1, 1] = mode(2.0), mode(5.0)
     H[0, 1], H[1, 0] = 0.2 * mode(2.0), 0.2 * mode(5.0)
-    return FrequencyResponse(f, H, np.ones((2, f.size)), DRIVES, LVDTS, "model",
-                             {"segment_length": n, "sample_rate_hz": fs})
+    return FrequencyResponse(
+        f,
+        H,
+        np.ones((2, f.size)),
+        DRIVES,
+        LVDTS,
+        "model",
+        {"segment_length": n, "sample_rate_hz": fs},
+    )
 
 
 def plant(frf: FrequencyResponse, gain: float = 1.0):
     """``play(drive) -> response`` of the linear plant ``gain * H``."""
 
     def play(drive: TimeHistory) -> TimeHistory:
-        y = apply_frequency_response(drive.samples, drive.sample_rate, gain * frf.H,
-                                     freq_hz=frf.freq_hz)
-        return TimeHistory(drive.sample_rate, [Channel(n, "m", "lvdt") for n in LVDTS], y,
-                           start_time=drive.start_time)
+        y = apply_frequency_response(
+            drive.samples, drive.sample_rate, gain * frf.H, freq_hz=frf.freq_hz
+        )
+        return TimeHistory(
+            drive.sample_rate,
+            [Channel(n, "m", "lvdt") for n in LVDTS],
+            y,
+            start_time=drive.start_time,
+        )
 
     return play
 
 
-def band_limited_noise(fs: float, seconds: float, band_hz: tuple[float, float],
-                       seed: int) -> np.ndarray:
+def band_limited_noise(
+    fs: float, seconds: float, band_hz: tuple[float, float], seed: int
+) -> np.ndarray:
     """Two columns of seeded Gaussian noise with only ``band_hz`` content (unscaled)."""
     rng = np.random.default_rng(seed)
     n = round(fs * seconds)
@@ -101,7 +131,7 @@ def band_limited_target(fs: float = 200.0, seconds: float = 40.0, seed: int = 1)
     env = np.ones(n)
     q, k = round(1.5 * fs), round(2 * fs)
     env[:q] = 0.0
-    env[q:q + k] = np.sin(np.linspace(0, np.pi / 2, k)) ** 2
-    env[-(q + k):] = env[:q + k][::-1]
+    env[q : q + k] = np.sin(np.linspace(0, np.pi / 2, k)) ** 2
+    env[-(q + k) :] = env[: q + k][::-1]
     x = 0.01 * x * env[:, None] / x.std()
     return TimeHistory(fs, [Channel(n, "m", "lvdt") for n in LVDTS], x)

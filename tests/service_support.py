@@ -39,8 +39,9 @@ def write_drive(path: Path, duration_s: float, amp: float = 0.01, f: float = 2.0
     return path
 
 
-def write_rig(path: Path, folder: Path, port: int, *, lease_s: float = 1.0,
-              extra: str = "") -> Path:
+def write_rig(
+    path: Path, folder: Path, port: int, *, lease_s: float = 1.0, extra: str = ""
+) -> Path:
     path.write_text(
         "[monitoring]\n"
         f'listen = ["tcp/127.0.0.1:{port}"]\n'
@@ -66,8 +67,13 @@ class Service:
         self.out = folder / "serve.out"
         self.err = folder / "serve.err"
         with open(self.out, "wb") as out, open(self.err, "wb") as err:
-            self.proc = subprocess.Popen([*RIGCTL, "serve", "--config", str(config), *args],
-                                         stdout=out, stderr=err, env=env, cwd=folder)
+            self.proc = subprocess.Popen(
+                [*RIGCTL, "serve", "--config", str(config), *args],
+                stdout=out,
+                stderr=err,
+                env=env,
+                cwd=folder,
+            )
 
     def wait_ready(self, timeout_s: float = 60.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -110,8 +116,9 @@ def wait_status(client: RigClient, pred, timeout_s: float = 30.0) -> dict:
         time.sleep(0.05)
 
 
-def wait_running(client: RigClient, job: str, after_s: float = 0.0,
-                 timeout_s: float = 30.0) -> dict:
+def wait_running(
+    client: RigClient, job: str, after_s: float = 0.0, timeout_s: float = 30.0
+) -> dict:
     """Until ``job`` runs and its drive has begun (the ramp in is over, plus ``after_s``)."""
     deadline = time.monotonic() + timeout_s
     while True:
@@ -123,5 +130,3 @@ def wait_running(client: RigClient, job: str, after_s: float = 0.0,
         time.sleep(0.02)
     time.sleep(1.2 + after_s)  # the ramp in of a drive from rest at home takes ramp_min_time_s
     return client.status(job)["job"]
-
-

@@ -21,12 +21,19 @@ ALLOWED = {
     "rigctl.road": CORE | {"rigctl.dsp", "rigctl.vehicle"},
     "rigctl.runtime": CORE | {"rigctl.config", "drivers", "rigctl.io"},
     "rigctl.monitoring": CORE | {"rigctl.config", "rigctl.io", "rigctl.runtime"},
-    "rigctl.iteration": CORE | {"rigctl.config", "drivers", "rigctl.dsp", "rigctl.io",
-                                "rigctl.vehicle", "rigctl.runtime"},
-    "rigctl.assess": CORE | {"rigctl.config", "rigctl.dsp", "rigctl.io", "rigctl.vehicle",
-                             "rigctl.runtime"},
-    "rigctl.service": CORE | {"rigctl.config", "drivers", "rigctl.io", "rigctl.runtime",
-                              "rigctl.monitoring", "rigctl.iteration"},
+    "rigctl.iteration": CORE
+    | {"rigctl.config", "drivers", "rigctl.dsp", "rigctl.io", "rigctl.vehicle", "rigctl.runtime"},
+    "rigctl.assess": CORE
+    | {"rigctl.config", "rigctl.dsp", "rigctl.io", "rigctl.vehicle", "rigctl.runtime"},
+    "rigctl.service": CORE
+    | {
+        "rigctl.config",
+        "drivers",
+        "rigctl.io",
+        "rigctl.runtime",
+        "rigctl.monitoring",
+        "rigctl.iteration",
+    },
     "rigctl.client": CORE | {"rigctl.config", "rigctl.monitoring"},
 }
 

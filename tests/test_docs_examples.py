@@ -38,8 +38,15 @@ def _run(code: str, cwd: Path) -> subprocess.CompletedProcess:
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     script = cwd / "example.py"
     script.write_text(code, encoding="utf-8")
-    return subprocess.run([sys.executable, str(script)], cwd=cwd, env=env,
-                          check=False, capture_output=True, text=True, timeout=240)
+    return subprocess.run(
+        [sys.executable, str(script)],
+        cwd=cwd,
+        env=env,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
 
 
 def test_the_page_has_the_two_examples_and_the_printed_output():
@@ -70,8 +77,11 @@ def test_the_monitoring_script_accounts_for_every_block(tmp_path):
     code = [c for k, c in _blocks() if k == "python"][1]
     done = _run(code, tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
-    m = re.fullmatch(r"tripped=False; published (\d+) blocks \((\d+) dropped by the rig\), "
-                     r"received (\d+), dropped here (\d+)\n", done.stdout)
+    m = re.fullmatch(
+        r"tripped=False; published (\d+) blocks \((\d+) dropped by the rig\), "
+        r"received (\d+), dropped here (\d+)\n",
+        done.stdout,
+    )
     assert m, done.stdout
     published, _, received, dropped_here = map(int, m.groups())
     assert published > 100 and received + dropped_here == published

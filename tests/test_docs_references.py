@@ -15,8 +15,18 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Build products, environments and caches: not part of the repository.
-SKIP_DIRS = {".git", ".venv", "venv", "site", "__pycache__", ".pytest_cache", ".ruff_cache",
-             ".hypothesis", "build", "dist"}
+SKIP_DIRS = {
+    ".git",
+    ".venv",
+    "venv",
+    "site",
+    "__pycache__",
+    ".pytest_cache",
+    ".ruff_cache",
+    ".hypothesis",
+    "build",
+    "dist",
+}
 #: The developers' documents (kept outside the repository).
 DEVELOPER_DOCS = ("reference-paper.md", "model-notes.md", "domain.md", "design.md", "style.md")
 OUTSIDE = re.compile(r"\.\./shared|shared/(?:docs|data|hooks)|/work/|\bshared\"\s*/|\"shared\"")
@@ -59,8 +69,13 @@ def _hits(pattern: re.Pattern[str], files: list[Path]) -> list[str]:
 
 def test_the_scan_sees_the_project():
     names = {p.relative_to(ROOT).as_posix() for p in FILES}
-    assert {"README.md", "rigctl/vehicle/__init__.py", "config/rig.toml",
-            "docs/model.md", "tools/bench/iterate.py"} <= names
+    assert {
+        "README.md",
+        "rigctl/vehicle/__init__.py",
+        "config/rig.toml",
+        "docs/model.md",
+        "tools/bench/iterate.py",
+    } <= names
 
 
 def test_nothing_outside_tests_points_at_the_shared_folder():
@@ -109,8 +124,12 @@ def test_relative_links_between_docs_resolve():
 
 def test_the_scan_catches_what_it_forbids(tmp_path):
     """The patterns find the references this test exists to keep out."""
-    samples = ["see ``/work/shared/docs/model-notes.md``", "ROOT.parent / \"shared\" / \"data\"",
-               "../shared/data/rpc3", "(issue 12 item 7)"]
+    samples = [
+        "see ``/work/shared/docs/model-notes.md``",
+        'ROOT.parent / "shared" / "data"',
+        "../shared/data/rpc3",
+        "(issue 12 item 7)",
+    ]
     assert all(OUTSIDE.search(s) or ISSUE.search(s) for s in samples)
     assert not OUTSIDE.search("helpers shared by the subcommands")
     assert not ISSUE.search("a known issue with the valve")

@@ -22,9 +22,12 @@ def _v1_values():
     # As tests/io/data/frf_v1.mcap was written (exact binary fractions).
     f = np.arange(33) * 0.25
     k = np.arange(3 * 2 * 33, dtype=float).reshape(3, 2, 33)
-    return f, (k / 64.0 - 1.0) + 1j * (k / 128.0), (np.arange(99.0).reshape(3, 33) % 8) / 8.0, (
-        k % 16
-    ) / 16.0
+    return (
+        f,
+        (k / 64.0 - 1.0) + 1j * (k / 128.0),
+        (np.arange(99.0).reshape(3, 33) % 8) / 8.0,
+        (k % 16) / 16.0,
+    )
 
 
 def _identification(frf: FrequencyResponse) -> Identification:

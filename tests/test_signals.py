@@ -48,8 +48,12 @@ def test_input_array_is_copied() -> None:
         ((1.0, ["a"], [[1.0, 2.0]]), {}, "samples have 2 columns but 1 channels"),
         ((1.0, ["a"], np.zeros((2, 2, 2))), {}, "samples must be 2-D"),
         ((1.0, ["a"], ["x", "y"]), {}, "samples are not numeric"),
-        ((10.0, ["a"], [1.0, np.nan]), {}, r"channel 'a' has a non-finite sample \(nan\) at "
-                                           r"t = 0.1 s"),
+        (
+            (10.0, ["a"], [1.0, np.nan]),
+            {},
+            r"channel 'a' has a non-finite sample \(nan\) at "
+            r"t = 0.1 s",
+        ),
         ((1.0, ["a"], [1.0]), {"start_time": float("inf")}, "start time must be finite"),
         ((1.0, ["a"], [1.0]), {"start_time": "soon"}, "start time must be a number"),
     ],

@@ -48,7 +48,10 @@ def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
     proc = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(out), str(src)],
-        capture_output=True, text=True, timeout=600, check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
     )
     assert proc.returncode == 0, proc.stderr
     (whl,) = out.glob("rigctl-*.whl")
@@ -120,8 +123,13 @@ def _run_from_wheel(unpacked: Path, cwd: Path, *argv: str) -> subprocess.Complet
         "sys.exit(main(sys.argv[1:]))\n"
     )
     return subprocess.run(
-        [sys.executable, "-S", "-c", code, *argv], cwd=cwd, env=env,
-        capture_output=True, text=True, timeout=300, check=False,
+        [sys.executable, "-S", "-c", code, *argv],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
     )
 
 
@@ -135,9 +143,12 @@ def test_wheel_checks_a_can_rig_file_against_its_own_dbc(unpacked, tmp_path):
     report = json.loads(proc.stdout)
     assert report["valid"] is True and report["driver_class"] == "drivers.can.driver:CanDriver"
     # A DBC that is not there is bad configuration (exit 2), named.
-    rig.write_text(rig.read_text(encoding="utf-8").replace(
-        "[driver.settings]\n", '[driver.settings]\ndbc = "/nonexistent/rig.dbc"\n'),
-        encoding="utf-8")
+    rig.write_text(
+        rig.read_text(encoding="utf-8").replace(
+            "[driver.settings]\n", '[driver.settings]\ndbc = "/nonexistent/rig.dbc"\n'
+        ),
+        encoding="utf-8",
+    )
     proc = _run_from_wheel(unpacked, tmp_path, "config", "check", str(rig))
     assert proc.returncode == 2
     assert "/nonexistent/rig.dbc: DBC file not found" in proc.stderr
@@ -150,8 +161,9 @@ def test_wheel_plays_a_drive_on_the_simulated_rig(unpacked, tmp_path):
     bump = 0.004 * np.sin(np.pi * t / t[-1]) ** 2
     drive = TimeHistory(fs, ["middle_drive", "rear_drive"], np.column_stack([bump, -bump]))
     write_time_history(tmp_path / "drive.csv", drive)
-    proc = _run_from_wheel(unpacked, tmp_path, "play", "drive.csv", "--no-monitor",
-                           "-o", "response.mcap")
+    proc = _run_from_wheel(
+        unpacked, tmp_path, "play", "drive.csv", "--no-monitor", "-o", "response.mcap"
+    )
     assert proc.returncode == 0, proc.stderr
     response = read_time_history(tmp_path / "response.mcap")
     assert response.sample_rate == fs

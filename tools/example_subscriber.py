@@ -122,8 +122,11 @@ def main() -> int:
                 blocks += 1
                 names = [c["name"] for c in header["channels"]]
                 last = " ".join(f"{n}={v:.6g}" for n, v in zip(names, rows[-1], strict=True))
-                print(f"samples seq={seq} t={header['start_time_s']:.3f} s "
-                      f"n={header['n_samples']} {last}", flush=True)
+                print(
+                    f"samples seq={seq} t={header['start_time_s']:.3f} s "
+                    f"n={header['n_samples']} {last}",
+                    flush=True,
+                )
                 if args.count is not None and blocks >= args.count:
                     break
             elif what == "state":
@@ -131,13 +134,18 @@ def main() -> int:
                 print(f"state {st['state']} phase={st.get('phase')}", flush=True)
             elif what == "events":
                 ev = json.loads(payload)
-                print(f"event {ev['type']} reason={ev.get('reason')} "
-                      f"source={ev.get('source')}", flush=True)
+                print(
+                    f"event {ev['type']} reason={ev.get('reason')} source={ev.get('source')}",
+                    flush=True,
+                )
     finally:
         sub.undeclare()
         session.close()
-    print(f"summary blocks={blocks} missing={missing} out_of_order={out_of_order} "
-          f"dropped={dropped[0]}", flush=True)
+    print(
+        f"summary blocks={blocks} missing={missing} out_of_order={out_of_order} "
+        f"dropped={dropped[0]}",
+        flush=True,
+    )
     return 0
 
 

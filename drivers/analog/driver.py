@@ -59,8 +59,9 @@ class AnalogSettings(BaseModel):
         default_factory=dict, description="actuator name -> volts-to-metres calibration"
     )
     terminal_config: Literal["default", "rse", "nrse", "diff", "pseudo_diff"] = "default"
-    buffer_samples: int = Field(10000, ge=2, le=10_000_000,
-                                description="DAQmx task buffer per channel")
+    buffer_samples: int = Field(
+        10000, ge=2, le=10_000_000, description="DAQmx task buffer per channel"
+    )
     prefill_samples: int = Field(4, ge=1, le=10_000, description="AO samples primed before start")
     timeout_s: float = Field(1.0, gt=0, le=60.0, description="DAQmx read/write timeout")
     adc_bits: int = Field(16, ge=0, le=32, description="input resolution (rail detection, sim)")
@@ -72,8 +73,9 @@ def _parse(settings: Mapping[str, Any]) -> AnalogSettings:
     try:
         return AnalogSettings.model_validate(dict(settings))
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, "driver.settings (analog driver)",
-                                                  model=AnalogSettings)) from None
+        raise ConfigError(
+            format_validation_error(exc, "driver.settings (analog driver)", model=AnalogSettings)
+        ) from None
 
 
 class AnalogDriver(RigDriver):

@@ -105,8 +105,9 @@ class CanDriver(RigDriver):
         # moves on the wall clock, so a loop that does not sleep would play
         # the drive faster than real time.
         # python-can's "virtual" bus exists only inside this process.
-        self.capabilities = Capabilities(hardware_timed=s.rig_clock,
-                                         process_bound=s.interface == "virtual")
+        self.capabilities = Capabilities(
+            hardware_timed=s.rig_clock, process_bound=s.interface == "virtual"
+        )
         self.codec = RigCanCodec(
             s.dbc_path(),
             [c.address or c.name for c in rig.channels],

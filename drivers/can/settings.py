@@ -37,23 +37,30 @@ class CanSettings(BaseModel):
 
     interface: str = Field("virtual", min_length=1, description="python-can interface name")
     channel: str | int = Field("rigctl", description="bus channel (can0, a virtual bus name...)")
-    bitrate: int | None = Field(1_000_000, gt=0, le=20_000_000,
-                                description="nominal bit rate (bit/s)")
+    bitrate: int | None = Field(
+        1_000_000, gt=0, le=20_000_000, description="nominal bit rate (bit/s)"
+    )
     bus_options: dict[str, Any] = Field(default_factory=dict, description="extra can.Bus kwargs")
-    dbc: str | None = Field(None, min_length=1,
-                            description="DBC file of the rig's layout (default: the shipped one)")
-    heartbeat_period_s: float = Field(0.01, gt=0, le=10.0,
-                                      description="ControllerHeartbeat period (s)")
+    dbc: str | None = Field(
+        None, min_length=1, description="DBC file of the rig's layout (default: the shipped one)"
+    )
+    heartbeat_period_s: float = Field(
+        0.01, gt=0, le=10.0, description="ControllerHeartbeat period (s)"
+    )
     heartbeat_timeout_s: float | None = Field(
         None, gt=0, le=10.0, description="rig silence that counts as COMM_LOST (default: safety's)"
     )
     connect_timeout_s: float = Field(
-        1.0, ge=0, le=60.0,
-        description="wait for the rig's heartbeat on configure and reset (0: no wait)"
+        1.0,
+        ge=0,
+        le=60.0,
+        description="wait for the rig's heartbeat on configure and reset (0: no wait)",
     )
     rx_timeout_s: float | None = Field(
-        None, gt=0, le=10.0,
-        description="wait for the response to a setpoint (default: 2 periods, >= 5 ms)"
+        None,
+        gt=0,
+        le=10.0,
+        description="wait for the response to a setpoint (default: 2 periods, >= 5 ms)",
     )
     send_timeout_s: float = Field(0.005, ge=0, le=10.0, description="bus send timeout (s)")
     rig_clock: bool = Field(
@@ -80,8 +87,9 @@ def parse_can_settings(settings: dict[str, Any], source: str = "driver.settings"
     try:
         return CanSettings.model_validate(settings)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, f"{source} (can driver)",
-                                                  model=CanSettings)) from None
+        raise ConfigError(
+            format_validation_error(exc, f"{source} (can driver)", model=CanSettings)
+        ) from None
 
 
 def open_bus(settings: CanSettings) -> can.BusABC:

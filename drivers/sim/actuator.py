@@ -40,7 +40,10 @@ def _open_valve(settings: ActuatorSettings, s: np.ndarray) -> np.ndarray:
 
 
 def closed_loop_response(
-    settings: ActuatorSettings, freq_hz: np.ndarray, *, loop_gain: float | None = None,
+    settings: ActuatorSettings,
+    freq_hz: np.ndarray,
+    *,
+    loop_gain: float | None = None,
     include_delay: bool = True,
 ) -> np.ndarray:
     """Complex response of actuator position to command at ``freq_hz`` (Hz),

@@ -60,8 +60,9 @@ class SimDriver(RigDriver):
         # validate everything; configure() then uses this plant.
         self._spare: SimulatedRig | None = SimulatedRig(rig, self.sim_settings)
         cls = type(self)
-        self._plain_exchange = (cls._exchange is SimDriver._exchange
-                                and cls.exchange is RigDriver.exchange)
+        self._plain_exchange = (
+            cls._exchange is SimDriver._exchange and cls.exchange is RigDriver.exchange
+        )
 
     # -- lifecycle hooks --------------------------------------------------------------
 
@@ -81,8 +82,13 @@ class SimDriver(RigDriver):
     def _on_reset(self) -> None:
         plant = self._require_plant()
         step = round(plant.time_s * plant.sample_rate)
-        still = sorted({_LATCHING[f.kind] for f in plant.faults.faults
-                        if f.kind in _LATCHING and f.active(step)})
+        still = sorted(
+            {
+                _LATCHING[f.kind]
+                for f in plant.faults.faults
+                if f.kind in _LATCHING and f.active(step)
+            }
+        )
         if still:
             raise DriverStateError(
                 f"sim: cannot reset while the rig still reports {', '.join(still)}; "
@@ -96,8 +102,9 @@ class SimDriver(RigDriver):
             raise DriverStateError(f"{self.driver_name}: not configured (state {self.state.name})")
         return self.plant
 
-    def inject_fault(self, kind: str, channel: str | None = None, at_s: float | None = None,
-                     **params: Any) -> Fault:
+    def inject_fault(
+        self, kind: str, channel: str | None = None, at_s: float | None = None, **params: Any
+    ) -> Fault:
         """Inject a fault into the plant (see :mod:`drivers.sim.faults`).
 
         Raises
@@ -136,8 +143,7 @@ class SimDriver(RigDriver):
             frame.status = Status.FAULT
             return Status.FAULT
         try:
-            status = self._exchange_block(setpoints, values, timestamps,
-                                          self.state is State.ACTIVE)
+            status = self._exchange_block(setpoints, values, timestamps, self.state is State.ACTIVE)
         except Exception as exc:
             self._enter_fault(f"exchange failed: {type(exc).__name__}: {exc}")
             frame.status = Status.FAULT
@@ -153,7 +159,10 @@ class SimDriver(RigDriver):
         return status
 
     def exchange_block_speculative(
-        self, setpoints: np.ndarray, values: np.ndarray, timestamps: np.ndarray,
+        self,
+        setpoints: np.ndarray,
+        values: np.ndarray,
+        timestamps: np.ndarray,
         statuses: np.ndarray,
     ) -> tuple | None:
         """Exchange ``n`` cycles that :meth:`rewind` can take back (virtual time).
@@ -238,8 +247,9 @@ class SimDriver(RigDriver):
             )
         self.plant = plant
 
-    def _exchange_block(self, setpoints: np.ndarray, values: np.ndarray,
-                        timestamps: np.ndarray, active: bool) -> Status:
+    def _exchange_block(
+        self, setpoints: np.ndarray, values: np.ndarray, timestamps: np.ndarray, active: bool
+    ) -> Status:
         """Backend hook of :meth:`exchange_block`."""
         plant = self._require_plant()
         sp = np.asarray(setpoints, dtype=float)

@@ -128,8 +128,9 @@ class FaultSet:
         self._fs = sample_rate_hz
         self.faults: list[Fault] = []
 
-    def add(self, kind: str, channel: str | None, at_s: float | None, now_step: int,
-            **params: object) -> Fault:
+    def add(
+        self, kind: str, channel: str | None, at_s: float | None, now_step: int, **params: object
+    ) -> Fault:
         """Add a fault; see the module docstring for kinds and parameters.
 
         Raises
@@ -170,8 +171,9 @@ class FaultSet:
                 )
         else:
             if channel is not None:
-                raise ConfigError(f"sim: fault {kind!r} affects the whole rig; got channel "
-                                  f"{channel!r}")
+                raise ConfigError(
+                    f"sim: fault {kind!r} affects the whole rig; got channel {channel!r}"
+                )
             targets = ()
         if at_s is not None and not (math.isfinite(at_s) and at_s >= 0):
             raise ConfigError(f"sim: fault {kind!r}: at_s must be a time >= 0 s, got {at_s}")
@@ -189,9 +191,17 @@ class FaultSet:
         flagged = bool(params.get("flagged", False))
         velocities = self._runaway_velocities(targets, params) if kind == "runaway" else ()
         readings = self._out_of_range_readings(targets, params) if kind == "out_of_range" else ()
-        fault = Fault(kind, targets, start, end, float(fraction), flagged,
-                      label=f"{kind}:{channel or 'all'}", velocities=velocities,
-                      readings=readings)
+        fault = Fault(
+            kind,
+            targets,
+            start,
+            end,
+            float(fraction),
+            flagged,
+            label=f"{kind}:{channel or 'all'}",
+            velocities=velocities,
+            readings=readings,
+        )
         self.faults.append(fault)
         return fault
 
@@ -206,12 +216,16 @@ class FaultSet:
             )
         return (float(v),) * len(targets)
 
-    def _out_of_range_readings(self, targets: tuple[int, ...], params: dict,
-                               ) -> tuple[float, ...]:
+    def _out_of_range_readings(
+        self,
+        targets: tuple[int, ...],
+        params: dict,
+    ) -> tuple[float, ...]:
         value = params.get("value")
         if value is not None and not (isinstance(value, int | float) and math.isfinite(value)):
-            raise ConfigError(f"sim: fault 'out_of_range': value must be a finite reading, "
-                              f"got {value!r}")
+            raise ConfigError(
+                f"sim: fault 'out_of_range': value must be a finite reading, got {value!r}"
+            )
         out = []
         for i in targets:
             rng, name = self._ranges[i], self._channels[i]
@@ -292,8 +306,9 @@ class FaultSet:
 
     # -- sensors ------------------------------------------------------------------
 
-    def apply_sensors(self, values: np.ndarray, k0: int, previous: np.ndarray,
-                      status: np.ndarray) -> None:
+    def apply_sensors(
+        self, values: np.ndarray, k0: int, previous: np.ndarray, status: np.ndarray
+    ) -> None:
         """Apply the sensor faults to readings ``values`` (n, n_channels) of
         samples ``k0 .. k0+n-1`` in place; ``previous`` is the last reading
         delivered before ``k0``; ``status`` (n,) gets the bits OR-ed in."""

@@ -60,8 +60,22 @@ __all__ = [
     "linear_rig",
 ]
 
-STATE_NAMES = ("x", "pitch_l", "w2", "w3", "x_dot", "pitch_l_dot", "w2_dot", "w3_dot",
-               "a2", "a3", "vq2", "vq3", "vq2_dot", "vq3_dot")
+STATE_NAMES = (
+    "x",
+    "pitch_l",
+    "w2",
+    "w3",
+    "x_dot",
+    "pitch_l_dot",
+    "w2_dot",
+    "w3_dot",
+    "a2",
+    "a3",
+    "vq2",
+    "vq3",
+    "vq2_dot",
+    "vq3_dot",
+)
 INPUT_NAMES = ("r2", "r3", "n1", "n2", "n3", "t2", "t3", "dv2", "dv3", "pa2", "pa3")
 #: Index of the middle post's position in the state (the rear one follows).
 POST_STATE = STATE_NAMES.index("a2")
@@ -98,8 +112,9 @@ class LinearRig:
     static: np.ndarray
 
 
-def _derivative(tp: TrailerParameters, act: ActuatorSettings, kv: float,
-                s: np.ndarray, u: np.ndarray) -> np.ndarray:
+def _derivative(
+    tp: TrailerParameters, act: ActuatorSettings, kv: float, s: np.ndarray, u: np.ndarray
+) -> np.ndarray:
     """Linear state derivative for states ``s`` (14, n) and inputs ``u`` (9, n)."""
     x, p, w2, w3, xd, pd, w2d, w3d, a2, a3, q2, q3, q2d, q3d = s
     r2, r3, n1, n2, n3, t2, t3, dv2, dv3, _pa2, _pa3 = u
@@ -142,9 +157,16 @@ def _quantity_matrices(tp: TrailerParameters) -> tuple[np.ndarray, np.ndarray]:
     return cq, dq
 
 
-def linear_rig(tp: TrailerParameters, act: ActuatorSettings, *, loop_gain: float,
-               step_s: float, quantities: list[Quantity], home_m: np.ndarray,
-               platen_kg: tuple[float, float] = (0.0, 0.0)) -> LinearRig:
+def linear_rig(
+    tp: TrailerParameters,
+    act: ActuatorSettings,
+    *,
+    loop_gain: float,
+    step_s: float,
+    quantities: list[Quantity],
+    home_m: np.ndarray,
+    platen_kg: tuple[float, float] = (0.0, 0.0),
+) -> LinearRig:
     """Build the linear part for an integration step of ``step_s`` (s).
 
     Parameters

@@ -117,8 +117,11 @@ class SimulatedRig:
     path). All three give bit-identical readings for the same setpoints.
     """
 
-    def __init__(self, rig: RigConfig, settings: Mapping[str, Any] | SimSettings | None = None,
-                 ) -> None:
+    def __init__(
+        self,
+        rig: RigConfig,
+        settings: Mapping[str, Any] | SimSettings | None = None,
+    ) -> None:
         self.rig = rig
         self.settings = parse_settings(rig.driver.settings if settings is None else settings)
         self.quantities = resolve_quantities(rig, self.settings)
@@ -137,18 +140,28 @@ class SimulatedRig:
         self.end_stop_m = np.array([a.stroke_m + act.end_stop_margin_m for a in rig.actuators])
         self.velocity_limit_m_s = np.array([a.velocity_m_s for a in rig.actuators])
         self.delay_steps = round(act.delay_s / self.step_s)
-        self.linear = linear_rig(self.trailer, act, loop_gain=self.loop_gain,
-                                 step_s=self.step_s, quantities=self.quantities,
-                                 home_m=self.home_m, platen_kg=self.platen_kg)
+        self.linear = linear_rig(
+            self.trailer,
+            act,
+            loop_gain=self.loop_gain,
+            step_s=self.step_s,
+            quantities=self.quantities,
+            home_m=self.home_m,
+            platen_kg=self.platen_kg,
+        )
         self.a_cont, self.b_cont = self.linear.a, self.linear.b
         self._g = self.linear.step
         self._cy = self.linear.readings
         self._y0 = self.linear.static
         check_corrections(self.settings, self.trailer, self.step_s)
-        self._consts = loop_constants(self.settings, self.trailer, platen_kg=self.platen_kg,
-                                      step_s=self.step_s,
-                                      velocity_limit_m_s=self.velocity_limit_m_s,
-                                      end_stop_m=self.end_stop_m)
+        self._consts = loop_constants(
+            self.settings,
+            self.trailer,
+            platen_kg=self.platen_kg,
+            step_s=self.step_s,
+            velocity_limit_m_s=self.velocity_limit_m_s,
+            end_stop_m=self.end_stop_m,
+        )
         self.reset()
 
     # -- state ----------------------------------------------------------------------
@@ -212,8 +225,9 @@ class SimulatedRig:
         """Copy of the state vector (see :data:`STATE_NAMES`)."""
         return np.array(self._s)
 
-    def inject_fault(self, kind: str, channel: str | None = None, at_s: float | None = None,
-                     **params: Any) -> Fault:
+    def inject_fault(
+        self, kind: str, channel: str | None = None, at_s: float | None = None, **params: Any
+    ) -> Fault:
         """Inject a fault (see :mod:`drivers.sim.faults`); ``at_s=None`` starts it now."""
         return self.faults.add(kind, channel, at_s, self._step, **params)
 
@@ -231,15 +245,40 @@ class SimulatedRig:
         Cheap (a few microseconds): most of the state is immutable tuples,
         replaced rather than mutated by a step, so references suffice."""
         faults = self.faults.faults
-        return (self._s, self._nl, self._q, self._queued, self._hold, self._was_held,
-                self._step, self._last_values.copy(), self._last_time, self.last_status,
-                self.sensors.noise.snapshot(), list(faults), [f.frozen for f in faults])
+        return (
+            self._s,
+            self._nl,
+            self._q,
+            self._queued,
+            self._hold,
+            self._was_held,
+            self._step,
+            self._last_values.copy(),
+            self._last_time,
+            self.last_status,
+            self.sensors.noise.snapshot(),
+            list(faults),
+            [f.frozen for f in faults],
+        )
 
     def restore(self, snap: tuple) -> None:
         """Back to the sample of ``snap`` (from :meth:`snapshot` of this rig,
         with no :meth:`reset` in between); later readings repeat bit for bit."""
-        (self._s, self._nl, self._q, self._queued, self._hold, self._was_held, self._step,
-         last_values, self._last_time, self.last_status, noise, faults, frozen) = snap
+        (
+            self._s,
+            self._nl,
+            self._q,
+            self._queued,
+            self._hold,
+            self._was_held,
+            self._step,
+            last_values,
+            self._last_time,
+            self.last_status,
+            noise,
+            faults,
+            frozen,
+        ) = snap
         self._last_values[:] = last_values
         self.sensors.noise.restore(noise)
         # keep a fault injected after the snapshot (by another thread, say)
@@ -267,8 +306,9 @@ class SimulatedRig:
             self._hold = (self._s[_A2], self._s[_A2 + 1])
         self._was_held = held
 
-    def run_block(self, setpoints: np.ndarray, active: bool, values: np.ndarray,
-                  timestamps: np.ndarray) -> Status:
+    def run_block(
+        self, setpoints: np.ndarray, active: bool, values: np.ndarray, timestamps: np.ndarray
+    ) -> Status:
         """Read and advance ``n`` samples: for each, take the reading, then apply
         its setpoint for one sample period.
 
@@ -304,8 +344,9 @@ class SimulatedRig:
             held = (not active) or fstate.comm_lost
             self._update_hold(held)
             cmds = None if held else (setpoints[lo - k0 : hi - k0] - self.home_m).tolist()
-            hist = self._advance(cmds, hi - lo, fstate.stalled, fstate.capacity_fraction,
-                                 runaway=fstate.runaway)
+            hist = self._advance(
+                cmds, hi - lo, fstate.stalled, fstate.capacity_fraction, runaway=fstate.runaway
+            )
             np.matmul(hist, self._cy.T, out=values[lo - k0 : hi - k0])
             status[lo - k0 : hi - k0] |= int(fstate.status)
             on_stop = np.abs(hist[:, _NU + _A2 : _NU + _A2 + 2]) >= self.end_stop_m
@@ -338,8 +379,12 @@ class SimulatedRig:
             f"{name!r}; nothing applied"
         )
 
-    def exchange_one(self, setpoints: np.ndarray, active: bool, out: np.ndarray,
-                     ) -> tuple[Status, float]:
+    def exchange_one(
+        self,
+        setpoints: np.ndarray,
+        active: bool,
+        out: np.ndarray,
+    ) -> tuple[Status, float]:
         """One sample of :meth:`run_block` (the same readings), with less
         overhead when no fault is armed; fills ``out`` (n_channels,) and returns
         the status and the reading's time (s). Called in the real-time loop."""
@@ -376,16 +421,37 @@ class SimulatedRig:
         return status, t
 
     @overload
-    def _advance(self, cmds: list | None, n: int, stalled: tuple[bool, ...],
-                 capacity: tuple[float, ...], rows: Literal[True] = ..., *,
-                 runaway: tuple[float, ...] = ...) -> np.ndarray: ...
+    def _advance(
+        self,
+        cmds: list | None,
+        n: int,
+        stalled: tuple[bool, ...],
+        capacity: tuple[float, ...],
+        rows: Literal[True] = ...,
+        *,
+        runaway: tuple[float, ...] = ...,
+    ) -> np.ndarray: ...
     @overload
-    def _advance(self, cmds: list | None, n: int, stalled: tuple[bool, ...],
-                 capacity: tuple[float, ...], rows: Literal[False], *,
-                 runaway: tuple[float, ...] = ...) -> None: ...
-    def _advance(self, cmds: list | None, n: int, stalled: tuple[bool, ...],
-                 capacity: tuple[float, ...], rows: bool = True, *,
-                 runaway: tuple[float, ...] = (0.0, 0.0)) -> np.ndarray | None:
+    def _advance(
+        self,
+        cmds: list | None,
+        n: int,
+        stalled: tuple[bool, ...],
+        capacity: tuple[float, ...],
+        rows: Literal[False],
+        *,
+        runaway: tuple[float, ...] = ...,
+    ) -> None: ...
+    def _advance(
+        self,
+        cmds: list | None,
+        n: int,
+        stalled: tuple[bool, ...],
+        capacity: tuple[float, ...],
+        rows: bool = True,
+        *,
+        runaway: tuple[float, ...] = (0.0, 0.0),
+    ) -> np.ndarray | None:
         """The inner loop: ``n`` samples of ``substeps`` steps each (the
         constants in the order :func:`drivers.sim.corrections.loop_constants` gives them).
 
@@ -398,10 +464,56 @@ class SimulatedRig:
         A post with a non-zero ``runaway`` velocity (m/s) moves at it whatever
         its command (a valve stuck open), up to its end stop.
         """
-        (nonlinear, law, stops, hh, ih, kl1, kl2, kl3, k1, k2, k3, iha, negn, xt,
-         ta1, ta2, ta3, tb1, tb2, tb3, stop, cr1, cr2, cr3, cc1, cc2, cc3, fric, ivf,
-         f02, f03, kt2, kt3, ct2, ct3, cap0, iu2, iu3, id2, id3, mp2, mp3, mg2, mg3,
-         vmax2, vmax3, amax2, amax3) = self._consts
+        (
+            nonlinear,
+            law,
+            stops,
+            hh,
+            ih,
+            kl1,
+            kl2,
+            kl3,
+            k1,
+            k2,
+            k3,
+            iha,
+            negn,
+            xt,
+            ta1,
+            ta2,
+            ta3,
+            tb1,
+            tb2,
+            tb3,
+            stop,
+            cr1,
+            cr2,
+            cr3,
+            cc1,
+            cc2,
+            cc3,
+            fric,
+            ivf,
+            f02,
+            f03,
+            kt2,
+            kt3,
+            ct2,
+            ct3,
+            cap0,
+            iu2,
+            iu3,
+            id2,
+            id3,
+            mp2,
+            mp3,
+            mg2,
+            mg3,
+            vmax2,
+            vmax3,
+            amax2,
+            amax3,
+        ) = self._consts
         nsub = self.substeps
         m = n * nsub
         row = _NU + _NS
@@ -444,8 +556,9 @@ class SimulatedRig:
             a2p, a3p = a2, a3
             gdot(flat[o : o + row], out=flat[o + row + _NU : o + 2 * row + N_QUANTITIES])
             o += row
-            (d1, d2, d3, e1, e2, e3, f2, f3, a2, a3, q2, q3, g2, g3
-             ) = get_quantities(buf, (o + row) * 8)
+            (d1, d2, d3, e1, e2, e3, f2, f3, a2, a3, q2, q3, g2, g3) = get_quantities(
+                buf, (o + row) * 8
+            )
             # hard limits of the posts: speed over the step, end stops, stall
             # (the tyre force follows the corrected position)
             if fx2 or not (-lim2 < a2 - a2p < lim2 and -amax2 < a2 < amax2):
@@ -547,4 +660,3 @@ class SimulatedRig:
             return None
         hist = flat[: row * m].reshape(m, row)
         return hist if nsub == 1 else hist[::nsub]
-

@@ -98,8 +98,11 @@ def resolve_quantities(rig: RigConfig, settings: SimSettings | None = None) -> l
     position = {a.position_channel: j for j, a in enumerate(rig.actuators)}
     force = {a.force_channel: j for j, a in enumerate(rig.actuators)}
     lvdt = _by_axle([c.name for c in rig.channels if c.kind == "lvdt"], _AXLES, "lvdt")
-    told = {n: s.measures for n, s in (settings.sensors if settings else {}).items()
-            if s.measures is not None}
+    told = {
+        n: s.measures
+        for n, s in (settings.sensors if settings else {}).items()
+        if s.measures is not None
+    }
     fixed = sorted(set(told) & (set(position) | set(force)))
     if fixed:
         raise ConfigError(
@@ -114,8 +117,10 @@ def resolve_quantities(rig: RigConfig, settings: SimSettings | None = None) -> l
             return "post_accel" if any(w in c.name.lower() for w in _ON_POST) else "axle_accel"
         return None
 
-    measured = {m: _by_axle([c.name for c in rig.channels if says(c) == m], _AXLES[1:], m)
-                for m in _MEASURES}
+    measured = {
+        m: _by_axle([c.name for c in rig.channels if says(c) == m], _AXLES[1:], m)
+        for m in _MEASURES
+    }
     out = []
     for c in rig.channels:
         m = says(c)
@@ -298,4 +303,3 @@ class SensorChain:
         values *= self._lsb
         values += self._q_low
         return saturated
-

@@ -90,8 +90,17 @@ __all__ = [
 ]
 
 #: Kinds of fault the simulated rig can inject.
-FAULT_KINDS = ("nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop", "runaway",
-               "stale", "out_of_range")
+FAULT_KINDS = (
+    "nan",
+    "stuck",
+    "dropout",
+    "stall",
+    "comm_loss",
+    "pressure_drop",
+    "runaway",
+    "stale",
+    "out_of_range",
+)
 
 
 #: Upper bound of a platen's mass (kg): beyond, it is not a platen.
@@ -110,13 +119,11 @@ class ActuatorSettings(_Model):
     bandwidth_hz: float = Field(
         30.0, gt=0, le=200, description="-3 dB frequency of the closed position loop (Hz)"
     )
-    valve_hz: float = Field(80.0, gt=0, le=1000.0,
-                            description="servo-valve natural frequency (Hz)")
+    valve_hz: float = Field(80.0, gt=0, le=1000.0, description="servo-valve natural frequency (Hz)")
     valve_damping: float = Field(0.7, gt=0, le=10.0, description="servo-valve damping ratio")
     delay_s: float = Field(0.002, ge=0, le=0.05, description="transport delay of the command (s)")
     force_capacity_n: float = Field(
-        300e3, gt=0, le=1e7,
-        description="force at full supply pressure (N): supply pressure x area"
+        300e3, gt=0, le=1e7, description="force at full supply pressure (N): supply pressure x area"
     )
     end_stop_margin_m: float = Field(
         0.005, ge=0, le=0.5, description="mechanical end stops beyond the configured stroke (m)"
@@ -172,7 +179,9 @@ class SuspensionSettings(_Model):
     )
     reference_m: float = Field(0.1, gt=0, le=1.0, description="cubic law: deflection scale (m)")
     air_height_m: float = Field(
-        0.25, ge=0.05, le=2.0,
+        0.25,
+        ge=0.05,
+        le=2.0,
         description="air law: gas volume over effective area, reservoir included (m)",
     )
     polytropic_index: float = Field(
@@ -191,25 +200,33 @@ class SuspensionSettings(_Model):
         0.01, ge=0, le=0.1, description="penetration over which a stop's stiffness builds up (m)"
     )
     damping_scale: float = Field(
-        1.0, ge=0, le=10,
+        1.0,
+        ge=0,
+        le=10,
         description="damper condition: multiplies every damper; 0 disconnects them",
     )
     rebound_ratio: float = Field(
-        2.0, gt=0, le=10,
+        2.0,
+        gt=0,
+        le=10,
         description="rebound (extension) / compression damping, same mean damping",
     )
     friction_n: float = Field(0.0, ge=0, le=1e5, description="Coulomb friction per suspension (N)")
     friction_velocity_m_s: float = Field(
-        0.01, gt=0, le=10.0,
-        description="velocity over which the friction force builds up (tanh) (m/s)"
+        0.01,
+        gt=0,
+        le=10.0,
+        description="velocity over which the friction force builds up (tanh) (m/s)",
     )
 
     @model_validator(mode="after")
     def _law_parameters(self) -> SuspensionSettings:
-        own = {"cubic": {"progression", "reference_m"},
-               "air": {"air_height_m", "polytropic_index"}, "linear": set()}
-        stray = sorted((own["cubic"] | own["air"]) - own[self.spring_law]
-                       & self.model_fields_set)
+        own = {
+            "cubic": {"progression", "reference_m"},
+            "air": {"air_height_m", "polytropic_index"},
+            "linear": set(),
+        }
+        stray = sorted((own["cubic"] | own["air"]) - own[self.spring_law] & self.model_fields_set)
         if stray:
             raise ValueError(
                 f"{', '.join(stray)} do not apply to spring_law={self.spring_law!r} "
@@ -277,24 +294,35 @@ class VehicleTruthSettings(_Model):
     @property
     def is_identity(self) -> bool:
         """True when the truth is the configured vehicle itself."""
-        return self.override is None and all(
-            getattr(self, f) == 1.0
-            for f in ("mass_scale", "inertia_ratio_scale", "damping_lambda_scale",
-                      "unsprung_mass_scale", "tyre_stiffness_scale")
-        ) and self.stiffness_scales == (1.0, 1.0, 1.0)
+        return (
+            self.override is None
+            and all(
+                getattr(self, f) == 1.0
+                for f in (
+                    "mass_scale",
+                    "inertia_ratio_scale",
+                    "damping_lambda_scale",
+                    "unsprung_mass_scale",
+                    "tyre_stiffness_scale",
+                )
+            )
+            and self.stiffness_scales == (1.0, 1.0, 1.0)
+        )
 
 
 class SensorSettings(_Model):
     """One channel's sensor imperfections (absent keys take the kind's default)."""
 
-    noise_std: float | None = Field(None, ge=0, le=1e9,
-                                    description="white noise std, channel unit")
+    noise_std: float | None = Field(None, ge=0, le=1e9, description="white noise std, channel unit")
     offset: float = Field(0.0, ge=-1e9, le=1e9, description="constant offset, channel unit")
     gain: float = Field(
-        1.0, ge=-100.0, le=100.0,
+        1.0,
+        ge=-100.0,
+        le=100.0,
         description="factor on the true value (a sensor wired with the wrong sign: -1, "
         "mis-scaled: 2); non-zero. What rigctl is told (the channel's unit) does not change, "
-        "as with a wrong calibration on a real rig")
+        "as with a wrong calibration on a real rig",
+    )
 
     @field_validator("gain")
     @classmethod
@@ -302,6 +330,7 @@ class SensorSettings(_Model):
         if v == 0:
             raise ValueError("a sensor gain must be non-zero")
         return v
+
     bits: int | None = Field(None, ge=0, le=32, description="ADC bits over the range; 0 = none")
     measures: Literal["axle_accel", "post_accel", "tyre_force"] | None = Field(
         None,
@@ -314,22 +343,38 @@ class SensorSettings(_Model):
 class FaultSpec(_Model):
     """A fault from the settings' ``faults`` list (see :mod:`drivers.sim.faults`)."""
 
-    kind: Literal["nan", "stuck", "dropout", "stall", "comm_loss", "pressure_drop", "runaway",
-                  "stale", "out_of_range"]
+    kind: Literal[
+        "nan",
+        "stuck",
+        "dropout",
+        "stall",
+        "comm_loss",
+        "pressure_drop",
+        "runaway",
+        "stale",
+        "out_of_range",
+    ]
     channel: str | None = None
     at_s: float | None = Field(None, ge=0, le=1e6, description="plant time when it starts (s)")
-    duration_s: float | None = Field(None, gt=0, le=1e6,
-                                     description="how long it lasts (s); None: ever")
+    duration_s: float | None = Field(
+        None, gt=0, le=1e6, description="how long it lasts (s); None: ever"
+    )
     fraction: float | None = Field(
         None, ge=0, lt=1, description="pressure_drop: remaining force capacity fraction"
     )
     flagged: bool | None = Field(None, description="stall: also set ACTUATOR_FAULT")
     velocity_m_s: float | None = Field(
-        None, ge=-100.0, le=100.0, description="runaway: the post's signed speed (m/s); default 1.5 x its limit"
+        None,
+        ge=-100.0,
+        le=100.0,
+        description="runaway: the post's signed speed (m/s); default 1.5 x its limit",
     )
     value: float | None = Field(
-        None, ge=-1e12, le=1e12, description="out_of_range: the raw reading, outside the channel's range "
-        "(channel unit); default 10 % of the span above the range"
+        None,
+        ge=-1e12,
+        le=1e12,
+        description="out_of_range: the raw reading, outside the channel's range "
+        "(channel unit); default 10 % of the span above the range",
     )
 
 
@@ -354,8 +399,9 @@ class SimSettings(_Model):
         if isinstance(self.noise, bool):
             return 1.0 if self.noise else 0.0
         if not 0 <= self.noise <= 1000:
-            raise ConfigError(f"sim settings: noise scale must be 0 <= value <= 1000, got "
-                              f"{self.noise}")
+            raise ConfigError(
+                f"sim settings: noise scale must be 0 <= value <= 1000, got {self.noise}"
+            )
         return float(self.noise)
 
 
@@ -372,7 +418,8 @@ def parse_settings(settings: Mapping[str, Any] | SimSettings | None) -> SimSetti
     try:
         parsed = SimSettings.model_validate(dict(settings or {}))
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, "driver.settings (sim)",
-                                                  model=SimSettings)) from None
+        raise ConfigError(
+            format_validation_error(exc, "driver.settings (sim)", model=SimSettings)
+        ) from None
     _ = parsed.noise_scale  # validates a negative scale
     return parsed

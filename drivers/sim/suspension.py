@@ -117,16 +117,19 @@ def truth_vehicle(configured: VehicleConfig, truth: VehicleTruthSettings) -> Veh
         damping_lambda_s=base.damping_lambda_s * truth.damping_lambda_scale,
     )
     if base.unsprung_mass_kg is not None:
-        data["unsprung_mass_kg"] = tuple(x * truth.unsprung_mass_scale
-                                         for x in base.unsprung_mass_kg)
+        data["unsprung_mass_kg"] = tuple(
+            x * truth.unsprung_mass_scale for x in base.unsprung_mass_kg
+        )
     if base.tyre_stiffness_n_m is not None:
-        data["tyre_stiffness_n_m"] = tuple(x * truth.tyre_stiffness_scale
-                                           for x in base.tyre_stiffness_n_m)
+        data["tyre_stiffness_n_m"] = tuple(
+            x * truth.tyre_stiffness_scale for x in base.tyre_stiffness_n_m
+        )
     try:
         return VehicleConfig.model_validate(data)
     except ValueError as exc:  # pydantic's ValidationError is a ValueError
-        raise ConfigError(f"driver.settings.vehicle (sim): the scaled vehicle is invalid: {exc}"
-                          ) from None
+        raise ConfigError(
+            f"driver.settings.vehicle (sim): the scaled vehicle is invalid: {exc}"
+        ) from None
 
 
 def trailer_parameters(vehicle: VehicleConfig, damping_scale: float = 1.0) -> TrailerParameters:

@@ -81,12 +81,15 @@ def decay_channels(rig: RigConfig, channels: Mapping[str, str] | None = None) ->
             raise InputError(
                 f"axle {a.name!r}: no suspension-deflection channel {ch!r} of kind 'lvdt' "
                 f"(name it with --channels {a.name}=CHANNEL); the rig's lvdt channels are "
-                f"{', '.join(n for n, k in kinds.items() if k == 'lvdt') or 'none'}")
+                f"{', '.join(n for n, k in kinds.items() if k == 'lvdt') or 'none'}"
+            )
         out[a.name] = ch
     unknown = set(channels or {}) - {a.name for a in rig.actuators}
     if unknown:
-        raise InputError(f"--channels names {sorted(unknown)}, which are not actuators "
-                         f"({', '.join(a.name for a in rig.actuators)})")
+        raise InputError(
+            f"--channels names {sorted(unknown)}, which are not actuators "
+            f"({', '.join(a.name for a in rig.actuators)})"
+        )
     return out
 
 
@@ -150,9 +153,11 @@ class BounceResult:
     def load_sharing(self) -> dict[str, Any]:
         loads = np.array(list(self.static_n.values()))
         lsc = loads / loads.mean()
-        return {"static_n": dict(self.static_n),
-                "lsc": {a: float(v) for a, v in zip(self.static_n, lsc, strict=True)},
-                "pass": bool(np.all(np.abs(lsc - 1) <= LOAD_SHARING_TOLERANCE))}
+        return {
+            "static_n": dict(self.static_n),
+            "lsc": {a: float(v) for a, v in zip(self.static_n, lsc, strict=True)},
+            "pass": bool(np.all(np.abs(lsc - 1) <= LOAD_SHARING_TOLERANCE)),
+        }
 
     def to_dict(self) -> dict[str, Any]:
         """The ``rigctl test bounce --json`` object."""
@@ -201,18 +206,21 @@ def analyse_bounce(
     fs = h.sample_rate
     names = [a.name for a in rig.actuators]
     if played.static_load_n is None:
-        raise InputError("the played bounce drive carries no static loads (N): the wheel "
-                         "forces need them")
+        raise InputError(
+            "the played bounce drive carries no static loads (N): the wheel forces need them"
+        )
     static = {n: float(v) for n, v in zip(names, played.static_load_n, strict=True)}
     complete = [k for k, e in enumerate(drive.end_rows) if e <= h.n_samples]
     if not complete:
-        why = ("" if played.trip is None
-               else f" ({played.trip.reason}: {played.trip.message})")
+        why = "" if played.trip is None else f" ({played.trip.reason}: {played.trip.message})"
         # a trip is the rig's failure, not bad input (exit 1, not 2)
-        raise SafetyError(f"the run stopped after {h.n_samples / fs:.2f} s{why}, before the "
-                          f"first decay was recorded")
-    forces = wheel_forces(h.replace(samples=h.samples[: drive.end_rows[complete[-1]]]), rig,
-                          static_n=static)
+        raise SafetyError(
+            f"the run stopped after {h.n_samples / fs:.2f} s{why}, before the "
+            f"first decay was recorded"
+        )
+    forces = wheel_forces(
+        h.replace(samples=h.samples[: drive.end_rows[complete[-1]]]), rig, static_n=static
+    )
     frac = rig.iteration.liftoff_fraction or 0.0
     analyses: dict[str, list[DecayAnalysis]] = {n: [] for n in names}
     off: dict[str, list[float]] = {n: [] for n in names}
@@ -226,20 +234,31 @@ def analyse_bounce(
                 raise InputError(f"axle {n!r}, drop {k + 1}: {exc}") from None
             f = forces.force_n[r0:e, j]
             off[n].append(float(np.count_nonzero(f < frac * static[n]) / fs))
-    res = BounceResult(drive, chans, analyses, off, static, dampers_disabled,
-                       dict(baseline_damping) if baseline_damping else None,
-                       tripped=played.tripped,
-                       trip=None if played.trip is None else played.trip.to_event())
+    res = BounceResult(
+        drive,
+        chans,
+        analyses,
+        off,
+        static,
+        dampers_disabled,
+        dict(baseline_damping) if baseline_damping else None,
+        tripped=played.tripped,
+        trip=None if played.trip is None else played.trip.to_event(),
+    )
     if len(complete) < len(drive.release_rows):
-        res.notes.append(f"the run stopped early: {len(complete)} of "
-                         f"{len(drive.release_rows)} drops analysed")
+        res.notes.append(
+            f"the run stopped early: {len(complete)} of {len(drive.release_rows)} drops analysed"
+        )
     if not any(v > 0 for vs in off.values() for v in vs):
-        res.notes.append("the tyres did not leave the posts in the drops: the axles followed "
-                         "the posts down (their suspension pushes them faster than the posts' "
-                         "acceleration limit); the decay is free all the same once the posts stop")
+        res.notes.append(
+            "the tyres did not leave the posts in the drops: the axles followed "
+            "the posts down (their suspension pushes them faster than the posts' "
+            "acceleration limit); the decay is free all the same once the posts stop"
+        )
     if dampers_disabled and not baseline_damping:
-        res.notes.append("dampers disabled: the 50 % ratio needs the damped run's result "
-                         "(--baseline)")
+        res.notes.append(
+            "dampers disabled: the 50 % ratio needs the damped run's result (--baseline)"
+        )
     return res
 
 
@@ -271,8 +290,16 @@ def run_bounce_test(
     chans = decay_channels(rig, channels)  # before anything moves
     bd = bounce_drive(rig, repeats=repeats, drop_m=drop_m, settle_s=settle_s)
     preflight(rig, bd.drive)
-    opts = {"metadata": {"command": "rigctl test bounce",
-                         "dampers_disabled": dampers_disabled}, **(play_options or {})}
+    opts = {
+        "metadata": {"command": "rigctl test bounce", "dampers_disabled": dampers_disabled},
+        **(play_options or {}),
+    }
     played = play_drive(rig, bd.drive, **opts)
-    return analyse_bounce(rig, bd, played, channels=chans, dampers_disabled=dampers_disabled,
-                          baseline_damping=baseline_damping)
+    return analyse_bounce(
+        rig,
+        bd,
+        played,
+        channels=chans,
+        dampers_disabled=dampers_disabled,
+        baseline_damping=baseline_damping,
+    )

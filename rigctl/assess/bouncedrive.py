@@ -74,8 +74,9 @@ class BounceDrive:
     bottom_m: np.ndarray
 
 
-def minimum_time_move(distance_m: float, velocity_m_s: float, acceleration_m_s2: float,
-                      fs: float) -> np.ndarray:
+def minimum_time_move(
+    distance_m: float, velocity_m_s: float, acceleration_m_s2: float, fs: float
+) -> np.ndarray:
     """Positions (m) of the fastest move of ``distance_m`` from rest to rest
     whose first and second differences on the sample grid stay within the
     velocity and acceleration limits.
@@ -148,9 +149,13 @@ def bounce_drive(
     """
     if not 1 <= repeats <= 20:
         raise InputError(f"repeats must be 1-20, got {repeats}")
-    for name, v, lo, hi in (("drop_m", drop_m, 1e-3, 1.0), ("raise_s", raise_s, 0.1, 600.0),
-                            ("hold_s", hold_s, 0.0, 600.0), ("settle_s", settle_s, 1.0, 600.0),
-                            ("limit_fraction", limit_fraction, 1e-3, 1.0)):
+    for name, v, lo, hi in (
+        ("drop_m", drop_m, 1e-3, 1.0),
+        ("raise_s", raise_s, 0.1, 600.0),
+        ("hold_s", hold_s, 0.0, 600.0),
+        ("settle_s", settle_s, 1.0, 600.0),
+        ("limit_fraction", limit_fraction, 1e-3, 1.0),
+    ):
         if not (lo <= v <= hi):
             raise InputError(f"{name} must be in [{lo:g}, {hi:g}], got {v}")
     fs = float(rig.sample_rate_hz)
@@ -158,22 +163,29 @@ def bounce_drive(
     usable = min(2.0 * (a.stroke_m - _STROKE_MARGIN * a.stroke_m) for a in acts)
     h = min(drop_m, usable)
     if h < 1e-3:
-        raise InputError(f"the actuators' stroke allows a drop of {h * 1e3:.2f} mm; at least "
-                         f"1 mm is needed")
+        raise InputError(
+            f"the actuators' stroke allows a drop of {h * 1e3:.2f} mm; at least 1 mm is needed"
+        )
     home = np.array([a.home_m for a in acts])
     half = np.array([a.stroke_m * (1 - _STROKE_MARGIN) for a in acts])
     top = home + np.minimum(h, half)
     bottom = top - h
     # the drop: every actuator on the profile of the slowest
-    moves = [minimum_time_move(-h, limit_fraction * a.velocity_m_s,
-                               limit_fraction * a.acceleration_m_s2, fs) for a in acts]
+    moves = [
+        minimum_time_move(
+            -h, limit_fraction * a.velocity_m_s, limit_fraction * a.acceleration_m_s2, fs
+        )
+        for a in acts
+    ]
     n_drop = max(m.size for m in moves)
     drop = np.column_stack([np.pad(m, (0, n_drop - m.size), mode="edge") for m in moves])
     n_raise = max(2, math.ceil(raise_s * fs) + 1)
     for a, lo_, hi_ in zip(acts, bottom, top, strict=True):
         # a slow raise: within the ramp's own velocity fraction and the acceleration limit
-        need = max(1.875 * (hi_ - lo_) / (rig.safety.ramp_velocity_fraction * a.velocity_m_s),
-                   math.sqrt(10.0 / math.sqrt(3.0) * (hi_ - lo_) / a.acceleration_m_s2))
+        need = max(
+            1.875 * (hi_ - lo_) / (rig.safety.ramp_velocity_fraction * a.velocity_m_s),
+            math.sqrt(10.0 / math.sqrt(3.0) * (hi_ - lo_) / a.acceleration_m_s2),
+        )
         n_raise = max(n_raise, math.ceil(need * fs) + 1)
     lead = np.repeat(home[None, :], max(2, round(0.5 * fs)), axis=0)
     parts = [lead]
@@ -191,6 +203,10 @@ def bounce_drive(
         parts.append(np.repeat(bottom[None, :], n_settle, axis=0))
         end.append(start + n_drop + n_settle)
     setpoints = np.concatenate(parts)
-    drive = TimeHistory(fs, rig.drive_channels, setpoints,
-                        {"source": "rigctl test bounce", "drop_m": h, "repeats": repeats})
+    drive = TimeHistory(
+        fs,
+        rig.drive_channels,
+        setpoints,
+        {"source": "rigctl test bounce", "drop_m": h, "repeats": repeats},
+    )
     return BounceDrive(drive, release, rest, end, float(h), n_drop / fs, top, bottom)

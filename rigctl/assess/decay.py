@@ -151,7 +151,7 @@ def _crossings(y: np.ndarray, hyst: float = 0.0) -> np.ndarray:
     out = []
     for k in np.flatnonzero(st[1:] != st[:-1]):
         i, j = big[k], big[k + 1]
-        seg = y[i:j + 1]
+        seg = y[i : j + 1]
         s = np.signbit(seg)
         m = int(np.flatnonzero(s[1:] != s[:-1])[0])
         out.append(i + m + seg[m] / (seg[m] - seg[m + 1]))
@@ -209,8 +209,9 @@ def _basis(t: np.ndarray, theta: np.ndarray) -> np.ndarray:
     return np.column_stack(cols)
 
 
-def _fit(y: np.ndarray, fs: float, theta0: np.ndarray, f_guess: float
-         ) -> tuple[np.ndarray, np.ndarray]:
+def _fit(
+    y: np.ndarray, fs: float, theta0: np.ndarray, f_guess: float
+) -> tuple[np.ndarray, np.ndarray]:
     from scipy.optimize import least_squares
 
     t = np.arange(y.size) / fs
@@ -226,8 +227,14 @@ def _fit(y: np.ndarray, fs: float, theta0: np.ndarray, f_guess: float
     w = 2 * np.pi * f_guess
     lo = np.tile([-0.05 * w, w / 3.0], theta0.size // 2)
     hi = np.tile([3.0 * w, min(3.0 * w, 0.9 * np.pi * fs)], theta0.size // 2)
-    sol = least_squares(residual, np.clip(theta0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi),
-                        x_scale="jac", xtol=1e-12, ftol=1e-12)
+    sol = least_squares(
+        residual,
+        np.clip(theta0, lo + 1e-9, hi - 1e-9),
+        bounds=(lo, hi),
+        x_scale="jac",
+        xtol=1e-12,
+        ftol=1e-12,
+    )
     phi = _basis(t, sol.x)
     coef, *_ = np.linalg.lstsq(phi, y, rcond=None)
     return sol.x, coef
@@ -294,15 +301,18 @@ def analyse_decay(
     start = round(skip_s * fs)
     y = y[start:]
     if y.size < 10 or np.ptp(y) == 0:
-        raise InputError(f"the decay has {y.size} samples and a range of "
-                         f"{np.ptp(y) if y.size else 0:g}: nothing oscillates")
+        raise InputError(
+            f"the decay has {y.size} samples and a range of "
+            f"{np.ptp(y) if y.size else 0:g}: nothing oscillates"
+        )
     # rest position: the last quarter's median (a decay ends near rest), refined by the fit
-    rest = float(np.median(y[-max(1, y.size // 4):]))
+    rest = float(np.median(y[-max(1, y.size // 4) :]))
     # peaks and crossings on a zero-phase low-passed copy, with a hysteresis of
     # three times the noise left in it: sensor noise makes neither
     ys = _lowpass(y, fs, lowpass_hz)
     noise = float(np.std(np.diff(y - ys)) / math.sqrt(2.0)) * math.sqrt(
-        min(1.0, 2.0 * lowpass_hz / fs))
+        min(1.0, 2.0 * lowpass_hz / fs)
+    )
 
     def extrema(offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         d = ys - offset
@@ -314,7 +324,8 @@ def analyse_decay(
     if idx.size < 3:
         raise InputError(
             f"the decay is too short: {idx.size} peaks between crossings of its rest position; "
-            f"two peaks in the same direction (three half-cycles) are needed")
+            f"two peaks in the same direction (three half-cycles) are needed"
+        )
     first = 0
     # the first full peak: the largest of the first two (the landing may give a small one)
     if idx.size > 3 and abs(amp[1]) > abs(amp[0]):
@@ -324,20 +335,28 @@ def analyse_decay(
     last = first
     while last + 1 < amp.size and abs(amp[last + 1]) >= min_fraction * a1:
         last += 1
-    w0, w1 = max(0, idx[first] - 1), min(y.size, math.ceil(cross[last + 1])
-                                        if last + 1 < cross.size else y.size)
+    w0, w1 = (
+        max(0, idx[first] - 1),
+        min(y.size, math.ceil(cross[last + 1]) if last + 1 < cross.size else y.size),
+    )
     seg = y[w0:w1]
-    if idx[first:last + 1].size < 3:
+    if idx[first : last + 1].size < 3:
         raise InputError(
             f"the decay is too short: {last + 1 - first} observable peaks (above "
-            f"{100 * min_fraction:g} % of the first); two in the same direction are needed")
+            f"{100 * min_fraction:g} % of the first); two in the same direction are needed"
+        )
     # the fit, from a matrix pencil started on a signal decimated to ~40 samples a cycle
-    f_guess = (np.count_nonzero((cross > idx[first]) & (cross < idx[last])) / 2
-               / max((idx[last] - idx[first]) / fs, 1e-9))
+    f_guess = (
+        np.count_nonzero((cross > idx[first]) & (cross < idx[last]))
+        / 2
+        / max((idx[last] - idx[first]) / fs, 1e-9)
+    )
     step = max(1, int(fs / (40.0 * max(f_guess, 0.1))))
     poles = _pencil_poles(seg[::step] - np.mean(seg[::step]), fs / step, 2 * modes + 1)
-    osc = sorted((p for p in poles if p.imag > 2 * np.pi * 0.05 and p.imag < np.pi * fs / step),
-                 key=lambda p: abs(p.imag - 2 * np.pi * f_guess))
+    osc = sorted(
+        (p for p in poles if p.imag > 2 * np.pi * 0.05 and p.imag < np.pi * fs / step),
+        key=lambda p: abs(p.imag - 2 * np.pi * f_guess),
+    )
     theta0 = []
     for p in osc[:modes]:
         theta0 += [max(-p.real, 1e-3), p.imag]
@@ -354,8 +373,13 @@ def analyse_decay(
     found = []
     for m, (sigma, w) in enumerate(theta.reshape(-1, 2)):
         amp_m = float(np.hypot(coef[1 + 2 * m], coef[2 + 2 * m]))
-        found.append({"frequency_hz": float(w / (2 * np.pi)),
-                      "damping_ratio": float(sigma / math.hypot(sigma, w)), "amplitude": amp_m})
+        found.append(
+            {
+                "frequency_hz": float(w / (2 * np.pi)),
+                "damping_ratio": float(sigma / math.hypot(sigma, w)),
+                "amplitude": amp_m,
+            }
+        )
     # the reported mode: the largest near the cycle-timed frequency (within 30 %)
     found.sort(key=lambda d: (abs(d["frequency_hz"] / f_guess - 1) > 0.3, -d["amplitude"]))
     offset = float(coef[0])
@@ -373,7 +397,8 @@ def analyse_decay(
     if used.size < 3:
         raise InputError(
             f"the decay is too short: {used.size} observable peaks (above {floor:.3g}, "
-            f"{100 * floor / a1:.0f} % of the first); two in the same direction are needed")
+            f"{100 * floor / a1:.0f} % of the first); two in the same direction are needed"
+        )
     pk_amp = amp[used]
     dec = [math.log(abs(pk_amp[k]) / abs(pk_amp[k + 2])) for k in range(pk_amp.size - 2)]
     # the cycles: from the crossing before the first peak used to the one after the last
@@ -400,6 +425,12 @@ def analyse_decay(
     )  # fmt: skip
     fit = FitEstimate(found[0]["frequency_hz"], found[0]["damping_ratio"], found, offset, resid)
     full = np.full(np.asarray(x).size, np.nan)
-    full[start + w0:start + w1] = fitted_seg
-    return DecayAnalysis(annex, fit, float(fs), np.asarray(x, dtype=float) - offset,
-                         full - offset, (start + w0, start + w1))
+    full[start + w0 : start + w1] = fitted_seg
+    return DecayAnalysis(
+        annex,
+        fit,
+        float(fs),
+        np.asarray(x, dtype=float) - offset,
+        full - offset,
+        (start + w0, start + w1),
+    )

@@ -97,8 +97,9 @@ class ForceAssessment:
         }
 
 
-def force_spectrum(dynamic_n: np.ndarray, fs: float, segment_s: float = 8.0
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def force_spectrum(
+    dynamic_n: np.ndarray, fs: float, segment_s: float = 8.0
+) -> tuple[np.ndarray, np.ndarray]:
     """One-sided PSD (N^2/Hz) of each column of ``dynamic_n`` (Welch, Hann,
     50 % overlap, segments of ``segment_s`` or the whole record if shorter)."""
     from scipy.signal import welch
@@ -109,8 +110,9 @@ def force_spectrum(dynamic_n: np.ndarray, fs: float, segment_s: float = 8.0
     return f, p
 
 
-def _band_peak(f: np.ndarray, p: np.ndarray, band: tuple[float, float]
-               ) -> tuple[float | None, float]:
+def _band_peak(
+    f: np.ndarray, p: np.ndarray, band: tuple[float, float]
+) -> tuple[float | None, float]:
     m = (f >= band[0]) & (f <= band[1])
     if not m.any():
         return None, 0.0
@@ -120,11 +122,18 @@ def _band_peak(f: np.ndarray, p: np.ndarray, band: tuple[float, float]
     return float(f[m][i]), rms
 
 
-def axle_measures(force_n: np.ndarray, static_n: float, fs: float, *, axle: str = "",
-                  liftoff_fraction: float = 0.05, freq_hz: np.ndarray | None = None,
-                  psd: np.ndarray | None = None,
-                  body_band_hz: tuple[float, float] = BODY_BAND_HZ,
-                  wheel_hop_band_hz: tuple[float, float] = WHEEL_HOP_BAND_HZ) -> AxleMeasures:
+def axle_measures(
+    force_n: np.ndarray,
+    static_n: float,
+    fs: float,
+    *,
+    axle: str = "",
+    liftoff_fraction: float = 0.05,
+    freq_hz: np.ndarray | None = None,
+    psd: np.ndarray | None = None,
+    body_band_hz: tuple[float, float] = BODY_BAND_HZ,
+    wheel_hop_band_hz: tuple[float, float] = WHEEL_HOP_BAND_HZ,
+) -> AxleMeasures:
     """The measures of one axle's wheel force ``force_n`` (N) against its static load.
 
     Raises
@@ -184,20 +193,36 @@ def assess_wheel_forces(
     """Every measure of every axle of ``forces``, load sharing between them."""
     fs = forces.sample_rate
     f, psd = force_spectrum(forces.dynamic_n, fs, segment_s)
-    lsc_mean, lsc_dyn = (_load_sharing(forces.force_n) if len(forces.axles) > 1
-                         else (np.array([None]), np.array([None])))
+    lsc_mean, lsc_dyn = (
+        _load_sharing(forces.force_n)
+        if len(forces.axles) > 1
+        else (np.array([None]), np.array([None]))
+    )
     axles = []
     for j, name in enumerate(forces.axles):
-        m = axle_measures(forces.force_n[:, j], float(forces.static_n[j]), fs, axle=name,
-                          liftoff_fraction=liftoff_fraction, freq_hz=f, psd=psd[:, j],
-                          body_band_hz=body_band_hz, wheel_hop_band_hz=wheel_hop_band_hz)
+        m = axle_measures(
+            forces.force_n[:, j],
+            float(forces.static_n[j]),
+            fs,
+            axle=name,
+            liftoff_fraction=liftoff_fraction,
+            freq_hz=f,
+            psd=psd[:, j],
+            body_band_hz=body_band_hz,
+            wheel_hop_band_hz=wheel_hop_band_hz,
+        )
         if len(forces.axles) > 1:
-            m = AxleMeasures(**{**m.__dict__, "lsc_mean": float(lsc_mean[j]),
-                                "lsc_dynamic": float(lsc_dyn[j])})
+            m = AxleMeasures(
+                **{**m.__dict__, "lsc_mean": float(lsc_mean[j]), "lsc_dynamic": float(lsc_dyn[j])}
+            )
         axles.append(m)
     return ForceAssessment(
-        axles=axles, freq_hz=f, psd_n2_hz=psd, duration_s=forces.duration_s,
-        static_source=forces.static_source, accel_source=dict(forces.accel_source),
+        axles=axles,
+        freq_hz=f,
+        psd_n2_hz=psd,
+        duration_s=forces.duration_s,
+        static_source=forces.static_source,
+        accel_source=dict(forces.accel_source),
         platen_kg={a: float(m) for a, m in zip(forces.axles, forces.platen_kg, strict=True)},
         body_band_hz=(body_band_hz[0], body_band_hz[1]),
         wheel_hop_band_hz=(wheel_hop_band_hz[0], wheel_hop_band_hz[1]),

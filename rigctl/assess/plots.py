@@ -44,8 +44,9 @@ def pyplot() -> Any:
     try:
         import matplotlib
     except ImportError:
-        raise InputError("reports need matplotlib, which is not installed: "
-                         "pip install 'rigctl[plot]'") from None
+        raise InputError(
+            "reports need matplotlib, which is not installed: pip install 'rigctl[plot]'"
+        ) from None
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
@@ -84,8 +85,13 @@ def plot_force_spectra(assessment: ForceAssessment) -> Any:
             if hz is not None:
                 k = int(np.argmin(np.abs(f - hz)))
                 ax.plot(f[k], assessment.psd_n2_hz[k, j], "o", color=line.get_color())
-                ax.annotate(f"{a.axle} {what} {hz:.2f} Hz", (f[k], assessment.psd_n2_hz[k, j]),
-                            textcoords="offset points", xytext=(5, 5 + 10 * j), fontsize=7)
+                ax.annotate(
+                    f"{a.axle} {what} {hz:.2f} Hz",
+                    (f[k], assessment.psd_n2_hz[k, j]),
+                    textcoords="offset points",
+                    xytext=(5, 5 + 10 * j),
+                    fontsize=7,
+                )
     for band in (assessment.body_band_hz, assessment.wheel_hop_band_hz):
         ax.axvspan(*band, color="0.93", zorder=0)
     ax.set_xlabel("frequency (Hz)")
@@ -102,14 +108,19 @@ def plot_drive_comparison(model: TimeHistory, iterated: TimeHistory, *, title: s
     plt = pyplot()
     names = [n for n in iterated.names if n in model.names]
     names.sort(key=lambda n: 0 if "rear" in n else 1)
-    fig, ax = plt.subplots(len(names), 1, figsize=(10, 2.8 * len(names)), sharex=True,
-                           squeeze=False)
+    fig, ax = plt.subplots(
+        len(names), 1, figsize=(10, 2.8 * len(names)), sharex=True, squeeze=False
+    )
     for j, name in enumerate(names):
         a = ax[j, 0]
-        a.plot(model.time - model.start_time, 1e3 * model[name], lw=0.8,
-               label="model (EQ 24)")
-        a.plot(iterated.time - iterated.start_time, 1e3 * iterated[name], lw=0.8, alpha=0.8,
-               label="iterated")
+        a.plot(model.time - model.start_time, 1e3 * model[name], lw=0.8, label="model (EQ 24)")
+        a.plot(
+            iterated.time - iterated.start_time,
+            1e3 * iterated[name],
+            lw=0.8,
+            alpha=0.8,
+            label="iterated",
+        )
         a.set_ylabel(f"{name} (mm)")
         a.grid(True, alpha=0.3)
         a.legend(fontsize=7, loc="upper right")
@@ -135,8 +146,7 @@ def plot_decay(analyses: Sequence[tuple[str, DecayAnalysis]], *, title: str = ""
             a.plot(t[pk], 1e3 * d.signal[pk], "v", label="peaks used (Annex)")
         zc = np.asarray(d.annex.crossing_times_s)
         if zc.size:
-            a.plot(zc, np.zeros_like(zc), "|", color="k", ms=10,
-                   label="crossings (cycles timed)")
+            a.plot(zc, np.zeros_like(zc), "|", color="k", ms=10, label="crossings (cycles timed)")
         a.set_ylabel(f"{label} (mm)")
         a.grid(True, alpha=0.3)
         a.legend(fontsize=7, loc="upper right")
@@ -149,25 +159,35 @@ def plot_decay(analyses: Sequence[tuple[str, DecayAnalysis]], *, title: str = ""
 
 def measures_table_html(assessment: ForceAssessment) -> str:
     """The per-axle measures as an HTML table."""
-    rows = [("static load (kN)", lambda a: f"{a.static_n / 1e3:.2f}"),
-            ("DLC", lambda a: f"{a.dlc:.4f}"),
-            ("peak F / F_static", lambda a: f"{a.peak:.3f}"),
-            ("95th percentile", lambda a: f"{a.p95:.3f}"),
-            ("99th percentile", lambda a: f"{a.p99:.3f}"),
-            ("fourth-power force / F_static", lambda a: f"{a.fourth_power:.4f}"),
-            ("load-sharing coefficient (mean)",
-             lambda a: "-" if a.lsc_mean is None else f"{a.lsc_mean:.4f}"),
-            ("load-sharing coefficient (dynamic)",
-             lambda a: "-" if a.lsc_dynamic is None else f"{a.lsc_dynamic:.4f}"),
-            ("body peak (Hz)", lambda a: "-" if a.body_peak_hz is None
-             else f"{a.body_peak_hz:.2f}"),
-            ("wheel-hop peak (Hz)", lambda a: "-" if a.wheel_hop_peak_hz is None
-             else f"{a.wheel_hop_peak_hz:.2f}"),
-            ("time off the post (s)", lambda a: f"{a.off_post_s:.3f}")]
+    rows = [
+        ("static load (kN)", lambda a: f"{a.static_n / 1e3:.2f}"),
+        ("DLC", lambda a: f"{a.dlc:.4f}"),
+        ("peak F / F_static", lambda a: f"{a.peak:.3f}"),
+        ("95th percentile", lambda a: f"{a.p95:.3f}"),
+        ("99th percentile", lambda a: f"{a.p99:.3f}"),
+        ("fourth-power force / F_static", lambda a: f"{a.fourth_power:.4f}"),
+        (
+            "load-sharing coefficient (mean)",
+            lambda a: "-" if a.lsc_mean is None else f"{a.lsc_mean:.4f}",
+        ),
+        (
+            "load-sharing coefficient (dynamic)",
+            lambda a: "-" if a.lsc_dynamic is None else f"{a.lsc_dynamic:.4f}",
+        ),
+        ("body peak (Hz)", lambda a: "-" if a.body_peak_hz is None else f"{a.body_peak_hz:.2f}"),
+        (
+            "wheel-hop peak (Hz)",
+            lambda a: "-" if a.wheel_hop_peak_hz is None else f"{a.wheel_hop_peak_hz:.2f}",
+        ),
+        ("time off the post (s)", lambda a: f"{a.off_post_s:.3f}"),
+    ]
     head = "".join(f"<th>{html.escape(a.axle)}</th>" for a in assessment.axles)
-    body = "".join(f"<tr><td style='text-align:left'>{html.escape(label)}</td>"
-                   + "".join(f"<td>{fmt(a)}</td>" for a in assessment.axles) + "</tr>"
-                   for label, fmt in rows)
+    body = "".join(
+        f"<tr><td style='text-align:left'>{html.escape(label)}</td>"
+        + "".join(f"<td>{fmt(a)}</td>" for a in assessment.axles)
+        + "</tr>"
+        for label, fmt in rows
+    )
     return f"<table><tr><th>measure</th>{head}</tr>{body}</table>"
 
 
@@ -176,12 +196,13 @@ def figure_img_html(name: str, fig: Any) -> str:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
     b64 = base64.b64encode(buf.getvalue()).decode("ascii")
-    return (f'<h2>{html.escape(name)}</h2><img alt="{html.escape(name)}" '
-            f'src="data:image/png;base64,{b64}">')
+    return (
+        f'<h2>{html.escape(name)}</h2><img alt="{html.escape(name)}" '
+        f'src="data:image/png;base64,{b64}">'
+    )
 
 
-def write_html_page(path: str | Path, title: str, body_html: str,
-                    figures: dict[str, Any]) -> Path:
+def write_html_page(path: str | Path, title: str, body_html: str, figures: dict[str, Any]) -> Path:
     """Write a self-contained HTML page: ``body_html`` then every figure (PNG inline)."""
     imgs = "".join(figure_img_html(n, f) for n, f in figures.items())
     page = f"""<!DOCTYPE html><html><head><meta charset="utf-8">

@@ -83,8 +83,9 @@ class WheelForces:
         return self.force_n.shape[0] / self.sample_rate
 
 
-def post_acceleration(position_m: np.ndarray, fs: float,
-                      cutoff_hz: float = DEFAULT_ACCEL_CUTOFF_HZ) -> np.ndarray:
+def post_acceleration(
+    position_m: np.ndarray, fs: float, cutoff_hz: float = DEFAULT_ACCEL_CUTOFF_HZ
+) -> np.ndarray:
     """Acceleration (m/s^2) of a post from its measured position (m).
 
     Zero-phase fourth-order Butterworth low-pass at ``cutoff_hz`` (capped
@@ -100,11 +101,14 @@ def post_acceleration(position_m: np.ndarray, fs: float,
 
     x = np.asarray(position_m, dtype=float)
     if x.shape[0] < 3:
-        raise InputError(f"a post's acceleration needs at least 3 position samples, got "
-                         f"{x.shape[0]}")
+        raise InputError(
+            f"a post's acceleration needs at least 3 position samples, got {x.shape[0]}"
+        )
     if not np.isfinite(x).all():
-        raise InputError("the post position has non-finite samples (a sensor dropout); "
-                         "cannot differentiate it for the platen's inertia")
+        raise InputError(
+            "the post position has non-finite samples (a sensor dropout); "
+            "cannot differentiate it for the platen's inertia"
+        )
     fc = min(float(cutoff_hz), 0.4 * fs)
     sos = butter(4, fc, fs=fs, output="sos")
     pad = min(x.shape[0] - 1, round(3 * fs / fc) * 3)
@@ -150,34 +154,40 @@ def wheel_forces(
     names = set(history.names)
     fs = float(history.sample_rate)
     if history.n_samples < 3:
-        raise InputError(f"the recording has {history.n_samples} samples; wheel forces need "
-                         f"at least 3")
+        raise InputError(
+            f"the recording has {history.n_samples} samples; wheel forces need at least 3"
+        )
     cols, statics, platens, sources = [], [], [], {}
     static_source = "rest"
     for act in rig.actuators:
         if act.force_channel not in names:
             raise InputError(
                 f"the recording has no load cell channel {act.force_channel!r} (actuator "
-                f"{act.name!r}'s force_channel); its channels are {', '.join(history.names)}")
+                f"{act.name!r}'s force_channel); its channels are {', '.join(history.names)}"
+            )
         f = np.asarray(history[act.force_channel], dtype=float)
         if not np.isfinite(f).all():
             bad = int(np.count_nonzero(~np.isfinite(f)))
-            raise InputError(f"load cell {act.force_channel!r} has {bad} non-finite samples "
-                             f"(a dropout or a trip); wheel forces need every sample")
+            raise InputError(
+                f"load cell {act.force_channel!r} has {bad} non-finite samples "
+                f"(a dropout or a trip); wheel forces need every sample"
+            )
         mp = float(act.platen_mass_kg)
         if mp > 0:
             if act.accel_channel is not None:
                 if act.accel_channel not in names:
                     raise InputError(
                         f"the recording has no channel {act.accel_channel!r} (actuator "
-                        f"{act.name!r}'s accel_channel)")
+                        f"{act.name!r}'s accel_channel)"
+                    )
                 acc = np.asarray(history[act.accel_channel], dtype=float)
                 sources[act.name] = act.accel_channel
             else:
                 if act.position_channel not in names:
                     raise InputError(
                         f"the recording has no position channel {act.position_channel!r} for "
-                        f"actuator {act.name!r}'s platen inertia ({mp:g} kg)")
+                        f"actuator {act.name!r}'s platen inertia ({mp:g} kg)"
+                    )
                 acc = post_acceleration(history[act.position_channel], fs, accel_cutoff_hz)
                 sources[act.name] = f"position {act.position_channel}"
             f = f - mp * acc
@@ -189,13 +199,22 @@ def wheel_forces(
             st = float(np.mean(f))
             static_source = "mean"
         if not st > 0:
-            raise InputError(f"actuator {act.name!r}: static wheel load {st:.6g} N; it must be "
-                             f"> 0 (is a vehicle on the post, and the load cell compression "
-                             f"positive?)")
+            raise InputError(
+                f"actuator {act.name!r}: static wheel load {st:.6g} N; it must be "
+                f"> 0 (is a vehicle on the post, and the load cell compression "
+                f"positive?)"
+            )
         cols.append(f)
         statics.append(st)
         platens.append(mp)
     if static_source == "mean":
         logger.info("no static loads measured at rest: using the mean wheel forces of the run")
-    return WheelForces(fs, tuple(a.name for a in rig.actuators), np.column_stack(cols),
-                       np.asarray(statics), np.asarray(platens), sources, static_source)
+    return WheelForces(
+        fs,
+        tuple(a.name for a in rig.actuators),
+        np.column_stack(cols),
+        np.asarray(statics),
+        np.asarray(platens),
+        sources,
+        static_source,
+    )

@@ -75,34 +75,51 @@ class Command(NamedTuple):
 
 #: The commands, in the order ``rigctl --help`` lists them.
 COMMANDS: tuple[Command, ...] = (
-    Command("play", "play", "play a drive file on the rig (validate, ramp in, play, ramp out, "
-            "record)"),
-    Command("identify", "identify", "identify the rig: play noise, estimate the FRF (drives -> "
-            "responses)"),
+    Command(
+        "play", "play", "play a drive file on the rig (validate, ramp in, play, ramp out, record)"
+    ),
+    Command(
+        "identify",
+        "identify",
+        "identify the rig: play noise, estimate the FRF (drives -> responses)",
+    ),
     Command("iterate", "iterate", "iterate drive files until the rig reproduces a target"),
-    Command("report", "report", "write a test report (HTML or PNG files) of an iteration "
-            "session"),
+    Command("report", "report", "write a test report (HTML or PNG files) of an iteration session"),
     Command("target", "target", "make target files (targets and model-based drives)"),
     Command("model", "model", "pitch-plane vehicle model: modes, transfer functions, estimation"),
-    Command("info", "files", "topics, channels, rate, duration and statistics of a "
-            "time-history file"),
+    Command(
+        "info", "files", "topics, channels, rate, duration and statistics of a time-history file"
+    ),
     Command("convert", "files", "convert a time-history file between MCAP, RPC III, CSV and ERD"),
-    Command("assess", "assess", "road-friendliness measures of a run's wheel forces (DLC, peaks, "
-            "fourth power)"),
+    Command(
+        "assess",
+        "assess",
+        "road-friendliness measures of a run's wheel forces (DLC, peaks, fourth power)",
+    ),
     Command("test", "rigtest", "standard tests on the rig (bounce)"),
-    Command("check", "bringup", "bring-up check: a small slow step on each actuator; signs, "
-            "scales and latency of every channel"),
+    Command(
+        "check",
+        "bringup",
+        "bring-up check: a small slow step on each actuator; signs, "
+        "scales and latency of every channel",
+    ),
     Command("zero", "bringup", "measure the offsets at rest (LVDT offsets, static wheel loads)"),
-    Command("jog", "bringup", "move one actuator to a position and back, velocity-limited, "
-            "supervised"),
+    Command(
+        "jog", "bringup", "move one actuator to a position and back, velocity-limited, supervised"
+    ),
     Command("home", "bringup", "ramp every actuator to home, velocity-limited, supervised"),
-    Command("serve", "serve", "run the rig as a service: hold it supervised at rest, take "
-            "commands over Zenoh"),
+    Command(
+        "serve",
+        "serve",
+        "run the rig as a service: hold it supervised at rest, take commands over Zenoh",
+    ),
     Command("recover", "recover", "rebuild a valid MCAP file from a broken one"),
-    Command("monitor", "monitor", "watch a rig live over Zenoh (state, channels, iteration, "
-            "events)"),
-    Command("config", "config_cmd", "show the effective configuration or check a configuration "
-            "file"),
+    Command(
+        "monitor", "monitor", "watch a rig live over Zenoh (state, channels, iteration, events)"
+    ),
+    Command(
+        "config", "config_cmd", "show the effective configuration or check a configuration file"
+    ),
 )
 
 
@@ -119,11 +136,20 @@ def _by_name() -> dict[str, Command]:
 
 
 def _add_log_options(p: argparse.ArgumentParser, default: object) -> None:
-    p.add_argument("--log-level", type=str.lower, choices=LOG_LEVELS, default=default,
-                   help="messages on stderr from this level up (default: warning)")
-    p.add_argument("--log-file", metavar="FILE", default=default,
-                   help="also write the log to FILE (at info level or the --log-level, "
-                        "whichever is more detailed)")
+    p.add_argument(
+        "--log-level",
+        type=str.lower,
+        choices=LOG_LEVELS,
+        default=default,
+        help="messages on stderr from this level up (default: warning)",
+    )
+    p.add_argument(
+        "--log-file",
+        metavar="FILE",
+        default=default,
+        help="also write the log to FILE (at info level or the --log-level, "
+        "whichever is more detailed)",
+    )
 
 
 def _parsers(p: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
@@ -175,11 +201,16 @@ def build_parser(command: str | None = None, *, full: bool = False) -> argparse.
         description="Controller for two-post servohydraulic shaker rigs.",
         epilog="`rigctl COMMAND --help` describes a command.",
     )
-    parser.add_argument("--version", action="version", version=f"rigctl {__version__}",
-                        help="print the version and exit")
+    parser.add_argument(
+        "--version",
+        action="version",
+        version=f"rigctl {__version__}",
+        help="print the version and exit",
+    )
     _add_log_options(parser, None)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
-                                parser_class=_Parser)
+    sub = parser.add_subparsers(
+        dest="command", metavar="COMMAND", required=True, parser_class=_Parser
+    )
     wanted = [c.name for c in COMMANDS] if full else [command] if command else []
     for name in wanted:
         if name not in sub.choices:
@@ -248,8 +279,7 @@ def _configure_logging(level_name: str | None, log_file: str | None) -> list:
         try:
             handlers.append(file_handler(log_file, level=min(level, logging.INFO)))
         except OSError as exc:
-            raise InputError(f"--log-file {log_file}: cannot open: {exc.strerror or exc}") \
-                from None
+            raise InputError(f"--log-file {log_file}: cannot open: {exc.strerror or exc}") from None
     undo = []
     for name in ("rigctl", "drivers"):
         logger = logging.getLogger(name)

@@ -48,8 +48,11 @@ def load_session_run(session: Path, iteration: int | None = None) -> AssessInput
     if not ks:
         raise InputError(f"{session}: no completed iteration to assess")
     if iteration is None:
-        summary = ses.read_json(session / ses.SUMMARY_FILE) if (
-            session / ses.SUMMARY_FILE).exists() else {}
+        summary = (
+            ses.read_json(session / ses.SUMMARY_FILE)
+            if (session / ses.SUMMARY_FILE).exists()
+            else {}
+        )
         iteration = summary.get("best_iteration") or ks[-1]
     if iteration not in ks:
         raise InputError(f"{session}: no completed iteration {iteration} (have {ks})")
@@ -58,12 +61,17 @@ def load_session_run(session: Path, iteration: int | None = None) -> AssessInput
     try:
         rig = RigConfig.model_validate(rec["rig"])
     except (KeyError, ValueError) as exc:
-        raise InputError(f"{session}: the session's rig configuration is unreadable: {exc}"
-                         ) from None
+        raise InputError(
+            f"{session}: the session's rig configuration is unreadable: {exc}"
+        ) from None
     history = read_time_history(d / ses.RESPONSE_FILE, "/response")
     static = metrics.get("static_load_n")
-    return AssessInput(history, rig, dict(static) if isinstance(static, dict) else None,
-                       f"session {session}, iteration {iteration}")
+    return AssessInput(
+        history,
+        rig,
+        dict(static) if isinstance(static, dict) else None,
+        f"session {session}, iteration {iteration}",
+    )
 
 
 def _recording(path: Path, rig: RigConfig) -> AssessInput:
@@ -85,8 +93,10 @@ def _recording(path: Path, rig: RigConfig) -> AssessInput:
         n = int(s.get("samples", history.n_samples - start))
         # the drive only: the ramps in and out are the rig's, not the road's
         if n > 0 and start + n <= history.n_samples:
-            history = history.replace(samples=history.samples[start:start + n],
-                                      start_time=history.start_time + start / fs)
+            history = history.replace(
+                samples=history.samples[start : start + n],
+                start_time=history.start_time + start / fs,
+            )
         loads = s.get("static_load_n")
         if loads is not None and len(loads) == len(rig.actuators):
             static = {a.name: float(v) for a, v in zip(rig.actuators, loads, strict=True)}

@@ -33,14 +33,20 @@ def add_clock_options(group: argparse._ActionsContainer) -> None:
     """``--realtime`` / ``--virtual`` (``args.clock``, None for the driver's default);
     pass a mutually exclusive group."""
     group.add_argument(
-        "--realtime", dest="clock", action="store_const", const="realtime",
+        "--realtime",
+        dest="clock",
+        action="store_const",
+        const="realtime",
         help="pace the loop by the wall clock, or by a hardware-timed driver's own clock "
-             "(the default for a driver that does not declare virtual time)",
+        "(the default for a driver that does not declare virtual time)",
     )
     group.add_argument(
-        "--virtual", dest="clock", action="store_const", const="virtual",
+        "--virtual",
+        dest="clock",
+        action="store_const",
+        const="virtual",
         help="run in virtual time, as fast as possible (the default for a driver that "
-             "declares it, such as the sim; refused, exit 2, for any other)",
+        "declares it, such as the sim; refused, exit 2, for any other)",
     )
 
 
@@ -83,8 +89,9 @@ def check_driver(rig: RigConfig) -> str:
     except InputError:
         raise
     except Exception as exc:  # a third-party constructor: still the configuration's fault
-        raise ConfigError(f"driver {rig.driver.name!r} rejects the configuration: "
-                          f"{type(exc).__name__}: {exc}") from exc
+        raise ConfigError(
+            f"driver {rig.driver.name!r} rejects the configuration: {type(exc).__name__}: {exc}"
+        ) from exc
     driver.close()
     return f"{cls.__module__}:{cls.__qualname__}"
 

@@ -49,7 +49,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_config_option(show)
     show.add_argument(
-        "--set", action="append", default=[], metavar="FIELD=VALUE",
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
         help="override a field by its dotted path, e.g. --set safety.tracking_error_m=0.02 "
         "(VALUE in TOML syntax; repeatable)",
     )
@@ -107,8 +110,11 @@ def _is_table_array(v: Any) -> bool:
 
 
 def _table(lines: list[str], path: list[str], data: dict[str, Any]) -> None:
-    simple = {k: v for k, v in data.items()
-              if v is not None and not isinstance(v, dict) and not _is_table_array(v)}
+    simple = {
+        k: v
+        for k, v in data.items()
+        if v is not None and not isinstance(v, dict) and not _is_table_array(v)
+    }
     for k, v in simple.items():
         lines.append(f"{_key(k)} = {_value(v)}")
     for k, v in data.items():

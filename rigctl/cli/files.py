@@ -33,11 +33,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("input", metavar="IN", help="file to read")
     p.add_argument("output", metavar="OUT", help="file to write (overwritten)")
-    p.add_argument("--topic", help="MCAP input: the time-history topic to read (needed when "
-                   "the file has several)")
+    p.add_argument(
+        "--topic",
+        help="MCAP input: the time-history topic to read (needed when the file has several)",
+    )
     p.add_argument("--out-topic", help="MCAP output: topic to write (default /samples)")
     p.add_argument(
-        "--data-type", choices=("int16", "float32"),
+        "--data-type",
+        choices=("int16", "float32"),
         help="RPC III output: int16 counts with a per-channel scale (default) or float32",
     )
     p.add_argument("--byteorder", choices=("little", "big"), help="RPC III output byte order")
@@ -51,10 +54,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "duration and per-channel max/min/mean/std/rms. For an MCAP file, every topic: "
         "each time history in full, the other topics by their kind and encoding.",
     )
-    q.add_argument("file", metavar="FILE",
-                   help="time-history file (.mcap, .rsp/.drv/.tim, .csv, .erd)")
-    q.add_argument("--topic", help="MCAP: describe only this time-history topic "
-                   "(default: every topic)")
+    q.add_argument(
+        "file", metavar="FILE", help="time-history file (.mcap, .rsp/.drv/.tim, .csv, .erd)"
+    )
+    q.add_argument(
+        "--topic", help="MCAP: describe only this time-history topic (default: every topic)"
+    )
     add_json_option(q)
     q.set_defaults(func=_info)
 
@@ -102,8 +107,10 @@ def _convert(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(result)
         return 0
-    print(f"{src} ({fmt_in}) -> {dst} ({fmt_out}): {th.n_channels} channels x "
-          f"{th.n_samples} samples at {th.sample_rate:g} {_rate_unit(th)}")
+    print(
+        f"{src} ({fmt_in}) -> {dst} ({fmt_out}): {th.n_channels} channels x "
+        f"{th.n_samples} samples at {th.sample_rate:g} {_rate_unit(th)}"
+    )
     if errors is None:
         print("not read back: the data hold non-finite samples")
     elif max(errors.values(), default=0.0) == 0.0:
@@ -186,8 +193,10 @@ def _mcap_topic(path: str | Path, topic: str | None) -> str | None:
     infos = describe_topics(path)
     series = [t.topic for t in infos if t.kind == "time_history"]
     if len(series) > 1:
-        raise FormatError(path, f"has {len(series)} time-history topics ({', '.join(series)}); "
-                          "choose one with --topic")
+        raise FormatError(
+            path,
+            f"has {len(series)} time-history topics ({', '.join(series)}); choose one with --topic",
+        )
     return topic
 
 
@@ -199,16 +208,21 @@ def _mcap_info(path: str, only: str | None) -> dict[str, Any]:
 
     infos = describe_topics(path)
     if only is not None and only not in {t.topic for t in infos}:
-        raise FormatError(path, f"no topic {only!r}; topics are "
-                          f"{', '.join(t.topic for t in infos) or '(none)'}")
+        raise FormatError(
+            path, f"no topic {only!r}; topics are {', '.join(t.topic for t in infos) or '(none)'}"
+        )
     topics: list[dict[str, Any]] = []
     described = []
     for t in infos:
         if only is not None and t.topic != only:
             continue
-        entry: dict[str, Any] = {"topic": t.topic, "kind": t.kind, "schema": t.schema_name,
-                                 "schema_encoding": t.schema_encoding,
-                                 "message_encoding": t.message_encoding}
+        entry: dict[str, Any] = {
+            "topic": t.topic,
+            "kind": t.kind,
+            "schema": t.schema_name,
+            "schema_encoding": t.schema_encoding,
+            "message_encoding": t.message_encoding,
+        }
         if t.kind == "time_history":
             d = describe(path, read_time_history(path, topic=t.topic))
             entry.update({k: v for k, v in d.items() if k not in ("path", "format")})
@@ -225,18 +239,21 @@ def _mcap_info(path: str, only: str | None) -> dict[str, Any]:
 def _print_series(d: dict[str, Any], indent: str) -> None:
     length = "length" if d["axis"] == "distance" else "duration"
     unit = d["duration_unit"]
-    print(f"{indent}{d['n_channels']} channels x {d['n_samples']} samples at "
-          f"{d['sample_rate']:g} {d['sample_rate_unit']}, {length} {d['duration']:.6g} {unit}"
-          + (f", starting at {d['start']:g} {unit}" if d["start"] else ""))
+    print(
+        f"{indent}{d['n_channels']} channels x {d['n_samples']} samples at "
+        f"{d['sample_rate']:g} {d['sample_rate_unit']}, {length} {d['duration']:.6g} {unit}"
+        + (f", starting at {d['start']:g} {unit}" if d["start"] else "")
+    )
     header = f"{indent}{'channel':<26} {'unit':<7} {'kind':<9}" + "".join(
         f"{k:>12}" for k in ("max", "min", "mean", "std", "rms")
     )
     print(header)
     print(indent + "-" * (len(header) - len(indent)))
     for ch in d["channels"]:
-        print(f"{indent}{ch['name']:<26} {ch['unit']:<7} {ch['kind']:<9}" + "".join(
-            f"{_num(ch[k]):>12}" for k in ("max", "min", "mean", "std", "rms")
-        ))
+        print(
+            f"{indent}{ch['name']:<26} {ch['unit']:<7} {ch['kind']:<9}"
+            + "".join(f"{_num(ch[k]):>12}" for k in ("max", "min", "mean", "std", "rms"))
+        )
 
 
 def _info(args: argparse.Namespace) -> int:

@@ -38,20 +38,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "the frequency response from the drives to every measured channel. Exit 0 ok, "
         "1 tripped, 2 bad input (including a level over an actuator limit).",
     )
-    p.add_argument("-o", "--output", default="frf.mcap", metavar="FRF.mcap",
-                   help="FRF file to write (default frf.mcap)")
-    p.add_argument("--level-rms", type=float, metavar="M",
-                   help="RMS displacement per actuator (m)")
+    p.add_argument(
+        "-o",
+        "--output",
+        default="frf.mcap",
+        metavar="FRF.mcap",
+        help="FRF file to write (default frf.mcap)",
+    )
+    p.add_argument("--level-rms", type=float, metavar="M", help="RMS displacement per actuator (m)")
     p.add_argument("--band", metavar="LO,HI", help="excitation band (Hz)")
     p.add_argument("--duration", type=float, metavar="S", help="excitation length (s)")
-    p.add_argument("--spectrum", choices=("white", "pink"),
-                   help="displacement PSD over the band: flat, or proportional to 1/f "
-                        "(default from the config: pink)")
-    p.add_argument("--signal", choices=("random", "periodic-random"),
-                   help="Gaussian noise, or random-phase multisine blocks whose periods give "
-                        "an FRF without leakage (default from the config: random)")
-    p.add_argument("--segment-s", type=float, metavar="S",
-                   help="FRF segment length (s): the resolution is 1/S Hz")
+    p.add_argument(
+        "--spectrum",
+        choices=("white", "pink"),
+        help="displacement PSD over the band: flat, or proportional to 1/f "
+        "(default from the config: pink)",
+    )
+    p.add_argument(
+        "--signal",
+        choices=("random", "periodic-random"),
+        help="Gaussian noise, or random-phase multisine blocks whose periods give "
+        "an FRF without leakage (default from the config: random)",
+    )
+    p.add_argument(
+        "--segment-s",
+        type=float,
+        metavar="S",
+        help="FRF segment length (s): the resolution is 1/S Hz",
+    )
     p.add_argument("--seed", type=int, help="seed of the excitation")
     p.add_argument("--plot", metavar="OUT.png", help="plot magnitude, phase and coherence")
     p.add_argument("--no-monitor", action="store_true", help="do not publish over Zenoh")
@@ -117,15 +131,21 @@ def run(args: argparse.Namespace) -> int:
         return 0
     for n in ident.notices:
         print(f"notice: {n}")
-    print(f"wrote {output}: FRF {len(summary['outputs'])} responses x {len(summary['inputs'])} "
-          f"drives, {summary['n_frequencies']} lines at {summary['resolution_hz']:.4g} Hz, "
-          f"{summary['n_averages']} averages ({summary['estimator']})")
-    print(f"excitation {1e3 * summary['level_rms_m']:.3g} mm RMS, {band_text(summary['band_hz'])}, "
-          f"{summary['duration_s']:.0f} s [{summary['clock']} clock]")
+    print(
+        f"wrote {output}: FRF {len(summary['outputs'])} responses x {len(summary['inputs'])} "
+        f"drives, {summary['n_frequencies']} lines at {summary['resolution_hz']:.4g} Hz, "
+        f"{summary['n_averages']} averages ({summary['estimator']})"
+    )
+    print(
+        f"excitation {1e3 * summary['level_rms_m']:.3g} mm RMS, {band_text(summary['band_hz'])}, "
+        f"{summary['duration_s']:.0f} s [{summary['clock']} clock]"
+    )
     print(f"{'response':<16}{'coherence min':>14}{'mean':>8}")
     for n in summary["outputs"]:
-        print(f"{n:<16}{summary['coherence_min_in_band'][n]:>14.3f}"
-              f"{summary['coherence_mean_in_band'][n]:>8.3f}")
+        print(
+            f"{n:<16}{summary['coherence_min_in_band'][n]:>14.3f}"
+            f"{summary['coherence_mean_in_band'][n]:>8.3f}"
+        )
     if args.plot:
         print(f"plot: {args.plot}")
     return 0

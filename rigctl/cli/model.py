@@ -100,13 +100,17 @@ def _cmd_modes(args: argparse.Namespace) -> int:
         emit_json(out)
         return 0
     print(f"vehicle {model.params.name}: {model!r}")
-    print(f"{'mode':>4} {'f (Hz)':>9} {'zeta':>7} {'x':>9} {'L*theta':>9} "
-          f"{'front':>8} {'middle':>8} {'rear':>8} {'p':>11}")
+    print(
+        f"{'mode':>4} {'f (Hz)':>9} {'zeta':>7} {'x':>9} {'L*theta':>9} "
+        f"{'front':>8} {'middle':>8} {'rear':>8} {'p':>11}"
+    )
     for i in range(2):
         p = "-" if modes.p is None else f"{modes.p[i]:.5g}"
         ms, ax = modes.mode_shapes[:, i], modes.axle_mode_shapes[:, i]
-        print(f"{i + 1:>4} {modes.frequencies_hz[i]:>9.4f} {modes.damping_ratios[i]:>7.4f} "
-              f"{ms[0]:>9.4f} {ms[1]:>9.4f} {ax[0]:>8.4f} {ax[1]:>8.4f} {ax[2]:>8.4f} {p:>11}")
+        print(
+            f"{i + 1:>4} {modes.frequencies_hz[i]:>9.4f} {modes.damping_ratios[i]:>7.4f} "
+            f"{ms[0]:>9.4f} {ms[1]:>9.4f} {ax[0]:>8.4f} {ax[1]:>8.4f} {ax[2]:>8.4f} {p:>11}"
+        )
     K = modes.stiffness_sums
     print(f"K_1 = {K[0]:.6g}, K_2 = {K[1]:.6g}, K_3 = {K[2]:.6g} s^-2 (per unit mass)")
     if modes.p_undefined_reason:
@@ -121,8 +125,9 @@ def _pairs(z: np.ndarray) -> list[list[float]]:
     return [[float(c.real), float(c.imag)] for c in z]
 
 
-def _plot_transfer(path: str, freq: np.ndarray, speeds_kmh: list[float], T: np.ndarray,
-                   *, match: str, name: str) -> None:
+def _plot_transfer(
+    path: str, freq: np.ndarray, speeds_kmh: list[float], T: np.ndarray, *, match: str, name: str
+) -> None:
     plt = _pyplot()
     fig, (ax_mag, ax_ph) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
     for s, v in enumerate(speeds_kmh):
@@ -152,8 +157,7 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
     model = _load_model(args.vehicle)
     T = shaker_transfer(model, freq, np.asarray(speeds_kmh) / 3.6, match=args.match)
     if args.plot:
-        _plot_transfer(args.plot, freq, speeds_kmh, T, match=args.match,
-                       name=model.params.name)
+        _plot_transfer(args.plot, freq, speeds_kmh, T, match=args.match, name=model.params.name)
     if args.json:
         out = {
             "vehicle": model.params.name,
@@ -176,8 +180,10 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
         print(f"{'f (Hz)':>10} {'|middle|':>9} {'deg':>8} {'|rear|':>9} {'deg':>8}")
         for i, f in enumerate(freq):
             m, r = T[s, 0, i], T[s, 1, i]
-            print(f"{f:>10.4g} {abs(m):>9.4f} {np.degrees(np.angle(m)):>8.2f} "
-                  f"{abs(r):>9.4f} {np.degrees(np.angle(r)):>8.2f}")
+            print(
+                f"{f:>10.4g} {abs(m):>9.4f} {np.degrees(np.angle(m)):>8.2f} "
+                f"{abs(r):>9.4f} {np.degrees(np.angle(r)):>8.2f}"
+            )
     if args.plot:
         print(f"plot written to {args.plot}")
     return 0
@@ -204,8 +210,7 @@ def _plot_sweep(path: str, sweep: Any, name: str) -> None:
         ax.legend(fontsize="small")
     ax_p.set_yscale("symlog", linthresh=1.0)
     ax_p.set_ylabel("p_i (y_i = L theta + p_i x)")
-    ax_p.set_title(f"{name}: modes against Cg position (critical alpha "
-                   f"{sweep.critical_alpha:.4f})")
+    ax_p.set_title(f"{name}: modes against Cg position (critical alpha {sweep.critical_alpha:.4f})")
     ax_f.set_ylabel("natural frequency (Hz)")
     ax_f.set_xlabel("alpha (Cg behind the front axle, / L)")
     fig.tight_layout()
@@ -216,8 +221,9 @@ def _plot_sweep(path: str, sweep: Any, name: str) -> None:
 def _cmd_sweep_cg(args: argparse.Namespace) -> int:
     lo_hi = parse_number_list(args.alpha_range, "--alpha-range")
     if len(lo_hi) != 2 or not 0 < lo_hi[0] < lo_hi[1] < 1:
-        raise InputError(f"--alpha-range must be LOW,HIGH with 0 < LOW < HIGH < 1, "
-                         f"got {args.alpha_range!r}")
+        raise InputError(
+            f"--alpha-range must be LOW,HIGH with 0 < LOW < HIGH < 1, got {args.alpha_range!r}"
+        )
     if args.points < 2:
         raise InputError(f"--points must be >= 2, got {args.points}")
     model = _load_model(args.vehicle)
@@ -227,13 +233,20 @@ def _cmd_sweep_cg(args: argparse.Namespace) -> int:
     if args.output:
         _plot_sweep(args.output, sweep, model.params.name)
     if args.json:
-        emit_json({"vehicle": model.params.name, "critical_alpha": sweep.critical_alpha,
-                   "rows": sweep.rows(), "plot": args.output})
+        emit_json(
+            {
+                "vehicle": model.params.name,
+                "critical_alpha": sweep.critical_alpha,
+                "rows": sweep.rows(),
+                "plot": args.output,
+            }
+        )
         return 0
     print(f"vehicle {model.params.name}: critical alpha (K_2 = 0) {sweep.critical_alpha:.4f}")
     print(f"{'alpha':>7} {'Cg (m)':>7} {'f1 (Hz)':>8} {'f2 (Hz)':>8} {'p (f1)':>11} {'p (f2)':>11}")
-    for a, c, f, p in zip(sweep.alpha, sweep.cg_from_front_m, sweep.frequencies_hz, sweep.p,
-                          strict=True):
+    for a, c, f, p in zip(
+        sweep.alpha, sweep.cg_from_front_m, sweep.frequencies_hz, sweep.p, strict=True
+    ):
         ps = ["-" if np.isnan(v) else f"{v:.4g}" for v in p]
         print(f"{a:>7.4f} {c:>7.3f} {f[0]:>8.4f} {f[1]:>8.4f} {ps[0]:>11} {ps[1]:>11}")
     if args.output:
@@ -257,10 +270,13 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     estimate = estimate_vehicle(test)
     config = vehicle_config_from_estimate(test, estimate)
     if args.output:
-        text = vehicle_toml(config, header=(
-            f"Vehicle parameters estimated by `rigctl model estimate` from {args.modal_test}\n"
-            f"({estimate.method} method; see rigctl/vehicle/estimate.py)"
-        ))
+        text = vehicle_toml(
+            config,
+            header=(
+                f"Vehicle parameters estimated by `rigctl model estimate` from {args.modal_test}\n"
+                f"({estimate.method} method; see rigctl/vehicle/estimate.py)"
+            ),
+        )
         try:
             Path(args.output).write_text(text, encoding="utf-8")
         except OSError as exc:
@@ -268,24 +284,30 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     p: VehicleParameters = estimate.parameters
     modes = PitchPlaneModel(p).modes()
     if args.json:
-        emit_json({
-            "method": estimate.method,
-            "vehicle": config.model_dump(),
-            "p": None if estimate.p is None else list(estimate.p),
-            "K": list(estimate.stiffness_sums),
-            "lambda_per_mode_s": list(estimate.lambda_per_mode_s),
-            "error_gain": estimate.error_gain,
-            "warnings": estimate.warnings,
-            "model_frequencies_hz": modes.frequencies_hz.tolist(),
-            "output": args.output,
-        })
+        emit_json(
+            {
+                "method": estimate.method,
+                "vehicle": config.model_dump(),
+                "p": None if estimate.p is None else list(estimate.p),
+                "K": list(estimate.stiffness_sums),
+                "lambda_per_mode_s": list(estimate.lambda_per_mode_s),
+                "error_gain": estimate.error_gain,
+                "warnings": estimate.warnings,
+                "model_frequencies_hz": modes.frequencies_hz.tolist(),
+                "output": args.output,
+            }
+        )
         return 0
     print(f"{test.name}: {estimate.method} estimate")
-    print(f"  mass {p.mass_kg:.6g} kg, L {p.wheelbase_m:.6g} m, alpha/beta/gamma "
-          f"{p.alpha:.5f}/{p.beta:.5f}/{p.gamma:.5f}")
+    print(
+        f"  mass {p.mass_kg:.6g} kg, L {p.wheelbase_m:.6g} m, alpha/beta/gamma "
+        f"{p.alpha:.5f}/{p.beta:.5f}/{p.gamma:.5f}"
+    )
     k = p.stiffness_per_mass
-    print(f"  I_r {p.inertia_ratio:.4f}, k/m {k[0]:.3f}/{k[1]:.3f}/{k[2]:.3f} N/(kg m), "
-          f"lambda {p.damping_lambda_s:.5f} s")
+    print(
+        f"  I_r {p.inertia_ratio:.4f}, k/m {k[0]:.3f}/{k[1]:.3f}/{k[2]:.3f} N/(kg m), "
+        f"lambda {p.damping_lambda_s:.5f} s"
+    )
     print(f"  model modes {modes.frequencies_hz[0]:.4f} Hz, {modes.frequencies_hz[1]:.4f} Hz")
     for w in estimate.warnings:
         print(f"  warning: {w}")
@@ -297,9 +319,10 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``rigctl model ...``."""
     parser = subparsers.add_parser(
-        "model", help="pitch-plane vehicle model: modes, transfer functions, estimation",
+        "model",
+        help="pitch-plane vehicle model: modes, transfer functions, estimation",
         description="The pitch-plane vehicle model of de Pont, Thakur & Costache: modes, "
-                    "road-to-shaker transfer functions, Cg sweeps, parameter estimation.",
+        "road-to-shaker transfer functions, Cg sweeps, parameter estimation.",
     )
     sub = parser.add_subparsers(dest="model_command", metavar="MODEL_COMMAND", required=True)
 
@@ -310,14 +333,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("transfer", help="road-to-shaker transfer functions Y_F/X_F, Z_F/X_F")
     p.add_argument("vehicle", metavar="VEHICLE.toml", help="vehicle parameter file")
-    p.add_argument("--speed-kmh", required=True, metavar="V[,V...]",
-                   help="vehicle speed(s) in km/h, e.g. 85 or 85,55")
-    p.add_argument("--freq", default=DEFAULT_FREQUENCIES, metavar="F1,F2,...",
-                   help="frequencies in Hz, or START:STOP:N for N log-spaced values "
-                        f"(default {DEFAULT_FREQUENCIES})")
-    p.add_argument("--match", choices=MATCHES, default="x2x3",
-                   help="x2x3: independent shakers matching X_2 and X_3 (default); x1/x2/x3: "
-                        "one delayed excitation matching one deflection")
+    p.add_argument(
+        "--speed-kmh",
+        required=True,
+        metavar="V[,V...]",
+        help="vehicle speed(s) in km/h, e.g. 85 or 85,55",
+    )
+    p.add_argument(
+        "--freq",
+        default=DEFAULT_FREQUENCIES,
+        metavar="F1,F2,...",
+        help="frequencies in Hz, or START:STOP:N for N log-spaced values "
+        f"(default {DEFAULT_FREQUENCIES})",
+    )
+    p.add_argument(
+        "--match",
+        choices=MATCHES,
+        default="x2x3",
+        help="x2x3: independent shakers matching X_2 and X_3 (default); x1/x2/x3: "
+        "one delayed excitation matching one deflection",
+    )
     p.add_argument("--plot", metavar="out.png", help="write magnitude and phase plots")
     add_json_option(p)
     p.set_defaults(func=_cmd_transfer)
@@ -325,16 +360,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep-cg", help="p_i and natural frequencies against the Cg position")
     p.add_argument("vehicle", metavar="VEHICLE.toml", help="vehicle parameter file")
     p.add_argument("-o", "--output", metavar="plot.png", help="write the plot (figures 2-3)")
-    p.add_argument("--alpha-range", default="0.3,0.8", metavar="LOW,HIGH",
-                   help="range of alpha (default 0.3,0.8)")
+    p.add_argument(
+        "--alpha-range",
+        default="0.3,0.8",
+        metavar="LOW,HIGH",
+        help="range of alpha (default 0.3,0.8)",
+    )
     p.add_argument("--points", type=int, default=51, help="number of Cg positions (default 51)")
     add_json_option(p)
     p.set_defaults(func=_cmd_sweep_cg)
 
     p = sub.add_parser("estimate", help="vehicle parameters from axle loads and a modal test")
-    p.add_argument("modal_test", metavar="MODALTEST.toml",
-                   help="axle loads and measured modes (see config/modal-test-example.toml)")
+    p.add_argument(
+        "modal_test",
+        metavar="MODALTEST.toml",
+        help="axle loads and measured modes (see config/modal-test-example.toml)",
+    )
     p.add_argument("-o", "--output", metavar="VEHICLE.toml", help="write a vehicle file")
     add_json_option(p)
     p.set_defaults(func=_cmd_estimate)
-

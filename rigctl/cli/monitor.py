@@ -61,27 +61,55 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "unless the configuration turns it on. Stop with Ctrl-C, --duration or --count."
         ),
     )
-    p.add_argument("--rig", metavar="NAME", help="rig name in the key prefix (default: the "
-                   "configuration's rig name)")
-    p.add_argument("--connect", metavar="ENDPOINT", action="append", default=None,
-                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--listen", metavar="ENDPOINT", action="append", default=None,
-                   help="also listen here so the rig (or a router) can connect to the monitor "
-                        "(repeatable; default: listen nowhere)")
-    p.add_argument("--json", action="store_true",
-                   help="one JSON object per line (state changes, block summaries, events)")
+    p.add_argument(
+        "--rig",
+        metavar="NAME",
+        help="rig name in the key prefix (default: the configuration's rig name)",
+    )
+    p.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="also listen here so the rig (or a router) can connect to the monitor "
+        "(repeatable; default: listen nowhere)",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON object per line (state changes, block summaries, events)",
+    )
     p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds")
     p.add_argument("--count", metavar="N", type=int, help="stop after N sample blocks")
-    p.add_argument("--record", metavar="OUT.mcap",
-                   help="record the live stream into an MCAP file (the layout of rigctl play -o)")
-    p.add_argument("--queue", metavar="N", type=int, default=None,
-                   help=f"messages held for the view before the oldest blocks are dropped "
-                        f"(default {QUEUE_VIEW}, {QUEUE_RECORD} with --record)")
-    p.add_argument("--abort", metavar="REASON",
-                   help="instead of watching: ask the rig for a controlled ramp to home, wait "
-                        "for its acknowledgement (exit 0) or not (exit 1)")
-    p.add_argument("--sender", metavar="NAME",
-                   help="identity recorded with --abort (default: user@host)")
+    p.add_argument(
+        "--record",
+        metavar="OUT.mcap",
+        help="record the live stream into an MCAP file (the layout of rigctl play -o)",
+    )
+    p.add_argument(
+        "--queue",
+        metavar="N",
+        type=int,
+        default=None,
+        help=f"messages held for the view before the oldest blocks are dropped "
+        f"(default {QUEUE_VIEW}, {QUEUE_RECORD} with --record)",
+    )
+    p.add_argument(
+        "--abort",
+        metavar="REASON",
+        help="instead of watching: ask the rig for a controlled ramp to home, wait "
+        "for its acknowledgement (exit 0) or not (exit 1)",
+    )
+    p.add_argument(
+        "--sender", metavar="NAME", help="identity recorded with --abort (default: user@host)"
+    )
     add_config_option(p)
     p.set_defaults(func=run)
 
@@ -146,20 +174,40 @@ def run(args: argparse.Namespace) -> int:
             client = _open_client(mon, config_args, keys, stop, deadline, max_queued=max_queued)
             if client is None:
                 if args.abort is not None:
-                    print("rigctl monitor: abort NOT sent: the rig could not be reached",
-                          file=sys.stderr)
+                    print(
+                        "rigctl monitor: abort NOT sent: the rig could not be reached",
+                        file=sys.stderr,
+                    )
                     return 1
                 return _closing(args, view, client=None, recorder=None, keys=keys, t0=t0)
             if args.abort is not None:
                 return _send_abort(args, client)
-            recorder = StreamRecorder(args.record, {"command": "rigctl monitor",
-                                                    "connect": list(connect)}) \
-                if args.record else None
+            recorder = (
+                StreamRecorder(args.record, {"command": "rigctl monitor", "connect": list(connect)})
+                if args.record
+                else None
+            )
             if args.json:
-                emit_json({"kind": "monitor", "status": "ready", "prefix": keys.prefix,
-                           "connect": list(connect), "listen": list(listen), "mode": mode})
-            _loop(args, client, view, recorder=recorder, keys=keys, stop=stop, deadline=deadline,
-                  tty=tty)
+                emit_json(
+                    {
+                        "kind": "monitor",
+                        "status": "ready",
+                        "prefix": keys.prefix,
+                        "connect": list(connect),
+                        "listen": list(listen),
+                        "mode": mode,
+                    }
+                )
+            _loop(
+                args,
+                client,
+                view,
+                recorder=recorder,
+                keys=keys,
+                stop=stop,
+                deadline=deadline,
+                tty=tty,
+            )
     finally:
         if client is not None:
             client.close()
@@ -179,16 +227,20 @@ def _open_client(mon, config_args, keys, stop, deadline, *, max_queued):
     said = False
     while True:
         try:
-            return MonitorClient(config_from_monitoring(mon, **config_args), keys,
-                                 max_queued=max_queued)
+            return MonitorClient(
+                config_from_monitoring(mon, **config_args), keys, max_queued=max_queued
+            )
         except zenoh.ZError as exc:
             why = zenoh_error_message(exc)
             if config_args["mode"] != "client" or "Unable to connect" not in why:
                 raise ConfigError(f"cannot open the Zenoh session: {why}") from None
             if not said:
                 said = True
-                print(f"rigctl monitor: waiting for {', '.join(config_args['connect'])} ...",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"rigctl monitor: waiting for {', '.join(config_args['connect'])} ...",
+                    file=sys.stderr,
+                    flush=True,
+                )
         if stop.event.wait(RETRY_S) or (deadline is not None and time.monotonic() >= deadline):
             return None
 
@@ -206,23 +258,36 @@ def _send_abort(args: argparse.Namespace, client) -> int:
     deadline = time.monotonic() + ABORT_ACK_S
     while time.monotonic() < deadline:
         msg = drain(client, 0.05)
-        if msg is not None and msg.kind == "events" and \
-                msg.body.get("reason") == "remote_abort_request" and \
-                msg.body.get("sender") == sender[:80]:
-            ack = {"kind": "abort", "acknowledged": True, "sender": msg.body["sender"],
-                   "run_active": msg.body.get("run_active"), "rig": msg.body.get("rig")}
+        if (
+            msg is not None
+            and msg.kind == "events"
+            and msg.body.get("reason") == "remote_abort_request"
+            and msg.body.get("sender") == sender[:80]
+        ):
+            ack = {
+                "kind": "abort",
+                "acknowledged": True,
+                "sender": msg.body["sender"],
+                "run_active": msg.body.get("run_active"),
+                "rig": msg.body.get("rig"),
+            }
             if args.json:
                 emit_json(ack)
             else:
-                what = "the run ramps to home" if ack["run_active"] else \
-                    "no run was active: the next one stops before moving"
+                what = (
+                    "the run ramps to home"
+                    if ack["run_active"]
+                    else "no run was active: the next one stops before moving"
+                )
                 print(f"abort acknowledged by {ack['rig']} ({what})")
             return 0
     if args.json:
         emit_json({"kind": "abort", "acknowledged": False, "sender": sender})
     else:
-        print(f"abort sent as {sender}, but no rig acknowledged it within {ABORT_ACK_S:g} s",
-              file=sys.stderr)
+        print(
+            f"abort sent as {sender}, but no rig acknowledged it within {ABORT_ACK_S:g} s",
+            file=sys.stderr,
+        )
     return 1
 
 
@@ -230,8 +295,11 @@ def _loop(args, client, view, *, recorder, keys, stop, deadline, tty) -> None:
     from rigctl.monitoring.client import drain
 
     info_box: list[dict[str, Any] | None] = []
-    threading.Thread(target=lambda: info_box.append(client.query_info(INFO_TIMEOUT_S)),
-                     daemon=True, name="rigctl-monitor-info").start()
+    threading.Thread(
+        target=lambda: info_box.append(client.query_info(INFO_TIMEOUT_S)),
+        daemon=True,
+        name="rigctl-monitor-info",
+    ).start()
     info_shown = False
     last_draw = 0.0
     drops = _DropReport(client, view, as_json=args.json)
@@ -277,22 +345,38 @@ class _DropReport:
         new = counts[0] - self.reported[0], counts[1] - self.reported[1]
         self.reported, self.last_s = counts, now
         if self.as_json:
-            emit_json({"kind": "monitor", "status": "dropping", "blocks_dropped": counts[0],
-                       "messages_dropped_other": counts[1], "new_blocks_dropped": new[0],
-                       "max_queued": c.max_queued, "queued_s": self.view.queued_s})
+            emit_json(
+                {
+                    "kind": "monitor",
+                    "status": "dropping",
+                    "blocks_dropped": counts[0],
+                    "messages_dropped_other": counts[1],
+                    "new_blocks_dropped": new[0],
+                    "max_queued": c.max_queued,
+                    "queued_s": self.view.queued_s,
+                }
+            )
         else:
-            print(f"rigctl monitor: fell behind the stream: dropped {new[0]} sample blocks"
-                  + (f" and {new[1]} other messages" if new[1] else "")
-                  + f" (oldest first; {counts[0]} blocks in all, queue of {c.max_queued})",
-                  file=sys.stderr, flush=True)
+            print(
+                f"rigctl monitor: fell behind the stream: dropped {new[0]} sample blocks"
+                + (f" and {new[1]} other messages" if new[1] else "")
+                + f" (oldest first; {counts[0]} blocks in all, queue of {c.max_queued})",
+                file=sys.stderr,
+                flush=True,
+            )
 
 
 def _closing(args, view, *, client, recorder, keys, t0) -> int:
     closing = {
-        "kind": "monitor", "status": "closed", "prefix": keys.prefix,
-        "duration_s": time.monotonic() - t0, "blocks_received": view.blocks,
-        "blocks_missing": view.missing, "blocks_out_of_order": view.out_of_order,
-        "runs": len(view.runs), "events": view.events_seen,
+        "kind": "monitor",
+        "status": "closed",
+        "prefix": keys.prefix,
+        "duration_s": time.monotonic() - t0,
+        "blocks_received": view.blocks,
+        "blocks_missing": view.missing,
+        "blocks_out_of_order": view.out_of_order,
+        "runs": len(view.runs),
+        "events": view.events_seen,
         "blocks_dropped": client.dropped_blocks if client is not None else 0,
         "messages_dropped_other": client.dropped_other if client is not None else 0,
         "max_queued": client.max_queued if client is not None else None,
@@ -303,11 +387,16 @@ def _closing(args, view, *, client, recorder, keys, t0) -> int:
         emit_json(closing)
     else:
         sys.stdout.write(view.render(keys.prefix))
-        dropped = f" ({client.dropped_blocks} dropped here: the monitor fell behind)" \
-            if client is not None and client.dropped_blocks else ""
-        print(f"{view.blocks} blocks received, {view.missing} missing{dropped}, "
-              f"{view.out_of_order} out of order, {view.events_seen} events"
-              + (f"; recorded {', '.join(closing['recorded'])}" if closing["recorded"] else ""))
+        dropped = (
+            f" ({client.dropped_blocks} dropped here: the monitor fell behind)"
+            if client is not None and client.dropped_blocks
+            else ""
+        )
+        print(
+            f"{view.blocks} blocks received, {view.missing} missing{dropped}, "
+            f"{view.out_of_order} out of order, {view.events_seen} events"
+            + (f"; recorded {', '.join(closing['recorded'])}" if closing["recorded"] else "")
+        )
     return 0
 
 

@@ -42,15 +42,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("drive", metavar="DRIVE", help="drive file (.mcap, .drv/.rsp/.tim, .csv, .erd)")
-    p.add_argument("-o", "--output", metavar="RESPONSE.mcap",
-                   help="record the run to this MCAP file")
+    p.add_argument(
+        "-o", "--output", metavar="RESPONSE.mcap", help="record the run to this MCAP file"
+    )
     clock = p.add_mutually_exclusive_group()
     add_clock_options(clock)
-    p.add_argument("--no-monitor", action="store_true",
-                   help="do not publish live data over Zenoh")
-    p.add_argument("--join", choices=("refuse", "ramp"), default=None,
-                   help="a drive that starts or ends moving: refuse it, or join it to rest "
-                   "with a ramp within the limits (default: config safety.join, 'refuse')")
+    p.add_argument("--no-monitor", action="store_true", help="do not publish live data over Zenoh")
+    p.add_argument(
+        "--join",
+        choices=("refuse", "ramp"),
+        default=None,
+        help="a drive that starts or ends moving: refuse it, or join it to rest "
+        "with a ramp within the limits (default: config safety.join, 'refuse')",
+    )
     add_config_option(p)
     add_json_option(p)
     p.set_defaults(func=run, clock=None)
@@ -62,11 +66,16 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
     lines = [
         f"played {result.samples / result.response.sample_rate:.3f} s ({result.samples} samples) "
         f"of {drive_path} on {rig_name} [{result.clock} clock]",
-        f"ramp in {result.ramp_in_s:.2f} s, ramp out {result.ramp_out_s:.2f} s, "
-        f"{t.cycles} cycles",
+        f"ramp in {result.ramp_in_s:.2f} s, ramp out {result.ramp_out_s:.2f} s, {t.cycles} cycles",
     ]
-    joins = [f"{what} {s * 1e3:.0f} ms" for what, s in
-             (("the moving start", result.join_in_s), ("the moving end", result.join_out_s)) if s]
+    joins = [
+        f"{what} {s * 1e3:.0f} ms"
+        for what, s in (
+            ("the moving start", result.join_in_s),
+            ("the moving end", result.join_out_s),
+        )
+        if s
+    ]
     if joins:
         lines.append(f"join ramps added (within the ramps): {', '.join(joins)}")
     if result.clock != "virtual":
@@ -75,8 +84,10 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
             f"us, max {lat['max']:.0f} us; {t.overruns} overruns"
         )
     cpu = t.compute_us
-    lines.append(f"cycle compute p50 {cpu['p50']:.0f} us, p99 {cpu['p99']:.0f} us; "
-                 f"{result.dropped_blocks} blocks dropped")
+    lines.append(
+        f"cycle compute p50 {cpu['p50']:.0f} us, p99 {cpu['p99']:.0f} us; "
+        f"{result.dropped_blocks} blocks dropped"
+    )
     if result.recording is not None:
         lines.append(f"recording: {result.recording}")
     for name, err in result.consumer_errors.items():
@@ -87,13 +98,17 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
         value = "" if tr.value is None else f", value {tr.value:.6g}"
         limit = "" if tr.limit is None else f", limit {tr.limit:.6g}"
         word = "ABORTED" if tr.kind == "abort" else "TRIPPED"
-        lines.append(f"{word} at t = {tr.time_s:.3f} s ({tr.reason}{where}{value}{limit}): "
-                     f"{tr.message}; ramped to home")
+        lines.append(
+            f"{word} at t = {tr.time_s:.3f} s ({tr.reason}{where}{value}{limit}): "
+            f"{tr.message}; ramped to home"
+        )
         d = tr.to_event().get("details") or {}
         if "sender_claim" in d:
             error = f"; unreadable request: {d['parse_error']}" if d.get("parse_error") else ""
-            lines.append(f"remote abort: sender claims {d['sender_claim']!r}, authenticated "
-                         f"identity {d['authenticated_identity']}{error}")
+            lines.append(
+                f"remote abort: sender claims {d['sender_claim']!r}, authenticated "
+                f"identity {d['authenticated_identity']}{error}"
+            )
     return lines
 
 
@@ -115,13 +130,20 @@ def run(args: argparse.Namespace) -> int:
     # Live monitoring (on unless --no-monitor or monitoring.enabled = false): the
     # publisher is one more block consumer, and <prefix>/cmd/abort reaches the
     # supervisor. A session that cannot open only warns: monitoring never gates motion.
-    with open_monitor(rig, enabled=not args.no_monitor, activity=f"play {args.drive}",
-                      supervisor=supervisor) as monitor:
+    with open_monitor(
+        rig, enabled=not args.no_monitor, activity=f"play {args.drive}", supervisor=supervisor
+    ) as monitor:
         if monitor.error:
             logger.warning("%s", monitor.error)
         result = play_drive(
-            rig, drive, clock=args.clock, output=args.output, progress=progress,
-            consumers=monitor.consumers, supervisor=supervisor, join=args.join,
+            rig,
+            drive,
+            clock=args.clock,
+            output=args.output,
+            progress=progress,
+            consumers=monitor.consumers,
+            supervisor=supervisor,
+            join=args.join,
             metadata={"command": "rigctl play", "drive_file": str(args.drive)},
         )
     failed = result.tripped or (args.output is not None and "recorder" in result.consumer_errors)

@@ -30,8 +30,11 @@ __all__ = ["register", "run_bounce"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("test", help="standard tests on the rig (bounce)",
-                              description="Standard tests run on the rig.")
+    p = subparsers.add_parser(
+        "test",
+        help="standard tests on the rig (bounce)",
+        description="Standard tests run on the rig.",
+    )
     sub = p.add_subparsers(dest="test", metavar="TEST", required=True)
     b = sub.add_parser(
         "bounce",
@@ -44,21 +47,41 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "input.",
     )
     b.add_argument("--repeats", type=int, default=3, help="drops (default 3)")
-    b.add_argument("--settle-s", type=float, default=12.0,
-                   help="rest after each drop: the decay recorded (s, default 12)")
-    b.add_argument("--drop-mm", type=float, default=80.0,
-                   help="height to drop (mm, default 80; less if the stroke is shorter)")
-    b.add_argument("--dampers-disabled", action="store_true",
-                   help="the dampers are disconnected for this run (the operator says so)")
-    b.add_argument("--baseline", metavar="BOUNCE.json",
-                   help="the --json result of the damped run: the dampers-disabled ratio")
-    b.add_argument("--channels", metavar="AXLE=CHANNEL,...",
-                   help="suspension-deflection channel above each axle (default <axle>_lvdt)")
-    b.add_argument("-o", "--output", metavar="report.html",
-                   help="write a self-contained HTML report (needs rigctl[plot])")
+    b.add_argument(
+        "--settle-s",
+        type=float,
+        default=12.0,
+        help="rest after each drop: the decay recorded (s, default 12)",
+    )
+    b.add_argument(
+        "--drop-mm",
+        type=float,
+        default=80.0,
+        help="height to drop (mm, default 80; less if the stroke is shorter)",
+    )
+    b.add_argument(
+        "--dampers-disabled",
+        action="store_true",
+        help="the dampers are disconnected for this run (the operator says so)",
+    )
+    b.add_argument(
+        "--baseline",
+        metavar="BOUNCE.json",
+        help="the --json result of the damped run: the dampers-disabled ratio",
+    )
+    b.add_argument(
+        "--channels",
+        metavar="AXLE=CHANNEL,...",
+        help="suspension-deflection channel above each axle (default <axle>_lvdt)",
+    )
+    b.add_argument(
+        "-o",
+        "--output",
+        metavar="report.html",
+        help="write a self-contained HTML report (needs rigctl[plot])",
+    )
     b.add_argument("--record", metavar="RUN.mcap", help="record the run to MCAP")
-    b.add_argument("--no-monitor", action="store_true",
-                   help="do not publish live data over Zenoh")
+    b.add_argument("--no-monitor", action="store_true", help="do not publish live data over Zenoh")
     clock = b.add_mutually_exclusive_group()
     add_clock_options(clock)
     add_config_option(b)
@@ -88,35 +111,45 @@ def _baseline(path: str | None) -> dict[str, float] | None:
     except FileNotFoundError:
         raise InputError(f"--baseline {p}: no such file") from None
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise InputError(f"--baseline {p}: not a `rigctl test bounce --json` result ({exc})"
-                         ) from None
+        raise InputError(
+            f"--baseline {p}: not a `rigctl test bounce --json` result ({exc})"
+        ) from None
     if obj.get("dampers_disabled"):
-        raise InputError(f"--baseline {p}: that run had its dampers disabled; the baseline is "
-                         f"the damped run")
+        raise InputError(
+            f"--baseline {p}: that run had its dampers disabled; the baseline is the damped run"
+        )
     if not all(v > 0 for v in base.values()):
         raise InputError(f"--baseline {p}: damping must be > 0, got {base}")
     return base
 
 
 def _lines(d: dict[str, Any]) -> list[str]:
-    lines = [f"bounce test: {d['repeats']} drops of {1e3 * d['drop_m']:.0f} mm in "
-             f"{1e3 * d['drop_s']:.0f} ms" + (", dampers disabled" if d["dampers_disabled"]
-                                              else "")]
+    lines = [
+        f"bounce test: {d['repeats']} drops of {1e3 * d['drop_m']:.0f} mm in "
+        f"{1e3 * d['drop_s']:.0f} ms" + (", dampers disabled" if d["dampers_disabled"] else "")
+    ]
     for axle, s in d["axles"].items():
-        verdict = ", ".join(f"{k} {'PASS' if v else 'FAIL'}" for k, v in s["pass"].items()
-                            if v is not None)
-        ratio = ("" if s["dampers_disabled_ratio"] is None
-                 else f", ratio to the damped run {s['dampers_disabled_ratio']:.3f}")
+        verdict = ", ".join(
+            f"{k} {'PASS' if v else 'FAIL'}" for k, v in s["pass"].items() if v is not None
+        )
+        ratio = (
+            ""
+            if s["dampers_disabled_ratio"] is None
+            else f", ratio to the damped run {s['dampers_disabled_ratio']:.3f}"
+        )
         fric = "-" if s["friction_fraction"] is None else f"{s['friction_fraction']:.2f}"
         lines.append(
             f"{axle} ({s['channel']}): {s['frequency_hz']:.3f} +/- {s['frequency_hz_std']:.3f} Hz,"
             f" D (Annex) {s['damping_annex']:.4f} +/- {s['damping_annex_std']:.4f}, zeta (exact) "
             f"{s['damping_ratio']:.4f}; fit {s['fit']['frequency_hz']:.3f} Hz, zeta "
-            f"{s['fit']['damping_ratio']:.4f}; friction share {fric}{ratio}: {verdict}")
+            f"{s['fit']['damping_ratio']:.4f}; friction share {fric}{ratio}: {verdict}"
+        )
     ls = d["load_sharing"]
-    lines.append("load sharing at rest: " + ", ".join(f"{a} {v:.3f}" for a, v in
-                                                      ls["lsc"].items())
-                 + f" ({'PASS' if ls['pass'] else 'FAIL'}, within 5 %)")
+    lines.append(
+        "load sharing at rest: "
+        + ", ".join(f"{a} {v:.3f}" for a, v in ls["lsc"].items())
+        + f" ({'PASS' if ls['pass'] else 'FAIL'}, within 5 %)"
+    )
     lines += [f"note: {n}" for n in d["notes"]]
     if d["tripped"]:
         lines.append(f"TRIPPED: {d['trip']}")
@@ -128,28 +161,40 @@ def _report(path: str, result, d: dict[str, Any]) -> str:
     from rigctl.assess import plots
 
     plt = plots.pyplot()
-    figs = {f"decay {axle}": plots.plot_decay(
-        [(f"{axle} drop {k + 1}", a) for k, a in enumerate(an)],
-        title=f"{axle}: free decays ({result.channels[axle]}), fitted oscillation dashed")
-        for axle, an in result.analyses.items()}
+    figs = {
+        f"decay {axle}": plots.plot_decay(
+            [(f"{axle} drop {k + 1}", a) for k, a in enumerate(an)],
+            title=f"{axle}: free decays ({result.channels[axle]}), fitted oscillation dashed",
+        )
+        for axle, an in result.analyses.items()
+    }
     rows = []
     for axle, s in d["axles"].items():
         for k, r in enumerate(s["repeats"]):
-            rows.append(f"<tr><td>{html.escape(axle)}</td><td>{k + 1}</td>"
-                        f"<td>{r['frequency_hz']:.4f}</td><td>{r['damping_annex']:.4f}</td>"
-                        f"<td>{r['damping_ratio']:.4f}</td><td>{r['fit']['frequency_hz']:.4f}</td>"
-                        f"<td>{r['fit']['damping_ratio']:.4f}</td><td>{r['cycles']:g}</td>"
-                        f"<td>{r['peaks']}</td></tr>")
+            rows.append(
+                f"<tr><td>{html.escape(axle)}</td><td>{k + 1}</td>"
+                f"<td>{r['frequency_hz']:.4f}</td><td>{r['damping_annex']:.4f}</td>"
+                f"<td>{r['damping_ratio']:.4f}</td><td>{r['fit']['frequency_hz']:.4f}</td>"
+                f"<td>{r['fit']['damping_ratio']:.4f}</td><td>{r['cycles']:g}</td>"
+                f"<td>{r['peaks']}</td></tr>"
+            )
     crit = "".join(
-        f"<tr><td>{html.escape(axle)}</td>" + "".join(
+        f"<tr><td>{html.escape(axle)}</td>"
+        + "".join(
             f"<td class='{'pass' if v else 'fail'}'>{k}: {'pass' if v else 'fail'}</td>"
-            for k, v in s["pass"].items() if v is not None) + "</tr>"
-        for axle, s in d["axles"].items())
-    body = ("<pre>" + html.escape("\n".join(_lines(d))) + "</pre>"
-            "<h2>per drop</h2><table><tr><th>axle</th><th>drop</th><th>f Annex (Hz)</th>"
-            "<th>D Annex</th><th>zeta exact</th><th>f fit (Hz)</th><th>zeta fit</th>"
-            "<th>cycles</th><th>peaks</th></tr>" + "".join(rows) + "</table>"
-            "<h2>criteria</h2><table>" + crit + "</table>")
+            for k, v in s["pass"].items()
+            if v is not None
+        )
+        + "</tr>"
+        for axle, s in d["axles"].items()
+    )
+    body = (
+        "<pre>" + html.escape("\n".join(_lines(d))) + "</pre>"
+        "<h2>per drop</h2><table><tr><th>axle</th><th>drop</th><th>f Annex (Hz)</th>"
+        "<th>D Annex</th><th>zeta exact</th><th>f fit (Hz)</th><th>zeta fit</th>"
+        "<th>cycles</th><th>peaks</th></tr>" + "".join(rows) + "</table>"
+        "<h2>criteria</h2><table>" + crit + "</table>"
+    )
     out = str(plots.write_html_page(path, "rigctl bounce test (96/53/EC Annex II)", body, figs))
     for f in figs.values():
         plt.close(f)
@@ -173,20 +218,35 @@ def run_bounce(args: argparse.Namespace) -> int:
         raise InputError("--baseline is the damped run's result, for a --dampers-disabled run")
     # everything that can be refused is refused before anything moves
     decay_channels(rig, channels)
-    preflight(rig, bounce_drive(rig, repeats=args.repeats, drop_m=args.drop_mm / 1e3,
-                                settle_s=args.settle_s).drive)
+    preflight(
+        rig,
+        bounce_drive(
+            rig, repeats=args.repeats, drop_m=args.drop_mm / 1e3, settle_s=args.settle_s
+        ).drive,
+    )
     progress = ProgressDisplay(sys.stdout) if not args.json and sys.stdout.isatty() else None
     supervisor = Supervisor(rig)
-    with open_monitor(rig, enabled=not args.no_monitor, activity="test bounce",
-                      supervisor=supervisor) as monitor:
+    with open_monitor(
+        rig, enabled=not args.no_monitor, activity="test bounce", supervisor=supervisor
+    ) as monitor:
         if monitor.error:
             print(f"rigctl test: WARNING: {monitor.error}", file=sys.stderr)
         result = run_bounce_test(
-            rig, repeats=args.repeats, dampers_disabled=args.dampers_disabled,
-            baseline_damping=baseline, channels=channels, drop_m=args.drop_mm / 1e3,
+            rig,
+            repeats=args.repeats,
+            dampers_disabled=args.dampers_disabled,
+            baseline_damping=baseline,
+            channels=channels,
+            drop_m=args.drop_mm / 1e3,
             settle_s=args.settle_s,
-            play_options={"clock": args.clock, "output": args.record, "progress": progress,
-                          "consumers": monitor.consumers, "supervisor": supervisor})
+            play_options={
+                "clock": args.clock,
+                "output": args.record,
+                "progress": progress,
+                "consumers": monitor.consumers,
+                "supervisor": supervisor,
+            },
+        )
     d = result.to_dict()
     if args.output is not None:
         d["output"] = _report(args.output, result, d)

@@ -33,8 +33,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     clock = p.add_mutually_exclusive_group()
     add_clock_options(clock)
-    p.add_argument("--state-dir", metavar="DIR",
-                   help="drives, recordings, sessions and the log (default: service.state_dir)")
+    p.add_argument(
+        "--state-dir",
+        metavar="DIR",
+        help="drives, recordings, sessions and the log (default: service.state_dir)",
+    )
     add_config_option(p)
     p.set_defaults(func=run, clock=None)
 
@@ -43,16 +46,21 @@ def run(args: argparse.Namespace) -> int:
     from rigctl.service.service import RigService
 
     rig = load_config(args, service__state_dir=args.state_dir)
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO,
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
     service = RigService(rig, clock=args.clock)
     service.install_signal_handlers()
     service.start()
     try:
         assert service.runner is not None
-        print(f"rigctl serve: rig {rig.name} held at rest [{service.runner.clock.kind} clock]; "
-              f"API under {service.keys.prefix}/api on {', '.join(rig.monitoring.listen)}",
-              flush=True)
+        print(
+            f"rigctl serve: rig {rig.name} held at rest [{service.runner.clock.kind} clock]; "
+            f"API under {service.keys.prefix}/api on {', '.join(rig.monitoring.listen)}",
+            flush=True,
+        )
         service.serve_forever()
     finally:
         service.close()

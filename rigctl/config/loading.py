@@ -74,7 +74,10 @@ def allowed_range(model: type[BaseModel], loc: Sequence[Any]) -> str | None:
 
 
 def format_validation_error(
-    exc: ValidationError, source: str, *, model: type[BaseModel] | None = None,
+    exc: ValidationError,
+    source: str,
+    *,
+    model: type[BaseModel] | None = None,
     overrides: Sequence[tuple[Sequence[str], str]] = (),
 ) -> str:
     """Render a pydantic error as lines ``source: field.path: message (got value)``.
@@ -107,8 +110,9 @@ def format_validation_error(
     return "\n".join(lines)
 
 
-def _error_source(loc: tuple[str, ...], kind: str, source: str,
-                  overrides: Sequence[tuple[Sequence[str], str]]) -> str:
+def _error_source(
+    loc: tuple[str, ...], kind: str, source: str, overrides: Sequence[tuple[Sequence[str], str]]
+) -> str:
     def hit(keys: Sequence[str]) -> bool:
         k = tuple(keys)
         n = min(len(k), len(loc))
@@ -116,7 +120,7 @@ def _error_source(loc: tuple[str, ...], kind: str, source: str,
             return True
         # A missing field of a table that the overrides made: theirs too.
         parent = loc[:-1]
-        return kind == "missing" and bool(parent) and k[:len(parent)] == parent
+        return kind == "missing" and bool(parent) and k[: len(parent)] == parent
 
     named = list(dict.fromkeys(src for keys, src in overrides if hit(keys)))
     return " and ".join(named) if named else source
@@ -190,7 +194,7 @@ def _env_overrides(env: Mapping[str, str]) -> list[tuple[str, list[str], Any]]:
     for key, raw in sorted(env.items()):
         if not key.startswith(ENV_PREFIX) or key == ENV_CONFIG_FILE:
             continue
-        path = [p.lower() for p in key[len(ENV_PREFIX):].split("__") if p]
+        path = [p.lower() for p in key[len(ENV_PREFIX) :].split("__") if p]
         if path:
             out.append((f"environment variable {key}", path, _parse_env_value(raw)))
     return out
@@ -255,5 +259,6 @@ def load_rig_config(
     try:
         return RigConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, source, model=RigConfig,
-                                                  overrides=applied)) from None
+        raise ConfigError(
+            format_validation_error(exc, source, model=RigConfig, overrides=applied)
+        ) from None

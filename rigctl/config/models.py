@@ -45,8 +45,9 @@ CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 
 class _Model(BaseModel):
     # No NaN or infinity anywhere: every number of a rig is finite and bounded.
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False,
-                              allow_inf_nan=False)
+    model_config = ConfigDict(
+        extra="forbid", validate_assignment=True, frozen=False, allow_inf_nan=False
+    )
 
 
 # Physical upper bounds. A value past one of these is a typo or a unit slip
@@ -73,9 +74,11 @@ _MJ_PEAK_ACCELERATION = 10.0 / 3.0**0.5
 def _longest_ramp_s(a: ActuatorConfig, safety: SafetyConfig) -> float:
     """Duration (s) of the ramp across the whole stroke (2 x ``stroke_m``)."""
     distance = 2.0 * a.stroke_m
-    return max(safety.ramp_min_time_s,
-               _MJ_PEAK_VELOCITY * distance / (safety.ramp_velocity_fraction * a.velocity_m_s),
-               (_MJ_PEAK_ACCELERATION * distance / a.acceleration_m_s2) ** 0.5)
+    return max(
+        safety.ramp_min_time_s,
+        _MJ_PEAK_VELOCITY * distance / (safety.ramp_velocity_fraction * a.velocity_m_s),
+        (_MJ_PEAK_ACCELERATION * distance / a.acceleration_m_s2) ** 0.5,
+    )
 
 
 def _check_triple(name: str, unit: str, v: Any, lo: float, hi: float, *, lo_open: bool) -> None:
@@ -101,8 +104,7 @@ class VehicleConfig(_Model):
     name: str = "tanker-optimised"
     description: str = ""
     mass_kg: float = Field(19535.0, gt=0, le=200e3, description="sprung mass m (kg)")
-    wheelbase_m: float = Field(5.06, gt=0, le=30.0,
-                               description="front-to-rear axle distance L (m)")
+    wheelbase_m: float = Field(5.06, gt=0, le=30.0, description="front-to-rear axle distance L (m)")
     alpha: float = Field(0.58, gt=0, lt=1, description="front axle ahead of the Cg, / L")
     beta: float = Field(0.173, description="middle axle behind the Cg, / L")
     gamma: float = Field(0.42, gt=0, lt=1, description="rear axle behind the Cg, / L")
@@ -185,12 +187,15 @@ class CalibrationConfig(_Model):
             raise ValueError("a linear calibration needs a non-zero 'gain'")
         lo, hi = self.volts_range
         if not -1000.0 <= lo < hi <= 1000.0:
-            raise ValueError(f"volts_range must be (low, high) with -1000 <= low < high <= 1000 "
-                             f"V, got {lo}, {hi}")
+            raise ValueError(
+                f"volts_range must be (low, high) with -1000 <= low < high <= 1000 "
+                f"V, got {lo}, {hi}"
+            )
         big = [c for c in self.coefficients or () if not abs(c) <= MAX_ENGINEERING_VALUE]
         if big:
-            raise ValueError(f"coefficients must lie within +/-{MAX_ENGINEERING_VALUE:g}, "
-                             f"got {big}")
+            raise ValueError(
+                f"coefficients must lie within +/-{MAX_ENGINEERING_VALUE:g}, got {big}"
+            )
         return self
 
 
@@ -209,7 +214,8 @@ class ChannelConfig(_Model):
     name: str = Field(min_length=1)
     unit: str = ""
     kind: Literal["lvdt", "load", "actuator", "accel", "setpoint", "road", "other"] = Field(
-        description="what the channel measures")
+        description="what the channel measures"
+    )
     description: str = ""
     address: str = ""
     range: tuple[float, float] | None = None
@@ -219,8 +225,10 @@ class ChannelConfig(_Model):
     @classmethod
     def _range(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
         if v is not None and not -MAX_ENGINEERING_VALUE <= v[0] < v[1] <= MAX_ENGINEERING_VALUE:
-            raise ValueError(f"range must be (low, high) with low < high, both within "
-                             f"+/-{MAX_ENGINEERING_VALUE:g}, got {list(v)}")
+            raise ValueError(
+                f"range must be (low, high) with low < high, both within "
+                f"+/-{MAX_ENGINEERING_VALUE:g}, got {list(v)}"
+            )
         return v
 
     def to_channel(self):  # -> rigctl.signals.Channel (imported lazily: config is a leaf)
@@ -242,20 +250,26 @@ class ActuatorConfig(_Model):
     force_channel: str = Field(min_length=1, description="load cell under the actuator")
     stroke_m: float = Field(0.100, gt=0, le=1.0, description="half stroke (m)")
     velocity_m_s: float = Field(1.0, ge=1e-3, le=10.0, description="velocity limit (m/s)")
-    acceleration_m_s2: float = Field(60.0, ge=1e-2, le=2000.0,
-                                     description="acceleration limit (m/s^2)")
+    acceleration_m_s2: float = Field(
+        60.0, ge=1e-2, le=2000.0, description="acceleration limit (m/s^2)"
+    )
     force_n: float = Field(250e3, gt=0, le=1e7, description="|load cell force| limit (N)")
     home_m: float = Field(0.0, ge=-1.0, le=1.0, description="home position (m)")
     # 0 by default: a rig that does not state its platen gets no inertia
     # correction (rigctl assess says so), rather than a guess.
     platen_mass_kg: float = Field(
-        0.0, ge=0.0, le=2000.0,
+        0.0,
+        ge=0.0,
+        le=2000.0,
         description="moving mass between the load cell and the tyre (kg): the load cell reads "
-        "the wheel force plus this mass times the post's acceleration (rigctl assess)")
+        "the wheel force plus this mass times the post's acceleration (rigctl assess)",
+    )
     accel_channel: str | None = Field(
-        None, min_length=1,
+        None,
+        min_length=1,
         description="an accelerometer on the post (channel of kind accel), for the platen's "
-        "inertia; None: the post's acceleration from its position channel")
+        "inertia; None: the post's acceleration from its position channel",
+    )
 
 
 class DriverConfig(_Model):
@@ -273,21 +287,26 @@ class SafetyConfig(_Model):
     ramp_velocity_fraction: float = Field(
         0.2, ge=0.01, le=1, description="ramp speed as a fraction of the velocity limit"
     )
-    ramp_min_time_s: float = Field(1.0, ge=0, le=300.0,
-                                   description="shortest ramp in or out (s)")
-    tracking_error_m: float = Field(0.010, gt=0, le=1.0,
-                                    description="|setpoint - position| trip (m)")
+    ramp_min_time_s: float = Field(1.0, ge=0, le=300.0, description="shortest ramp in or out (s)")
+    tracking_error_m: float = Field(
+        0.010, gt=0, le=1.0, description="|setpoint - position| trip (m)"
+    )
     tracking_lag_s: float = Field(
-        0.02, ge=0, le=0.5,
+        0.02,
+        ge=0,
+        le=0.5,
         description="actuator lag allowed by the tracking check: the position is compared "
         "with the span of the setpoints over this window (s)",
     )
     stuck_samples: int = Field(
-        200, ge=2, le=100_000,
-        description="identical readings in a row that count as a stuck sensor"
+        200,
+        ge=2,
+        le=100_000,
+        description="identical readings in a row that count as a stuck sensor",
     )
-    heartbeat_timeout_s: float = Field(0.05, gt=0, le=10.0,
-                                       description="driver silence that trips (s)")
+    heartbeat_timeout_s: float = Field(
+        0.05, gt=0, le=10.0, description="driver silence that trips (s)"
+    )
     trip_on_warning: bool = False
     join: Literal["refuse", "ramp"] = Field(
         "refuse",
@@ -295,7 +314,9 @@ class SafetyConfig(_Model):
         "with a ramp within the limits (rigctl play --join)",
     )
     motion_filter_hz: float = Field(
-        60.0, gt=0, le=200.0,
+        60.0,
+        gt=0,
+        le=200.0,
         description="corner frequency of the estimator of actuator velocity and acceleration "
         "that the velocity and acceleration trips check (Hz): every pole of the critically "
         "damped filter at 2 pi x this; below the Nyquist frequency of the rig's sample rate",
@@ -304,8 +325,9 @@ class SafetyConfig(_Model):
 
 def _check_band(v: tuple[float, float]) -> tuple[float, float]:
     if not 0 <= v[0] < v[1] <= MAX_BAND_HZ:
-        raise ValueError(f"band must be (low, high) Hz with 0 <= low < high <= {MAX_BAND_HZ:g}, "
-                         f"got {list(v)}")
+        raise ValueError(
+            f"band must be (low, high) Hz with 0 <= low < high <= {MAX_BAND_HZ:g}, got {list(v)}"
+        )
     return v
 
 
@@ -314,14 +336,16 @@ class IdentifyConfig(_Model):
 
     # Pink noise over 0.3-30 Hz at 0.7 mm RMS peaks near half of the default
     # actuators' velocity (1 m/s) and acceleration (60 m/s^2) limits.
-    level_rms_m: float = Field(0.0007, gt=0, le=0.5,
-                               description="RMS displacement per actuator (m)")
+    level_rms_m: float = Field(
+        0.0007, gt=0, le=0.5, description="RMS displacement per actuator (m)"
+    )
     band_hz: tuple[float, float] = Field((0.3, 30.0), description="excitation band (Hz)")
     duration_s: float = Field(120.0, gt=0, le=MAX_DURATION_S, description="excitation (s)")
     spectrum: Literal["white", "pink"] = "pink"
     signal: Literal["random", "periodic-random"] = "random"
-    segment_s: float = Field(8.0, gt=0, le=600.0,
-                             description="FRF segment length (s): resolution 1/segment")
+    segment_s: float = Field(
+        8.0, gt=0, le=600.0, description="FRF segment length (s): resolution 1/segment"
+    )
     estimator: Literal["H1", "H2", "Hv"] = "H1"
     seed: int = Field(0, ge=0, le=2**63 - 1, description="random generator seed")
 
@@ -335,47 +359,75 @@ class ZeroConfig(_Model):
     """Zeroing at rest before a session's first motion (:mod:`rigctl.runtime.zeroing`)."""
 
     duration_s: float = Field(
-        2.0, ge=0, le=600, description="time the rig is held at rest while every LVDT and load "
-        "channel is read (s); 0: no zeroing")
+        2.0,
+        ge=0,
+        le=600,
+        description="time the rig is held at rest while every LVDT and load "
+        "channel is read (s); 0: no zeroing",
+    )
     drift_limit: float = Field(
-        1.0, gt=0, le=1e3, description="refuse when a channel's drift (mean of the last third "
-        "minus the first) exceeds this many noise standard deviations")
+        1.0,
+        gt=0,
+        le=1e3,
+        description="refuse when a channel's drift (mean of the last third "
+        "minus the first) exceeds this many noise standard deviations",
+    )
 
 
 class IterationConfig(_Model):
     """Drive-file iteration (``rigctl iterate``)."""
 
-    tolerance_pct: float = Field(3.0, gt=0, le=100.0,
-                                 description="RMS error goal per channel (%)")
+    tolerance_pct: float = Field(3.0, gt=0, le=100.0, description="RMS error goal per channel (%)")
     max_iterations: int = Field(8, ge=1, le=100)
     gain: float = Field(1.0, gt=0, le=2.0)
     update: Literal["classic", "adaptive", "describing", "anderson", "newton"] = "newton"
     inverse: Literal["tikhonov", "tsvd"] = "tikhonov"
     regularisation: float = Field(1e-3, ge=0, le=1e3, description="Tikhonov parameter, relative")
-    condition_limit: float = Field(1e3, gt=1, le=1e12,
-                                   description="TSVD condition-number threshold")
+    condition_limit: float = Field(
+        1e3, gt=1, le=1e12, description="TSVD condition-number threshold"
+    )
     band_hz: tuple[float, float] = Field((0.3, 40.0), description="correction band (Hz)")
     drive_limit_action: Literal["clip", "stop"] = "clip"
     initial_drive: Literal["auto", "frf", "model"] = "auto"
     fade_s: float = Field(
-        1.0, ge=0, le=60.0, description="fade of every drive's first and last seconds to rest (s)")
+        1.0, ge=0, le=60.0, description="fade of every drive's first and last seconds to rest (s)"
+    )
     liftoff_fraction: float = Field(
-        0.05, ge=0, lt=1, description="a wheel whose load cell reads below this fraction of "
-        "its mean is off its post; those samples are left out of the correction (0: off)")
+        0.05,
+        ge=0,
+        lt=1,
+        description="a wheel whose load cell reads below this fraction of "
+        "its mean is off its post; those samples are left out of the correction (0: off)",
+    )
     model_steps: int = Field(
-        2, ge=0, le=100, description="newton update: steps on the calibrated vehicle model "
-        "before the Anderson step takes over")
+        2,
+        ge=0,
+        le=100,
+        description="newton update: steps on the calibrated vehicle model "
+        "before the Anderson step takes over",
+    )
     error_band_hz: tuple[float, float] | None = Field(
-        None, description="band of the judged RMS error (Hz), inside band_hz; default band_hz")
+        None, description="band of the judged RMS error (Hz), inside band_hz; default band_hz"
+    )
     repeat_best: Literal["auto", "always", "never"] = Field(
-        "auto", description="play the best drive once more at the end for the error budget's "
-        "repeatability floor: auto = in virtual time only")
+        "auto",
+        description="play the best drive once more at the end for the error budget's "
+        "repeatability floor: auto = in virtual time only",
+    )
     model_residual_limit_pct: float = Field(
-        15.0, gt=0, le=1000, description="newton update: no model step when the calibration's "
-        "fit residual exceeds this (%)")
+        15.0,
+        gt=0,
+        le=1000,
+        description="newton update: no model step when the calibration's "
+        "fit residual exceeds this (%)",
+    )
     model_disagreement_limit_pct: float = Field(
-        150.0, gt=0, le=1e4, description="newton update: no model step when its predicted "
-        "response change and the FRF's differ by more than this (% of the model's)")
+        150.0,
+        gt=0,
+        le=1e4,
+        description="newton update: no model step when its predicted "
+        "response change and the FRF's differ by more than this (% of the model's)",
+    )
     zero: ZeroConfig = Field(default_factory=ZeroConfig)
     identify: IdentifyConfig = Field(default_factory=IdentifyConfig)
 
@@ -390,12 +442,16 @@ class IterationConfig(_Model):
             lo, hi = self.error_band_hz
             b_lo, b_hi = self.band_hz
             if not 0 < lo < hi:
-                raise ValueError(f"error_band_hz must be (low, high) Hz with 0 < low < high, "
-                                 f"got {list(self.error_band_hz)}")
+                raise ValueError(
+                    f"error_band_hz must be (low, high) Hz with 0 < low < high, "
+                    f"got {list(self.error_band_hz)}"
+                )
             if lo < b_lo or hi > b_hi:
-                raise ValueError(f"error_band_hz {list(self.error_band_hz)} must lie inside the "
-                                 f"correction band band_hz {list(self.band_hz)}: no update "
-                                 f"corrects the error outside it")
+                raise ValueError(
+                    f"error_band_hz {list(self.error_band_hz)} must lie inside the "
+                    f"correction band band_hz {list(self.band_hz)}: no update "
+                    f"corrects the error outside it"
+                )
         return self
 
 
@@ -409,7 +465,8 @@ class TlsConfig(_Model):
     listen_certificate: str | None = None
     listen_private_key: str | None = None
     enable_mtls: bool | None = Field(
-        None, description="mutual TLS: a listener requires client certificates, a connecting "
+        None,
+        description="mutual TLS: a listener requires client certificates, a connecting "
         "session presents one; default on when connect_certificate and connect_private_key are set",
     )
 
@@ -428,8 +485,9 @@ class MonitoringConfig(_Model):
     connect: list[str] = Field(default_factory=list, max_length=32)
     multicast_scouting: bool = False
     key_prefix: str = Field("rigctl/{rig}", description="{rig} is replaced by the rig name")
-    block_period_s: float = Field(0.02, ge=0.001, le=1.0,
-                                  description="sample block publication period (s)")
+    block_period_s: float = Field(
+        0.02, ge=0.001, le=1.0, description="sample block publication period (s)"
+    )
     tls: TlsConfig | None = None
     user: str | None = None
     password: str | None = None
@@ -444,37 +502,46 @@ class RecordingConfig(_Model):
     chunk_period_s: float = Field(
         0.5, gt=0, le=1.0, description="flush a chunk at least this often (s)"
     )
-    queue_blocks: int = Field(256, ge=4, le=10_000,
-                              description="blocks the loop may queue before dropping")
+    queue_blocks: int = Field(
+        256, ge=4, le=10_000, description="blocks the loop may queue before dropping"
+    )
 
 
 class ServiceConfig(_Model):
     """``rigctl serve``: the rig as a long-running service (docs/service.md)."""
 
     state_dir: str = Field(
-        "rigctl-service", min_length=1,
+        "rigctl-service",
+        min_length=1,
         description="directory of the service's drives, recordings, sessions and log "
         "(relative to the working directory)",
     )
     lock_dir: str | None = Field(
-        None, description="directory of the rig lock files (default $XDG_RUNTIME_DIR/rigctl, "
+        None,
+        description="directory of the rig lock files (default $XDG_RUNTIME_DIR/rigctl, "
         "else <tmp>/rigctl-<uid>)",
     )
     lease_timeout_s: float = Field(
-        3.0, ge=0.2, le=600.0,
+        3.0,
+        ge=0.2,
+        le=600.0,
         description="a lease not renewed for this long expires: a moving rig ramps to rest (s)",
     )
     access: list[str] = Field(
-        default_factory=list, max_length=256,
+        default_factory=list,
+        max_length=256,
         description="who may take the lease when authentication is configured: 'cert:<CN>' "
         "for a mutual-TLS client certificate, a user name for user/password logins",
     )
     hold_period_s: float = Field(
-        0.01, ge=0.001, le=0.05,
+        0.01,
+        ge=0.001,
+        le=0.05,
         description="period of the supervised hold at rest between jobs (s)",
     )
-    zero_frames: int = Field(500, ge=10, le=100_000,
-                             description="frames averaged by 'zero' at rest")
+    zero_frames: int = Field(
+        500, ge=10, le=100_000, description="frames averaged by 'zero' at rest"
+    )
     max_upload_bytes: int = Field(
         64 * 2**20, ge=1024, le=2**30, description="largest drives/put request (bytes)"
     )
@@ -482,36 +549,89 @@ class ServiceConfig(_Model):
 
 def _default_channels() -> list[ChannelConfig]:
     return [
-        ChannelConfig(name="front_lvdt", unit="m", kind="lvdt", range=(-0.2, 0.2),
-                      description="front suspension deflection"),
-        ChannelConfig(name="middle_lvdt", unit="m", kind="lvdt", range=(-0.2, 0.2),
-                      description="middle suspension deflection"),
-        ChannelConfig(name="rear_lvdt", unit="m", kind="lvdt", range=(-0.2, 0.2),
-                      description="rear suspension deflection"),
-        ChannelConfig(name="middle_load", unit="N", kind="load", range=(-5e5, 5e5),
-                      description="load cell under the middle actuator"),
-        ChannelConfig(name="rear_load", unit="N", kind="load", range=(-5e5, 5e5),
-                      description="load cell under the rear actuator"),
-        ChannelConfig(name="middle_actuator", unit="m", kind="actuator", range=(-0.15, 0.15),
-                      description="middle actuator position"),
-        ChannelConfig(name="rear_actuator", unit="m", kind="actuator", range=(-0.15, 0.15),
-                      description="rear actuator position"),
-        ChannelConfig(name="middle_accel", unit="m/s^2", kind="accel", range=(-500.0, 500.0),
-                      description="middle axle vertical acceleration"),
-        ChannelConfig(name="rear_accel", unit="m/s^2", kind="accel", range=(-500.0, 500.0),
-                      description="rear axle vertical acceleration"),
+        ChannelConfig(
+            name="front_lvdt",
+            unit="m",
+            kind="lvdt",
+            range=(-0.2, 0.2),
+            description="front suspension deflection",
+        ),
+        ChannelConfig(
+            name="middle_lvdt",
+            unit="m",
+            kind="lvdt",
+            range=(-0.2, 0.2),
+            description="middle suspension deflection",
+        ),
+        ChannelConfig(
+            name="rear_lvdt",
+            unit="m",
+            kind="lvdt",
+            range=(-0.2, 0.2),
+            description="rear suspension deflection",
+        ),
+        ChannelConfig(
+            name="middle_load",
+            unit="N",
+            kind="load",
+            range=(-5e5, 5e5),
+            description="load cell under the middle actuator",
+        ),
+        ChannelConfig(
+            name="rear_load",
+            unit="N",
+            kind="load",
+            range=(-5e5, 5e5),
+            description="load cell under the rear actuator",
+        ),
+        ChannelConfig(
+            name="middle_actuator",
+            unit="m",
+            kind="actuator",
+            range=(-0.15, 0.15),
+            description="middle actuator position",
+        ),
+        ChannelConfig(
+            name="rear_actuator",
+            unit="m",
+            kind="actuator",
+            range=(-0.15, 0.15),
+            description="rear actuator position",
+        ),
+        ChannelConfig(
+            name="middle_accel",
+            unit="m/s^2",
+            kind="accel",
+            range=(-500.0, 500.0),
+            description="middle axle vertical acceleration",
+        ),
+        ChannelConfig(
+            name="rear_accel",
+            unit="m/s^2",
+            kind="accel",
+            range=(-500.0, 500.0),
+            description="rear axle vertical acceleration",
+        ),
     ]
 
 
 def _default_actuators() -> list[ActuatorConfig]:
     return [
         # the built-in simulated rig's posts carry 100 kg platens (the sim's default)
-        ActuatorConfig(name="middle", drive_channel="middle_drive",
-                       position_channel="middle_actuator", force_channel="middle_load",
-                       platen_mass_kg=100.0),
-        ActuatorConfig(name="rear", drive_channel="rear_drive",
-                       position_channel="rear_actuator", force_channel="rear_load",
-                       platen_mass_kg=100.0),
+        ActuatorConfig(
+            name="middle",
+            drive_channel="middle_drive",
+            position_channel="middle_actuator",
+            force_channel="middle_load",
+            platen_mass_kg=100.0,
+        ),
+        ActuatorConfig(
+            name="rear",
+            drive_channel="rear_drive",
+            position_channel="rear_actuator",
+            force_channel="rear_load",
+            platen_mass_kg=100.0,
+        ),
     ]
 
 

@@ -182,12 +182,17 @@ class FrequencyResponse:
         if self.freq_hz.shape != other.freq_hz.shape or not np.allclose(
             self.freq_hz, other.freq_hz, rtol=1e-12, atol=0.0
         ):
-            raise InputError("cannot compose responses on different frequency lines: "
-                             "interpolate one onto the other's lines first")
+            raise InputError(
+                "cannot compose responses on different frequency lines: "
+                "interpolate one onto the other's lines first"
+            )
         coh = self.coherence * np.min(other.coherence, axis=0)[None, :]
         return FrequencyResponse(
-            freq_hz=self.freq_hz, H=compose(self.H, other.H), coherence=coh,
-            input_names=other.input_names, output_names=self.output_names,
+            freq_hz=self.freq_hz,
+            H=compose(self.H, other.H),
+            coherence=coh,
+            input_names=other.input_names,
+            output_names=self.output_names,
             estimator="composed",
         )
 

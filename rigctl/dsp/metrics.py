@@ -273,8 +273,9 @@ def band_pass(x: np.ndarray, fs_hz: float, band_hz: Sequence[float]) -> np.ndarr
     return np.fft.irfft(spec, n=n, axis=0)
 
 
-def band_split(x: np.ndarray, fs_hz: float, band_hz: Sequence[float]
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def band_split(
+    x: np.ndarray, fs_hz: float, band_hz: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mean square of each column (about its mean) below, in and above a band.
 
     Parameters
@@ -303,8 +304,9 @@ def band_split(x: np.ndarray, fs_hz: float, band_hz: Sequence[float]
     return p[lower].sum(axis=0), p[inband].sum(axis=0), p[upper].sum(axis=0)
 
 
-def band_rms_error_pct(target: Any, response: Any, fs_hz: float,
-                       band_hz: Sequence[float]) -> np.ndarray:
+def band_rms_error_pct(
+    target: Any, response: Any, fs_hz: float, band_hz: Sequence[float]
+) -> np.ndarray:
     """RMS error (%) in a band: ``100 * rms(bandpass(e)) / rms(target)``.
 
     ``e`` is the error about its mean and the denominator is the whole

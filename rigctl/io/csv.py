@@ -82,8 +82,9 @@ def read_csv(path: str | os.PathLike[str]) -> TimeHistory:
     distance = header[0].lower() == _DISTANCE_NAME
     if header[0].lower() not in _TIME_NAMES and not distance:
         raise FormatError(
-            p, f"line {line}: the first column is {header[0]!r}, expected a time column "
-            f"({' or '.join(_TIME_NAMES)}) or {_DISTANCE_NAME!r} for a road profile"
+            p,
+            f"line {line}: the first column is {header[0]!r}, expected a time column "
+            f"({' or '.join(_TIME_NAMES)}) or {_DISTANCE_NAME!r} for a road profile",
         )
     names = header[1:]
     if not names:
@@ -115,8 +116,9 @@ def read_csv(path: str | os.PathLike[str]) -> TimeHistory:
     if not np.isfinite(values).all():
         k, j = np.argwhere(~np.isfinite(values))[0]
         raise FormatError(
-            p, f"line {rows[k][0]}, column {header[j]!r}: value {rows[k][1][j].strip()!r} is "
-            f"not finite"
+            p,
+            f"line {rows[k][0]}, column {header[j]!r}: value {rows[k][1][j].strip()!r} is "
+            f"not finite",
         )
 
     channels = _channels(p, names, units, notes)

@@ -36,8 +36,10 @@ def read_drive(path: str | Path) -> TimeHistory:
 
         series = [t.topic for t in describe_topics(p) if t.kind == "time_history"]
         if DRIVE_TOPIC not in series and len(series) > 1:
-            raise InputError(f"{p}: no {DRIVE_TOPIC} topic and {len(series)} time-history "
-                             f"topics ({', '.join(series)}); write the drive as {DRIVE_TOPIC} "
-                             "(rigctl convert --topic ... --out-topic /drive)")
+            raise InputError(
+                f"{p}: no {DRIVE_TOPIC} topic and {len(series)} time-history "
+                f"topics ({', '.join(series)}); write the drive as {DRIVE_TOPIC} "
+                "(rigctl convert --topic ... --out-topic /drive)"
+            )
         return read_time_history(p, DRIVE_TOPIC if DRIVE_TOPIC in series else None)
     return read_time_history(p)

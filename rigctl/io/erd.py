@@ -49,8 +49,15 @@ __all__ = ["ERD_MAGIC", "read_erd", "write_erd"]
 
 ERD_MAGIC = "ERDFILEV2.00"
 #: Length units of the x axis and of elevations, in metres.
-_LENGTH_M = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "km": 1e3, "ft": 0.3048, "in": 0.0254,
-             "mi": 1609.344}
+_LENGTH_M = {
+    "m": 1.0,
+    "mm": 1e-3,
+    "cm": 1e-2,
+    "km": 1e3,
+    "ft": 0.3048,
+    "in": 0.0254,
+    "mi": 1609.344,
+}
 _TIME_S = {"s": 1.0, "sec": 1.0, "ms": 1e-3}
 _PER_CHANNEL = ("SHORTNAM", "LONGNAME", "UNITSNAM", "GENNAME")
 _MAX_HEADER_LINES = 10_000
@@ -87,13 +94,15 @@ def read_erd(path: str | os.PathLike[str]) -> TimeHistory:
     n_channels = _int_field(p, fields[0], "field 1 (channels)")
     n_samples = _int_field(p, fields[1], "field 2 (samples per channel)")
     if n_channels < 1 or n_samples < 1:
-        raise FormatError(p, f"line 2: {n_channels} channels x {n_samples} samples: both must "
-                             f"be >= 1")
+        raise FormatError(
+            p, f"line 2: {n_channels} channels x {n_samples} samples: both must be >= 1"
+        )
     try:
         interval = float(fields[5])
     except ValueError:
-        raise FormatError(p, f"line 2 field 6 (sample interval) {fields[5]!r} is not a number")\
-            from None
+        raise FormatError(
+            p, f"line 2 field 6 (sample interval) {fields[5]!r} is not a number"
+        ) from None
     if not (math.isfinite(interval) and interval > 0):
         raise FormatError(p, f"line 2 field 6 (sample interval) {fields[5]!r} must be > 0")
 
@@ -123,12 +132,13 @@ def read_erd(path: str | os.PathLike[str]) -> TimeHistory:
         raise FormatError(p, f"sample interval {interval!r} {x_unit} is out of range")
 
     # The value count bounds the channel count before anything is sized by it.
-    body = "\n".join(lines[end + 1:]).replace(",", " ").split()
+    body = "\n".join(lines[end + 1 :]).replace(",", " ").split()
     expected = n_channels * n_samples
     if len(body) != expected:
         raise FormatError(
-            p, f"the header announces {n_samples} samples x {n_channels} channels = {expected} "
-            f"values, the data have {len(body)}"
+            p,
+            f"the header announces {n_samples} samples x {n_channels} channels = {expected} "
+            f"values, the data have {len(body)}",
         )
     names = _columns(keywords.get("SHORTNAM", ""), n_channels)
     units = _columns(keywords.get("UNITSNAM", ""), n_channels)
@@ -154,8 +164,9 @@ def read_erd(path: str | os.PathLike[str]) -> TimeHistory:
         if axis == "distance" and unit.lower() in _LENGTH_M:
             scale[j] = _LENGTH_M[unit.lower()]
             unit = "m"
-        channels.append(Channel(name, unit, "road" if axis == "distance" else "other",
-                                long_names[j]))
+        channels.append(
+            Channel(name, unit, "road" if axis == "distance" else "other", long_names[j])
+        )
     with np.errstate(over="ignore"):
         values = values * scale
     if not np.isfinite(values).all():
@@ -200,7 +211,7 @@ def _columns(value: str, n: int) -> list[str]:
     if "," in value:
         cells = [c.strip() for c in value.split(",")]
     else:
-        cells = [value[i:i + 8].strip() for i in range(0, 8 * n, 8)]
+        cells = [value[i : i + 8].strip() for i in range(0, 8 * n, 8)]
     return (cells + [""] * n)[:n]
 
 
@@ -226,8 +237,11 @@ def write_erd(path: str | os.PathLike[str], th: TimeHistory, *, title: str | Non
     for c in th.channels:
         for what, text in (("name", c.name), ("unit", c.unit), ("description", c.description)):
             if "," in text or "\n" in text:
-                raise FormatError(p, f"channel {c.name!r}: {what} {text!r} may not contain "
-                                     f"commas or line breaks in ERD")
+                raise FormatError(
+                    p,
+                    f"channel {c.name!r}: {what} {text!r} may not contain "
+                    f"commas or line breaks in ERD",
+                )
     distance = th.metadata.get("axis") == "distance"
     title = title if title is not None else str(th.metadata.get("title", ""))
     title = re.sub(r"[\r\n]+", " ", title)
@@ -247,8 +261,9 @@ def write_erd(path: str | os.PathLike[str], th: TimeHistory, *, title: str | Non
             for row in th.samples.tolist():
                 fh.write(" ".join(repr(v) for v in row) + "\n")
     except UnicodeEncodeError as exc:
-        raise FormatError(p, f"text that latin-1 cannot hold: {exc.object[exc.start:exc.end]!r}")\
-            from None
+        raise FormatError(
+            p, f"text that latin-1 cannot hold: {exc.object[exc.start : exc.end]!r}"
+        ) from None
     except OSError as exc:
         raise FormatError(p, f"cannot write: {exc.strerror or exc}") from None
 

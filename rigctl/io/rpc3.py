@@ -59,17 +59,43 @@ VALUE_BYTES = RECORD_BYTES - KEY_BYTES
 DEFAULT_INT_FULL_SCALE = 32752
 
 _BYTE_ORDER: dict[str, Literal["<", ">"]] = {
-    "BINARY_IEEE_LITTLE_END": "<", "BINARY_IEEE_BIG_END": ">", "BINARY": "<"
+    "BINARY_IEEE_LITTLE_END": "<",
+    "BINARY_IEEE_BIG_END": ">",
+    "BINARY": "<",
 }
 _DTYPE = {"SHORT_INTEGER": "i2", "FLOATING_POINT": "f4"}
 # Keys this module computes on write; a passed-through header must not repeat them.
 _STRUCTURAL = {
-    "FORMAT", "NUM_HEADER_BLOCKS", "NUM_PARAMS", "FILE_TYPE", "DATA_TYPE", "CHANNELS", "DELTA_T",
-    "PTS_PER_FRAME", "PTS_PER_GROUP", "FRAMES", "INT_FULL_SCALE", "PARTITIONS", "HALF_FRAMES",
-    "RIGCTL_POINTS", "RIGCTL_START_TIME", "RIGCTL_SAMPLE_RATE", "RIGCTL_AXIS",
+    "FORMAT",
+    "NUM_HEADER_BLOCKS",
+    "NUM_PARAMS",
+    "FILE_TYPE",
+    "DATA_TYPE",
+    "CHANNELS",
+    "DELTA_T",
+    "PTS_PER_FRAME",
+    "PTS_PER_GROUP",
+    "FRAMES",
+    "INT_FULL_SCALE",
+    "PARTITIONS",
+    "HALF_FRAMES",
+    "RIGCTL_POINTS",
+    "RIGCTL_START_TIME",
+    "RIGCTL_SAMPLE_RATE",
+    "RIGCTL_AXIS",
 }
-_PER_CHANNEL = ("DESC", "UNITS", "SCALE", "UPPER_LIMIT", "LOWER_LIMIT", "MAP", "RIGCTL_KIND",
-                "RIGCTL_DESC", "PART", "PART.NCHAN_")
+_PER_CHANNEL = (
+    "DESC",
+    "UNITS",
+    "SCALE",
+    "UPPER_LIMIT",
+    "LOWER_LIMIT",
+    "MAP",
+    "RIGCTL_KIND",
+    "RIGCTL_DESC",
+    "PART",
+    "PART.NCHAN_",
+)
 
 
 # --------------------------------------------------------------------------- header
@@ -84,7 +110,7 @@ def _parse_header(raw: bytes, path: Path) -> dict[str, str]:
     expected = ("FORMAT", "NUM_HEADER_BLOCKS", "NUM_PARAMS")
     for i, want in enumerate(expected):
         # The magic check comes first: a PNG or a zip must be called "not RPC III".
-        field = raw[i * RECORD_BYTES:i * RECORD_BYTES + KEY_BYTES].split(b"\0", 1)[0]
+        field = raw[i * RECORD_BYTES : i * RECORD_BYTES + KEY_BYTES].split(b"\0", 1)[0]
         key = field.decode("latin-1").strip()
         if key != want:
             raise FormatError(
@@ -119,7 +145,7 @@ def _parse_header(raw: bytes, path: Path) -> dict[str, str]:
 
 
 def _record(raw: bytes, i: int, path: Path) -> tuple[str, str]:
-    rec = raw[i * RECORD_BYTES:(i + 1) * RECORD_BYTES]
+    rec = raw[i * RECORD_BYTES : (i + 1) * RECORD_BYTES]
     key_bytes = rec[:KEY_BYTES].split(b"\0", 1)[0]
     try:
         key = key_bytes.decode("ascii").strip()
@@ -201,9 +227,7 @@ def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
     if fmt == "ASCII":
         raise FormatError(p, "FORMAT = ASCII RPC III files are not supported (binary only)")
     if fmt not in _BYTE_ORDER:
-        raise FormatError(
-            p, f"FORMAT = {fmt!r} is not one of {', '.join([*_BYTE_ORDER, 'ASCII'])}"
-        )
+        raise FormatError(p, f"FORMAT = {fmt!r} is not one of {', '.join([*_BYTE_ORDER, 'ASCII'])}")
     file_type = header.get("FILE_TYPE", "TIME_HISTORY")
     if file_type != "TIME_HISTORY":
         raise FormatError(p, f"FILE_TYPE = {file_type!r}: only TIME_HISTORY files are supported")
@@ -247,9 +271,10 @@ def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
     if not reach <= MAX_TIME_S:
         start = f" from RIGCTL_START_TIME = {header['RIGCTL_START_TIME']}" if start_time else ""
         raise FormatError(
-            p, f"DELTA_T = {header['DELTA_T']} s over {n_samples} samples{start} reaches "
+            p,
+            f"DELTA_T = {header['DELTA_T']} s over {n_samples} samples{start} reaches "
             f"{reach:.4g} s, past the {MAX_TIME_S:.4g} s that MCAP's uint64 nanosecond times "
-            "can hold"
+            "can hold",
         )
 
     n_groups = -(-frames * pts_per_frame // pts_per_group)
@@ -281,10 +306,22 @@ def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
             f"channel {col + 1} ({channels[col].name!r}) has a non-finite sample "
             f"({samples[row, col]}) at sample {row}",
         )
-    consumed = {"FORMAT", "NUM_HEADER_BLOCKS", "NUM_PARAMS", "CHANNELS", "DELTA_T",
-                "RIGCTL_POINTS", "RIGCTL_START_TIME", "RIGCTL_SAMPLE_RATE", "RIGCTL_AXIS"}
-    consumed |= {f"{k}.CHAN_{i}" for k in ("DESC", "UNITS", "SCALE", "RIGCTL_KIND", "RIGCTL_DESC")
-                 for i in range(1, n_channels + 1)}
+    consumed = {
+        "FORMAT",
+        "NUM_HEADER_BLOCKS",
+        "NUM_PARAMS",
+        "CHANNELS",
+        "DELTA_T",
+        "RIGCTL_POINTS",
+        "RIGCTL_START_TIME",
+        "RIGCTL_SAMPLE_RATE",
+        "RIGCTL_AXIS",
+    }
+    consumed |= {
+        f"{k}.CHAN_{i}"
+        for k in ("DESC", "UNITS", "SCALE", "RIGCTL_KIND", "RIGCTL_DESC")
+        for i in range(1, n_channels + 1)
+    }
     metadata: dict[str, Any] = {
         "source": str(p),
         "format": "rpc3",
@@ -380,8 +417,9 @@ def write_rpc3(
     if x.size and not np.isfinite(x).all():
         row, col = np.argwhere(~np.isfinite(x))[0]
         raise FormatError(
-            p, f"channel {th.names[col]!r} has a non-finite sample at index {row}: RPC III "
-            f"cannot store it"
+            p,
+            f"channel {th.names[col]!r} has a non-finite sample at index {row}: RPC III "
+            f"cannot store it",
         )
     if data_type == "float32" and x.size and np.abs(x).max() > np.finfo(np.float32).max:
         raise FormatError(p, "samples exceed the float32 range")
@@ -393,7 +431,7 @@ def write_rpc3(
     padded = np.zeros((n_groups * pts_per_group, n_ch))
     padded[:n] = x
     if n:
-        padded[n:frames * pts_per_frame] = x[-1]  # hold: no step at the end of a drive
+        padded[n : frames * pts_per_frame] = x[-1]  # hold: no step at the end of a drive
 
     if data_type == "int16":
         peak = np.abs(x).max(axis=0) if n else np.zeros(n_ch)
@@ -408,9 +446,16 @@ def write_rpc3(
     body = np.ascontiguousarray(groups).astype(data.dtype.newbyteorder(bo)).tobytes()
 
     header = _header_for(
-        th, p, data_type=data_type, byteorder=byteorder, pts_per_frame=pts_per_frame,
-        pts_per_group=pts_per_group, frames=frames, int_full_scale=int_full_scale,
-        scales=scales, time_type=time_type,
+        th,
+        p,
+        data_type=data_type,
+        byteorder=byteorder,
+        pts_per_frame=pts_per_frame,
+        pts_per_group=pts_per_group,
+        frames=frames,
+        int_full_scale=int_full_scale,
+        scales=scales,
+        time_type=time_type,
     )
     try:
         with p.open("wb") as fh:
@@ -424,15 +469,25 @@ def write_rpc3(
 
 
 def _header_for(
-    th: TimeHistory, path: Path, *, data_type: str, byteorder: str, pts_per_frame: int,
-    pts_per_group: int, frames: int, int_full_scale: int, scales: np.ndarray,
+    th: TimeHistory,
+    path: Path,
+    *,
+    data_type: str,
+    byteorder: str,
+    pts_per_frame: int,
+    pts_per_group: int,
+    frames: int,
+    int_full_scale: int,
+    scales: np.ndarray,
     time_type: str | None,
 ) -> bytes:
     stored = th.metadata.get("rpc3")
     passthrough = stored if isinstance(stored, dict) else {}
     if time_type is None:
-        time_type = str(passthrough.get("TIME_TYPE") or
-                        ("DRIVE" if path.suffix.lower() == ".drv" else "RESPONSE"))
+        time_type = str(
+            passthrough.get("TIME_TYPE")
+            or ("DRIVE" if path.suffix.lower() == ".drv" else "RESPONSE")
+        )
     records: list[tuple[str, str]] = [
         ("FORMAT", "BINARY_IEEE_LITTLE_END" if byteorder == "little" else "BINARY_IEEE_BIG_END"),
         ("NUM_HEADER_BLOCKS", ""),  # filled in below
@@ -476,8 +531,12 @@ def _header_for(
         key = str(key)
         base = key.split(".CHAN_", 1)[0].rstrip("0123456789")
         # Statistics and per-channel keys describe the old data, not this.
-        if (key in written or key in _STRUCTURAL or base in _PER_CHANNEL
-                or key.startswith("NCODE_STAT")):
+        if (
+            key in written
+            or key in _STRUCTURAL
+            or base in _PER_CHANNEL
+            or key.startswith("NCODE_STAT")
+        ):
             continue
         records.append((key, str(value)))
     n_blocks = -(-len(records) // (BLOCK_BYTES // RECORD_BYTES))
@@ -487,9 +546,9 @@ def _header_for(
     for i, (key, value) in enumerate(records):
         kb = _encode(key, KEY_BYTES, "key", key, path)
         vb = _encode(value, VALUE_BYTES, "value of", key, path)
-        out[i * RECORD_BYTES:i * RECORD_BYTES + len(kb)] = kb
+        out[i * RECORD_BYTES : i * RECORD_BYTES + len(kb)] = kb
         start = i * RECORD_BYTES + KEY_BYTES
-        out[start:start + len(vb)] = vb
+        out[start : start + len(vb)] = vb
     return bytes(out)
 
 

@@ -56,15 +56,27 @@ __all__ = ["PARTS", "budget_message", "error_budget"]
 #: The parts of the budget, in the order they are taken.
 PARTS = ("below_band", "above_band", "repeatability", "liftoff", "clipping", "rest")
 #: How the parts are named to the operator.
-LABELS = {"below_band": "below the band", "above_band": "above the band",
-          "repeatability": "repeatability", "liftoff": "lift-off samples",
-          "clipping": "drive-limit clipping", "rest": "rest"}
+LABELS = {
+    "below_band": "below the band",
+    "above_band": "above the band",
+    "repeatability": "repeatability",
+    "liftoff": "lift-off samples",
+    "clipping": "drive-limit clipping",
+    "rest": "rest",
+}
 
 
-def error_budget(target: np.ndarray, response: np.ndarray, names: Sequence[str], *,
-                 fs_hz: float, error_band_hz: Sequence[float],
-                 repeat: np.ndarray | None = None, clipped_change: np.ndarray | None = None,
-                 liftoff: np.ndarray | None = None) -> dict[str, dict[str, Any]]:
+def error_budget(
+    target: np.ndarray,
+    response: np.ndarray,
+    names: Sequence[str],
+    *,
+    fs_hz: float,
+    error_band_hz: Sequence[float],
+    repeat: np.ndarray | None = None,
+    clipped_change: np.ndarray | None = None,
+    liftoff: np.ndarray | None = None,
+) -> dict[str, dict[str, Any]]:
     """The budget of one response's error, per channel (module docstring).
 
     Parameters
@@ -136,9 +148,13 @@ def error_budget(target: np.ndarray, response: np.ndarray, names: Sequence[str],
         out[name] = {
             "rms_error_full_pct": float(100 * np.sqrt(full / t_ms[j])),
             "rms_error_pct": float(100 * np.sqrt(inside[j] / t_ms[j])),
-            "parts": {k: {"pct": float(100 * np.sqrt(v / t_ms[j])),
-                          "share": float(v / full) if full > 0 else 0.0}
-                      for k, v in parts.items()},
+            "parts": {
+                k: {
+                    "pct": float(100 * np.sqrt(v / t_ms[j])),
+                    "share": float(v / full) if full > 0 else 0.0,
+                }
+                for k, v in parts.items()
+            },
             "repeat_measured": repeat is not None,
         }
         if repeat_full is not None:
@@ -146,8 +162,7 @@ def error_budget(target: np.ndarray, response: np.ndarray, names: Sequence[str],
     return out
 
 
-def budget_message(budget: dict[str, dict[str, Any]], error_band_hz: Sequence[float]
-                   ) -> list[str]:
+def budget_message(budget: dict[str, dict[str, Any]], error_band_hz: Sequence[float]) -> list[str]:
     """One line per channel: each part's RMS-equivalent % and its share."""
     lines = []
     for name, b in budget.items():
@@ -160,5 +175,6 @@ def budget_message(budget: dict[str, dict[str, Any]], error_band_hz: Sequence[fl
             parts.append(f"{LABELS[k]} {v['pct']:.2f}% ({100 * v['share']:.0f}%)")
         lines.append(
             f"{name}: {b['rms_error_full_pct']:.2f}% full band, {b['rms_error_pct']:.2f}% in "
-            f"{error_band_hz[0]:g}-{error_band_hz[1]:g} Hz = " + ", ".join(parts))
+            f"{error_band_hz[0]:g}-{error_band_hz[1]:g} Hz = " + ", ".join(parts)
+        )
     return lines

@@ -39,9 +39,13 @@ from rigctl.dsp.metrics import band_rms_error_pct, band_split
 __all__ = ["disagreement_pct", "predicted_error_pct", "predicted_response"]
 
 
-def predicted_response(frf: FrequencyResponse, base_drive: np.ndarray,
-                       base_response: np.ndarray, drive: np.ndarray,
-                       fs_hz: float) -> np.ndarray:
+def predicted_response(
+    frf: FrequencyResponse,
+    base_drive: np.ndarray,
+    base_response: np.ndarray,
+    drive: np.ndarray,
+    fs_hz: float,
+) -> np.ndarray:
     """``r_k + H (d' - d_k)``: the FRF's prediction of ``drive``'s response.
 
     Parameters
@@ -61,14 +65,22 @@ def predicted_response(frf: FrequencyResponse, base_drive: np.ndarray,
     -------
     numpy.ndarray, shape (n, n_outputs)
     """
-    change = apply_frequency_response(np.asarray(drive) - np.asarray(base_drive), fs_hz,
-                                      frf.H, freq_hz=frf.freq_hz)
+    change = apply_frequency_response(
+        np.asarray(drive) - np.asarray(base_drive), fs_hz, frf.H, freq_hz=frf.freq_hz
+    )
     return np.asarray(base_response) + change
 
 
-def predicted_error_pct(frf: FrequencyResponse, target: np.ndarray, base_drive: np.ndarray,
-                        base_response: np.ndarray, drive: np.ndarray, *, fs_hz: float,
-                        error_band_hz: Sequence[float]) -> np.ndarray:
+def predicted_error_pct(
+    frf: FrequencyResponse,
+    target: np.ndarray,
+    base_drive: np.ndarray,
+    base_response: np.ndarray,
+    drive: np.ndarray,
+    *,
+    fs_hz: float,
+    error_band_hz: Sequence[float],
+) -> np.ndarray:
     """The RMS error (%) in the error band the FRF predicts for ``drive``.
 
     The same figure as the judged one
@@ -83,8 +95,9 @@ def predicted_error_pct(frf: FrequencyResponse, target: np.ndarray, base_drive: 
     return band_rms_error_pct(target, r, fs_hz, error_band_hz)
 
 
-def disagreement_pct(model_change: np.ndarray, frf_change: np.ndarray, fs_hz: float,
-                     band_hz: Sequence[float]) -> np.ndarray:
+def disagreement_pct(
+    model_change: np.ndarray, frf_change: np.ndarray, fs_hz: float, band_hz: Sequence[float]
+) -> np.ndarray:
     """How far two predictions of one response change differ, in a band.
 
     ``100 * rms(model - frf) / rms(model)`` per channel, both band-passed

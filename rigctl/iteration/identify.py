@@ -173,8 +173,11 @@ def _headroom(ex: Excitation, rig: RigConfig) -> float:
     for a in rig.actuators:
         p = peaks[a.drive_channel]
         stroke = float(np.max(np.abs(ex.drive[a.drive_channel] - a.home_m)))
-        for value, limit in ((stroke, a.stroke_m), (p.velocity_m_s, a.velocity_m_s),
-                             (p.acceleration_m_s2, a.acceleration_m_s2)):
+        for value, limit in (
+            (stroke, a.stroke_m),
+            (p.velocity_m_s, a.velocity_m_s),
+            (p.acceleration_m_s2, a.acceleration_m_s2),
+        ):
             if value > 0:
                 ratios.append(limit / value)
     return min(ratios)

@@ -130,8 +130,11 @@ def liftoff_mask(
             continue
         starts = np.flatnonzero(np.diff(np.concatenate(([False], below))).astype(bool) & below)
         unit = response.channels[response.names.index(name)].unit
-        events.append(LiftOff(name, tuple(float(i / fs) for i in starts),
-                              float(below.sum() / fs), threshold, unit))
+        events.append(
+            LiftOff(
+                name, tuple(float(i / fs) for i in starts), float(below.sum() / fs), threshold, unit
+            )
+        )
         lifted |= below
     if not events:
         return None, []
@@ -178,8 +181,7 @@ def liftoff_weight(
     """
     if not (margin_s >= 0 and edge_s >= 0):
         raise InputError(f"lift-off margin and edge must be >= 0 s, got {margin_s!r}, {edge_s!r}")
-    lifted, events = liftoff_mask(response, load_channels, fraction=fraction,
-                                  reference=reference)
+    lifted, events = liftoff_mask(response, load_channels, fraction=fraction, reference=reference)
     if lifted is None:
         return None, events
     fs = response.sample_rate

@@ -102,8 +102,10 @@ def drive_peaks(x: np.ndarray, fs: float, home: float) -> dict[str, tuple[float,
     d = np.abs(x - home)
     v = np.abs(np.diff(x)) * fs if x.size > 1 else np.zeros(1)
     a = np.abs(np.diff(x, 2)) * fs * fs if x.size > 2 else np.zeros(1)
-    return {k: (float(s.max()), int(s.argmax())) for k, s in
-            (("displacement", d), ("velocity", v), ("acceleration", a))}
+    return {
+        k: (float(s.max()), int(s.argmax()))
+        for k, s in (("displacement", d), ("velocity", v), ("acceleration", a))
+    }
 
 
 def _ratio(x: np.ndarray, fs: float, act: Any) -> np.ndarray:
@@ -120,8 +122,7 @@ def _ratio(x: np.ndarray, fs: float, act: Any) -> np.ndarray:
     return r
 
 
-def _local_gain(base: np.ndarray, part: np.ndarray, fs: float, act: Any, width: int
-                ) -> np.ndarray:
+def _local_gain(base: np.ndarray, part: np.ndarray, fs: float, act: Any, width: int) -> np.ndarray:
     """A smooth gain ``g(t) <= 1`` on ``part`` so that ``base + g * part`` fits."""
     g = np.ones_like(part)
     kernel = np.hanning(width + 2)[1:-1]
@@ -225,8 +226,9 @@ def enforce_drive_limits(
         x[:, j] = new
         after = drive_peaks(x[:, j], fs, act.home_m)
         if any(after[k][0] > limits[k] for k in limits):
-            raise IterationError(f"drive channel {name!r}: clipping could not bring it within "
-                                 f"the actuator limits")
+            raise IterationError(
+                f"drive channel {name!r}: clipping could not bring it within the actuator limits"
+            )
         reduced = g < 1 - 1e-9
         reports.append(ClipReport(
             name, worst, peak, limits[worst], drive.start_time + idx / fs,

@@ -66,8 +66,15 @@ class SessionResult:
         return dict(self.history[self.best_iteration - 1].get("rms_error_full_pct", {}))
 
     def to_dict(self) -> dict[str, Any]:
-        keys = ("iteration", "rms_error_pct", "rms_error_full_pct", "gain", "peak_error_pct",
-                "correlation", "next_step")
+        keys = (
+            "iteration",
+            "rms_error_pct",
+            "rms_error_full_pct",
+            "gain",
+            "peak_error_pct",
+            "correlation",
+            "next_step",
+        )
         return {
             "converged": self.converged, "iterations": self.iterations,
             "rms_error_pct": self.rms_error_pct, "rms_error_full_pct": self.rms_error_full_pct,
@@ -82,8 +89,9 @@ class SessionResult:
         }  # fmt: skip
 
 
-def session_budget(path: Path, it: DriveIterator, best: int,
-                   repeat: TimeHistory | None) -> dict[str, Any]:
+def session_budget(
+    path: Path, it: DriveIterator, best: int, repeat: TimeHistory | None
+) -> dict[str, Any]:
     """The error budget of iteration ``best`` of the session in ``path``,
     written to ``budget.json``.
 
@@ -116,15 +124,22 @@ def session_budget(path: Path, it: DriveIterator, best: int,
     if (bdir / PROPOSED_FILE).exists():
         # What the limits took away, through the FRF: the response content lost.
         proposed = read_time_history(bdir / PROPOSED_FILE, "/drive").select(drive.names)
-        clipped = apply_frequency_response(proposed.samples - drive.samples, tgt.sample_rate,
-                                           it.frf.H, freq_hz=it.frf.freq_hz)
-    mask, _ = liftoff_mask(response, it.load_channels, fraction=s.liftoff_fraction,
-                           reference=it.static_loads)
+        clipped = apply_frequency_response(
+            proposed.samples - drive.samples, tgt.sample_rate, it.frf.H, freq_hz=it.frf.freq_hz
+        )
+    mask, _ = liftoff_mask(
+        response, it.load_channels, fraction=s.liftoff_fraction, reference=it.static_loads
+    )
     parts = error_budget(
-        tgt.samples, response.select(tgt.names).samples, tgt.names, fs_hz=tgt.sample_rate,
+        tgt.samples,
+        response.select(tgt.names).samples,
+        tgt.names,
+        fs_hz=tgt.sample_rate,
         error_band_hz=s.error_band,
         repeat=None if repeat is None else it.zeroed(repeat).select(tgt.names).samples,
-        clipped_change=clipped, liftoff=mask)
+        clipped_change=clipped,
+        liftoff=mask,
+    )
     out = {"iteration": best, "error_band_hz": list(s.error_band), "channels": parts}
     ses.write_json_atomic(path / BUDGET_FILE, out)
     return out

@@ -59,8 +59,13 @@ def _save(fig: Any, path: str | Path | None) -> Any:
     return fig
 
 
-def plot_frf(frf: FrequencyResponse, path: str | Path | None = None, *,
-             outputs: Sequence[str] | None = None, band_hz: Sequence[float] | None = None) -> Any:
+def plot_frf(
+    frf: FrequencyResponse,
+    path: str | Path | None = None,
+    *,
+    outputs: Sequence[str] | None = None,
+    band_hz: Sequence[float] | None = None,
+) -> Any:
     """Magnitude, phase and coherence of an FRF: one column per drive, the
     chosen outputs overlaid (pass outputs of one unit, e.g. the LVDTs, so the
     magnitude axis means something).
@@ -94,11 +99,17 @@ def plot_frf(frf: FrequencyResponse, path: str | Path | None = None, *,
             ph = np.where(shown, np.degrees(np.angle(h)), np.nan)
             ax[0, i].loglog(f, mag, label=out, lw=1)
             ax[1, i].semilogx(f, ph, label=out, lw=1)
-            line = ax[2, i].semilogx(f, np.where(view, sel.coherence[o], np.nan), lw=1,
-                                     ls="--", label=f"{out} multiple")[0]
+            line = ax[2, i].semilogx(
+                f, np.where(view, sel.coherence[o], np.nan), lw=1, ls="--", label=f"{out} multiple"
+            )[0]
             if sel.ordinary_coherence is not None:
-                ax[2, i].semilogx(f, np.where(view, sel.ordinary_coherence[o, i], np.nan),
-                                  lw=1, color=line.get_color(), label=f"{out} with {inp}")
+                ax[2, i].semilogx(
+                    f,
+                    np.where(view, sel.ordinary_coherence[o, i], np.nan),
+                    lw=1,
+                    color=line.get_color(),
+                    label=f"{out} with {inp}",
+                )
         ax[0, i].set_title(f"from {inp}")
         ax[1, i].set_ylim(-180, 180)
         ax[1, i].set_yticks([-180, -90, 0, 90, 180])
@@ -114,15 +125,15 @@ def plot_frf(frf: FrequencyResponse, path: str | Path | None = None, *,
         a.legend(fontsize=7)
     ax[0, 0].legend(fontsize=8)
     fig.suptitle(
-        f"FRF {sel.estimator}, {sel.n_averages} averages; shaded: excitation band "
-        f"{lo:g}-{hi:g} Hz"
+        f"FRF {sel.estimator}, {sel.n_averages} averages; shaded: excitation band {lo:g}-{hi:g} Hz"
     )
     fig.tight_layout()
     return _save(fig, path)
 
 
-def plot_overlay(target: TimeHistory, response: TimeHistory, path: str | Path | None = None,
-                 *, title: str = "") -> Any:
+def plot_overlay(
+    target: TimeHistory, response: TimeHistory, path: str | Path | None = None, *, title: str = ""
+) -> Any:
     """Target and response of each channel against time."""
     plt = require_matplotlib()
     n = target.n_channels
@@ -142,9 +153,13 @@ def plot_overlay(target: TimeHistory, response: TimeHistory, path: str | Path | 
     return _save(fig, path)
 
 
-def plot_error_history(history: Sequence[dict[str, Any]], path: str | Path | None = None, *,
-                       tolerance_pct: float | None = None,
-                       error_band_hz: Sequence[float] | None = None) -> Any:
+def plot_error_history(
+    history: Sequence[dict[str, Any]],
+    path: str | Path | None = None,
+    *,
+    tolerance_pct: float | None = None,
+    error_band_hz: Sequence[float] | None = None,
+) -> Any:
     """RMS error (%) per channel against the iteration number: the judged
     figure (in the error band, solid) and the full-band one (dashed)."""
     plt = require_matplotlib()
@@ -152,11 +167,19 @@ def plot_error_history(history: Sequence[dict[str, Any]], path: str | Path | Non
     ks = [h["iteration"] for h in history]
     band = "" if error_band_hz is None else f" {error_band_hz[0]:g}-{error_band_hz[1]:g} Hz"
     for ch in history[0]["rms_error_pct"] if history else []:
-        line = ax.semilogy(ks, [h["rms_error_pct"][ch] for h in history], "o-",
-                           label=f"{ch}{band}")[0]
+        line = ax.semilogy(
+            ks, [h["rms_error_pct"][ch] for h in history], "o-", label=f"{ch}{band}"
+        )[0]
         if all(ch in (h.get("rms_error_full_pct") or {}) for h in history):
-            ax.semilogy(ks, [h["rms_error_full_pct"][ch] for h in history], "s--", ms=3,
-                        lw=0.8, color=line.get_color(), label=f"{ch} full band")
+            ax.semilogy(
+                ks,
+                [h["rms_error_full_pct"][ch] for h in history],
+                "s--",
+                ms=3,
+                lw=0.8,
+                color=line.get_color(),
+                label=f"{ch} full band",
+            )
     if tolerance_pct is not None:
         ax.axhline(tolerance_pct, color="k", ls="--", lw=0.8, label="tolerance")
     ax.set_xlabel("iteration")
@@ -167,8 +190,11 @@ def plot_error_history(history: Sequence[dict[str, Any]], path: str | Path | Non
     return _save(fig, path)
 
 
-def plot_error_spectra(target: TimeHistory, responses: Sequence[tuple[int, TimeHistory]],
-                       path: str | Path | None = None) -> Any:
+def plot_error_spectra(
+    target: TimeHistory,
+    responses: Sequence[tuple[int, TimeHistory]],
+    path: str | Path | None = None,
+) -> Any:
     """PSD of the target and of the error of each iteration, per channel."""
     from rigctl.dsp.metrics import error_spectrum
 
@@ -212,8 +238,14 @@ def plot_drive(drive: TimeHistory, path: str | Path | None = None, *, title: str
 
 
 #: Colours of the budget's parts (below/above the band in greys: no update's).
-_PART_COLOURS = {"below_band": "0.55", "above_band": "0.8", "repeatability": "tab:purple",
-                 "liftoff": "tab:orange", "clipping": "tab:red", "rest": "tab:blue"}
+_PART_COLOURS = {
+    "below_band": "0.55",
+    "above_band": "0.8",
+    "repeatability": "tab:purple",
+    "liftoff": "tab:orange",
+    "clipping": "tab:red",
+    "rest": "tab:blue",
+}
 
 
 def plot_error_budget(budget: dict[str, Any], path: str | Path | None = None) -> Any:
@@ -238,21 +270,38 @@ def plot_error_budget(budget: dict[str, Any], path: str | Path | None = None) ->
         for part in PARTS:
             v = b["parts"][part]
             share = 100 * v["share"]
-            ax.barh(i, share, left=left, color=_PART_COLOURS[part],
-                    label=LABELS[part] if i == 0 else None, edgecolor="white", lw=0.5)
+            ax.barh(
+                i,
+                share,
+                left=left,
+                color=_PART_COLOURS[part],
+                label=LABELS[part] if i == 0 else None,
+                edgecolor="white",
+                lw=0.5,
+            )
             if share >= 6:
-                ax.text(left + share / 2, i, f"{v['pct']:.2f}%", ha="center", va="center",
-                        fontsize=7)
+                ax.text(
+                    left + share / 2, i, f"{v['pct']:.2f}%", ha="center", va="center", fontsize=7
+                )
             left += share
-        ax.text(101, i, f"{b['rms_error_full_pct']:.2f}% full, {b['rms_error_pct']:.2f}% in "
-                "band", va="center", fontsize=8)
+        ax.text(
+            101,
+            i,
+            f"{b['rms_error_full_pct']:.2f}% full, {b['rms_error_pct']:.2f}% in band",
+            va="center",
+            fontsize=8,
+        )
     ax.set_yticks(range(len(chans)), chans)
     ax.set_xlim(0, 135)
     ax.set_xticks([0, 25, 50, 75, 100])
     ax.set_xlabel("share of the squared RMS error (%); labels: RMS % of the target")
     lo, hi = budget["error_band_hz"]
     ax.set_title(f"error budget, iteration {budget['iteration']} (error band {lo:g}-{hi:g} Hz)")
-    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.4, -0.35 if len(
-        chans) < 3 else -0.2))
+    ax.legend(
+        fontsize=7,
+        ncol=3,
+        loc="upper center",
+        bbox_to_anchor=(0.4, -0.35 if len(chans) < 3 else -0.2),
+    )
     fig.tight_layout()
     return _save(fig, path)

@@ -87,9 +87,16 @@ def _step_record(step: StepResult, extra: dict[str, Any]) -> dict[str, Any]:
 class _Runner:
     """The state of one session while it runs (new or resumed)."""
 
-    def __init__(self, rig: RigConfig, path: Path, target: IterationTarget, *,
-                 settings: IterationSettings, on_event: Event | None,
-                 play_options: dict[str, Any]) -> None:
+    def __init__(
+        self,
+        rig: RigConfig,
+        path: Path,
+        target: IterationTarget,
+        *,
+        settings: IterationSettings,
+        on_event: Event | None,
+        play_options: dict[str, Any],
+    ) -> None:
         self.rig, self.path, self.target, self.settings = rig, path, target, settings
         self.on_event = on_event or (lambda kind, data: None)
         self.play_options = play_options
@@ -111,46 +118,74 @@ class _Runner:
             logger.info("playing %s (%.3f s)", data["label"], data["duration_s"])
         elif kind == "iteration":
             rec = data["record"]
-            logger.info("iteration %d: RMS error %s; gain %.4g, next gain %s%s",
-                        rec["iteration"], ", ".join(f"{c} {v:.3f}%" for c, v in
-                                                   rec["rms_error_pct"].items()),
-                        rec["gain"], rec["next_gain"],
-                        " (converged)" if rec["converged"] else "")
+            logger.info(
+                "iteration %d: RMS error %s; gain %.4g, next gain %s%s",
+                rec["iteration"],
+                ", ".join(f"{c} {v:.3f}%" for c, v in rec["rms_error_pct"].items()),
+                rec["gain"],
+                rec["next_gain"],
+                " (converged)" if rec["converged"] else "",
+            )
         self.on_event(kind, data)
 
     def play(self, driver: RigDriver, drive: TimeHistory, label: str):
         from rigctl.runtime.play import play_drive
 
         self.emit("play", label=label, duration_s=drive.duration)
-        return play_drive(self.rig, drive, driver=driver,
-                          metadata={"command": "rigctl iterate", "iteration": label},
-                          **self.play_options)
+        return play_drive(
+            self.rig,
+            drive,
+            driver=driver,
+            metadata={"command": "rigctl iterate", "iteration": label},
+            **self.play_options,
+        )
 
     def limit(self, drive: TimeHistory, k: int) -> tuple[TimeHistory, list[dict[str, Any]]]:
-        drive, reports = enforce_drive_limits(drive.select(self.rig.drive_channels), self.rig,
-                                              self.settings.drive_limit_action)
+        drive, reports = enforce_drive_limits(
+            drive.select(self.rig.drive_channels), self.rig, self.settings.drive_limit_action
+        )
         for r in reports:
             self.emit("notice", message=f"iteration {k}: {r.message()}", clip=r.to_dict())
         return drive, [r.to_dict() for r in reports]
 
-    def summary(self, it: DriveIterator | None, done: bool, stopped: str | None,
-                tripped: bool = False) -> SessionResult:
+    def summary(
+        self, it: DriveIterator | None, done: bool, stopped: str | None, tripped: bool = False
+    ) -> SessionResult:
         best = it.best[0] if it is not None and it.best is not None else None
         converged = bool(self.history) and stopped == "converged"
-        res = SessionResult(self.path, converged, len(self.history), self.history, best,
-                            tripped, stopped, list(self.notices), self.initial_info,
-                            self.settings.error_band, self.budget,
-                            None if self.zero is None else self.zero.to_dict(), self.clock)
+        res = SessionResult(
+            self.path,
+            converged,
+            len(self.history),
+            self.history,
+            best,
+            tripped,
+            stopped,
+            list(self.notices),
+            self.initial_info,
+            self.settings.error_band,
+            self.budget,
+            None if self.zero is None else self.zero.to_dict(),
+            self.clock,
+        )
         if done:
-            logger.info("session %s: %s after %d iterations (stopped: %s), best iteration %s",
-                        self.path, "converged" if converged else "not converged",
-                        len(self.history), stopped, best)
-        ses.write_json_atomic(self.path / ses.SUMMARY_FILE,
-                              {**res.to_dict(), "finished": done, "updated": time.time()})
+            logger.info(
+                "session %s: %s after %d iterations (stopped: %s), best iteration %s",
+                self.path,
+                "converged" if converged else "not converged",
+                len(self.history),
+                stopped,
+                best,
+            )
+        ses.write_json_atomic(
+            self.path / ses.SUMMARY_FILE,
+            {**res.to_dict(), "finished": done, "updated": time.time()},
+        )
         return res
 
-    def iterate(self, driver: RigDriver, it: DriveIterator, k0: int,
-                drive: TimeHistory | None) -> SessionResult:
+    def iterate(
+        self, driver: RigDriver, it: DriveIterator, k0: int, drive: TimeHistory | None
+    ) -> SessionResult:
         """Iterations ``k0``.. from ``drive`` (None at k0 = 1: the initial drive)."""
         s = self.settings
         k = k0
@@ -182,8 +217,11 @@ class _Runner:
             if played.tripped:
                 trip = played.trip.to_event() if played.trip is not None else {}
                 ses.write_json_atomic(part / "trip.json", trip)
-                self.emit("notice", message=f"iteration {k}: the rig tripped ({trip.get('reason')}"
-                          f" on {trip.get('channel')}); stopping")
+                self.emit(
+                    "notice",
+                    message=f"iteration {k}: the rig tripped ({trip.get('reason')}"
+                    f" on {trip.get('channel')}); stopping",
+                )
                 return self.finish(driver, it, "tripped", tripped=True)
             step = it.step(k, drive, response)
             # the load cells read at rest before this play: the static wheel
@@ -191,7 +229,8 @@ class _Runner:
             if played.static_load_n is not None:
                 extra["static_load_n"] = {
                     a.name: float(v)
-                    for a, v in zip(self.rig.actuators, played.static_load_n, strict=True)}
+                    for a, v in zip(self.rig.actuators, played.static_load_n, strict=True)
+                }
             for n in step.notices:
                 self.emit("notice", message=n)
             rec = _step_record(step, extra)
@@ -209,16 +248,18 @@ class _Runner:
             k += 1
         return self.finish(driver, it, "max_iterations")
 
-    def finish(self, driver: RigDriver, it: DriveIterator, stopped: str | None,
-               tripped: bool = False) -> SessionResult:
+    def finish(
+        self, driver: RigDriver, it: DriveIterator, stopped: str | None, tripped: bool = False
+    ) -> SessionResult:
         """The end of a session: the error budget (after a second play of the
         best drive when asked for and nothing tripped), then the summary."""
         if it.best is not None:
             self.budget = self.error_budget(driver, it, it.best[0], replay=not tripped)
         return self.summary(it, True, stopped, tripped or self.repeat_tripped)
 
-    def error_budget(self, driver: RigDriver, it: DriveIterator, best: int, *,
-                     replay: bool) -> dict[str, Any]:
+    def error_budget(
+        self, driver: RigDriver, it: DriveIterator, best: int, *, replay: bool
+    ) -> dict[str, Any]:
         """The best iteration's error budget, after the best drive's second play."""
         bdir = ses.iteration_dir(self.path, best)
         repeat = None
@@ -251,9 +292,12 @@ class _Runner:
             trip = played.trip.to_event() if played.trip is not None else {}
             ses.write_json_atomic(self.path / "repeat-trip.json", trip)
             self.repeat_tripped = True
-            self.emit("notice", message=f"the repeat of iteration {best} tripped the rig "
-                      f"({trip.get('reason')} on {trip.get('channel')}); the error budget has "
-                      "no repeatability floor")
+            self.emit(
+                "notice",
+                message=f"the repeat of iteration {best} tripped the rig "
+                f"({trip.get('reason')} on {trip.get('channel')}); the error budget has "
+                "no repeatability floor",
+            )
             return None
         _write_th(path, "/response", played.response, {"iteration": str(best)})
         return played.response
@@ -293,18 +337,33 @@ class _Runner:
                 for n, r in results.items()},
         }  # fmt: skip
         if len(results) > 1:
-            self.emit("notice", message="initial drives, first-iteration RMS error: " + "; ".join(
-                f"{n} " + (", ".join(f"{c} {v:.2f}%" for c, v in e.items()) if e else "tripped")
-                for n, e in info["first_iteration_rms_error_pct"].items()) + f" -> {chosen}")
+            self.emit(
+                "notice",
+                message="initial drives, first-iteration RMS error: "
+                + "; ".join(
+                    f"{n} " + (", ".join(f"{c} {v:.2f}%" for c, v in e.items()) if e else "tripped")
+                    for n, e in info["first_iteration_rms_error_pct"].items()
+                )
+                + f" -> {chosen}",
+            )
         self.initial_info = info
         drive, self._played, _ = results[chosen]
         others = [(r[0], r[1].response) for n, r in results.items() if n != chosen]
-        return drive, {"initial_drive": info, "clipped": clips[chosen]}, (
-            others[0] if others else None), candidates[chosen]
+        return (
+            drive,
+            {"initial_drive": info, "clipped": clips[chosen]},
+            (others[0] if others else None),
+            candidates[chosen],
+        )
 
 
-def _session_record(rig: RigConfig, settings: IterationSettings, ident: IdentifySettings,
-                    target_path: Path | None, frf_source: str | None) -> dict[str, Any]:
+def _session_record(
+    rig: RigConfig,
+    settings: IterationSettings,
+    ident: IdentifySettings,
+    target_path: Path | None,
+    frf_source: str | None,
+) -> dict[str, Any]:
     return {
         "format_version": ses.FORMAT_VERSION, "created_by": f"rigctl iterate {__version__}",
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -317,8 +376,9 @@ def _session_record(rig: RigConfig, settings: IterationSettings, ident: Identify
     }  # fmt: skip
 
 
-def _prepare_frf(runner: _Runner, driver: RigDriver, ident: IdentifySettings,
-                 frf_path: Path | None):
+def _prepare_frf(
+    runner: _Runner, driver: RigDriver, ident: IdentifySettings, frf_path: Path | None
+):
     """The FRF: copied from ``frf_path`` or identified now; saved in the session."""
     dest = runner.path / ses.FRF_FILE
     if dest.exists():
@@ -337,8 +397,9 @@ def _prepare_frf(runner: _Runner, driver: RigDriver, ident: IdentifySettings,
     return result.frf
 
 
-def _iterator(rig: RigConfig, frf, target, settings: IterationSettings, *,
-              zero: RestReading | None = None) -> DriveIterator:
+def _iterator(
+    rig: RigConfig, frf, target, settings: IterationSettings, *, zero: RestReading | None = None
+) -> DriveIterator:
     """The drive iterator with what the rig configuration and the zeroing
     tell about the rig."""
     from rigctl.errors import ModelError
@@ -354,12 +415,18 @@ def _iterator(rig: RigConfig, frf, target, settings: IterationSettings, *,
         return enforce_drive_limits(drive.select(rig.drive_channels), rig, "clip")[0]
 
     return DriveIterator(
-        frf, target, settings, rig.drive_channels,
-        [c.name for c in rig.channels if c.kind == "load"], vehicle=vehicle,
+        frf,
+        target,
+        settings,
+        rig.drive_channels,
+        [c.name for c in rig.channels if c.kind == "load"],
+        vehicle=vehicle,
         lvdt_channels=[c.name for c in rig.channels if c.kind == "lvdt"],
         actuator_channels=[a.position_channel for a in rig.actuators],
         offsets=None if zero is None else zero.offsets(("lvdt",)),
-        static_loads=None if zero is None else zero.offsets(("load",)), limit=limit)
+        static_loads=None if zero is None else zero.offsets(("load",)),
+        limit=limit,
+    )
 
 
 def _zero(runner: _Runner, driver: RigDriver, completed: list[int]) -> RestReading | None:
@@ -373,8 +440,13 @@ def _zero(runner: _Runner, driver: RigDriver, completed: list[int]) -> RestReadi
     s = runner.settings
     if completed or s.zero_s <= 0:
         return None  # a session made without zeroing stays so on resume
-    zero = read_at_rest(runner.rig, driver, duration_s=s.zero_s, drift_limit=s.zero_drift_limit,
-                        clock=runner.play_options.get("clock"))
+    zero = read_at_rest(
+        runner.rig,
+        driver,
+        duration_s=s.zero_s,
+        drift_limit=s.zero_drift_limit,
+        clock=runner.play_options.get("clock"),
+    )
     ses.write_json_atomic(runner.path / ses.SESSION_FILE, {**rec, "zero": zero.to_dict()})
     runner.emit("zero", reading=zero.to_dict(), message=zero.message())
     return zero
@@ -442,8 +514,15 @@ def run_session(
     with _session_driver(rig, driver, options) as drv:
         path.mkdir(parents=True, exist_ok=True)
         with run_log(path / ses.LOG_FILE):
-            _log_start("new session", path, rig, settings=settings, ident=ident,
-                       target_path=target_path, frf=frf_file)
+            _log_start(
+                "new session",
+                path,
+                rig,
+                settings=settings,
+                ident=ident,
+                target_path=target_path,
+                frf=frf_file,
+            )
             from rigctl.io.mcap import write_mcap
 
             topics = {"/target": target.target}
@@ -452,27 +531,50 @@ def run_session(
             with ses.atomic_path(path / ses.TARGET_FILE) as tmp:
                 write_mcap(tmp, topics, metadata={"source": str(target_path)})
             frf_source = None if frf_file is None else str(frf_file)
-            ses.write_json_atomic(path / ses.SESSION_FILE, _session_record(
-                rig, settings, ident, Path(target_path), frf_source))
-            runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
-                             play_options=options)
+            ses.write_json_atomic(
+                path / ses.SESSION_FILE,
+                _session_record(rig, settings, ident, Path(target_path), frf_source),
+            )
+            runner = _Runner(
+                rig, path, target, settings=settings, on_event=on_event, play_options=options
+            )
             return _drive(runner, drv, ident, frf_file, completed=[])
 
 
-def _log_start(what: str, path: Path, rig: RigConfig, *, settings: IterationSettings,
-               ident: IdentifySettings, target_path: str | Path, frf: Path | None) -> None:
+def _log_start(
+    what: str,
+    path: Path,
+    rig: RigConfig,
+    *,
+    settings: IterationSettings,
+    ident: IdentifySettings,
+    target_path: str | Path,
+    frf: Path | None,
+) -> None:
     """The session's settings in its log."""
-    logger.info("%s %s: rigctl %s, target %s, FRF %s", what, path, __version__, target_path,
-                "identified in the session" if frf is None else frf)
+    logger.info(
+        "%s %s: rigctl %s, target %s, FRF %s",
+        what,
+        path,
+        __version__,
+        target_path,
+        "identified in the session" if frf is None else frf,
+    )
     logger.info("iteration settings: %s", json.dumps(settings.to_dict()))
     logger.info("identification settings: %s", json.dumps(ident.to_dict()))
-    logger.info("rig %r: driver %s, %g Hz, drives %s", rig.name, rig.driver.name,
-                rig.sample_rate_hz, ", ".join(rig.drive_channels))
+    logger.info(
+        "rig %r: driver %s, %g Hz, drives %s",
+        rig.name,
+        rig.driver.name,
+        rig.sample_rate_hz,
+        ", ".join(rig.drive_channels),
+    )
 
 
 @contextlib.contextmanager
-def _session_driver(rig: RigConfig, driver: RigDriver | None,
-                    play_options: dict[str, Any]) -> Iterator[RigDriver]:
+def _session_driver(
+    rig: RigConfig, driver: RigDriver | None, play_options: dict[str, Any]
+) -> Iterator[RigDriver]:
     """The session's driver, made here (and closed after) unless given, with
     one clock for the whole session chosen into ``play_options["clock"]``:
     a driver that cannot run on the clock asked for is refused before
@@ -497,8 +599,13 @@ def _session_driver(rig: RigConfig, driver: RigDriver | None,
             lock.release()
 
 
-def _drive(runner: _Runner, drv: RigDriver, ident: IdentifySettings,
-           frf_path: Path | None, completed: list[int]) -> SessionResult:
+def _drive(
+    runner: _Runner,
+    drv: RigDriver,
+    ident: IdentifySettings,
+    frf_path: Path | None,
+    completed: list[int],
+) -> SessionResult:
     from drivers.base import State
 
     runner.clock = runner.play_options["clock"].kind
@@ -513,9 +620,12 @@ def _drive(runner: _Runner, drv: RigDriver, ident: IdentifySettings,
         blob = None
     frf = _prepare_frf(runner, drv, ident, frf_path)
     if blob is not None and not ses.restore_driver_state(drv, blob):
-        runner.emit("notice", message=f"driver {drv.driver_name!r} cannot restore the "
-                    "saved rig state (no state_snapshot capability): continuing from the "
-                    "stored drives")
+        runner.emit(
+            "notice",
+            message=f"driver {drv.driver_name!r} cannot restore the "
+            "saved rig state (no state_snapshot capability): continuing from the "
+            "stored drives",
+        )
     tgt = runner.target.target
     check_target_length(tgt, frf, source=str(runner.target.path))
     it = _iterator(runner.rig, frf, tgt, runner.settings, zero=runner.zero)
@@ -570,8 +680,9 @@ def resume_session(
         raise InputError(f"--resume {path}: no such session directory")
     rec = ses.read_json(path / ses.SESSION_FILE)
     if rec.get("format_version") != ses.FORMAT_VERSION:
-        raise InputError(f"{path}: session format {rec.get('format_version')!r} is not "
-                         f"{ses.FORMAT_VERSION}")
+        raise InputError(
+            f"{path}: session format {rec.get('format_version')!r} is not {ses.FORMAT_VERSION}"
+        )
     try:
         rig = RigConfig.model_validate(rec["rig"])
         settings = IterationSettings.from_dict(rec["settings"])
@@ -580,16 +691,29 @@ def resume_session(
     except (KeyError, TypeError, ValidationError) as exc:
         raise InputError(f"{path / ses.SESSION_FILE}: damaged session record: {exc}") from None
     if max_iterations is not None:
-        settings = IterationSettings.from_dict({**settings.to_dict(),
-                                                "max_iterations": max_iterations})
+        settings = IterationSettings.from_dict(
+            {**settings.to_dict(), "max_iterations": max_iterations}
+        )
     target = load_target(path / ses.TARGET_FILE, rig)
     options = dict(play_options or {})
     with _session_driver(rig, driver, options) as drv, run_log(path / ses.LOG_FILE):
         frf_src = rec.get("frf_source")
-        _log_start("resuming session", path, rig, settings=settings, ident=ident,
-                   target_path=path / ses.TARGET_FILE,
-                   frf=None if frf_src is None else Path(frf_src))
-        runner = _Runner(rig, path, target, settings=settings, on_event=on_event,
-                         play_options=options)
-        return _drive(runner, drv, ident, None if frf_src is None else Path(frf_src),
-                      completed=ses.completed_iterations(path))
+        _log_start(
+            "resuming session",
+            path,
+            rig,
+            settings=settings,
+            ident=ident,
+            target_path=path / ses.TARGET_FILE,
+            frf=None if frf_src is None else Path(frf_src),
+        )
+        runner = _Runner(
+            rig, path, target, settings=settings, on_event=on_event, play_options=options
+        )
+        return _drive(
+            runner,
+            drv,
+            ident,
+            None if frf_src is None else Path(frf_src),
+            completed=ses.completed_iterations(path),
+        )

@@ -90,13 +90,15 @@ class IterationSettings:
         if self.error_band_hz is not None:
             lo, hi = self.error_band_hz
             if not 0 < lo < hi:
-                raise InputError(f"the error band must satisfy 0 < low < high Hz, got "
-                                 f"{lo:g}-{hi:g} Hz")
+                raise InputError(
+                    f"the error band must satisfy 0 < low < high Hz, got {lo:g}-{hi:g} Hz"
+                )
             if lo < self.band_hz[0] or hi > self.band_hz[1]:
                 raise InputError(
                     f"the error band {lo:g}-{hi:g} Hz must lie inside the correction band "
                     f"{self.band_hz[0]:g}-{self.band_hz[1]:g} Hz: no update corrects the error "
-                    f"outside it")
+                    f"outside it"
+                )
 
     @classmethod
     def from_config(cls, config: Any, **changes: Any) -> IterationSettings:
@@ -114,8 +116,11 @@ class IterationSettings:
         return cls(**base)
 
     def to_dict(self) -> dict[str, Any]:
-        return {**self.__dict__, "band_hz": list(self.band_hz),
-                "error_band_hz": None if self.error_band_hz is None else list(self.error_band_hz)}
+        return {
+            **self.__dict__,
+            "band_hz": list(self.band_hz),
+            "error_band_hz": None if self.error_band_hz is None else list(self.error_band_hz),
+        }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> IterationSettings:
@@ -123,6 +128,13 @@ class IterationSettings:
         # without them, and one recorded before the zeroing without it:
         # resuming it so gives the result it would have given.
         band = data.get("error_band_hz")
-        return cls(**{"fade_s": 0.0, "liftoff_fraction": 0.0, "zero_s": 0.0, **data,
-                      "band_hz": tuple(data["band_hz"]),
-                      "error_band_hz": None if band is None else tuple(band)})
+        return cls(
+            **{
+                "fade_s": 0.0,
+                "liftoff_fraction": 0.0,
+                "zero_s": 0.0,
+                **data,
+                "band_hz": tuple(data["band_hz"]),
+                "error_band_hz": None if band is None else tuple(band),
+            }
+        )

@@ -67,8 +67,10 @@ def validate_target(target: TimeHistory, rig: RigConfig, *, source: str = "targe
         or a channel that is identically zero.
     """
     if target.n_channels == 0 or target.n_samples == 0:
-        raise InputError(f"{source}: the target is empty ({target.n_channels} channels, "
-                         f"{target.n_samples} samples)")
+        raise InputError(
+            f"{source}: the target is empty ({target.n_channels} channels, "
+            f"{target.n_samples} samples)"
+        )
     known = [c.name for c in rig.channels]
     unknown = [n for n in target.names if n not in known]
     if unknown:
@@ -153,8 +155,13 @@ def load_target(path: str | Path, rig: RigConfig) -> IterationTarget:
     return IterationTarget(target, model_drive, p)
 
 
-def check_target_length(target: TimeHistory, frf: FrequencyResponse | None = None, *,
-                        segment_s: float | None = None, source: str = "target") -> None:
+def check_target_length(
+    target: TimeHistory,
+    frf: FrequencyResponse | None = None,
+    *,
+    segment_s: float | None = None,
+    source: str = "target",
+) -> None:
     """Refuse a target shorter than the FRF's frequency resolution allows.
 
     The drive update filters the whole record with the inverse FRF and

@@ -176,12 +176,21 @@ class DriveIterator:
         drive is judged as played.
     """
 
-    def __init__(self, frf: FrequencyResponse, target: TimeHistory, settings: IterationSettings,
-                 drive_channels: list[str], load_channels: Sequence[str] = (), *,
-                 vehicle: RigVehicleModel | None = None, lvdt_channels: Sequence[str] = (),
-                 actuator_channels: Sequence[str] = (), offsets: Mapping[str, float] | None = None,
-                 static_loads: Mapping[str, float] | None = None,
-                 limit: Callable[[TimeHistory], TimeHistory] | None = None) -> None:
+    def __init__(
+        self,
+        frf: FrequencyResponse,
+        target: TimeHistory,
+        settings: IterationSettings,
+        drive_channels: list[str],
+        load_channels: Sequence[str] = (),
+        *,
+        vehicle: RigVehicleModel | None = None,
+        lvdt_channels: Sequence[str] = (),
+        actuator_channels: Sequence[str] = (),
+        offsets: Mapping[str, float] | None = None,
+        static_loads: Mapping[str, float] | None = None,
+        limit: Callable[[TimeHistory], TimeHistory] | None = None,
+    ) -> None:
         self.settings = settings
         self.load_channels = tuple(load_channels)
         self.offsets = dict(offsets or {})
@@ -193,8 +202,12 @@ class DriveIterator:
         self.frf = frf.select(outputs=list(target.names), inputs=list(drive_channels))
         # invert_frf's keywords (it checks the method named by the settings).
         opts: dict[str, Any]
-        opts = {"method": settings.inverse, "regularisation": settings.regularisation,
-                "condition_limit": settings.condition_limit, "band_hz": settings.band_hz}
+        opts = {
+            "method": settings.inverse,
+            "regularisation": settings.regularisation,
+            "condition_limit": settings.condition_limit,
+            "band_hz": settings.band_hz,
+        }
         self.inverse_options = opts
         self.inverse = self.inverse0 = invert_frf(self.frf, **opts)
         self.model = self.frf
@@ -208,25 +221,36 @@ class DriveIterator:
         self._lvdts: dict[int, np.ndarray] = {}
         self._untrusted: dict[int, str] = {}  # why a pair makes no model step
         if settings.update == "newton" and settings.model_steps > 0:
-            self._start_newton(frf, list(drive_channels), vehicle, lvdt_channels,
-                               actuator_channels)
+            self._start_newton(frf, list(drive_channels), vehicle, lvdt_channels, actuator_channels)
 
-    def _start_newton(self, frf: FrequencyResponse, drive_channels: list[str],
-                      vehicle: RigVehicleModel | None, lvdt_channels: Sequence[str],
-                      actuator_channels: Sequence[str]) -> None:
+    def _start_newton(
+        self,
+        frf: FrequencyResponse,
+        drive_channels: list[str],
+        vehicle: RigVehicleModel | None,
+        lvdt_channels: Sequence[str],
+        actuator_channels: Sequence[str],
+    ) -> None:
         why = None
         if vehicle is None:
-            why = ("the newton update needs a model of the vehicle on the rig (unsprung masses "
-                   "and tyres); none was given")
+            why = (
+                "the newton update needs a model of the vehicle on the rig (unsprung masses "
+                "and tyres); none was given"
+            )
         elif len(actuator_channels) != len(drive_channels):
             why = "the newton update needs the posts' position channels; none were given"
         else:
             try:
                 self.newton = NewtonModel(
-                    vehicle, frf, drive_channels=drive_channels,
-                    actuator_channels=actuator_channels, lvdts=suspension_lvdts(lvdt_channels),
-                    target_channels=self.target.names, fs_hz=self.target.sample_rate,
-                    inverse_options=self.inverse_options)
+                    vehicle,
+                    frf,
+                    drive_channels=drive_channels,
+                    actuator_channels=actuator_channels,
+                    lvdts=suspension_lvdts(lvdt_channels),
+                    target_channels=self.target.names,
+                    fs_hz=self.target.sample_rate,
+                    inverse_options=self.inverse_options,
+                )
             except InputError as exc:
                 why = str(exc)
         if why is not None:
@@ -237,22 +261,31 @@ class DriveIterator:
     def frf_initial_drive(self) -> TimeHistory:
         """``d_1 = H^-1 target`` (setpoint channels in m), ends faded."""
         d = initial_drive(self.target, self.inverse)
-        chans = [Channel(n, "m", "setpoint", "drive from the inverse FRF")
-                 for n in self.inverse.input_names]
-        return TimeHistory(d.sample_rate, chans, self._fade(d.samples),
-                           {"source": "rigctl iterate: H^-1 target"}, start_time=d.start_time)
+        chans = [
+            Channel(n, "m", "setpoint", "drive from the inverse FRF")
+            for n in self.inverse.input_names
+        ]
+        return TimeHistory(
+            d.sample_rate,
+            chans,
+            self._fade(d.samples),
+            {"source": "rigctl iterate: H^-1 target"},
+            start_time=d.start_time,
+        )
 
     def _fade(self, x: np.ndarray) -> np.ndarray:
         # The inverse filter spreads drive into the record's first and last
         # seconds; a drive that does not start at rest makes the loop ramp to
         # its first sample before the record, a transient no iteration sees.
-        return fade_ends(np.array(x, dtype=float), round(self.settings.fade_s *
-                                                          self.target.sample_rate))
+        return fade_ends(
+            np.array(x, dtype=float), round(self.settings.fade_s * self.target.sample_rate)
+        )
 
     def zeroed(self, response: TimeHistory) -> TimeHistory:
         """``response`` with the offsets at rest subtracted (a copy; as is without offsets)."""
-        cols = [(response.names.index(n), v) for n, v in self.offsets.items()
-                if n in response.names]
+        cols = [
+            (response.names.index(n), v) for n, v in self.offsets.items() if n in response.names
+        ]
         if not cols:
             return response
         x = np.array(response.samples, dtype=float)
@@ -279,8 +312,7 @@ class DriveIterator:
         r = response.select(self.target.names).samples
         m = tracking_metrics(t - t.mean(axis=0), r - r.mean(axis=0))
         t_rms = np.sqrt(np.mean((t - t.mean(axis=0)) ** 2, axis=0))
-        below, inside, above = band_split(t - r, self.target.sample_rate,
-                                          self.settings.error_band)
+        below, inside, above = band_split(t - r, self.target.sample_rate, self.settings.error_band)
         out = {}
         for j, (name, v) in enumerate(zip(self.target.names, m.values(), strict=True)):
             out[name] = {
@@ -299,8 +331,9 @@ class DriveIterator:
         m = self._metrics(resp)
         worst = max(v["rms_error_pct"] for v in m.values())
         used_gain = s.gain * self.scale
-        weight, lifted = liftoff_weight(response, self.load_channels,
-                                        fraction=s.liftoff_fraction, reference=self.static_loads)
+        weight, lifted = liftoff_weight(
+            response, self.load_channels, fraction=s.liftoff_fraction, reference=self.static_loads
+        )
         self._weights[k] = weight
         notices: list[str] = [*self._newton_notices, *(ev.message(k) for ev in lifted)]
         self._newton_notices = []
@@ -315,16 +348,19 @@ class DriveIterator:
         # (a record's length each) are not needed again.
         self._weights = {j: w for j, w in self._weights.items() if j in (k, self.best[0])}
         if converged:
-            result = StepResult(k, m, worst, True, used_gain, used_gain, self.best[0], None,
-                                notices, "converged")
+            result = StepResult(
+                k, m, worst, True, used_gain, used_gain, self.best[0], None, notices, "converged"
+            )
             self.history.append(result)
             return result
         if diverged:
             self.scale *= 0.5
             b = self.best
             if self.newton is not None and s.update == "newton":
-                notices.append(f"iteration {k}: no more model steps (the error grew); "
-                               f"continuing with the Anderson step")
+                notices.append(
+                    f"iteration {k}: no more model steps (the error grew); "
+                    f"continuing with the Anderson step"
+                )
                 self.newton = None
             notices.append(
                 f"iteration {k}: the worst RMS error grew to {worst:.2f}% (best {b[1]:.2f}% at "
@@ -336,33 +372,78 @@ class DriveIterator:
                     f"iteration {k}: the gain would fall below {s.min_gain:g}; stopping with "
                     f"the best drive (iteration {b[0]}, {b[1]:.2f}%)"
                 )
-                result = StepResult(k, m, worst, False, used_gain, s.gain * self.scale, b[0],
-                                    None, notices, "diverged")
+                result = StepResult(
+                    k,
+                    m,
+                    worst,
+                    False,
+                    used_gain,
+                    s.gain * self.scale,
+                    b[0],
+                    None,
+                    notices,
+                    "diverged",
+                )
                 self.history.append(result)
                 return result
         base_k, base_worst, base_d, base_r = self.best if diverged else (k, worst, drive, resp)
-        nxt, label, predicted = self._propose(k, drive, resp, base_d, base_r,
-                                              base_worst=base_worst, diverged=diverged,
-                                              weight=self._weights[base_k], notices=notices)
+        nxt, label, predicted = self._propose(
+            k,
+            drive,
+            resp,
+            base_d,
+            base_r,
+            base_worst=base_worst,
+            diverged=diverged,
+            weight=self._weights[base_k],
+            notices=notices,
+        )
         if nxt is None:
             b = self.best
-            notices.append(f"iteration {k}: no update's drive is predicted to do better than "
-                           f"{base_worst:.2f}%; stopping with the best drive (iteration {b[0]}, "
-                           f"{b[1]:.2f}%)")
-            result = StepResult(k, m, worst, False, used_gain, s.gain * self.scale, b[0], None,
-                                notices, "no_improvement")
+            notices.append(
+                f"iteration {k}: no update's drive is predicted to do better than "
+                f"{base_worst:.2f}%; stopping with the best drive (iteration {b[0]}, "
+                f"{b[1]:.2f}%)"
+            )
+            result = StepResult(
+                k,
+                m,
+                worst,
+                False,
+                used_gain,
+                s.gain * self.scale,
+                b[0],
+                None,
+                notices,
+                "no_improvement",
+            )
             self.history.append(result)
             return result
-        meta = {"source": f"rigctl iterate: {label} update of iteration {base_k}",
-                "iteration": k + 1, "gain": s.gain * self.scale}
+        meta = {
+            "source": f"rigctl iterate: {label} update of iteration {base_k}",
+            "iteration": k + 1,
+            "gain": s.gain * self.scale,
+        }
         nxt = nxt.replace(metadata=meta)
-        result = StepResult(k, m, worst, False, used_gain, s.gain * self.scale, self.best[0],
-                            nxt, notices, next_step=label, predicted_rms_error_pct=predicted)
+        result = StepResult(
+            k,
+            m,
+            worst,
+            False,
+            used_gain,
+            s.gain * self.scale,
+            self.best[0],
+            nxt,
+            notices,
+            next_step=label,
+            predicted_rms_error_pct=predicted,
+        )
         self.history.append(result)
         return result
 
-    def _calibrate(self, k: int, drive: TimeHistory, response: TimeHistory,
-                   notices: list[str]) -> None:
+    def _calibrate(
+        self, k: int, drive: TimeHistory, response: TimeHistory, notices: list[str]
+    ) -> None:
         """Calibrate the vehicle model on this pair and every earlier one; keep
         the pair for a model step only when the calibration earns it."""
         assert self.newton is not None
@@ -385,10 +466,19 @@ class DriveIterator:
 
     # -- the next drive -------------------------------------------------------------
 
-    def _propose(self, k: int, drive: TimeHistory, resp: TimeHistory, base_d: TimeHistory,
-                 base_r: TimeHistory, *, base_worst: float, diverged: bool,
-                 weight: np.ndarray | None, notices: list[str]
-                 ) -> tuple[TimeHistory | None, str, dict[str, float] | None]:
+    def _propose(
+        self,
+        k: int,
+        drive: TimeHistory,
+        resp: TimeHistory,
+        base_d: TimeHistory,
+        base_r: TimeHistory,
+        *,
+        base_worst: float,
+        diverged: bool,
+        weight: np.ndarray | None,
+        notices: list[str],
+    ) -> tuple[TimeHistory | None, str, dict[str, float] | None]:
         """The first of the update's steps, then the safer ones, then smaller
         classic steps, whose drive (faded, limited) the FRF predicts better
         than the pair it steps from (:mod:`rigctl.iteration.guard`)."""
@@ -404,31 +494,75 @@ class DriveIterator:
             self._previous = (d_now, r_now)
         if s.update == "adaptive" and prev is not None:
             # Broyden: the change between two plays tells the derivative along it.
-            self.model = secant_model_update(self.model, d_now - prev[0], r_now - prev[1], fs,
-                                             s.band_hz)
+            self.model = secant_model_update(
+                self.model, d_now - prev[0], r_now - prev[1], fs, s.band_hz
+            )
             self.inverse = invert_frf(self.model, **self.inverse_options)
         lv = self._lvdts.pop(k, None) if s.update == "newton" else None
         opts = self.inverse_options
         chain: list[tuple[str, Callable[[float], np.ndarray]]] = []
         if lv is not None and self.newton is not None:
             model = self.newton
-            chain.append(("model", lambda g: model.step(d_now, lv, t.samples, r_now, gain=g,
-                                                        error_weight=weight)))
+            chain.append(
+                (
+                    "model",
+                    lambda g: model.step(d_now, lv, t.samples, r_now, gain=g, error_weight=weight),
+                )
+            )
         if s.update in ("anderson", "newton") and prev is not None and not diverged:
-            chain.append(("anderson", lambda g: anderson_update(
-                self.frf, d_now, t.samples, r_now, fs, previous=prev, gain=g,
-                inverse_options=opts, error_weight=weight)))
+            chain.append(
+                (
+                    "anderson",
+                    lambda g: anderson_update(
+                        self.frf,
+                        d_now,
+                        t.samples,
+                        r_now,
+                        fs,
+                        previous=prev,
+                        gain=g,
+                        inverse_options=opts,
+                        error_weight=weight,
+                    ),
+                )
+            )
         if s.update in ("anderson", "newton", "describing"):
             # Stateless: the model is re-fitted from the base pair alone.
-            chain.append(("describing", lambda g: describing_update(
-                self.frf, b.samples, t.samples, base_r.samples, fs, gain=g,
-                inverse_options=opts, error_weight=weight)))
+            chain.append(
+                (
+                    "describing",
+                    lambda g: describing_update(
+                        self.frf,
+                        b.samples,
+                        t.samples,
+                        base_r.samples,
+                        fs,
+                        gain=g,
+                        inverse_options=opts,
+                        error_weight=weight,
+                    ),
+                )
+            )
         if s.update == "adaptive":
             inv = self.inverse
-            chain.append(("adaptive", lambda g: update_drive(
-                b, t, self._weighted(base_r, weight), inv, gain=g).samples))
-        chain.append(("classic", lambda g: update_drive(
-            b, t, self._weighted(base_r, weight), self.inverse0, gain=g).samples))
+            chain.append(
+                (
+                    "adaptive",
+                    lambda g: (
+                        update_drive(b, t, self._weighted(base_r, weight), inv, gain=g).samples
+                    ),
+                )
+            )
+        chain.append(
+            (
+                "classic",
+                lambda g: (
+                    update_drive(
+                        b, t, self._weighted(base_r, weight), self.inverse0, gain=g
+                    ).samples
+                ),
+            )
+        )
         g = s.gain * self.scale
         steps = [(label, make, g) for label, make in chain]
         h = g / 2
@@ -444,16 +578,27 @@ class DriveIterator:
             played = nxt if self.limit is None else self.limit(nxt)
             x = played.select(names).samples
             why = self._model_disagrees(d_now, lv, x) if label == "model" else None
-            pred = predicted_error_pct(self.frf, t.samples, b.samples, base_r.samples, x,
-                                       fs_hz=fs, error_band_hz=s.error_band)
+            pred = predicted_error_pct(
+                self.frf,
+                t.samples,
+                b.samples,
+                base_r.samples,
+                x,
+                fs_hz=fs,
+                error_band_hz=s.error_band,
+            )
             what = label if gain == g else f"{label} (gain {gain:.3g})"
             if why is None and pred.max() > base_worst:
-                why = (f"the FRF predicts {pred.max():.2f}% for its drive as played, above the "
-                       f"{base_worst:.2f}% it steps from")
+                why = (
+                    f"the FRF predicts {pred.max():.2f}% for its drive as played, above the "
+                    f"{base_worst:.2f}% it steps from"
+                )
             if why is None:
                 if refused:
-                    msg = (f"iteration {k}: not played: {'; '.join(refused)}; the {what} step "
-                           f"is (predicted {pred.max():.2f}%)")
+                    msg = (
+                        f"iteration {k}: not played: {'; '.join(refused)}; the {what} step "
+                        f"is (predicted {pred.max():.2f}%)"
+                    )
                     logger.warning("%s", msg)
                     notices.append(msg)
                 return nxt, what, dict(zip(t.names, pred.tolist(), strict=True))
@@ -463,8 +608,9 @@ class DriveIterator:
         notices.append(msg)
         return None, "", None
 
-    def _model_disagrees(self, d_now: np.ndarray, lv: np.ndarray | None,
-                         played: np.ndarray) -> str | None:
+    def _model_disagrees(
+        self, d_now: np.ndarray, lv: np.ndarray | None, played: np.ndarray
+    ) -> str | None:
         """Why the model step's predicted response change is not believed, or None."""
         assert self.newton is not None and lv is not None
         s, fs = self.settings, self.target.sample_rate
@@ -473,13 +619,17 @@ class DriveIterator:
         frf_change = apply_frequency_response(delta, fs, self.frf.H, freq_hz=self.frf.freq_hz)
         band = (s.error_band[0], min(s.error_band[1], MODEL_TOP_HZ))
         dis = disagreement_pct(model_change, frf_change, fs, band)
-        logger.info("model step: predicted change vs the FRF's: %s%% of the model's",
-                    "/".join(f"{v:.0f}" for v in dis))
+        logger.info(
+            "model step: predicted change vs the FRF's: %s%% of the model's",
+            "/".join(f"{v:.0f}" for v in dis),
+        )
         if dis.max() > s.model_disagreement_limit_pct:
             j = int(np.argmax(dis))
-            return (f"its predicted change of {self.target.names[j]} and the FRF's differ by "
-                    f"{dis[j]:.0f}% of the model's in {band[0]:g}-{band[1]:g} Hz, above the "
-                    f"limit {s.model_disagreement_limit_pct:g}%")
+            return (
+                f"its predicted change of {self.target.names[j]} and the FRF's differ by "
+                f"{dis[j]:.0f}% of the model's in {band[0]:g}-{band[1]:g} Hz, above the "
+                f"limit {s.model_disagreement_limit_pct:g}%"
+            )
         return None
 
     def _weighted(self, response: TimeHistory, weight: np.ndarray | None) -> TimeHistory:

@@ -55,8 +55,14 @@ class Message:
 
     __slots__ = ("body", "kind", "queued_s", "received_s", "rows")
 
-    def __init__(self, kind: str, body: dict[str, Any], rows: np.ndarray | None,
-                 received_s: float, queued_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        kind: str,
+        body: dict[str, Any],
+        rows: np.ndarray | None,
+        received_s: float,
+        queued_s: float = 0.0,
+    ) -> None:
         self.kind, self.body, self.rows, self.received_s = kind, body, rows, received_s
         self.queued_s = queued_s
 
@@ -86,8 +92,9 @@ class MonitorClient:
         Payloads that did not decode (``last_decode_error`` says why).
     """
 
-    def __init__(self, config: zenoh.Config, keys: KeyExpressions, *,
-                 max_queued: int = DEFAULT_MAX_QUEUED) -> None:
+    def __init__(
+        self, config: zenoh.Config, keys: KeyExpressions, *, max_queued: int = DEFAULT_MAX_QUEUED
+    ) -> None:
         import zenoh
 
         if not isinstance(max_queued, int) or max_queued < 1:
@@ -151,8 +158,7 @@ class MonitorClient:
                 if kind == "samples":
                     header, rows = decode_samples(data)
                     return Message(kind, header, rows, received, queued)
-                return Message(kind, decode_json(data, f"{kind} payload"), None, received,
-                               queued)
+                return Message(kind, decode_json(data, f"{kind} payload"), None, received, queued)
             except FormatError as exc:
                 self.decode_errors += 1
                 self.last_decode_error = str(exc)
@@ -212,8 +218,9 @@ class LiveView:
         self._head = self._filled = 0
         self._last = np.zeros(0)
 
-    def on_samples(self, header: dict[str, Any], rows: np.ndarray, received_s: float,
-                   queued_s: float = 0.0) -> dict:
+    def on_samples(
+        self, header: dict[str, Any], rows: np.ndarray, received_s: float, queued_s: float = 0.0
+    ) -> dict:
         """Account for one block (``queued_s``: the time it waited in the
         client's queue); returns its ``--json`` summary."""
         self.queued_s = float(queued_s)
@@ -247,12 +254,18 @@ class LiveView:
         if latency is not None:
             self.latency_s.append(latency)
         return {
-            "kind": "samples", "run": header.get("run"), "run_id": run_id, "seq": seq,
-            "start_time_s": header["start_time_s"], "n_samples": header["n_samples"],
-            "phase": header.get("phase"), "status": header.get("status"),
-            "missing_before": gap, "latency_s": latency, "queued_s": self.queued_s,
-            "last": {c["name"]: float(v) for c, v in zip(self._channels, self._last,
-                                                           strict=False)},
+            "kind": "samples",
+            "run": header.get("run"),
+            "run_id": run_id,
+            "seq": seq,
+            "start_time_s": header["start_time_s"],
+            "n_samples": header["n_samples"],
+            "phase": header.get("phase"),
+            "status": header.get("status"),
+            "missing_before": gap,
+            "latency_s": latency,
+            "queued_s": self.queued_s,
+            "last": {c["name"]: float(v) for c, v in zip(self._channels, self._last, strict=False)},
         }
 
     def on_state(self, body: dict[str, Any]) -> bool:
@@ -279,13 +292,16 @@ class LiveView:
         for j, c in enumerate(self._channels):
             col = window[:, j] if len(window) else np.zeros(0)
             finite = col[np.isfinite(col)]
-            out.append({
-                "name": c["name"], "unit": c.get("unit", ""),
-                "value": float(self._last[j]) if j < len(self._last) else float("nan"),
-                "min": float(finite.min()) if finite.size else float("nan"),
-                "max": float(finite.max()) if finite.size else float("nan"),
-                "rms": float(np.sqrt(np.mean(finite**2))) if finite.size else float("nan"),
-            })
+            out.append(
+                {
+                    "name": c["name"],
+                    "unit": c.get("unit", ""),
+                    "value": float(self._last[j]) if j < len(self._last) else float("nan"),
+                    "min": float(finite.min()) if finite.size else float("nan"),
+                    "max": float(finite.max()) if finite.size else float("nan"),
+                    "rms": float(np.sqrt(np.mean(finite**2))) if finite.size else float("nan"),
+                }
+            )
         return out
 
     def render(self, prefix: str) -> str:
@@ -300,40 +316,58 @@ class LiveView:
             f"phase {st.get('phase') or '-'}  activity {st.get('activity') or '-'}  "
             f"run {st.get('run', '-')}  t = {float(st.get('time_s') or 0.0):.2f} s"
         )
-        lat = f", latency p50 {1e3 * float(np.median(self.latency_s[-100:])):.1f} ms" \
-            if self.latency_s else ""
-        lines.append(f"blocks received {self.blocks}, missing {self.missing}, out of order "
-                     f"{self.out_of_order}{lat}")
+        lat = (
+            f", latency p50 {1e3 * float(np.median(self.latency_s[-100:])):.1f} ms"
+            if self.latency_s
+            else ""
+        )
+        lines.append(
+            f"blocks received {self.blocks}, missing {self.missing}, out of order "
+            f"{self.out_of_order}{lat}"
+        )
         if self.dropped_blocks or self.dropped_other:
-            lines.append(f"DROPPED here {self.dropped_blocks} blocks"
-                         + (f" and {self.dropped_other} other messages" if self.dropped_other
-                            else "")
-                         + " (of the missing ones): this monitor fell behind the stream "
-                           f"(the last block waited {self.queued_s:.2f} s)")
+            lines.append(
+                f"DROPPED here {self.dropped_blocks} blocks"
+                + (f" and {self.dropped_other} other messages" if self.dropped_other else "")
+                + " (of the missing ones): this monitor fell behind the stream "
+                f"(the last block waited {self.queued_s:.2f} s)"
+            )
         if self.iteration:
             it = self.iteration
             done, total = it.get("iteration"), it.get("iterations")
-            extra = ", ".join(f"{k} {_metric(v)}" for k, v in it.items()
-                              if k not in ("format", "rig", "wall_time_s", "iteration",
-                                           "iterations") and not isinstance(v, list))
-            lines.append(f"iteration {done}" + (f"/{total}" if total else "")
-                         + (f": {extra}" if extra else ""))
+            extra = ", ".join(
+                f"{k} {_metric(v)}"
+                for k, v in it.items()
+                if k not in ("format", "rig", "wall_time_s", "iteration", "iterations")
+                and not isinstance(v, list)
+            )
+            lines.append(
+                f"iteration {done}"
+                + (f"/{total}" if total else "")
+                + (f": {extra}" if extra else "")
+            )
         stats = self.statistics()
         if stats:
             w = max(len(s["name"]) for s in stats)
-            lines.append(f"{'channel':<{w}}  {'unit':<6} {'value':>12} {'min':>12} {'max':>12} "
-                         f"{'rms (1 s)':>12}")
+            lines.append(
+                f"{'channel':<{w}}  {'unit':<6} {'value':>12} {'min':>12} {'max':>12} "
+                f"{'rms (1 s)':>12}"
+            )
             for s in stats:
-                lines.append(f"{s['name']:<{w}}  {s['unit']:<6} {s['value']:>12.5g} "
-                             f"{s['min']:>12.5g} {s['max']:>12.5g} {s['rms']:>12.5g}")
+                lines.append(
+                    f"{s['name']:<{w}}  {s['unit']:<6} {s['value']:>12.5g} "
+                    f"{s['min']:>12.5g} {s['max']:>12.5g} {s['rms']:>12.5g}"
+                )
         if self.events:
             lines.append("events:")
             for ev in self.events:
                 t = ev.get("time_s")
                 when = f"t = {t:.3f} s" if isinstance(t, int | float) else "-"
-                lines.append(f"  {ev.get('type', '?'):<8} {when:<12} {ev.get('reason', '')}"
-                             + (f" ({ev['source']})" if ev.get("source") else "")
-                             + (f": {ev['message']}" if ev.get("message") else ""))
+                lines.append(
+                    f"  {ev.get('type', '?'):<8} {when:<12} {ev.get('reason', '')}"
+                    + (f" ({ev['source']})" if ev.get("source") else "")
+                    + (f": {ev['message']}" if ev.get("message") else "")
+                )
         return "\n".join(lines) + "\n"
 
 
@@ -373,8 +407,13 @@ class StreamRecorder:
         n = len(self.files) + 1
         p = self.path
         path = p if n == 1 else p.with_name(f"{p.stem}-{n}{p.suffix}")
-        meta = {"rig": header.get("rig"), "sample_rate_hz": header["sample_rate_hz"],
-                "source": "rigctl monitor", "run_id": header.get("run_id"), **self.metadata}
+        meta = {
+            "rig": header.get("rig"),
+            "sample_rate_hz": header["sample_rate_hz"],
+            "source": "rigctl monitor",
+            "run_id": header.get("run_id"),
+            **self.metadata,
+        }
         writer = McapWriter(path, meta)
         channels = [Channel.from_dict(c) for c in header["channels"]]
         writer.add_time_history_topic("/samples", float(header["sample_rate_hz"]), channels, meta)
@@ -398,16 +437,19 @@ class StreamRecorder:
             # An event of a run whose first block has not arrived yet.
             self._pending_events.append(body)
             return
-        ev = {k: v for k, v in body.items() if k not in ("format", "rig", "run", "run_id",
-                                                        "wall_time_s")}
+        ev = {
+            k: v
+            for k, v in body.items()
+            if k not in ("format", "rig", "run", "run_id", "wall_time_s")
+        }
         t = ev.get("time_s")
-        self._writer.write_record("/events", ev,
-                                  log_time_s=t if isinstance(t, int | float) else None)
+        self._writer.write_record(
+            "/events", ev, log_time_s=t if isinstance(t, int | float) else None
+        )
 
     def on_state(self, body: dict[str, Any]) -> None:
         summary = body.get("summary")
-        if summary is not None and self._writer is not None and \
-                body.get("run_id") == self._run_id:
+        if summary is not None and self._writer is not None and body.get("run_id") == self._run_id:
             self._writer.add_record_topic("/summary")
             self._writer.write_record("/summary", {**summary, "source": "rigctl monitor"})
             self.close()
@@ -425,4 +467,3 @@ class StreamRecorder:
 def drain(client: MonitorClient, timeout_s: float) -> Message | None:
     """The next message, or None after ``timeout_s`` (:meth:`MonitorClient.get`)."""
     return client.get(timeout_s)
-

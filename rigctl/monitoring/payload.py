@@ -63,8 +63,6 @@ _PREFIX = struct.Struct("<4sI")
 _REQUIRED = ("format", "seq", "start_time_s", "sample_rate_hz", "n_samples", "channels")
 
 
-
-
 def encode_json(obj: Mapping[str, Any]) -> bytes:
     """One JSON object as UTF-8 bytes (NaN and inf as ``null``)."""
     return json.dumps(to_jsonable(obj), separators=(",", ":"), allow_nan=False).encode()
@@ -107,22 +105,34 @@ class SampleHeader:
     """
 
     def __init__(
-        self, rig_name: str, sample_rate_hz: float, channels: Sequence[Channel], run: int,
+        self,
+        rig_name: str,
+        sample_rate_hz: float,
+        channels: Sequence[Channel],
+        run: int,
         run_id: str,
     ) -> None:
         self.n_columns = len(channels)
-        self._tail = encode_json({
-            "rig": rig_name,
-            "run": int(run),
-            "run_id": run_id,
-            "sample_rate_hz": float(sample_rate_hz),
-            "dtype": "<f8",
-            "layout": "row-major",
-            "channels": [c.to_dict() for c in channels],
-        })[1:]  # drop "{": it continues the per-block part below
+        self._tail = encode_json(
+            {
+                "rig": rig_name,
+                "run": int(run),
+                "run_id": run_id,
+                "sample_rate_hz": float(sample_rate_hz),
+                "dtype": "<f8",
+                "layout": "row-major",
+                "channels": [c.to_dict() for c in channels],
+            }
+        )[1:]  # drop "{": it continues the per-block part below
 
     def header_bytes(
-        self, seq: int, start_time_s: float, n_samples: int, *, phase: str, status: int,
+        self,
+        seq: int,
+        start_time_s: float,
+        n_samples: int,
+        *,
+        phase: str,
+        status: int,
         wall_time_s: float,
     ) -> bytes:
         head = (
@@ -177,7 +187,7 @@ def decode_samples(payload: bytes) -> tuple[dict[str, Any], np.ndarray]:
         raise FormatError(
             "samples payload", f"header of {n_head} bytes runs past the end ({len(buf)} bytes)"
         )
-    header = decode_json(buf[_PREFIX.size:end], "samples header")
+    header = decode_json(buf[_PREFIX.size : end], "samples header")
     missing = [k for k in _REQUIRED if k not in header]
     if missing:
         raise FormatError("samples header", f"missing keys {missing}")
@@ -221,19 +231,29 @@ def rig_info(rig: RigConfig, *, key_prefix: str, version: str) -> dict[str, Any]
         "setpoint_channels": [c.to_dict() for c in rig.setpoint_channels()],
         "actuators": [
             {
-                "name": a.name, "drive_channel": a.drive_channel,
-                "position_channel": a.position_channel, "force_channel": a.force_channel,
-                "home_m": a.home_m, "stroke_m": a.stroke_m, "velocity_m_s": a.velocity_m_s,
-                "acceleration_m_s2": a.acceleration_m_s2, "force_n": a.force_n,
+                "name": a.name,
+                "drive_channel": a.drive_channel,
+                "position_channel": a.position_channel,
+                "force_channel": a.force_channel,
+                "home_m": a.home_m,
+                "stroke_m": a.stroke_m,
+                "velocity_m_s": a.velocity_m_s,
+                "acceleration_m_s2": a.acceleration_m_s2,
+                "force_n": a.force_n,
             }
             for a in rig.actuators
         ],
         "driver": rig.driver.name,
         "key_prefix": key_prefix,
-        "keys": {k: f"{key_prefix}/{k}"
-                 for k in ("state", "samples", "iteration", "events", "info", "cmd/abort")},
+        "keys": {
+            k: f"{key_prefix}/{k}"
+            for k in ("state", "samples", "iteration", "events", "info", "cmd/abort")
+        },
         "payload_formats": {
-            "samples": SAMPLES_FORMAT, "state": STATE_FORMAT, "events": EVENT_FORMAT,
-            "iteration": ITERATION_FORMAT, "info": INFO_FORMAT,
+            "samples": SAMPLES_FORMAT,
+            "state": STATE_FORMAT,
+            "events": EVENT_FORMAT,
+            "iteration": ITERATION_FORMAT,
+            "info": INFO_FORMAT,
         },
     }

@@ -99,7 +99,10 @@ class ZenohPublisher(BlockConsumer):
         mon = self.monitor
         run, run_id = mon._begin_run(info)
         self._header = SampleHeader(
-            info.rig_name, info.sample_rate, (*info.channels, *info.setpoint_channels), run,
+            info.rig_name,
+            info.sample_rate,
+            (*info.channels, *info.setpoint_channels),
+            run,
             run_id,
         )
         self._n_values = len(info.channels)
@@ -115,8 +118,9 @@ class ZenohPublisher(BlockConsumer):
         rows = self._rows[:n]
         rows[:, :m] = block.values
         rows[:, m:] = block.setpoints
-        header = self._header.header_bytes(block.seq, block.start_time, n, phase=block.phase,
-                                           status=block.status, wall_time_s=wall)
+        header = self._header.header_bytes(
+            block.seq, block.start_time, n, phase=block.phase, status=block.status, wall_time_s=wall
+        )
         self.monitor._put_samples(encode_samples(header, rows))
         self.published += 1
         self.monitor._block_published(block, n, self.dropped)
@@ -187,10 +191,21 @@ class Monitor:
         self._abort_handlers: list[Callable[[str, str], None]] = []
         self.abort_requests: list[dict[str, Any]] = []
         self._state: dict[str, Any] = {
-            "format": STATE_FORMAT, "rig": rig.name, "software_version": __version__,
-            "state": "idle", "lifecycle": "INACTIVE", "activity": activity, "phase": None,
-            "run": 0, "run_id": None, "time_s": 0.0, "seq": None, "blocks_published": 0,
-            "dropped_blocks": 0, "iteration": None, "reason": "started",
+            "format": STATE_FORMAT,
+            "rig": rig.name,
+            "software_version": __version__,
+            "state": "idle",
+            "lifecycle": "INACTIVE",
+            "activity": activity,
+            "phase": None,
+            "run": 0,
+            "run_id": None,
+            "time_s": 0.0,
+            "seq": None,
+            "blocks_published": 0,
+            "dropped_blocks": 0,
+            "iteration": None,
+            "reason": "started",
         }
         self._run = 0
         self._running = False
@@ -200,17 +215,25 @@ class Monitor:
             s = self._session
             reliable = zenoh.CongestionControl.BLOCK
             self._pub_samples = s.declare_publisher(
-                self.keys.samples, encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM,
-                congestion_control=reliable, priority=zenoh.Priority.DATA_HIGH, express=True,
+                self.keys.samples,
+                encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM,
+                congestion_control=reliable,
+                priority=zenoh.Priority.DATA_HIGH,
+                express=True,
             )
-            self._pub_state = s.declare_publisher(self.keys.state, encoding=_JSON,
-                                                  congestion_control=reliable, express=True)
+            self._pub_state = s.declare_publisher(
+                self.keys.state, encoding=_JSON, congestion_control=reliable, express=True
+            )
             self._pub_events = s.declare_publisher(
-                self.keys.events, encoding=_JSON, congestion_control=reliable,
-                priority=zenoh.Priority.INTERACTIVE_HIGH, express=True,
+                self.keys.events,
+                encoding=_JSON,
+                congestion_control=reliable,
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+                express=True,
             )
-            self._pub_iteration = s.declare_publisher(self.keys.iteration, encoding=_JSON,
-                                                      congestion_control=reliable)
+            self._pub_iteration = s.declare_publisher(
+                self.keys.iteration, encoding=_JSON, congestion_control=reliable
+            )
             self._info = rig_info(rig, key_prefix=self.keys.prefix, version=__version__)
             self._queryable = s.declare_queryable(self.keys.info, self._on_query)
             self._abort_sub = s.declare_subscriber(self.keys.abort, self._on_abort)
@@ -219,8 +242,9 @@ class Monitor:
             raise
         self.consumer = ZenohPublisher(self, capacity=capacity)
         self._stop = threading.Event()
-        self._heartbeat = threading.Thread(target=self._beat, name="rigctl-monitor-heartbeat",
-                                           daemon=True)
+        self._heartbeat = threading.Thread(
+            target=self._beat, name="rigctl-monitor-heartbeat", daemon=True
+        )
         self.publish_state()
         self._heartbeat.start()
 
@@ -271,21 +295,33 @@ class Monitor:
         with self._lock:
             if self._closed:
                 return
-            body = {"format": EVENT_FORMAT, "rig": self.rig.name, "run": self._state["run"],
-                    "run_id": self._state["run_id"], "wall_time_s": time.time(), **ev}
+            body = {
+                "format": EVENT_FORMAT,
+                "rig": self.rig.name,
+                "run": self._state["run"],
+                "run_id": self._state["run_id"],
+                "wall_time_s": time.time(),
+                **ev,
+            }
         self._pub_events.put(encode_json(body))
         kind = ev.get("type")
         if kind == "state" and ev.get("reason"):
             self.publish_state(phase=ev["reason"], reason="phase")
         elif kind in ("trip", "abort") and self._running:
-            self.publish_state(state="tripped" if kind == "trip" else "aborting",
-                               reason=str(ev.get("reason", kind)))
+            self.publish_state(
+                state="tripped" if kind == "trip" else "aborting",
+                reason=str(ev.get("reason", kind)),
+            )
 
     def publish_iteration(self, metrics: Mapping[str, Any]) -> None:
         """Publish per-iteration metrics (``"iteration"``, ``"iterations"``,
         error figures...); the latest also goes into the state."""
-        body = {"format": ITERATION_FORMAT, "rig": self.rig.name, "wall_time_s": time.time(),
-                **dict(metrics)}
+        body = {
+            "format": ITERATION_FORMAT,
+            "rig": self.rig.name,
+            "wall_time_s": time.time(),
+            **dict(metrics),
+        }
         with self._lock:
             if self._closed:
                 return
@@ -303,8 +339,14 @@ class Monitor:
             self.publish_state(state="offline", reason="closed")
         with self._lock:
             self._closed = True
-        for entity in (self._abort_sub, self._queryable, self._pub_samples, self._pub_state,
-                       self._pub_events, self._pub_iteration):
+        for entity in (
+            self._abort_sub,
+            self._queryable,
+            self._pub_samples,
+            self._pub_state,
+            self._pub_events,
+            self._pub_iteration,
+        ):
             with contextlib.suppress(Exception):
                 entity.undeclare()
         self._session.close()
@@ -322,8 +364,16 @@ class Monitor:
         run_id = uuid.uuid4().hex
         self._running = True
         self.publish_state(
-            state="running", lifecycle="ACTIVE", phase="ramp_in", run=self._run, run_id=run_id,
-            seq=None, blocks_published=0, dropped_blocks=0, time_s=0.0, reason="run started",
+            state="running",
+            lifecycle="ACTIVE",
+            phase="ramp_in",
+            run=self._run,
+            run_id=run_id,
+            seq=None,
+            blocks_published=0,
+            dropped_blocks=0,
+            time_s=0.0,
+            reason="run started",
             drive_duration_s=info.metadata.get("drive_duration_s"),
         )
         return self._run, run_id
@@ -339,8 +389,9 @@ class Monitor:
             st["dropped_blocks"] = dropped
             st["time_s"] = block.start_time + n / block.sample_rate
 
-    def _end_run(self, summary: dict[str, Any], published: int, dropped: int,
-                 error: BaseException | None) -> None:
+    def _end_run(
+        self, summary: dict[str, Any], published: int, dropped: int, error: BaseException | None
+    ) -> None:
         self._running = False
         trip = summary.get("trip") or {}
         if "error" in summary:
@@ -352,11 +403,18 @@ class Monitor:
         else:
             state, lifecycle = "finished", "INACTIVE"
         self.publish_state(
-            state=state, lifecycle=lifecycle, phase=None, blocks_published=published,
-            dropped_blocks=dropped, reason="run ended",
-            summary={**summary, "monitor_published_blocks": published,
-                     "monitor_dropped_blocks": dropped,
-                     "monitor_error": None if error is None else repr(error)},
+            state=state,
+            lifecycle=lifecycle,
+            phase=None,
+            blocks_published=published,
+            dropped_blocks=dropped,
+            reason="run ended",
+            summary={
+                **summary,
+                "monitor_published_blocks": published,
+                "monitor_dropped_blocks": dropped,
+                "monitor_error": None if error is None else repr(error),
+            },
         )
 
     # -- Zenoh callbacks (Zenoh's threads) ----------------------------------------------
@@ -385,15 +443,21 @@ class Monitor:
                 sup.request_abort(ABORT_REASON, "zenoh", details)
         except Exception as exc:  # logged loudly below, never swallowed
             abort_error = f"{type(exc).__name__}: {exc}"
-            _log.critical("remote abort could NOT be passed to the supervisor: %s",
-                          abort_error, exc_info=True)
+            _log.critical(
+                "remote abort could NOT be passed to the supervisor: %s", abort_error, exc_info=True
+            )
         try:
             self._describe_abort(sample, details, sup, abort_error)
         except Exception:
             _log.exception("remote abort requested, but describing it failed")
 
-    def _describe_abort(self, sample: zenoh.Sample, details: dict[str, Any],
-                        sup: Supervisor | None, abort_error: str | None) -> None:
+    def _describe_abort(
+        self,
+        sample: zenoh.Sample,
+        details: dict[str, Any],
+        sup: Supervisor | None,
+        abort_error: str | None,
+    ) -> None:
         read_error: str | None
         try:
             payload = sample.payload.to_bytes()
@@ -404,20 +468,35 @@ class Monitor:
         claim = parse_abort_request(payload)
         mon = self.rig.monitoring
         identity, connections = session_identity(
-            self._session, usrpwd=mon.auth_dictionary_file is not None)
+            self._session, usrpwd=mon.auth_dictionary_file is not None
+        )
         full = {
-            "status": "complete", "sender_claim": claim.sender, "reason_claim": claim.reason,
-            "authenticated_identity": identity, "connections": connections,
-            "parse_error": read_error or claim.parse_error, "payload_bytes": claim.n_bytes,
+            "status": "complete",
+            "sender_claim": claim.sender,
+            "reason_claim": claim.reason,
+            "authenticated_identity": identity,
+            "connections": connections,
+            "parse_error": read_error or claim.parse_error,
+            "payload_bytes": claim.n_bytes,
         }
         details.update(full)  # one call: a copy taken meanwhile is old or new, never half
-        record = {"type": "warning", "reason": "remote_abort_request", "source": "zenoh",
-                  "sender": claim.sender, "message": ABORT_REASON, "time_s": None,
-                  "run_active": self._running, "supervisor_attached": sup is not None,
-                  "abort_error": abort_error, **full}
+        record = {
+            "type": "warning",
+            "reason": "remote_abort_request",
+            "source": "zenoh",
+            "sender": claim.sender,
+            "message": ABORT_REASON,
+            "time_s": None,
+            "run_active": self._running,
+            "supervisor_attached": sup is not None,
+            "abort_error": abort_error,
+            **full,
+        }
         if record["parse_error"]:
-            _log.warning("remote abort with an unreadable request (%s); aborted anyway",
-                         record["parse_error"])
+            _log.warning(
+                "remote abort with an unreadable request (%s); aborted anyway",
+                record["parse_error"],
+            )
         self.abort_requests.append(record)
         for handler in list(self._abort_handlers):
             try:

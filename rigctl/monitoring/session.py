@@ -181,15 +181,22 @@ def build_zenoh_config(
         ("connect/retry", _RETRY),
     ]
     if tls is not None:
-        for field in ("root_ca_certificate", "listen_certificate", "listen_private_key",
-                      "connect_certificate", "connect_private_key"):
+        for field in (
+            "root_ca_certificate",
+            "listen_certificate",
+            "listen_private_key",
+            "connect_certificate",
+            "connect_private_key",
+        ):
             value = getattr(tls, field, None)
             if value is not None:
                 settings.append((f"transport/link/tls/{field}", str(value)))
         mtls = getattr(tls, "enable_mtls", None)
         if mtls is None:  # a session with a client identity presents it
-            mtls = bool(getattr(tls, "connect_certificate", None)
-                        and getattr(tls, "connect_private_key", None))
+            mtls = bool(
+                getattr(tls, "connect_certificate", None)
+                and getattr(tls, "connect_private_key", None)
+            )
         if mtls:
             settings.append(("transport/link/tls/enable_mtls", True))
     if user is not None:

@@ -49,8 +49,16 @@ class SampleBlock:
         ``"ramp_in"``, ``"drive"``, ``"ramp_out"`` or ``"trip_ramp"``.
     """
 
-    __slots__ = ("_setpoints", "_values", "n", "phase", "sample_rate", "seq", "start_time",
-                 "status")
+    __slots__ = (
+        "_setpoints",
+        "_values",
+        "n",
+        "phase",
+        "sample_rate",
+        "seq",
+        "start_time",
+        "status",
+    )
 
     def __init__(self, rows: int, n_channels: int, n_actuators: int, sample_rate: float) -> None:
         self._values = np.zeros((rows, n_channels))
@@ -141,8 +149,9 @@ class BlockConsumer:
         # capacity queued + 1 in hand + 1 being written: a slot is never
         # overwritten while the worker may still read it.
         self._slots = [
-            SampleBlock(info.block_rows, len(info.channels), len(info.setpoint_channels),
-                        info.sample_rate)
+            SampleBlock(
+                info.block_rows, len(info.channels), len(info.setpoint_channels), info.sample_rate
+            )
             for _ in range(self.capacity + 2)
         ]
         self._write = 0

@@ -75,8 +75,13 @@ class Finding:
     ok: bool
 
     def to_dict(self) -> dict[str, Any]:
-        return {"channel": self.channel, "what": self.what, "measured": self.measured,
-                "expected": self.expected, "ok": self.ok}
+        return {
+            "channel": self.channel,
+            "what": self.what,
+            "measured": self.measured,
+            "expected": self.expected,
+            "ok": self.ok,
+        }
 
 
 @dataclass
@@ -93,8 +98,13 @@ class ActuatorCheck:
         return self.tripped is None and all(f.ok for f in self.findings)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"actuator": self.actuator, "step_m": self.step_m, "ok": self.ok,
-                "tripped": self.tripped, "findings": [f.to_dict() for f in self.findings]}
+        return {
+            "actuator": self.actuator,
+            "step_m": self.step_m,
+            "ok": self.ok,
+            "tripped": self.tripped,
+            "findings": [f.to_dict() for f in self.findings],
+        }
 
 
 @dataclass
@@ -109,8 +119,11 @@ class CheckResult:
         return all(a.ok for a in self.actuators)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"ok": self.ok, "vehicle": self.vehicle,
-                "actuators": [a.to_dict() for a in self.actuators]}
+        return {
+            "ok": self.ok,
+            "vehicle": self.vehicle,
+            "actuators": [a.to_dict() for a in self.actuators],
+        }
 
 
 def check_drive(rig: RigConfig, actuator: int, step_m: float) -> TimeHistory:
@@ -120,11 +133,18 @@ def check_drive(rig: RigConfig, actuator: int, step_m: float) -> TimeHistory:
     up = home.copy()
     up[actuator] += step_m
     fs = rig.sample_rate_hz
-    rows = np.vstack((np.tile(home, (round(REST_S * fs), 1)), ramp(rig, home, up),
-                      np.tile(up, (round(HOLD_S * fs), 1)), ramp(rig, up, home),
-                      np.tile(home, (round(AFTER_S * fs), 1))))
-    return TimeHistory(fs, rig.setpoint_channels(), rows,
-                       {"source": f"check {rig.actuators[actuator].name}"})
+    rows = np.vstack(
+        (
+            np.tile(home, (round(REST_S * fs), 1)),
+            ramp(rig, home, up),
+            np.tile(up, (round(HOLD_S * fs), 1)),
+            ramp(rig, up, home),
+            np.tile(home, (round(AFTER_S * fs), 1)),
+        )
+    )
+    return TimeHistory(
+        fs, rig.setpoint_channels(), rows, {"source": f"check {rig.actuators[actuator].name}"}
+    )
 
 
 def _lvdt_of(rig: RigConfig, name: str) -> int | None:
@@ -149,10 +169,19 @@ def _latency_s(setpoint: np.ndarray, position: np.ndarray, fs: float, max_s: flo
     return best_lag / fs
 
 
-def judge_step(rig: RigConfig, actuator: int, step_m: float, response: TimeHistory,
-               drive: TimeHistory, *, vehicle: bool = True, position_tolerance: float = 0.2,
-               lvdt_tolerance: float = 0.5, max_latency_s: float = 0.05,
-               lvdt_expected: float | None = None) -> ActuatorCheck:
+def judge_step(
+    rig: RigConfig,
+    actuator: int,
+    step_m: float,
+    response: TimeHistory,
+    drive: TimeHistory,
+    *,
+    vehicle: bool = True,
+    position_tolerance: float = 0.2,
+    lvdt_tolerance: float = 0.5,
+    max_latency_s: float = 0.05,
+    lvdt_expected: float | None = None,
+) -> ActuatorCheck:
     """Judge the response to :func:`check_drive`; see the module docstring.
 
     Parameters
@@ -173,7 +202,7 @@ def judge_step(rig: RigConfig, actuator: int, step_m: float, response: TimeHisto
     sp = drive.samples[:n, actuator] - act.home_m
     held = np.flatnonzero(np.abs(sp - step_m) < 1e-12)
     # the settled second half of the hold
-    held = held[len(held) // 2:]
+    held = held[len(held) // 2 :]
     out = ActuatorCheck(act.name, step_m)
 
     def change(name: str) -> tuple[float, float]:
@@ -184,24 +213,45 @@ def judge_step(rig: RigConfig, actuator: int, step_m: float, response: TimeHisto
     tol = f"[{1 - position_tolerance:g}, {1 + position_tolerance:g}]"
     d, _ = change(act.position_channel)
     scale = d / step_m
-    out.findings.append(Finding(act.position_channel, "position", scale, tol,
-                                abs(scale - 1) <= position_tolerance))
+    out.findings.append(
+        Finding(act.position_channel, "position", scale, tol, abs(scale - 1) <= position_tolerance)
+    )
     pos = x[:n, names.index(act.position_channel)]
     lat = _latency_s(sp, pos - np.nanmean(pos[:n_rest]), fs, max_latency_s)
-    out.findings.append(Finding(act.position_channel, "latency", lat,
-                                f"[0, {max_latency_s:g}] s", 0 <= lat <= max_latency_s))
+    out.findings.append(
+        Finding(
+            act.position_channel,
+            "latency",
+            lat,
+            f"[0, {max_latency_s:g}] s",
+            0 <= lat <= max_latency_s,
+        )
+    )
     for other in rig.actuators:
         if other is act:
             continue
         d, _ = change(other.position_channel)
-        out.findings.append(Finding(other.position_channel, "still", d / step_m,
-                                    f"[{-position_tolerance:g}, {position_tolerance:g}]",
-                                    abs(d / step_m) <= position_tolerance))
+        out.findings.append(
+            Finding(
+                other.position_channel,
+                "still",
+                d / step_m,
+                f"[{-position_tolerance:g}, {position_tolerance:g}]",
+                abs(d / step_m) <= position_tolerance,
+            )
+        )
     if vehicle:
         d, noise = change(act.force_channel)
         need = SIGNIFICANT * max(noise, 1e-12)
-        out.findings.append(Finding(act.force_channel, "load", d / step_m,
-                                    f"> {need / step_m:.4g} (more load)", d > need))
+        out.findings.append(
+            Finding(
+                act.force_channel,
+                "load",
+                d / step_m,
+                f"> {need / step_m:.4g} (more load)",
+                d > need,
+            )
+        )
         lv = _lvdt_of(rig, act.name)
         if lv is not None:
             name = rig.channels[lv].name
@@ -212,15 +262,24 @@ def judge_step(rig: RigConfig, actuator: int, step_m: float, response: TimeHisto
                 out.findings.append(Finding(name, "lvdt", r, "(-1, 0)", -1 < r < 0))
             else:
                 lo, hi = sorted((want * (1 - lvdt_tolerance), want * (1 + lvdt_tolerance)))
-                out.findings.append(Finding(name, "lvdt", r, f"[{lo:.3g}, {hi:.3g}] (model "
-                                            f"{want:.3g})", lo <= r <= hi))
+                out.findings.append(
+                    Finding(
+                        name, "lvdt", r, f"[{lo:.3g}, {hi:.3g}] (model {want:.3g})", lo <= r <= hi
+                    )
+                )
     return out
 
 
-def check_rig(rig: RigConfig, *, fraction: float = 0.05, vehicle: bool = True,
-              clock: str | None = None, driver: RigDriver | None = None,
-              lvdt_expected: dict[str, float] | None = None,
-              **tolerances: float) -> CheckResult:
+def check_rig(
+    rig: RigConfig,
+    *,
+    fraction: float = 0.05,
+    vehicle: bool = True,
+    clock: str | None = None,
+    driver: RigDriver | None = None,
+    lvdt_expected: dict[str, float] | None = None,
+    **tolerances: float,
+) -> CheckResult:
     """Step each actuator by ``fraction`` of its stroke and judge the response.
 
     Parameters
@@ -247,8 +306,7 @@ def check_rig(rig: RigConfig, *, fraction: float = 0.05, vehicle: bool = True,
     from rigctl.runtime.play import play_drive, preflight
 
     if not 0 < fraction <= 0.5:
-        raise InputError(f"check: the step must be within (0, 0.5] of the stroke, got "
-                         f"{fraction:g}")
+        raise InputError(f"check: the step must be within (0, 0.5] of the stroke, got {fraction:g}")
     drives = []
     for j, a in enumerate(rig.actuators):
         step = fraction * a.stroke_m
@@ -257,18 +315,29 @@ def check_rig(rig: RigConfig, *, fraction: float = 0.05, vehicle: bool = True,
         drives.append((j, step, d))
     checks = []
     for j, step, d in drives:
-        res = play_drive(rig, d, clock=clock, driver=driver,
-                         metadata={"command": "rigctl check"})
+        res = play_drive(rig, d, clock=clock, driver=driver, metadata={"command": "rigctl check"})
         if res.tripped:
             tr = res.trip
-            why = "tripped" if tr is None else (
-                f"{tr.reason}" + (f" on {tr.channel}" if tr.channel else "") + f": {tr.message}")
+            why = (
+                "tripped"
+                if tr is None
+                else (
+                    f"{tr.reason}" + (f" on {tr.channel}" if tr.channel else "") + f": {tr.message}"
+                )
+            )
             c = ActuatorCheck(rig.actuators[j].name, step, tripped=why)
             checks.append(c)
             break  # a tripped rig is not stepped again
-        c = judge_step(rig, j, step, res.response, d, vehicle=vehicle,
-                       lvdt_expected=(lvdt_expected or {}).get(rig.actuators[j].name),
-                       **tolerances)
+        c = judge_step(
+            rig,
+            j,
+            step,
+            res.response,
+            d,
+            vehicle=vehicle,
+            lvdt_expected=(lvdt_expected or {}).get(rig.actuators[j].name),
+            **tolerances,
+        )
         logger.info("check %s: %s", c.actuator, "ok" if c.ok else "MISMATCH")
         checks.append(c)
     return CheckResult(checks, vehicle)

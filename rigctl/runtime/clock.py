@@ -218,8 +218,13 @@ def clock_for(driver: RigDriver, requested: str | Clock | None = None) -> Clock:
     if isinstance(requested, Clock):
         clock = requested
     elif requested is None:
-        clock = (VirtualClock() if caps.virtual_time
-                 else HardwareClock() if caps.hardware_timed else RealTimeClock())
+        clock = (
+            VirtualClock()
+            if caps.virtual_time
+            else HardwareClock()
+            if caps.hardware_timed
+            else RealTimeClock()
+        )
     elif requested == "virtual":
         clock = VirtualClock()
     elif requested == "realtime":

@@ -71,7 +71,7 @@ from __future__ import annotations
 import gc
 import sys
 import time
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -248,8 +248,14 @@ class DriveLoop:
         blk.n = 0
         blk.status = 0
 
-    def _fill(self, blk: SampleBlock, values: np.ndarray, setpoints: np.ndarray,
-              statuses: np.ndarray, cycle: int) -> None:
+    def _fill(
+        self,
+        blk: SampleBlock,
+        values: np.ndarray,
+        setpoints: np.ndarray,
+        statuses: np.ndarray,
+        cycle: int,
+    ) -> None:
         """Append a speculative block's cycles (from ``cycle`` on) to ``blk``,
         handing full blocks to the consumers where the per-cycle path would."""
         rows, m, i = self.block_rows, values.shape[0], 0
@@ -309,8 +315,9 @@ class DriveLoop:
                 f"drive setpoints must have shape (n_samples, {len(rig.actuators)}) for "
                 f"actuators {', '.join(a.name for a in rig.actuators)}, got {drive.shape}"
             )
-        validate_drive(rig, TimeHistory(rig.sample_rate_hz, rig.drive_channels, drive,
-                                        allow_nonfinite=True))
+        validate_drive(
+            rig, TimeHistory(rig.sample_rate_hz, rig.drive_channels, drive, allow_nonfinite=True)
+        )
         fs = float(rig.sample_rate_hz)
         period = 1.0 / fs
         home = np.array([a.home_m for a in rig.actuators])
@@ -335,11 +342,16 @@ class DriveLoop:
         compute = np.zeros(n_max)
         blk = SampleBlock(self.block_rows, len(driver.channels), len(rig.actuators), fs)
         info = RunInfo(
-            rig.name, fs, tuple(rig.measured_channels()), tuple(rig.setpoint_channels()),
-            self.block_rows, {**self.metadata, "drive_start_s": drive_start * period},
+            rig.name,
+            fs,
+            tuple(rig.measured_channels()),
+            tuple(rig.setpoint_channels()),
+            self.block_rows,
+            {**self.metadata, "drive_start_s": drive_start * period},
             worker_priority=(
                 max(1, self.realtime_priority - 1)
-                if clock.realtime and self.realtime_priority is not None else None
+                if clock.realtime and self.realtime_priority is not None
+                else None
             ),
         )
         started: list[BlockConsumer] = []
@@ -381,6 +393,8 @@ class DriveLoop:
                 # An abort that came before motion (e.g. a remote abort between
                 # jobs) stops the run here: the driver is never activated.
                 trip = sup.check(last_values, last_ts, 0, program[0], 0.0, cycle=0)
+                if trip is None:  # check() reports a pending abort first, always
+                    raise SafetyError("a pending abort was not reported by the supervisor")
                 source = program[:0]
                 self._event(trip.to_event())
             else:
@@ -391,7 +405,11 @@ class DriveLoop:
             # bound methods and buffers in locals: the per-cycle path below
             # is the real-time one, where every attribute lookup counts
             perf, wait, now, exchange, check = (
-                time.perf_counter, clock.wait, clock.now, driver.exchange, sup.check
+                time.perf_counter,
+                clock.wait,
+                clock.now,
+                driver.exchange,
+                sup.check,
             )
             blk_values, blk_setpoints = blk._values, blk._setpoints
             spec = self.speculative_rows
@@ -412,10 +430,12 @@ class DriveLoop:
                         snap = driver.exchange_block_speculative(
                             sp_blk, vals, spec_stamps[:m], spec_status[:m]
                         )
+                        # speculative blocks run in virtual time only (__init__)
+                        vclock = cast(VirtualClock, clock)
                         if snap is not None and sup.check_block(
-                            vals, spec_stamps[:m], spec_status[:m], sp_blk, clock.now_after(m)
+                            vals, spec_stamps[:m], spec_status[:m], sp_blk, vclock.now_after(m)
                         ):
-                            clock.advance(m)
+                            vclock.advance(m)
                             if phase_i == 1:
                                 response[k - drive_start : k - drive_start + m] = vals
                             self._fill(blk, vals, sp_blk, spec_status[:m], cycle)
@@ -426,8 +446,13 @@ class DriveLoop:
                                 blk.start_time = cycle * period
                                 phase_i += 1
                                 blk.phase = _PHASES[phase_i]
-                                self._event({"type": "state", "time_s": cycle * period,
-                                             "reason": _PHASES[phase_i]})
+                                self._event(
+                                    {
+                                        "type": "state",
+                                        "time_s": cycle * period,
+                                        "reason": _PHASES[phase_i],
+                                    }
+                                )
                             compute[cycle - m : cycle] = (perf() - t_start) / m
                             continue
                         if snap is not None:
@@ -446,8 +471,15 @@ class DriveLoop:
                 if phase_i == 1:
                     response[k - drive_start] = values
                 if trip is None:
-                    trip = check(values, frame.timestamp, frame.status, sp, cycle * period,
-                                 cycle=cycle, now_s=now())
+                    trip = check(
+                        values,
+                        frame.timestamp,
+                        frame.status,
+                        sp,
+                        cycle * period,
+                        cycle=cycle,
+                        now_s=now(),
+                    )
                     if trip is not None:
                         # From the last commanded position and velocity: stop within
                         # the limits, then smoothly home (rigctl.runtime.safety, "Trip ramp").
@@ -462,8 +494,7 @@ class DriveLoop:
                         blk.phase = _PHASES[3]
                         blk.start_time = (cycle + 1) * period
                         self._event(trip.to_event())
-                        self._event({"type": "state", "time_s": trip.time_s,
-                                     "reason": _PHASES[3]})
+                        self._event({"type": "state", "time_s": trip.time_s, "reason": _PHASES[3]})
                 k += 1
                 cycle += 1
                 if blk.n == self.block_rows:
@@ -474,8 +505,9 @@ class DriveLoop:
                     blk.start_time = cycle * period
                     phase_i += 1
                     blk.phase = _PHASES[phase_i]
-                    self._event({"type": "state", "time_s": cycle * period,
-                                 "reason": _PHASES[phase_i]})
+                    self._event(
+                        {"type": "state", "time_s": cycle * period, "reason": _PHASES[phase_i]}
+                    )
                 lateness[cycle - 1] = late
                 compute[cycle - 1] = perf() - t_start
             self._flush(blk)
@@ -498,18 +530,29 @@ class DriveLoop:
             driver.fault(f"supervisor trip: {trip.message}")
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
         played = (
-            0 if cycle == 0
+            0
+            if cycle == 0
             else min(len(drive), max(0, (trip.cycle + 1 if trip else len(program)) - drive_start))
         )
         timing = TimingStats.from_arrays(
-            lateness[:cycle], compute[:cycle], overruns=clock.overruns, realtime=clock.realtime,
-            wall_s=wall, cpu_s=cpu, scheduling=saved[2],
+            lateness[:cycle],
+            compute[:cycle],
+            overruns=clock.overruns,
+            realtime=clock.realtime,
+            wall_s=wall,
+            cpu_s=cpu,
+            scheduling=saved[2],
         )
         summary = {
-            "samples": played, "cycles": cycle, "tripped": trip is not None,
-            "trip": None if trip is None else trip.to_event(), "timing": timing.to_dict(),
-            "drive_start_s": drive_start * period, "static_load_n": static.tolist(),
-            "start_position_m": start_pos.tolist(), "join": prog.join_summary(fs),
+            "samples": played,
+            "cycles": cycle,
+            "tripped": trip is not None,
+            "trip": None if trip is None else trip.to_event(),
+            "timing": timing.to_dict(),
+            "drive_start_s": drive_start * period,
+            "static_load_n": static.tolist(),
+            "start_position_m": start_pos.tolist(),
+            "join": prog.join_summary(fs),
             "dropped_blocks": sum(c.dropped for c in self.consumers),
         }
         for c in self.consumers:

@@ -43,8 +43,9 @@ def home_drive(rig: RigConfig, *, source: str = "home") -> TimeHistory:
     return _drive(rig, np.tile(home, (n, 1)), source)
 
 
-def jog_drive(rig: RigConfig, offsets_m: Mapping[str, Any], dwell_s: float, *,
-              source: str = "jog") -> TimeHistory:
+def jog_drive(
+    rig: RigConfig, offsets_m: Mapping[str, Any], dwell_s: float, *, source: str = "jog"
+) -> TimeHistory:
     """A jog: minimum-jerk moves from home to ``home + offset`` of each named
     actuator, ``dwell_s`` there, and back home (every play ends at home).
 
@@ -72,15 +73,18 @@ def jog_drive(rig: RigConfig, offsets_m: Mapping[str, Any], dwell_s: float, *,
     target = home.copy()
     for key, value in offsets_m.items():
         if key not in names:
-            raise InputError(f"jog: no actuator {key!r}; actuators are "
-                             f"{', '.join(a.name for a in rig.actuators)}")
-        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(
-                value):
+            raise InputError(
+                f"jog: no actuator {key!r}; actuators are "
+                f"{', '.join(a.name for a in rig.actuators)}"
+            )
+        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
             raise InputError(f"jog: offset of {key!r} must be a finite number (m), got {value!r}")
         act = rig.actuators[names[key]]
         if abs(value) > act.stroke_m:
-            raise InputError(f"jog: offset {value:g} m of {act.name!r} is beyond its stroke "
-                             f"+/-{act.stroke_m:g} m")
+            raise InputError(
+                f"jog: offset {value:g} m of {act.name!r} is beyond its stroke "
+                f"+/-{act.stroke_m:g} m"
+            )
         target[names[key]] = act.home_m + float(value)
     if not 0.0 <= dwell_s <= MAX_DWELL_S:
         raise InputError(f"jog: dwell_s must be within [0, {MAX_DWELL_S:g}] s, got {dwell_s:g}")

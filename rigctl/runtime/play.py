@@ -166,8 +166,9 @@ def preflight(
     """
     setpoints = validate_drive(rig, drive)
     home = [a.home_m for a in rig.actuators]
-    program = build_program(rig, setpoints, home, join=join or rig.safety.join,
-                            start_time=drive.start_time)
+    program = build_program(
+        rig, setpoints, home, join=join or rig.safety.join, start_time=drive.start_time
+    )
     return setpoints, program
 
 
@@ -255,26 +256,56 @@ def play_drive(
     setpoints, _ = preflight(rig, drive, join=join)
     log = contextlib.nullcontext() if output is None else run_log(log_path_for(output), mode="w")
     with log:
-        return _play(rig, drive, setpoints, driver=driver, clock=clock, output=output,
-                     consumers=consumers, progress=progress, supervisor=supervisor,
-                     handle_signals=handle_signals, metadata=metadata, join=join,
-                     process=process)
+        return _play(
+            rig,
+            drive,
+            setpoints,
+            driver=driver,
+            clock=clock,
+            output=output,
+            consumers=consumers,
+            progress=progress,
+            supervisor=supervisor,
+            handle_signals=handle_signals,
+            metadata=metadata,
+            join=join,
+            process=process,
+        )
 
 
 def log_trip(trip: TripRecord, log: logging.Logger = logger) -> None:
     """The trip or abort as one warning: reason, channel, value, limit, time."""
     word = "aborted" if trip.kind == "abort" else "tripped"
-    log.warning("%s at t = %.3f s (cycle %d): reason %s, channel %s, value %s, limit %s, "
-                "source %s: %s", word, trip.time_s, trip.cycle, trip.reason, trip.channel,
-                "-" if trip.value is None else f"{trip.value:.6g}",
-                "-" if trip.limit is None else f"{trip.limit:.6g}", trip.source, trip.message)
+    log.warning(
+        "%s at t = %.3f s (cycle %d): reason %s, channel %s, value %s, limit %s, source %s: %s",
+        word,
+        trip.time_s,
+        trip.cycle,
+        trip.reason,
+        trip.channel,
+        "-" if trip.value is None else f"{trip.value:.6g}",
+        "-" if trip.limit is None else f"{trip.limit:.6g}",
+        trip.source,
+        trip.message,
+    )
 
 
-def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
-          driver: RigDriver | None, clock: str | Clock | None, output: str | Path | None,
-          consumers: Sequence[BlockConsumer], progress: BlockConsumer | None,
-          supervisor: Supervisor | None, handle_signals: bool,
-          metadata: dict[str, Any] | None, join: str, process: str | None) -> PlayResult:
+def _play(
+    rig: RigConfig,
+    drive: TimeHistory,
+    setpoints: np.ndarray,
+    *,
+    driver: RigDriver | None,
+    clock: str | Clock | None,
+    output: str | Path | None,
+    consumers: Sequence[BlockConsumer],
+    progress: BlockConsumer | None,
+    supervisor: Supervisor | None,
+    handle_signals: bool,
+    metadata: dict[str, Any] | None,
+    join: str,
+    process: str | None,
+) -> PlayResult:
     own = driver is None
     if driver is not None and driver.state in (State.FAULT, State.ACTIVE):
         raise DriverStateError(
@@ -300,15 +331,29 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
             process = "separate" if own and clock_obj.realtime and not bound else "inline"
         logger.info(
             "play: drive %s, %d samples at %g Hz (%.3f s), on rig %r, driver %s, clock %s, "
-            "process %s, join %s, output %s%s", drive.metadata.get("source", "(in memory)"),
-            drive.n_samples, drive.sample_rate, drive.duration, rig.name, driver.driver_name,
-            clock_obj.kind, process, join, output,
-            "".join(f", {k} {v}" for k, v in (metadata or {}).items()))
+            "process %s, join %s, output %s%s",
+            drive.metadata.get("source", "(in memory)"),
+            drive.n_samples,
+            drive.sample_rate,
+            drive.duration,
+            rig.name,
+            driver.driver_name,
+            clock_obj.kind,
+            process,
+            join,
+            output,
+            "".join(f", {k} {v}" for k, v in (metadata or {}).items()),
+        )
         logger.info("safety settings: %s", json.dumps(rig.safety.model_dump(mode="json")))
-        logger.info("actuator limits: %s", "; ".join(
-            f"{a.name}: stroke +-{a.stroke_m:g} m, velocity {a.velocity_m_s:g} m/s, "
-            f"acceleration {a.acceleration_m_s2:g} m/s^2, force {a.force_n:g} N, "
-            f"home {a.home_m:g} m" for a in rig.actuators))
+        logger.info(
+            "actuator limits: %s",
+            "; ".join(
+                f"{a.name}: stroke +-{a.stroke_m:g} m, velocity {a.velocity_m_s:g} m/s, "
+                f"acceleration {a.acceleration_m_s2:g} m/s^2, force {a.force_n:g} N, "
+                f"home {a.home_m:g} m"
+                for a in rig.actuators
+            ),
+        )
         if process == "separate":
             if bound:
                 raise CapabilityError(
@@ -329,8 +374,10 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
         }
         if output is not None:
             recorder = McapRecorder(
-                output, chunk_period_s=rig.recording.chunk_period_s,
-                capacity=rig.recording.queue_blocks, metadata=meta,
+                output,
+                chunk_period_s=rig.recording.chunk_period_s,
+                capacity=rig.recording.queue_blocks,
+                metadata=meta,
             )
             sinks.append(recorder)
         if progress is not None:
@@ -345,8 +392,9 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
                     stack.enter_context(abort_on_signals(sup))
                 result = runner.run(setpoints, sinks, join=join, metadata=meta, abort_source=sup)
         else:
-            loop = DriveLoop(rig, driver, supervisor=supervisor, clock=clock_obj,
-                             consumers=sinks, metadata=meta)
+            loop = DriveLoop(
+                rig, driver, supervisor=supervisor, clock=clock_obj, consumers=sinks, metadata=meta
+            )
             clock_kind = loop.clock.kind
             if handle_signals:
                 with abort_on_signals(loop.supervisor):
@@ -361,9 +409,12 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
                 if lock is not None:
                     lock.release()
     response = TimeHistory(
-        rig.sample_rate_hz, rig.measured_channels(), result.response,
+        rig.sample_rate_hz,
+        rig.measured_channels(),
+        result.response,
         {"source": "rigctl play", "drive_source": meta["drive_source"], "rig": rig.name},
-        start_time=drive.start_time, allow_nonfinite=True,
+        start_time=drive.start_time,
+        allow_nonfinite=True,
     )
     fs = float(rig.sample_rate_hz)
     for name, err in result.consumer_errors.items():
@@ -372,10 +423,16 @@ def _play(rig: RigConfig, drive: TimeHistory, setpoints: np.ndarray, *,
         logger.warning("%d blocks dropped by slow consumers", result.dropped_blocks)
     if result.trip is not None:
         log_trip(result.trip)
-    logger.info("played %d samples (%.3f s); ramp in %.3f s, ramp out %.3f s; %d cycles, "
-                "%d overruns%s", result.drive_samples_played, result.drive_samples_played / fs,
-                result.ramp_in_samples / fs, result.ramp_out_samples / fs, result.timing.cycles,
-                result.timing.overruns, "" if recorder is None else f"; recording {recorder.path}")
+    logger.info(
+        "played %d samples (%.3f s); ramp in %.3f s, ramp out %.3f s; %d cycles, %d overruns%s",
+        result.drive_samples_played,
+        result.drive_samples_played / fs,
+        result.ramp_in_samples / fs,
+        result.ramp_out_samples / fs,
+        result.timing.cycles,
+        result.timing.overruns,
+        "" if recorder is None else f"; recording {recorder.path}",
+    )
     return PlayResult(
         response=response,
         recording=None if recorder is None else recorder.path,

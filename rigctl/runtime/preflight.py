@@ -39,6 +39,7 @@ _MJ_PEAK_ACCELERATION = 10.0 / math.sqrt(3.0)  # * D / T^2
 def _time_s(drive: TimeHistory, row: int) -> float:
     return drive.start_time + row / drive.sample_rate
 
+
 _UNITS = {"stroke": "m", "velocity": "m/s", "acceleration": "m/s^2"}
 #: Relative tolerance on the velocity and acceleration limits: a sequence
 #: built to meet a limit exactly must not be refused for a rounding error.
@@ -72,7 +73,8 @@ def limit_violation(
     if excursion[i] > act.stroke_m:
         return "stroke", i, float(col[i]), float(act.stroke_m)
     for quantity, order, limit in (
-        ("velocity", 1, act.velocity_m_s), ("acceleration", 2, act.acceleration_m_s2)
+        ("velocity", 1, act.velocity_m_s),
+        ("acceleration", 2, act.acceleration_m_s2),
     ):
         if col.size <= order:
             break
@@ -83,7 +85,6 @@ def limit_violation(
             # a first difference belongs to its later sample, a second to its middle one
             return quantity, i + 1, float(rate[i]), float(limit)
     return None
-
 
 
 def validate_drive(rig: RigConfig, drive: TimeHistory) -> np.ndarray:
@@ -147,7 +148,9 @@ def validate_drive(rig: RigConfig, drive: TimeHistory) -> np.ndarray:
             raise DriveLimitError(
                 f"drive channel {name!r} has a non-finite sample ({col[i]}) at "
                 f"t = {_time_s(drive, i):.6g} s",
-                channel=name, time_s=_time_s(drive, i), value=float(col[i]),
+                channel=name,
+                time_s=_time_s(drive, i),
+                value=float(col[i]),
             )
         found = limit_violation(col, act, fs)
         if found is None:
@@ -159,12 +162,18 @@ def validate_drive(rig: RigConfig, drive: TimeHistory) -> np.ndarray:
                 f"drive channel {name!r} leaves the stroke at t = {t:.6g} s: "
                 f"{value:.6g} m is {abs(value - act.home_m):.6g} m from home {act.home_m:g} m, "
                 f"limit +/-{limit:g} m",
-                channel=name, time_s=t, value=value, limit=limit,
+                channel=name,
+                time_s=t,
+                value=value,
+                limit=limit,
             )
         raise DriveLimitError(
             f"drive channel {name!r} exceeds the {quantity} limit at t = {t:.6g} s: "
             f"{value:.6g} {_UNITS[quantity]}, limit +/-{limit:g} {_UNITS[quantity]}",
-            channel=name, time_s=t, value=value, limit=limit,
+            channel=name,
+            time_s=t,
+            value=value,
+            limit=limit,
         )
     return x
 

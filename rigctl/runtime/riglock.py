@@ -108,7 +108,8 @@ class RigLock:
             holder = read_holder(self.path)
             raise RigBusyError(
                 f"rig {self.rig.name!r} is open in {_describe(holder)} (lock {self.path}); "
-                "a rig is never opened by two processes", holder,
+                "a rig is never opened by two processes",
+                holder,
             ) from None
         except BaseException:
             os.close(fd)

@@ -31,7 +31,7 @@ import threading
 import time
 import traceback
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -46,6 +46,7 @@ from rigctl.runtime.shm_ring import ShmRing
 if TYPE_CHECKING:
     from multiprocessing.connection import Connection
 
+    from drivers.base import RigDriver
     from rigctl.config import RigConfig
 
 __all__ = ["RingSink", "child_main", "exception_payload", "rebuild_exception"]
@@ -128,8 +129,9 @@ class RingSink(BlockConsumer):
 
     name = "rt-ring"
 
-    def __init__(self, ring: ShmRing, conn: Connection, parent_pid: int,
-                 on_parent_gone: Any) -> None:
+    def __init__(
+        self, ring: ShmRing, conn: Connection, parent_pid: int, on_parent_gone: Any
+    ) -> None:
         super().__init__(capacity=1)
         self.ring = ring
         self.conn = conn
@@ -208,8 +210,9 @@ class RingSink(BlockConsumer):
 class _Child:
     """State of the real-time process (one per process)."""
 
-    def __init__(self, rig: RigConfig, conn: Connection, names: dict[str, str],
-                 options: dict[str, Any]) -> None:
+    def __init__(
+        self, rig: RigConfig, conn: Connection, names: dict[str, str], options: dict[str, Any]
+    ) -> None:
         self.rig = rig
         self.conn = conn
         self.options = options
@@ -219,7 +222,7 @@ class _Child:
         self.replies = ShmRing.attach(names["replies"])
         self.supervisor = Supervisor(rig)
         self.sink = RingSink(self.ring, conn, self.parent_pid, self._parent_gone)
-        self.driver = None
+        self.driver: RigDriver | None = None
         self.clock_kind = ""
         self.running = False
         self._in_handler = False
@@ -256,15 +259,18 @@ class _Child:
                     kind, data = self.commands.pop(self._no_block)
                     if kind == 0:
                         break
-                    self._command(pickle.loads(data))
+                    self._command(pickle.loads(cast(bytes, data)))  # commands carry a payload
         finally:
             self._in_handler = False
 
     def _command(self, cmd: dict[str, Any]) -> None:
         op = cmd.get("op")
         if op == "abort":
-            self.supervisor.request_abort(cmd.get("reason", "operator abort"),
-                                          cmd.get("source", "operator"), cmd.get("details"))
+            self.supervisor.request_abort(
+                cmd.get("reason", "operator abort"),
+                cmd.get("source", "operator"),
+                cmd.get("details"),
+            )
         elif op == "status":
             self.replies.push_message(pickle.dumps({"id": cmd.get("id"), **self.status()}))
 
@@ -333,8 +339,11 @@ class _Child:
             reason, source, details = job["abort"]
             self.supervisor.request_abort(reason, source, details)
         loop = DriveLoop(
-            self.rig, driver, supervisor=self.supervisor,
-            clock=clock_for(driver, self.options.get("clock")), consumers=[self.sink],
+            self.rig,
+            driver,
+            supervisor=self.supervisor,
+            clock=clock_for(driver, self.options.get("clock")),
+            consumers=[self.sink],
             realtime_priority=self.options.get("realtime_priority", 10),
             metadata=job.get("metadata"),
         )
@@ -404,8 +413,15 @@ class _Child:
             elif op == "close":
                 return
             else:
-                self._send(("error", exception_payload(
-                    DriverStateError(f"unknown request {op!r} to the real-time process")), None))
+                self._send(
+                    (
+                        "error",
+                        exception_payload(
+                            DriverStateError(f"unknown request {op!r} to the real-time process")
+                        ),
+                        None,
+                    )
+                )
 
     def close(self) -> None:
         if self.driver is not None:
@@ -415,8 +431,9 @@ class _Child:
             ring.close()
 
 
-def child_main(rig: RigConfig, conn: Connection, names: dict[str, str],
-               options: dict[str, Any]) -> None:
+def child_main(
+    rig: RigConfig, conn: Connection, names: dict[str, str], options: dict[str, Any]
+) -> None:
     """Entry point of the real-time process (spawned by
     :class:`~rigctl.runtime.rtprocess.RealtimeRunner`)."""
     child = _Child(rig, conn, names, options)
@@ -432,8 +449,9 @@ def child_main(rig: RigConfig, conn: Connection, names: dict[str, str],
         gc.collect()
         gc.freeze()
         child.lock_memory()
-        child._send(("ready", {"pid": os.getpid(), "memory": child.memory,
-                               "clock": child.clock_kind}))
+        child._send(
+            ("ready", {"pid": os.getpid(), "memory": child.memory, "clock": child.clock_kind})
+        )
         child.serve()
     finally:
         child.close()

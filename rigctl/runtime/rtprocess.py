@@ -54,7 +54,7 @@ import threading
 import time
 from multiprocessing.connection import wait as mp_wait
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -128,8 +128,10 @@ class RealtimeRunner:
         poll_s: float = 0.001,
     ) -> None:
         if start_method not in START_METHODS:
-            raise InputError(f"start_method must be one of {', '.join(START_METHODS)} "
-                             f"(fork would copy other threads' locks), got {start_method!r}")
+            raise InputError(
+                f"start_method must be one of {', '.join(START_METHODS)} "
+                f"(fork would copy other threads' locks), got {start_method!r}"
+            )
         self.rig = rig
         self.clock = clock
         self.start_method = start_method
@@ -172,28 +174,39 @@ class RealtimeRunner:
         if self._process is not None:
             if self._process.is_alive():
                 return
-            log.warning("real-time process %d had died (exit code %s); starting a new one",
-                        self._process.pid, self._process.exitcode)
+            log.warning(
+                "real-time process %d had died (exit code %s); starting a new one",
+                self._process.pid,
+                self._process.exitcode,
+            )
             self._teardown()
         rig = self.rig
         rows = max(1, round(rig.monitoring.block_period_s * rig.sample_rate_hz))
         try:
             self._rings = {
-                "blocks": ShmRing.create(self.ring_slots, rows, len(rig.channels),
-                                         len(rig.actuators)),
+                "blocks": ShmRing.create(
+                    self.ring_slots, rows, len(rig.channels), len(rig.actuators)
+                ),
                 "commands": ShmRing.create(16, 0, 0, 0, message_bytes=4096),
                 "replies": ShmRing.create(16, 0, 0, 0, message_bytes=4096),
             }
-            ctx = mp.get_context(self.start_method)
+            # typeshed's BaseContext lacks Process; every concrete context has it
+            ctx: Any = mp.get_context(self.start_method)
             parent_conn, child_conn = ctx.Pipe(duplex=True)
             options = {
-                "parent_pid": os.getpid(), "clock": self.clock,
-                "realtime_priority": self.realtime_priority, "lock_memory": self.lock_memory,
+                "parent_pid": os.getpid(),
+                "clock": self.clock,
+                "realtime_priority": self.realtime_priority,
+                "lock_memory": self.lock_memory,
                 "journal": self.journal,
             }
             names = {k: r.name for k, r in self._rings.items()}
-            proc = ctx.Process(target=child_main, args=(rig, child_conn, names, options),
-                               name="rigctl-rt", daemon=False)
+            proc = ctx.Process(
+                target=child_main,
+                args=(rig, child_conn, names, options),
+                name="rigctl-rt",
+                daemon=False,
+            )
             proc.start()
             child_conn.close()
             self._process, self._conn = proc, parent_conn
@@ -241,8 +254,7 @@ class RealtimeRunner:
     def _dead_error(self, when: str) -> RealtimeProcessError:
         proc = self._process
         code = proc.exitcode if proc is not None else None
-        how = (f"killed by signal {-code}" if code is not None and code < 0
-               else f"exit code {code}")
+        how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
         return RealtimeProcessError(
             f"the real-time process (pid {self.pid}) died {when} ({how}); the rig is no "
             f"longer commanded (a rig with a heartbeat timeout holds itself)"
@@ -265,7 +277,8 @@ class RealtimeRunner:
             if deadline is not None and time.monotonic() >= deadline:
                 raise RealtimeProcessError(
                     f"the real-time process (pid {self.pid}) did not answer within "
-                    f"{timeout_s:g} s while {when}")
+                    f"{timeout_s:g} s while {when}"
+                )
 
     # -- commands (any thread) ------------------------------------------------------
 
@@ -279,12 +292,17 @@ class RealtimeRunner:
             while not ring.push_message(data):  # 16 slots: full only if the child is stuck
                 if time.monotonic() > deadline:
                     raise RealtimeProcessError(
-                        f"the real-time process (pid {self.pid}) takes no commands")
+                        f"the real-time process (pid {self.pid}) takes no commands"
+                    )
                 time.sleep(0.001)
             os.kill(self._process.pid, COMMAND_SIGNAL)
 
-    def abort(self, reason: str = "operator abort", source: str = "operator",
-              details: dict[str, Any] | None = None) -> None:
+    def abort(
+        self,
+        reason: str = "operator abort",
+        source: str = "operator",
+        details: dict[str, Any] | None = None,
+    ) -> None:
         """Stop the running drive with the supervisor's ramp to home.
 
         Thread-safe (not from a signal handler: pass a supervisor as
@@ -293,8 +311,14 @@ class RealtimeRunner:
         motion, as :meth:`Supervisor.request_abort
         <rigctl.runtime.safety.Supervisor.request_abort>` does in process.
         """
-        self._command({"op": "abort", "reason": str(reason), "source": str(source),
-                       "details": None if details is None else dict(details)})
+        self._command(
+            {
+                "op": "abort",
+                "reason": str(reason),
+                "source": str(source),
+                "details": None if details is None else dict(details),
+            }
+        )
 
     def status(self, timeout_s: float = 1.0) -> dict[str, Any]:
         """The child's state, answered from its signal handler.
@@ -314,14 +338,16 @@ class RealtimeRunner:
         while time.monotonic() < deadline:
             kind, data = replies.pop(scratch)
             if kind == MESSAGE:
-                reply = pickle.loads(data)
+                reply = pickle.loads(cast(bytes, data))  # a MESSAGE carries a payload
                 if reply.get("id") == ident:
                     reply.pop("id")
                     return reply
                 continue
             time.sleep(0.001)
-        raise RealtimeProcessError(f"the real-time process (pid {self.pid}) did not answer a "
-                                   f"status request within {timeout_s:g} s")
+        raise RealtimeProcessError(
+            f"the real-time process (pid {self.pid}) did not answer a "
+            f"status request within {timeout_s:g} s"
+        )
 
     def reset(self) -> str:
         """``reset()`` the child's driver after a trip; returns its state name."""
@@ -381,10 +407,12 @@ class RealtimeRunner:
         self.start()
         consumers = tuple(consumers)
         job = {
-            "drive": np.ascontiguousarray(drive, dtype=np.float64), "join": join,
+            "drive": np.ascontiguousarray(drive, dtype=np.float64),
+            "join": join,
             "metadata": dict(metadata or {}),
-            "abort": (None if abort_source is None or abort_source._abort is None
-                      else abort_source._abort),
+            "abort": (
+                None if abort_source is None or abort_source._abort is None else abort_source._abort
+            ),
         }
         self._running = True
         try:
@@ -392,8 +420,12 @@ class RealtimeRunner:
         finally:
             self._running = False
 
-    def _run(self, job: dict[str, Any], consumers: tuple[BlockConsumer, ...],
-             abort_source: Supervisor | None) -> LoopResult:
+    def _run(
+        self,
+        job: dict[str, Any],
+        consumers: tuple[BlockConsumer, ...],
+        abort_source: Supervisor | None,
+    ) -> LoopResult:
         with contextlib.suppress(OSError):  # a child that died just now: _recv says so
             self._conn.send(("run", job))
         msg = self._recv(None, "checking the drive")
@@ -422,12 +454,21 @@ class RealtimeRunner:
             msg = self._recv(None, "playing a drive")
         except RealtimeProcessError as exc:
             relay.stop(wait_for_finish=False)
-            event = {"type": "error", "time_s": relay.last_time_s, "reason": "rt_process_died",
-                     "message": str(exc), "source": "runner"}
+            event = {
+                "type": "error",
+                "time_s": relay.last_time_s,
+                "reason": "rt_process_died",
+                "message": str(exc),
+                "source": "runner",
+            }
             for c in consumers:
                 c.offer_event(event)
-            summary = {"error": str(exc), "tripped": True, "trip": event,
-                       "dropped_blocks": relay.dropped + sum(c.dropped for c in consumers)}
+            summary = {
+                "error": str(exc),
+                "tripped": True,
+                "trip": event,
+                "dropped_blocks": relay.dropped + sum(c.dropped for c in consumers),
+            }
             for c in consumers:
                 c.finish(summary)
             self._teardown()  # the next run starts a new child
@@ -438,28 +479,37 @@ class RealtimeRunner:
         summary = {**(summary or {"error": "loop failed"}), "dropped_blocks": dropped}
         if kind == "result" and summary.get("trip") is not None:
             trip = _requester_details(payload.trip, abort_source)
-            summary["trip"] = trip.to_event()
+            summary["trip"] = None if trip is None else trip.to_event()
         for c in consumers:
             c.finish(summary)
         if kind == "error":
             raise rebuild_exception(payload)
         result: LoopResult = payload
-        errors = {**result.consumer_errors,
-                  **{c.name: repr(c.error) for c in consumers if c.error}}
-        return dataclasses.replace(result, dropped_blocks=dropped, consumer_errors=errors,
-                                   trip=_requester_details(result.trip, abort_source))
+        errors = {**result.consumer_errors, **{c.name: repr(c.error) for c in consumers if c.error}}
+        return dataclasses.replace(
+            result,
+            dropped_blocks=dropped,
+            consumer_errors=errors,
+            trip=_requester_details(result.trip, abort_source),
+        )
 
 
-def _requester_details(trip: TripRecord | None, abort_source: Supervisor | None
-                       ) -> TripRecord | None:
+def _requester_details(
+    trip: TripRecord | None, abort_source: Supervisor | None
+) -> TripRecord | None:
     """The trip with the requester's own ``details`` dict when the abort
     came from ``abort_source``: the requester may complete that dict after
     its request (see :meth:`Supervisor.request_abort
     <rigctl.runtime.safety.Supervisor.request_abort>`), which the copy the
     child got cannot show; in process the trip holds the same dict."""
     pending = None if abort_source is None else abort_source._abort
-    if (trip is None or trip.kind != "abort" or pending is None or pending[2] is None
-            or (trip.message, trip.source) != (f"{pending[0]} (from {pending[1]})", pending[1])):
+    if (
+        trip is None
+        or trip.kind != "abort"
+        or pending is None
+        or pending[2] is None
+        or (trip.message, trip.source) != (f"{pending[0]} (from {pending[1]})", pending[1])
+    ):
         return trip
     return dataclasses.replace(trip, details=pending[2])
 
@@ -469,14 +519,20 @@ class _Relay(threading.Thread):
     consumers (whose own queues and threads do the work), and passes an
     abort requested on ``abort_source`` to the child."""
 
-    def __init__(self, runner: RealtimeRunner, info: RunInfo,
-                 consumers: tuple[BlockConsumer, ...], abort_source: Supervisor | None) -> None:
+    def __init__(
+        self,
+        runner: RealtimeRunner,
+        info: RunInfo,
+        consumers: tuple[BlockConsumer, ...],
+        abort_source: Supervisor | None,
+    ) -> None:
         super().__init__(name="rigctl-rt-relay", daemon=True)
         self.ring = ring = runner._rings["blocks"]
         self.consumers = consumers
         self.poll_s = runner.poll_s
-        self.block = SampleBlock(info.block_rows, len(info.channels),
-                                 len(info.setpoint_channels), info.sample_rate)
+        self.block = SampleBlock(
+            info.block_rows, len(info.channels), len(info.setpoint_channels), info.sample_rate
+        )
         self.runner = runner
         self.abort_source = abort_source
         self._abort_sent = abort_source is not None and abort_source.abort_requested
@@ -504,7 +560,7 @@ class _Relay(threading.Thread):
                 for c in consumers:
                     c.offer(block)
             elif kind == MESSAGE:
-                event = pickle.loads(data)
+                event = pickle.loads(cast(bytes, data))  # a MESSAGE carries a payload
                 for c in consumers:
                     c.offer_event(event)
             elif kind == FINISH:

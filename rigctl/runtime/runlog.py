@@ -37,8 +37,9 @@ def log_path_for(output: str | Path) -> Path:
     return Path(output).with_suffix(".log")
 
 
-def file_handler(path: str | Path, *, level: int = logging.INFO,
-                 mode: str = "a") -> logging.FileHandler:
+def file_handler(
+    path: str | Path, *, level: int = logging.INFO, mode: str = "a"
+) -> logging.FileHandler:
     """A handler writing timestamped lines (UTC, ISO 8601) to ``path``.
 
     Raises
@@ -55,8 +56,7 @@ def file_handler(path: str | Path, *, level: int = logging.INFO,
 
 
 @contextmanager
-def run_log(path: str | Path, *, mode: str = "a",
-            level: int = logging.INFO) -> Iterator[Path]:
+def run_log(path: str | Path, *, mode: str = "a", level: int = logging.INFO) -> Iterator[Path]:
     """Write the library's log to ``path`` while the block runs.
 
     Parameters

@@ -236,7 +236,9 @@ class Supervisor:
     # -- abort (any thread) ----------------------------------------------------------
 
     def request_abort(
-        self, reason: str = "operator abort", source: str = "operator",
+        self,
+        reason: str = "operator abort",
+        source: str = "operator",
         details: dict[str, Any] | None = None,
     ) -> None:
         """Ask the running loop to stop with a controlled ramp to home.
@@ -269,13 +271,21 @@ class Supervisor:
             if math.isnan(v):
                 return f"channel {name!r} reads NaN"
             if not self._range_lo[i] <= v <= self._range_hi[i]:
-                return (f"channel {name!r} reads {v:.6g}, outside its range "
-                        f"[{self._range_lo[i]:.6g}, {self._range_hi[i]:.6g}]")
+                return (
+                    f"channel {name!r} reads {v:.6g}, outside its range "
+                    f"[{self._range_lo[i]:.6g}, {self._range_hi[i]:.6g}]"
+                )
         return None
 
     def arm(
-        self, values: np.ndarray, setpoints: np.ndarray, t_s: float, timestamp: float, *,
-        expect_active: bool = True, rest_position: np.ndarray | None = None,
+        self,
+        values: np.ndarray,
+        setpoints: np.ndarray,
+        t_s: float,
+        timestamp: float,
+        *,
+        expect_active: bool = True,
+        rest_position: np.ndarray | None = None,
     ) -> None:
         """Reset the per-cycle state from the last frame read before motion.
 
@@ -315,13 +325,24 @@ class Supervisor:
         self.expect_active = expect_active
 
     def _trip(
-        self, reason: str, message: str, t_s: float, cycle: int, *args: Any,
+        self,
+        reason: str,
+        message: str,
+        t_s: float,
+        cycle: int,
+        *args: Any,
     ) -> TripRecord:
         # args: channel, value, limit (positional to keep the call sites short).
         channel, value, limit = (*args, None, None, None)[:3]
         return TripRecord(
-            "trip", reason, message, float(t_s), int(cycle), channel,
-            None if value is None else float(value), None if limit is None else float(limit),
+            "trip",
+            reason,
+            message,
+            float(t_s),
+            int(cycle),
+            channel,
+            None if value is None else float(value),
+            None if limit is None else float(limit),
         )
 
     def check(
@@ -363,18 +384,32 @@ class Supervisor:
         """
         abort = self._abort
         if abort is not None:
-            return TripRecord("abort", "abort", f"{abort[0]} (from {abort[1]})", float(t_s),
-                              int(cycle), source=abort[1], details=abort[2])
+            return TripRecord(
+                "abort",
+                "abort",
+                f"{abort[0]} (from {abort[1]})",
+                float(t_s),
+                int(cycle),
+                source=abort[1],
+                details=abort[2],
+            )
         st = int(status)
         if st & _FAULT_MASK:
             bits = Status(st).describe()
-            return self._trip("driver_status", f"driver reports {bits}", t_s, cycle,
-                              None, float(st))
+            return self._trip(
+                "driver_status", f"driver reports {bits}", t_s, cycle, None, float(st)
+            )
         if st & _HELD and self.expect_active:
             # Not a fault bit, but during motion it means the setpoints are ignored
             # (the driver left ACTIVE behind the loop's back): stop supervising blind.
-            return self._trip("driver_held", "driver holds the actuators: setpoints are not "
-                              "honoured", t_s, cycle, None, float(st))
+            return self._trip(
+                "driver_held",
+                "driver holds the actuators: setpoints are not honoured",
+                t_s,
+                cycle,
+                None,
+                float(st),
+            )
         now = t_s if now_s is None else now_s
         if timestamp != self._last_timestamp:
             self._last_timestamp = timestamp
@@ -383,12 +418,18 @@ class Supervisor:
             return self._trip(
                 "heartbeat",
                 f"no new frame from the driver for {now - self._last_fresh_s:.3g} s",
-                t_s, cycle, None, now - self._last_fresh_s, self._heartbeat_s,
+                t_s,
+                cycle,
+                None,
+                now - self._last_fresh_s,
+                self._heartbeat_s,
             )
         vals = values.tolist() if isinstance(values, np.ndarray) else [float(v) for v in values]
         # map() over operator functions compares in C; NaN fails both comparisons
-        if not (all(map(operator.le, self._lo_list, vals))
-                and all(map(operator.le, vals, self._hi_list))):
+        if not (
+            all(map(operator.le, self._lo_list, vals))
+            and all(map(operator.le, vals, self._hi_list))
+        ):
             return self._sensor_trip(vals, t_s, cycle)
         sps = setpoints.tolist() if isinstance(setpoints, np.ndarray) else list(setpoints)
         # Stuck: count repeats while the setpoints move; hold the count at rest.
@@ -411,18 +452,27 @@ class Supervisor:
                 "stuck",
                 f"channel {self.channel_names[i]!r} has read {vals[i]:.6g} for "
                 f"{repeats[i] + 1} cycles while the rig moves",
-                t_s, cycle, self.channel_names[i], vals[i], self._stuck_limit + 1,
+                t_s,
+                cycle,
+                self.channel_names[i],
+                vals[i],
+                self._stuck_limit + 1,
             )
         pos = [vals[i] for i in self._pos_list]
-        excess = [abs(p - h) - s
-                  for p, h, s in zip(pos, self._home_list, self._stroke_list, strict=True)]
+        excess = [
+            abs(p - h) - s for p, h, s in zip(pos, self._home_list, self._stroke_list, strict=True)
+        ]
         j = excess.index(max(excess))
         if abs(pos[j] - self._home_list[j]) > self._stroke_list[j]:
             return self._trip(
                 "stroke",
                 f"actuator {self.rig.actuators[j].name!r} at {pos[j]:.6g} m is outside home "
                 f"{self._home[j]:g} +/- {self._stroke[j]:g} m",
-                t_s, cycle, self.rig.actuators[j].position_channel, pos[j], self._stroke[j],
+                t_s,
+                cycle,
+                self.rig.actuators[j].position_channel,
+                pos[j],
+                self._stroke[j],
             )
         # Velocity and acceleration estimates (rigctl.runtime.motion). MotionFilter.run
         # repeats these operations in this order for check_block: keep them paired.
@@ -451,7 +501,11 @@ class Supervisor:
                 "force",
                 f"load cell {act.force_channel!r} reads {force[j]:.6g} N (static load "
                 f"{self.static_load_n[j]:.6g} N), limit +/-{self._force_limit[j]:.6g} N",
-                t_s, cycle, act.force_channel, force[j], self._force_limit[j],
+                t_s,
+                cycle,
+                act.force_channel,
+                force[j],
+                self._force_limit[j],
             )
         # Tracking: distance of the position outside the recent setpoint span.
         head = self._sp_head
@@ -471,7 +525,11 @@ class Supervisor:
                 f"actuator {act.name!r} at {pos[j]:.6g} m is {outside[j]:.6g} m "
                 f"outside its setpoints of the last {self.rig.safety.tracking_lag_s:g} s "
                 f"[{spans[j][0]:.6g}, {spans[j][1]:.6g}] m",
-                t_s, cycle, act.position_channel, outside[j], self._tracking_m,
+                t_s,
+                cycle,
+                act.position_channel,
+                outside[j],
+                self._tracking_m,
             )
         return None
 
@@ -487,7 +545,10 @@ class Supervisor:
                 f"actuator {self.rig.actuators[j].name!r} moves at {ev[j]:.6g} m/s "
                 f"(estimated), over +/-{self._velocity_trip[j]:.6g} m/s "
                 f"({VELOCITY_TRIP_MARGIN:g} x the limit)",
-                t_s, cycle, self.rig.actuators[j].position_channel, ev[j],
+                t_s,
+                cycle,
+                self.rig.actuators[j].position_channel,
+                ev[j],
                 self._velocity_trip[j],
             )
         excess = [abs(a) - lim for a, lim in zip(ea, self._accel_list, strict=True)]
@@ -497,28 +558,46 @@ class Supervisor:
             f"actuator {self.rig.actuators[j].name!r} accelerates at {ea[j]:.6g} m/s^2 "
             f"(estimated), over +/-{self._accel_trip[j]:.6g} m/s^2 "
             f"({ACCELERATION_TRIP_MARGIN:g} x the limit)",
-            t_s, cycle, self.rig.actuators[j].position_channel, ea[j], self._accel_trip[j],
+            t_s,
+            cycle,
+            self.rig.actuators[j].position_channel,
+            ea[j],
+            self._accel_trip[j],
         )
 
     def _sensor_trip(self, vals: list[float], t_s: float, cycle: int) -> TripRecord:
         """The trip for a NaN (first NaN channel) or else the first out-of-range one."""
         for i, v in enumerate(vals):
             if math.isnan(v):
-                return self._trip("nan", f"channel {self.channel_names[i]!r} reads NaN", t_s,
-                                  cycle, self.channel_names[i], math.nan)
+                return self._trip(
+                    "nan",
+                    f"channel {self.channel_names[i]!r} reads NaN",
+                    t_s,
+                    cycle,
+                    self.channel_names[i],
+                    math.nan,
+                )
         for i, (v, (lo, hi)) in enumerate(zip(vals, self._ranges, strict=True)):
             if not lo <= v <= hi:
                 return self._trip(
                     "out_of_range",
                     f"channel {self.channel_names[i]!r} reads {v:.6g}, outside its range "
                     f"[{lo:.6g}, {hi:.6g}]",
-                    t_s, cycle, self.channel_names[i], v, lo if v < lo else hi,
+                    t_s,
+                    cycle,
+                    self.channel_names[i],
+                    v,
+                    lo if v < lo else hi,
                 )
         raise AssertionError("no sensor fault in this frame")  # pragma: no cover
 
     def check_block(
-        self, values: np.ndarray, timestamps: np.ndarray, statuses: np.ndarray,
-        setpoints: np.ndarray, now_s: float,
+        self,
+        values: np.ndarray,
+        timestamps: np.ndarray,
+        statuses: np.ndarray,
+        setpoints: np.ndarray,
+        now_s: float,
     ) -> bool:
         """Whether ``m`` consecutive cycles all pass :meth:`check` (virtual time).
 
@@ -566,11 +645,12 @@ class Supervisor:
         moving = np.abs(setpoints - prev_sp).max(axis=1) > 1e-12
         counts = np.zeros((m + 1, values.shape[1]), dtype=np.int64)
         np.cumsum(same & moving[:, None], axis=0, out=counts[1:])
-        last_change = np.maximum.accumulate(
-            np.where(same, -1, np.arange(m)[:, None]), axis=0
+        last_change = np.maximum.accumulate(np.where(same, -1, np.arange(m)[:, None]), axis=0)
+        repeats = (
+            counts[1:]
+            - np.take_along_axis(counts, last_change + 1, axis=0)
+            + np.where(last_change < 0, self._repeats, 0)
         )
-        repeats = (counts[1:] - np.take_along_axis(counts, last_change + 1, axis=0)
-                   + np.where(last_change < 0, self._repeats, 0))
         if repeats.max() >= self._stuck_limit:
             return False
         pos = values[:, self._pos_idx]
@@ -581,8 +661,12 @@ class Supervisor:
         motion = []
         run = self.motion_filter.run
         for j, col in enumerate(pos.T.tolist()):
-            state = run(col, (self._est_x[j], self._est_v[j], self._est_a[j]),
-                        self._velocity_list[j], self._accel_list[j])
+            state = run(
+                col,
+                (self._est_x[j], self._est_v[j], self._est_a[j]),
+                self._velocity_list[j],
+                self._accel_list[j],
+            )
             if state is None:
                 return False
             motion.append(state)
@@ -631,5 +715,3 @@ def _running(x: np.ndarray, width: int, op: np.ufunc) -> np.ndarray:
     prefix = op.accumulate(blocks, axis=1).reshape(nb * width, k)
     suffix = op.accumulate(blocks[:, ::-1], axis=1)[:, ::-1].reshape(nb * width, k)
     return op(suffix[:m], prefix[width - 1 : width - 1 + m])
-
-

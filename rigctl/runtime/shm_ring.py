@@ -68,11 +68,11 @@ def _untracked():
     has no ``track=False``): the segment belongs to the creator, and a tracker
     of the attaching process would unlink it when that process exits."""
     register = resource_tracker.register
-    resource_tracker.register = lambda name, rtype: None  # type: ignore[assignment]
+    resource_tracker.register = lambda name, rtype: None
     try:
         yield
     finally:
-        resource_tracker.register = register  # type: ignore[assignment]
+        resource_tracker.register = register
 
 
 class ShmRing:
@@ -99,7 +99,9 @@ class ShmRing:
             raise ValueError(f"shared memory {shm.name!r} is not a rigctl ring (version {VERSION})")
         self.slots = int(hdr[_SLOTS])
         self.rows, self.n_channels, self.n_actuators = (
-            int(hdr[_ROWS]), int(hdr[_NCH]), int(hdr[_NACT])
+            int(hdr[_ROWS]),
+            int(hdr[_NCH]),
+            int(hdr[_NACT]),
         )
         self.payload_bytes = int(hdr[_PAYLOAD])
         slot_bytes = 8 * _META_WORDS + self.payload_bytes
@@ -113,10 +115,14 @@ class ShmRing:
             self._start.append(np.ndarray((1,), np.float64, shm.buf, off + 8 * 6))
             data = off + 8 * _META_WORDS
             self._values.append(np.ndarray((self.rows, self.n_channels), np.float64, shm.buf, data))
-            self._setpoints.append(np.ndarray(
-                (self.rows, self.n_actuators), np.float64, shm.buf,
-                data + 8 * self.rows * self.n_channels,
-            ))
+            self._setpoints.append(
+                np.ndarray(
+                    (self.rows, self.n_actuators),
+                    np.float64,
+                    shm.buf,
+                    data + 8 * self.rows * self.n_channels,
+                )
+            )
             self._bytes.append(np.ndarray((self.payload_bytes,), np.uint8, shm.buf, data))
         self._w = int(hdr[_WRITE])  # the producer's own count
         self._r = int(hdr[_READ])  # the consumer's own count
@@ -124,8 +130,15 @@ class ShmRing:
     # -- making and closing ---------------------------------------------------------
 
     @classmethod
-    def create(cls, slots: int, rows: int, n_channels: int, n_actuators: int,
-               *, message_bytes: int = MIN_MESSAGE_BYTES) -> ShmRing:
+    def create(
+        cls,
+        slots: int,
+        rows: int,
+        n_channels: int,
+        n_actuators: int,
+        *,
+        message_bytes: int = MIN_MESSAGE_BYTES,
+    ) -> ShmRing:
         """A new segment with ``slots`` slots of ``rows`` x channels blocks.
 
         Raises
@@ -144,7 +157,11 @@ class ShmRing:
         hdr = np.ndarray((_HEADER_WORDS,), np.int64, shm.buf, 0)
         hdr[:] = 0
         hdr[_SLOTS], hdr[_ROWS], hdr[_NCH], hdr[_NACT], hdr[_PAYLOAD] = (
-            slots, rows, n_channels, n_actuators, payload
+            slots,
+            rows,
+            n_channels,
+            n_actuators,
+            payload,
         )
         hdr[1] = VERSION
         hdr[0] = MAGIC

@@ -114,8 +114,13 @@ class ChannelRest:
         return 0.0 if self.drift == 0 else float("inf")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "unit": self.unit, "mean": self.mean,
-                "noise_std": self.noise_std, "drift": self.drift}
+        return {
+            "kind": self.kind,
+            "unit": self.unit,
+            "mean": self.mean,
+            "noise_std": self.noise_std,
+            "drift": self.drift,
+        }
 
 
 @dataclass(frozen=True)
@@ -143,9 +148,12 @@ class RestReading:
         return {n: c.mean for n, c in self.channels.items() if c.kind in kinds}
 
     def to_dict(self) -> dict[str, Any]:
-        return {"duration_s": self.duration_s, "n_samples": self.n_samples,
-                "drift_limit": self.drift_limit,
-                "channels": {n: c.to_dict() for n, c in self.channels.items()}}
+        return {
+            "duration_s": self.duration_s,
+            "n_samples": self.n_samples,
+            "drift_limit": self.drift_limit,
+            "channels": {n: c.to_dict() for n, c in self.channels.items()},
+        }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RestReading:
@@ -157,11 +165,20 @@ class RestReading:
             For a damaged record (missing keys, non-numeric values).
         """
         try:
-            chans = {n: ChannelRest(n, str(c["kind"]), str(c["unit"]), float(c["mean"]),
-                                    float(c["noise_std"]), float(c["drift"]))
-                     for n, c in data["channels"].items()}
-            return cls(float(data["duration_s"]), int(data["n_samples"]),
-                       float(data["drift_limit"]), chans)
+            chans = {
+                n: ChannelRest(
+                    n,
+                    str(c["kind"]),
+                    str(c["unit"]),
+                    float(c["mean"]),
+                    float(c["noise_std"]),
+                    float(c["drift"]),
+                )
+                for n, c in data["channels"].items()
+            }
+            return cls(
+                float(data["duration_s"]), int(data["n_samples"]), float(data["drift_limit"]), chans
+            )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise InputError(f"damaged zeroing record: {exc!r}") from None
 
@@ -170,13 +187,20 @@ class RestReading:
         parts = []
         for c in self.channels.values():
             scale, unit = (1e3, "mm") if c.unit == "m" else (1.0, c.unit)
-            parts.append(f"{c.name} {scale * c.mean:.4g} {unit} (noise {scale * c.noise_std:.2g}"
-                         f", drift {scale * c.drift:+.2g})")
-        return (f"zeroed at rest over {self.duration_s:g} s: " + ", ".join(parts))
+            parts.append(
+                f"{c.name} {scale * c.mean:.4g} {unit} (noise {scale * c.noise_std:.2g}"
+                f", drift {scale * c.drift:+.2g})"
+            )
+        return f"zeroed at rest over {self.duration_s:g} s: " + ", ".join(parts)
 
 
-def rest_statistics(values: np.ndarray, channels: Sequence[Any], *, sample_rate_hz: float,
-                    drift_limit: float = DEFAULT_DRIFT_LIMIT) -> RestReading:
+def rest_statistics(
+    values: np.ndarray,
+    channels: Sequence[Any],
+    *,
+    sample_rate_hz: float,
+    drift_limit: float = DEFAULT_DRIFT_LIMIT,
+) -> RestReading:
     """Judge readings taken at rest; see the module docstring.
 
     Parameters
@@ -201,15 +225,17 @@ def rest_statistics(values: np.ndarray, channels: Sequence[Any], *, sample_rate_
         limit (the channel, the drift, the noise and the limit).
     """
     if not drift_limit > 0:
-        raise ZeroingError(f"the drift limit must be > 0 noise standard deviations, got "
-                           f"{drift_limit!r}")
+        raise ZeroingError(
+            f"the drift limit must be > 0 noise standard deviations, got {drift_limit!r}"
+        )
     x = np.asarray(values, dtype=float)
     if x.ndim != 2 or x.shape[1] != len(channels):
         raise ZeroingError(f"readings of shape {x.shape} do not match {len(channels)} channels")
     n = x.shape[0]
     if n < MIN_SAMPLES:
-        raise ZeroingError(f"zeroing needs at least {MIN_SAMPLES} readings at rest, got {n} "
-                           f"(hold the rig longer)")
+        raise ZeroingError(
+            f"zeroing needs at least {MIN_SAMPLES} readings at rest, got {n} (hold the rig longer)"
+        )
     for j, c in enumerate(channels):
         bad = ~np.isfinite(x[:, j])
         if bad.any():
@@ -239,10 +265,15 @@ def rest_statistics(values: np.ndarray, channels: Sequence[Any], *, sample_rate_
     return reading
 
 
-def read_at_rest(rig: RigConfig, driver: RigDriver, *, duration_s: float = DEFAULT_DURATION_S,
-                 channels: Sequence[str] | None = None,
-                 drift_limit: float = DEFAULT_DRIFT_LIMIT,
-                 clock: str | Clock | None = None) -> RestReading:
+def read_at_rest(
+    rig: RigConfig,
+    driver: RigDriver,
+    *,
+    duration_s: float = DEFAULT_DURATION_S,
+    channels: Sequence[str] | None = None,
+    drift_limit: float = DEFAULT_DRIFT_LIMIT,
+    clock: str | Clock | None = None,
+) -> RestReading:
     """Hold the rig at rest for ``duration_s``, read and judge the channels.
 
     Parameters
@@ -280,16 +311,21 @@ def read_at_rest(rig: RigConfig, driver: RigDriver, *, duration_s: float = DEFAU
     if driver.state is not State.INACTIVE:
         raise DriverStateError(
             f"driver {driver.driver_name!r} is {driver.state.name}; zeroing needs it INACTIVE "
-            f"(actuators held)" + (f" ({driver.fault_reason})" if driver.fault_reason else ""))
+            f"(actuators held)" + (f" ({driver.fault_reason})" if driver.fault_reason else "")
+        )
     if not duration_s > 0:
         raise ZeroingError(f"the zeroing time must be > 0 s, got {duration_s!r}")
     names = [c.name for c in driver.channels]
-    wanted = ([c.name for c in driver.channels if c.kind in ZEROED_KINDS] if channels is None
-              else list(channels))
+    wanted = (
+        [c.name for c in driver.channels if c.kind in ZEROED_KINDS]
+        if channels is None
+        else list(channels)
+    )
     missing = [c for c in wanted if c not in names]
     if missing:
-        raise ZeroingError(f"cannot zero {', '.join(missing)}: not a channel of the rig "
-                           f"({', '.join(names)})")
+        raise ZeroingError(
+            f"cannot zero {', '.join(missing)}: not a channel of the rig ({', '.join(names)})"
+        )
     cols = [names.index(c) for c in wanted]
     fs = float(rig.sample_rate_hz)
     n = max(MIN_SAMPLES, round(duration_s * fs))
@@ -302,10 +338,13 @@ def read_at_rest(rig: RigConfig, driver: RigDriver, *, duration_s: float = DEFAU
         if frame.status.is_fault:
             bits = (frame.status & ~Status.HELD).describe()
             why = f" ({driver.fault_reason})" if driver.fault_reason else ""
-            raise ZeroingError(f"driver {driver.driver_name!r} reports {bits}{why} while held "
-                               f"at rest for zeroing; nothing moved")
+            raise ZeroingError(
+                f"driver {driver.driver_name!r} reports {bits}{why} while held "
+                f"at rest for zeroing; nothing moved"
+            )
         values[i] = frame.values[cols]
-    reading = rest_statistics(values, [driver.channels[j] for j in cols], sample_rate_hz=fs,
-                              drift_limit=drift_limit)
+    reading = rest_statistics(
+        values, [driver.channels[j] for j in cols], sample_rate_hz=fs, drift_limit=drift_limit
+    )
     logger.info("%s", reading.message())
     return reading

@@ -51,7 +51,7 @@ def _host(address: str) -> str:
     rest = address.split("/", 1)[1] if "/" in address else address
     rest = rest.split("#", 1)[0]
     if rest.startswith("["):
-        return rest[1:rest.find("]")] if "]" in rest else rest
+        return rest[1 : rest.find("]")] if "]" in rest else rest
     return rest.rsplit(":", 1)[0]
 
 
@@ -85,12 +85,15 @@ def check_endpoints(rig: RigConfig) -> None:
             "accepts loopback clients only"
         )
     if mon.multicast_scouting:
-        raise ConfigError("monitoring.multicast_scouting is on: without authentication the "
-                          "service accepts loopback clients only; turn scouting off")
+        raise ConfigError(
+            "monitoring.multicast_scouting is on: without authentication the "
+            "service accepts loopback clients only; turn scouting off"
+        )
 
 
-def lease_identity(rig: RigConfig, session: Any, client: str,
-                   claimed: str = "") -> tuple[str | None, str]:
+def lease_identity(
+    rig: RigConfig, session: Any, client: str, claimed: str = ""
+) -> tuple[str | None, str]:
     """Who would hold the lease: ``(identity, "")``, or ``(None, why not)``.
 
     Parameters
@@ -110,9 +113,11 @@ def lease_identity(rig: RigConfig, session: Any, client: str,
     if mode is None:
         remote = [c for c in conns if not is_loopback_endpoint(str(c.get("remote", "")))]
         if remote:
-            return None, (f"connection(s) from {[c['remote'] for c in remote]} are not "
-                          "loopback: without authentication only loopback clients may move "
-                          "the rig")
+            return None, (
+                f"connection(s) from {[c['remote'] for c in remote]} are not "
+                "loopback: without authentication only loopback clients may move "
+                "the rig"
+            )
         return "loopback", ""
     if mode == "mtls":
         certs = sorted({f"cert:{c['cert_cn']}" for c in conns if c.get("cert_cn")})
@@ -123,12 +128,15 @@ def lease_identity(rig: RigConfig, session: Any, client: str,
         elif len(certs) == 1:
             name = certs[0]
         else:
-            return None, (f"several certificates are connected ({', '.join(certs) or 'none'}): "
-                          "name yours in 'identity'")
+            return None, (
+                f"several certificates are connected ({', '.join(certs) or 'none'}): "
+                "name yours in 'identity'"
+            )
         if name not in access:
             return None, f"{name} is not in service.access ({', '.join(access) or 'empty'})"
         return name, ""
     if client not in access:
-        return None, (f"client {client!r} is not in service.access "
-                      f"({', '.join(access) or 'empty'})")
+        return None, (
+            f"client {client!r} is not in service.access ({', '.join(access) or 'empty'})"
+        )
     return f"usrpwd:{client}", ""

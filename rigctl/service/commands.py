@@ -71,14 +71,18 @@ class CommandHandlers:
             jobs = [j.to_dict() for j in svc.jobs.values()]
             current = None if svc.job is None else svc.job.to_dict()
         result: dict[str, Any] = {
-            "rig": self.rig.name, "state": svc.state,
+            "rig": self.rig.name,
+            "state": svc.state,
             "lifecycle": None if runner is None else runner.driver.state.name,
             "fault_reason": None if runner is None else runner.driver.fault_reason or None,
             "clock": None if runner is None else runner.clock.kind,
-            "lease": self.lease.describe(), "job": current, "zero": svc.zero,
+            "lease": self.lease.describe(),
+            "job": current,
+            "zero": svc.zero,
             "positions_m": None if runner is None else runner.hold.positions(),
             "hold_cycles": None if runner is None else runner.hold.cycles,
-            "authentication": authentication(self.rig), "started_s": svc.started_s,
+            "authentication": authentication(self.rig),
+            "started_s": svc.started_s,
         }
         if job_id:
             match = [j for j in jobs if j["id"] == job_id]
@@ -105,9 +109,16 @@ class CommandHandlers:
         lease, why = self.lease.acquire(req.client, identity)
         if lease is None:
             return False, why, {"lease": self.lease.describe()}
-        return True, f"lease granted to {req.client!r} ({identity})", {
-            "token": lease.token, "timeout_s": self.lease.timeout_s, "holder": lease.holder,
-            "identity": identity}
+        return (
+            True,
+            f"lease granted to {req.client!r} ({identity})",
+            {
+                "token": lease.token,
+                "timeout_s": self.lease.timeout_s,
+                "holder": lease.holder,
+                "identity": identity,
+            },
+        )
 
     def cmd_lease_renew(self, req: Request) -> tuple[bool, str, dict[str, Any] | None]:
         ok, why = self.lease.renew(req.token)
@@ -128,8 +139,9 @@ class CommandHandlers:
         if not data:
             raise RequestError("drives/put needs the file as the query's attachment")
         if len(data) > limit:
-            raise RequestError(f"upload of {len(data)} bytes is over service.max_upload_bytes "
-                               f"({limit})")
+            raise RequestError(
+                f"upload of {len(data)} bytes is over service.max_upload_bytes ({limit})"
+            )
         _, th = self.service.store.put(name, data)
         join = self._join(req)
         try:
@@ -137,8 +149,14 @@ class CommandHandlers:
             check: dict[str, Any] = {"ok": True, "error": None}
         except DriveLimitError as exc:
             check = {"ok": False, "error": str(exc)}
-        result = {"name": name, "bytes": len(data), "samples": th.n_samples,
-                  "duration_s": th.duration, "channels": th.names, "preflight": check}
+        result = {
+            "name": name,
+            "bytes": len(data),
+            "samples": th.n_samples,
+            "duration_s": th.duration,
+            "channels": th.names,
+            "preflight": check,
+        }
         word = "passes" if check["ok"] else "FAILS"
         return True, f"stored {name}; it {word} pre-flight as a drive", result
 
@@ -171,24 +189,41 @@ class CommandHandlers:
             self.service.submit(job)
         return True, f"job {job.id} ({kind}) queued", {"job": job.id}
 
-    def _play_job(self, req: Request, kind: str, drive: TimeHistory, args: dict[str, Any],
-                  join: str | None) -> tuple:
+    def _play_job(
+        self, req: Request, kind: str, drive: TimeHistory, args: dict[str, Any], join: str | None
+    ) -> tuple:
         preflight(self.rig, drive, join=join)  # DriveLimitError: refused, nothing queued
         svc = self.service
 
         def work(job: Job) -> dict[str, Any]:
             assert svc.runner is not None and svc.monitor is not None
             path = svc.store.recordings / f"{job.id}.mcap"
-            meta = {"command": f"rigctl serve {kind}", "job": job.id, "client": job.client,
-                    **{k: str(v) for k, v in args.items()}}
-            first = {"type": "command", "time_s": None, "command": kind, "job": job.id,
-                     "client": job.client, "request": args, "accepted": True}
-            rec = ServiceRecorder(path, chunk_period_s=self.rig.recording.chunk_period_s,
-                                  capacity=self.rig.recording.queue_blocks, metadata=meta,
-                                  first_events=[first])
+            meta = {
+                "command": f"rigctl serve {kind}",
+                "job": job.id,
+                "client": job.client,
+                **{k: str(v) for k, v in args.items()},
+            }
+            first = {
+                "type": "command",
+                "time_s": None,
+                "command": kind,
+                "job": job.id,
+                "client": job.client,
+                "request": args,
+                "accepted": True,
+            }
+            rec = ServiceRecorder(
+                path,
+                chunk_period_s=self.rig.recording.chunk_period_s,
+                capacity=self.rig.recording.queue_blocks,
+                metadata=meta,
+                first_events=[first],
+            )
             svc.recorder = rec
-            result = svc.runner.run(drive, consumers=(rec, *svc.monitor.consumers),
-                                    metadata=meta, join=join)
+            result = svc.runner.run(
+                drive, consumers=(rec, *svc.monitor.consumers), metadata=meta, join=join
+            )
             out = result.to_dict()
             out["output"] = str(path)
             return out
@@ -216,8 +251,9 @@ class CommandHandlers:
         offsets = req.body.get("positions_m")
         dwell = optional_number(req.body, "dwell_s", 0.0, 60.0, 0.5)
         assert dwell is not None
-        drive = jog_drive(self.rig, offsets if isinstance(offsets, dict) else {}, dwell,
-                          source="service jog")
+        drive = jog_drive(
+            self.rig, offsets if isinstance(offsets, dict) else {}, dwell, source="service jog"
+        )
         args = {"positions_m": offsets, "dwell_s": dwell}
         try:
             return self._play_job(req, "jog", drive, args, None)
@@ -259,14 +295,24 @@ class CommandHandlers:
 
         def work(job: Job) -> dict[str, Any]:
             assert svc.runner is not None and svc.monitor is not None
-            ident = identify_rig(self.rig, settings, driver=svc.runner.driver,
-                                 consumers=svc.monitor.consumers, **svc.runner.play_options())
+            ident = identify_rig(
+                self.rig,
+                settings,
+                driver=svc.runner.driver,
+                consumers=svc.monitor.consumers,
+                **svc.runner.play_options(),
+            )
             path = save_identification(svc.store.identify / f"{job.id}.mcap", ident)
-            return {"frf": str(path), "notices": list(ident.notices),
-                    "n_averages": ident.frf.n_averages, "clock": ident.clock}
+            return {
+                "frf": str(path),
+                "notices": list(ident.notices),
+                "n_averages": ident.frf.n_averages,
+                "clock": ident.clock,
+            }
 
-        return self._queue(req, "identify", {k: v for k, v in changes.items() if v is not None},
-                           work)
+        return self._queue(
+            req, "identify", {k: v for k, v in changes.items() if v is not None}, work
+        )
 
     def cmd_iterate(self, req: Request) -> tuple:
         svc = self.service
@@ -282,7 +328,8 @@ class CommandHandlers:
                 raise RequestError(f"no FRF of an identify job {frf_job!r}")
         n = optional_number(req.body, "max_iterations", 1, 100)
         settings = IterationSettings.from_config(
-            self.rig.iteration, max_iterations=None if n is None else int(n))
+            self.rig.iteration, max_iterations=None if n is None else int(n)
+        )
 
         def work(job: Job) -> dict[str, Any]:
             assert svc.runner is not None and svc.monitor is not None
@@ -291,23 +338,34 @@ class CommandHandlers:
             def on_event(kind: str, data: dict[str, Any]) -> None:
                 if kind == "iteration":
                     rec = data.get("record", {})
-                    job.progress = {"iteration": rec.get("iteration"),
-                                    "iterations": settings.max_iterations}
-                    monitor.publish_iteration({**rec, "iterations": settings.max_iterations,
-                                               "job": job.id})
+                    job.progress = {
+                        "iteration": rec.get("iteration"),
+                        "iterations": settings.max_iterations,
+                    }
+                    monitor.publish_iteration(
+                        {**rec, "iterations": settings.max_iterations, "job": job.id}
+                    )
                 elif kind == "play":
                     job.progress = {**job.progress, "playing": data.get("label")}
                     monitor.set_activity(f"serve: iterate {job.id}: {data.get('label')}")
 
-            res = run_session(self.rig, target_path, svc.store.sessions / job.id,
-                              settings=settings, frf_path=frf_path, driver=svc.runner.driver,
-                              on_event=on_event,
-                              play_options={**svc.runner.play_options(),
-                                            "consumers": monitor.consumers})
+            res = run_session(
+                self.rig,
+                target_path,
+                svc.store.sessions / job.id,
+                settings=settings,
+                frf_path=frf_path,
+                driver=svc.runner.driver,
+                on_event=on_event,
+                play_options={**svc.runner.play_options(), "consumers": monitor.consumers},
+            )
             return res.to_dict()
 
-        args = {"target": target, "frf_job": frf_job or None,
-                "max_iterations": settings.max_iterations}
+        args = {
+            "target": target,
+            "frf_job": frf_job or None,
+            "max_iterations": settings.max_iterations,
+        }
         return self._queue(req, "iterate", args, work)
 
     def cmd_stop(self, req: Request) -> tuple:

@@ -64,10 +64,19 @@ class Job:
         return self.status in ("queued", "running")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"id": self.id, "kind": self.kind, "args": self.args, "client": self.client,
-                "status": self.status, "submitted_s": self.submitted_s,
-                "started_s": self.started_s, "finished_s": self.finished_s,
-                "result": self.result, "error": self.error, "progress": dict(self.progress)}
+        return {
+            "id": self.id,
+            "kind": self.kind,
+            "args": self.args,
+            "client": self.client,
+            "status": self.status,
+            "submitted_s": self.submitted_s,
+            "started_s": self.started_s,
+            "finished_s": self.finished_s,
+            "result": self.result,
+            "error": self.error,
+            "progress": dict(self.progress),
+        }
 
 
 class ServiceRecorder(McapRecorder):
@@ -75,8 +84,9 @@ class ServiceRecorder(McapRecorder):
     whose events also hold the commands the service received during the job
     (``offer_event`` from any thread), the job's own command first."""
 
-    def __init__(self, *args: Any, first_events: list[dict[str, Any]] | None = None,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self, *args: Any, first_events: list[dict[str, Any]] | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(*args, **kwargs)
         self._first = list(first_events or [])
         self.open = False

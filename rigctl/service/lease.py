@@ -114,10 +114,13 @@ class LeaseManager:
             if lease is None:
                 return None
             now = self._clock()
-            return {"holder": lease.holder, "identity": lease.identity,
-                    "held_s": now - lease.acquired_s,
-                    "expires_in_s": max(0.0, self.timeout_s - (now - lease.renewed_s)),
-                    "timeout_s": self.timeout_s}
+            return {
+                "holder": lease.holder,
+                "identity": lease.identity,
+                "held_s": now - lease.acquired_s,
+                "expires_in_s": max(0.0, self.timeout_s - (now - lease.renewed_s)),
+                "timeout_s": self.timeout_s,
+            }
 
     def _valid(self, token: str) -> tuple[bool, str]:
         lease = self._lease

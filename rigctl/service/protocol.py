@@ -43,8 +43,21 @@ MAX_REQUEST_BYTES = 16384
 MAX_TEXT = 200
 #: Every command of the API (the key below ``<prefix>/api/``).
 COMMANDS = (
-    "status", "lease/acquire", "lease/renew", "lease/release", "drives/put", "drives/list",
-    "play", "identify", "iterate", "stop", "abort", "zero", "jog", "home", "reset",
+    "status",
+    "lease/acquire",
+    "lease/renew",
+    "lease/release",
+    "drives/put",
+    "drives/list",
+    "play",
+    "identify",
+    "iterate",
+    "stop",
+    "abort",
+    "zero",
+    "jog",
+    "home",
+    "reset",
 )
 #: Commands that need the lease: they move the rig, or change what it will do.
 MOVING_COMMANDS = frozenset(
@@ -130,8 +143,7 @@ def _parse(command: str, raw: bytes, attachment: bytes) -> Request | str:
     return Request(command, obj, client, token, attachment)
 
 
-def optional_str(obj: dict[str, Any], key: str, limit: int = MAX_TEXT,
-                 default: str = "") -> str:
+def optional_str(obj: dict[str, Any], key: str, limit: int = MAX_TEXT, default: str = "") -> str:
     """A string field (printable, at most ``limit`` characters) or ``default``.
 
     Raises
@@ -150,13 +162,16 @@ def optional_str(obj: dict[str, Any], key: str, limit: int = MAX_TEXT,
 
 
 @overload
-def optional_number(obj: dict[str, Any], key: str, lo: float, hi: float,
-                    default: float) -> float: ...
+def optional_number(
+    obj: dict[str, Any], key: str, lo: float, hi: float, default: float
+) -> float: ...
 @overload
-def optional_number(obj: dict[str, Any], key: str, lo: float, hi: float,
-                    default: None = None) -> float | None: ...
-def optional_number(obj: dict[str, Any], key: str, lo: float, hi: float,
-                    default: float | None = None) -> float | None:
+def optional_number(
+    obj: dict[str, Any], key: str, lo: float, hi: float, default: None = None
+) -> float | None: ...
+def optional_number(
+    obj: dict[str, Any], key: str, lo: float, hi: float, default: float | None = None
+) -> float | None:
     """A finite number field within ``[lo, hi]``, or ``default`` when absent.
 
     Raises
@@ -176,5 +191,11 @@ def optional_number(obj: dict[str, Any], key: str, lo: float, hi: float,
 
 
 def _json_type(value: Any) -> str:
-    return {dict: "object", list: "array", str: "string", bool: "boolean",
-            int: "number", float: "number"}.get(type(value), type(value).__name__)
+    return {
+        dict: "object",
+        list: "array",
+        str: "string",
+        bool: "boolean",
+        int: "number",
+        float: "number",
+    }.get(type(value), type(value).__name__)

@@ -39,8 +39,14 @@ class Runner(Protocol):
 
     supervisor: Supervisor
 
-    def run(self, drive: TimeHistory, *, consumers: Sequence[BlockConsumer] = (),
-            metadata: dict[str, Any] | None = None, join: str | None = None) -> PlayResult:
+    def run(
+        self,
+        drive: TimeHistory,
+        *,
+        consumers: Sequence[BlockConsumer] = (),
+        metadata: dict[str, Any] | None = None,
+        join: str | None = None,
+    ) -> PlayResult:
         """Pre-flight, ramp in, play, ramp out (or home after an abort); blocks."""
         ...
 
@@ -94,8 +100,10 @@ class RestHold:
         for i in range(n):
             frame = drv.exchange(self._hold_sp)
             if frame.status.is_fault:
-                raise SafetyError(f"driver reports {frame.status.describe()} at rest"
-                                  + (f" ({drv.fault_reason})" if drv.fault_reason else ""))
+                raise SafetyError(
+                    f"driver reports {frame.status.describe()} at rest"
+                    + (f" ({drv.fault_reason})" if drv.fault_reason else "")
+                )
             rows[i] = frame.values
             ts = frame.timestamp
         bad = sup.sensor_fault(rows[-1])
@@ -119,8 +127,15 @@ class RestHold:
         if not self.armed or self.driver.state is not State.INACTIVE:
             return None
         now = self._now()
-        trip = self.supervisor.check(frame.values, frame.timestamp, frame.status,
-                                     self._hold_sp, now, cycle=self.cycles, now_s=now)
+        trip = self.supervisor.check(
+            frame.values,
+            frame.timestamp,
+            frame.status,
+            self._hold_sp,
+            now,
+            cycle=self.cycles,
+            now_s=now,
+        )
         if trip is not None:
             self.armed = False
             self.driver.fault(f"supervisor trip at rest: {trip.message}")
@@ -162,12 +177,25 @@ class InProcessRunner:
         themselves (identification, iteration) with this runner's driver."""
         return {"supervisor": self.supervisor, "handle_signals": False, "clock": self.clock}
 
-    def run(self, drive: TimeHistory, *, consumers: Sequence[BlockConsumer] = (),
-            metadata: dict[str, Any] | None = None, join: str | None = None) -> PlayResult:
+    def run(
+        self,
+        drive: TimeHistory,
+        *,
+        consumers: Sequence[BlockConsumer] = (),
+        metadata: dict[str, Any] | None = None,
+        join: str | None = None,
+    ) -> PlayResult:
         self.hold.armed = False
         try:
-            return play_drive(self.rig, drive, driver=self.driver, consumers=consumers,
-                              metadata=metadata, join=join, **self.play_options())
+            return play_drive(
+                self.rig,
+                drive,
+                driver=self.driver,
+                consumers=consumers,
+                metadata=metadata,
+                join=join,
+                **self.play_options(),
+            )
         finally:
             self.rearm()
 

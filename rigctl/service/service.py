@@ -102,10 +102,16 @@ class RigService:
         """Lock the rig, configure the driver, open the session, zero and hold."""
         rig = self.rig
         check_endpoints(rig)
-        self._riglock = RigLock(rig, "rigctl serve", {
-            "service": True, "key_prefix": self.keys.prefix,
-            "listen": list(rig.monitoring.listen), "state_dir": str(self.store.root),
-        }).acquire()
+        self._riglock = RigLock(
+            rig,
+            "rigctl serve",
+            {
+                "service": True,
+                "key_prefix": self.keys.prefix,
+                "listen": list(rig.monitoring.listen),
+                "state_dir": str(self.store.root),
+            },
+        ).acquire()
         try:
             # The session first: opening it can hold the GIL for a while, which
             # a configured driver's heartbeat thread (CAN) must not wait out.
@@ -118,32 +124,45 @@ class RigService:
             session = self.monitor.session
             for command in COMMANDS:
                 key = api_key(self.keys.prefix, command)
-                self._queryables.append(session.declare_queryable(
-                    key, functools.partial(self._on_query, command)))
-            self.zero = measure_rest(self.runner.hold, rig.service.zero_frames,
-                                     rig.service.hold_period_s)
+                self._queryables.append(
+                    session.declare_queryable(key, functools.partial(self._on_query, command))
+                )
+            self.zero = measure_rest(
+                self.runner.hold, rig.service.zero_frames, rig.service.hold_period_s
+            )
             self._set_state("holding", "rig zeroed and held at rest")
         except BaseException:
             self.close()
             raise
-        self._watchdog = threading.Thread(target=self._watch, name="rigctl-service-watchdog",
-                                          daemon=True)
+        self._watchdog = threading.Thread(
+            target=self._watch, name="rigctl-service-watchdog", daemon=True
+        )
         self._watchdog.start()
-        self.log({"command": "serve", "client": "service", "accepted": True,
-                  "reason": f"serving on {', '.join(rig.monitoring.listen)}",
-                  "clock": self.runner.clock.kind, "authentication": authentication(rig),
-                  "zero": self.zero})
+        self.log(
+            {
+                "command": "serve",
+                "client": "service",
+                "accepted": True,
+                "reason": f"serving on {', '.join(rig.monitoring.listen)}",
+                "clock": self.runner.clock.kind,
+                "authentication": authentication(rig),
+                "zero": self.zero,
+            }
+        )
 
     def install_signal_handlers(self) -> None:
         """SIGINT/SIGTERM: ramp home if moving, then exit (main thread only)."""
+
         def handler(signum: int, _frame: object) -> None:
             self._signals += 1
             name = signal.Signals(signum).name
             first = self._signals == 1
             self.request_shutdown(f"operator abort ({name})")
-            msg = (f"rigctl serve: {name}: stopping; a moving rig ramps to home first"
-                   if first else f"rigctl serve: {name}: still ramping to home; the ramp is "
-                   "not skipped")
+            msg = (
+                f"rigctl serve: {name}: stopping; a moving rig ramps to home first"
+                if first
+                else f"rigctl serve: {name}: still ramping to home; the ramp is not skipped"
+            )
             # logging's handler lock is re-entrant, so a signal arriving while
             # this thread logs does not deadlock; the CLI shows warnings on stderr
             with contextlib.suppress(OSError, ValueError):
@@ -173,16 +192,34 @@ class RigService:
             if trip is None and drv.state is State.FAULT and self.state != "fault":
                 # The driver faulted by itself (a lost link): no supervisor trip to report.
                 self._set_state("fault", f"driver fault at rest: {drv.fault_reason}")
-                self.publish_event({"type": "warning", "reason": "driver_fault",
-                                    "message": drv.fault_reason, "time_s": None,
-                                    "at_rest": True})
-                self.log({"command": "hold", "client": "service", "accepted": False,
-                          "reason": f"driver fault at rest: {drv.fault_reason}"})
+                self.publish_event(
+                    {
+                        "type": "warning",
+                        "reason": "driver_fault",
+                        "message": drv.fault_reason,
+                        "time_s": None,
+                        "at_rest": True,
+                    }
+                )
+                self.log(
+                    {
+                        "command": "hold",
+                        "client": "service",
+                        "accepted": False,
+                        "reason": f"driver fault at rest: {drv.fault_reason}",
+                    }
+                )
             if trip is not None:
                 self._set_state("fault", f"tripped at rest: {trip.message}")
                 self.publish_event({**trip.to_event(), "at_rest": True})
-                self.log({"command": "hold", "client": "service", "accepted": False,
-                          "reason": f"supervisor trip at rest: {trip.message}"})
+                self.log(
+                    {
+                        "command": "hold",
+                        "client": "service",
+                        "accepted": False,
+                        "reason": f"supervisor trip at rest: {trip.message}",
+                    }
+                )
             next_t += period
             delay = next_t - time.monotonic()
             if delay > 0:
@@ -209,8 +246,9 @@ class RigService:
         if self.state != "stopped":
             self.state = "stopped"
             with contextlib.suppress(Exception):
-                self.log({"command": "serve", "client": "service", "accepted": True,
-                          "reason": "stopped"})
+                self.log(
+                    {"command": "serve", "client": "service", "accepted": True, "reason": "stopped"}
+                )
 
     # -- jobs ------------------------------------------------------------------------
 
@@ -286,11 +324,24 @@ class RigService:
             self._set_state("fault", drv.fault_reason)
         else:
             self._set_state("holding", f"job {job.id} {job.status}")
-        record = {"type": "job", "job": job.id, "kind": job.kind, "status": job.status,
-                  "error": job.error}
+        record = {
+            "type": "job",
+            "job": job.id,
+            "kind": job.kind,
+            "status": job.status,
+            "error": job.error,
+        }
         self.publish_event(record)
-        self.log({"command": f"job/{job.status}", "client": job.client, "accepted": True,
-                  "reason": job.error or job.status, "job": job.id, "kind": job.kind})
+        self.log(
+            {
+                "command": f"job/{job.status}",
+                "client": job.client,
+                "accepted": True,
+                "reason": job.error or job.status,
+                "job": job.id,
+                "kind": job.kind,
+            }
+        )
 
     # -- lease watchdog, remote abort --------------------------------------------------
 
@@ -300,10 +351,24 @@ class RigService:
             if lost is None:
                 continue
             what = self.abort_job(f"lease of {lost.holder!r} expired", "lease")
-            self.log({"command": "lease/expired", "client": lost.holder, "accepted": True,
-                      "reason": what, "identity": lost.identity})
-            self.publish_event({"type": "warning", "reason": "lease_expired",
-                                "holder": lost.holder, "message": what, "time_s": None})
+            self.log(
+                {
+                    "command": "lease/expired",
+                    "client": lost.holder,
+                    "accepted": True,
+                    "reason": what,
+                    "identity": lost.identity,
+                }
+            )
+            self.publish_event(
+                {
+                    "type": "warning",
+                    "reason": "lease_expired",
+                    "holder": lost.holder,
+                    "message": what,
+                    "time_s": None,
+                }
+            )
 
     def _on_remote_abort(self, sender: str, reason: str) -> None:
         # cmd/abort already asked the supervisor; cancel a job not yet started.
@@ -324,10 +389,14 @@ class RigService:
             req = parse_request(command, payload, attachment)
             if aborted is not None:
                 client = "unknown" if isinstance(req, str) else req.client
-                reply = self.reply(command, True, aborted, {
-                    "parse_error": req if isinstance(req, str) else None})
-                summary: dict[str, Any] = {} if isinstance(req, str) else {
-                    k: v for k, v in req.body.items() if k != "token"}
+                reply = self.reply(
+                    command, True, aborted, {"parse_error": req if isinstance(req, str) else None}
+                )
+                summary: dict[str, Any] = (
+                    {}
+                    if isinstance(req, str)
+                    else {k: v for k, v in req.body.items() if k != "token"}
+                )
             elif isinstance(req, str):
                 reply = self.reply(command, False, req)
                 client = "unknown"
@@ -340,21 +409,37 @@ class RigService:
                 reply = self.handlers.dispatch(req)
         except Exception as exc:
             _log.exception("command %s failed", command)
-            reply = self.reply(command, aborted is not None,
-                               aborted or f"internal error: {type(exc).__name__}: {exc}")
+            reply = self.reply(
+                command,
+                aborted is not None,
+                aborted or f"internal error: {type(exc).__name__}: {exc}",
+            )
             client, summary = "unknown", {}
         with contextlib.suppress(Exception):
             query.reply(query.key_expr, encode_json(reply))
-        record = {"command": command, "client": client, "request": summary,
-                  "accepted": reply["accepted"], "reason": reply["reason"],
-                  "received_s": t, "reply": reply.get("result")}
+        record = {
+            "command": command,
+            "client": client,
+            "request": summary,
+            "accepted": reply["accepted"],
+            "reason": reply["reason"],
+            "received_s": t,
+            "reply": reply.get("result"),
+        }
         with contextlib.suppress(Exception):
             self.log(record)
 
-    def reply(self, command: str, accepted: bool, reason: str,
-              result: dict[str, Any] | None = None) -> dict[str, Any]:
-        return {"format": REPLY_FORMAT, "command": command, "accepted": bool(accepted),
-                "reason": reason, "wall_time_s": time.time(), "result": to_jsonable(result)}
+    def reply(
+        self, command: str, accepted: bool, reason: str, result: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
+        return {
+            "format": REPLY_FORMAT,
+            "command": command,
+            "accepted": bool(accepted),
+            "reason": reason,
+            "wall_time_s": time.time(),
+            "result": to_jsonable(result),
+        }
 
     # -- records ---------------------------------------------------------------------
 
@@ -363,8 +448,13 @@ class RigService:
         recording of the job that runs."""
         full = {"wall_time_s": time.time(), **record}
         self.store.log(full)
-        _log.info("%s from %s: %s (%s)", record.get("command"), record.get("client"),
-                  "accepted" if record.get("accepted") else "refused", record.get("reason"))
+        _log.info(
+            "%s from %s: %s (%s)",
+            record.get("command"),
+            record.get("client"),
+            "accepted" if record.get("accepted") else "refused",
+            record.get("reason"),
+        )
         event = {"type": "command", "time_s": None, **full}
         rec = self.recorder
         if rec is not None and rec.open:

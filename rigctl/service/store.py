@@ -69,8 +69,10 @@ class ServiceStore:
             )
         ext = Path(name).suffix.lower()
         if ext not in EXTENSIONS:
-            raise InputError(f"drive name {name!r}: extension {ext or '(none)'!r} is not one "
-                             f"of {', '.join(EXTENSIONS)}")
+            raise InputError(
+                f"drive name {name!r}: extension {ext or '(none)'!r} is not one "
+                f"of {', '.join(EXTENSIONS)}"
+            )
         return name
 
     def put(self, name: str, data: bytes) -> tuple[Path, TimeHistory]:
@@ -96,8 +98,9 @@ class ServiceStore:
             except InputError as exc:
                 raise InputError(str(exc).replace(str(tmp), name)) from None
             except Exception as exc:  # a reader's unexpected error is still bad input
-                raise InputError(f"{name}: not a readable drive: {type(exc).__name__}: "
-                                 f"{exc}") from None
+                raise InputError(
+                    f"{name}: not a readable drive: {type(exc).__name__}: {exc}"
+                ) from None
             os.replace(tmp, final)
         finally:
             with contextlib.suppress(FileNotFoundError):

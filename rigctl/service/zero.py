@@ -28,8 +28,9 @@ __all__ = ["ZERO_KINDS", "measure_rest"]
 ZERO_KINDS = ("lvdt", "load")
 
 
-def measure_rest(hold: RestHold, frames: int, period_s: float,
-                 sleep: Callable[[float], None] = time.sleep) -> dict[str, Any]:
+def measure_rest(
+    hold: RestHold, frames: int, period_s: float, sleep: Callable[[float], None] = time.sleep
+) -> dict[str, Any]:
     """Step the supervised hold ``frames`` times and summarise the zeroed channels.
 
     Parameters
@@ -67,11 +68,19 @@ def measure_rest(hold: RestHold, frames: int, period_s: float,
         col = rows[:, j]
         good = col[np.isfinite(col)]
         stats = (
-            {"mean": float(good.mean()), "std": float(good.std(ddof=1)) if len(good) > 1 else 0.0,
-             "min": float(good.min()), "max": float(good.max())}
-            if len(good) else {"mean": None, "std": None, "min": None, "max": None}
+            {
+                "mean": float(good.mean()),
+                "std": float(good.std(ddof=1)) if len(good) > 1 else 0.0,
+                "min": float(good.min()),
+                "max": float(good.max()),
+            }
+            if len(good)
+            else {"mean": None, "std": None, "min": None, "max": None}
         )
-        out[ch.name] = {"kind": ch.kind, "unit": ch.unit, "valid_frames": len(good),
-                        **{k: (v if v is None or math.isfinite(v) else None)
-                           for k, v in stats.items()}}
+        out[ch.name] = {
+            "kind": ch.kind,
+            "unit": ch.unit,
+            "valid_frames": len(good),
+            **{k: (v if v is None or math.isfinite(v) else None) for k, v in stats.items()},
+        }
     return {"frames": int(frames), "channels": out}

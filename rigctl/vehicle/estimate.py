@@ -44,8 +44,9 @@ def _three(name: str, values: Any) -> np.ndarray:
     try:
         a = np.asarray(values, dtype=float)
     except (TypeError, ValueError):
-        raise ModelError(f"{name} must be three numbers (front, middle, rear), "
-                         f"got {values!r}") from None
+        raise ModelError(
+            f"{name} must be three numbers (front, middle, rear), got {values!r}"
+        ) from None
     if a.shape != (3,):
         raise ModelError(f"{name} must be three numbers (front, middle, rear), got {values!r}")
     if not np.isfinite(a).all():
@@ -222,8 +223,7 @@ class ModalEstimate:
     error_gain: float | None = None
 
 
-def _stiffness_from_sums(alpha: float, beta: float, gamma: float,
-                         sums: np.ndarray) -> np.ndarray:
+def _stiffness_from_sums(alpha: float, beta: float, gamma: float, sums: np.ndarray) -> np.ndarray:
     """Solve EQ A9 ``[1, 1, 1; s; s^2] k = [K_1, K_2, K_3]``, s = (-alpha, beta, gamma)."""
     s = np.array([-alpha, beta, gamma])
     A = np.vstack([np.ones(3), s, s * s])
@@ -258,16 +258,19 @@ def _two_mode_solution(
         )
     ir = -1.0 / (p[0] * p[1])
     d = p[1] - p[0]
-    sums = np.array([
-        (p[1] * w[1] ** 2 - p[0] * w[0] ** 2) / d,
-        (w[1] ** 2 - w[0] ** 2) / d,
-        ir * (p[1] * w[0] ** 2 - p[0] * w[1] ** 2) / d,
-    ])
+    sums = np.array(
+        [
+            (p[1] * w[1] ** 2 - p[0] * w[0] ** 2) / d,
+            (w[1] ** 2 - w[0] ** 2) / d,
+            ir * (p[1] * w[0] ** 2 - p[0] * w[1] ** 2) / d,
+        ]
+    )
     return float(ir), _stiffness_from_sums(a, b, g, sums), sums, p
 
 
-def _error_gain(a: float, b: float, g: float, shapes: np.ndarray, *, w: np.ndarray,
-                estimate: np.ndarray) -> float:
+def _error_gain(
+    a: float, b: float, g: float, shapes: np.ndarray, *, w: np.ndarray, estimate: np.ndarray
+) -> float:
     """Largest relative change of ``(k_1, k_2, k_3, I_r)`` per relative change
     of one input (a shape value, or alpha with the axle positions kept)."""
     step = 1e-6
@@ -363,13 +366,25 @@ def parameters_from_modes(
         )
     lam, per_mode = _lambda_from_damping(w, zeta)
     params = VehicleParameters(
-        alpha=a, beta=b, gamma=g, inertia_ratio=ir, stiffness_per_mass=tuple(k.tolist()),
-        damping_lambda_s=lam, mass_kg=geometry.mass_kg, wheelbase_m=geometry.wheelbase_m,
+        alpha=a,
+        beta=b,
+        gamma=g,
+        inertia_ratio=ir,
+        stiffness_per_mass=tuple(k.tolist()),
+        damping_lambda_s=lam,
+        mass_kg=geometry.mass_kg,
+        wheelbase_m=geometry.wheelbase_m,
         name=name,
     )
-    return ModalEstimate(params, "two-mode", (float(p[0]), float(p[1])),
-                         tuple(sums.tolist()), tuple(per_mode.tolist()), warnings,
-                         error_gain=gain)
+    return ModalEstimate(
+        params,
+        "two-mode",
+        (float(p[0]), float(p[1])),
+        tuple(sums.tolist()),
+        tuple(per_mode.tolist()),
+        warnings,
+        error_gain=gain,
+    )
 
 
 def parameters_from_coincident_mode(
@@ -409,10 +424,21 @@ def parameters_from_coincident_mode(
     ir = K3 / K1
     lam, per_mode = _lambda_from_damping(np.array([w]), np.array([mode.damping_ratio]))
     params = VehicleParameters(
-        alpha=a, beta=b, gamma=g, inertia_ratio=float(ir), stiffness_per_mass=tuple(k.tolist()),
-        damping_lambda_s=lam, mass_kg=geometry.mass_kg, wheelbase_m=geometry.wheelbase_m,
+        alpha=a,
+        beta=b,
+        gamma=g,
+        inertia_ratio=float(ir),
+        stiffness_per_mass=tuple(k.tolist()),
+        damping_lambda_s=lam,
+        mass_kg=geometry.mass_kg,
+        wheelbase_m=geometry.wheelbase_m,
         name=name,
     )
-    return ModalEstimate(params, "coincident", None, (float(K1), 0.0, float(K3)),
-                         tuple(per_mode.tolist()),
-                         ["coincident modes: k_2 = k_3 assumed (equal tandem stiffness)"])
+    return ModalEstimate(
+        params,
+        "coincident",
+        None,
+        (float(K1), 0.0, float(K3)),
+        tuple(per_mode.tolist()),
+        ["coincident modes: k_2 = k_3 assumed (equal tandem stiffness)"],
+    )

@@ -74,8 +74,9 @@ def _pack(p: VehicleParameters, equal_tandem: bool, fit_damping: bool) -> np.nda
     return np.log(np.asarray(values, dtype=float))
 
 
-def _unpack(x: np.ndarray, base: VehicleParameters, equal_tandem: bool,
-            fit_damping: bool) -> VehicleParameters:
+def _unpack(
+    x: np.ndarray, base: VehicleParameters, equal_tandem: bool, fit_damping: bool
+) -> VehicleParameters:
     v = np.exp(x)
     k3 = v[2] if equal_tandem else v[3]
     lam = v[-1] if fit_damping else base.damping_lambda_s
@@ -218,8 +219,10 @@ def fit_lab_time_histories(
             f"drive and response sample rates differ: {drive.sample_rate} Hz vs "
             f"{response.sample_rate} Hz"
         )
-    for th, names, what in ((drive, drive_channels, "drive"),
-                            (response, response_channels, "response")):
+    for th, names, what in (
+        (drive, drive_channels, "drive"),
+        (response, response_channels, "response"),
+    ):
         missing = [n for n in names if n not in th]
         if missing:
             raise ModelError(

@@ -83,10 +83,13 @@ class ModalProperties:
             "frequencies_hz": self.frequencies_hz.tolist(),
             "damping_ratios": self.damping_ratios.tolist(),
             "mode_shapes": [
-                {"x": float(self.mode_shapes[0, i]), "l_theta": float(self.mode_shapes[1, i]),
-                 "front": float(self.axle_mode_shapes[0, i]),
-                 "middle": float(self.axle_mode_shapes[1, i]),
-                 "rear": float(self.axle_mode_shapes[2, i])}
+                {
+                    "x": float(self.mode_shapes[0, i]),
+                    "l_theta": float(self.mode_shapes[1, i]),
+                    "front": float(self.axle_mode_shapes[0, i]),
+                    "middle": float(self.axle_mode_shapes[1, i]),
+                    "rear": float(self.axle_mode_shapes[2, i]),
+                }
                 for i in range(2)
             ],
             "K": self.stiffness_sums.tolist(),

@@ -82,8 +82,15 @@ class VehicleParameters:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__  # frozen dataclass: normalise values once
-        for attr in ("alpha", "beta", "gamma", "inertia_ratio", "damping_lambda_s",
-                     "mass_kg", "wheelbase_m"):
+        for attr in (
+            "alpha",
+            "beta",
+            "gamma",
+            "inertia_ratio",
+            "damping_lambda_s",
+            "mass_kg",
+            "wheelbase_m",
+        ):
             set_(self, attr, _finite(attr, getattr(self, attr)))
         try:
             k = tuple(self.stiffness_per_mass)
@@ -108,9 +115,7 @@ class VehicleParameters:
         if self.inertia_ratio <= 0:
             raise ModelError(f"inertia_ratio I_r must be > 0, got {self.inertia_ratio}")
         if self.damping_lambda_s < 0:
-            raise ModelError(
-                f"damping_lambda_s (c/k) must be >= 0 s, got {self.damping_lambda_s}"
-            )
+            raise ModelError(f"damping_lambda_s (c/k) must be >= 0 s, got {self.damping_lambda_s}")
         if self.mass_kg <= 0:
             raise ModelError(f"mass_kg must be > 0 kg, got {self.mass_kg}")
         if self.wheelbase_m <= 0:

@@ -333,7 +333,7 @@ def lab_response_modal(model: PitchPlaneModel, freq_hz: Any) -> np.ndarray:
     p, den = _modal_terms(model, w)
     k = np.asarray(model.params.stiffness_per_mass)
     pr = model.params
-    factor = (1.0 + 1j * w * pr.damping_lambda_s)
+    factor = 1.0 + 1j * w * pr.damping_lambda_s
     psi = factor * (p[:, None] + pr.beta / pr.inertia_ratio) * k[1] / den  # (2, n_f)
     omg = factor * (p[:, None] + pr.gamma / pr.inertia_ratio) * k[2] / den
     T = np.array([[1.0, -1.0], [-p[1], p[0]]]) / (p[0] - p[1])

@@ -57,8 +57,9 @@ class CgSweep:
                 "frequencies_hz": f.tolist(),
                 "p": p.tolist(),
             }
-            for a, c, f, p in zip(self.alpha, self.cg_from_front_m, self.frequencies_hz,
-                                  self.p, strict=True)
+            for a, c, f, p in zip(
+                self.alpha, self.cg_from_front_m, self.frequencies_hz, self.p, strict=True
+            )
         ]
 
 
@@ -95,8 +96,9 @@ def sweep_cg(params: VehicleParameters, alpha: Any) -> CgSweep:
     freqs = np.empty((a.size, 2))
     p = np.full((a.size, 2), np.nan)
     for n, alpha_n in enumerate(a):  # a few hundred 2x2 eigenproblems at most
-        moved = params.with_values(alpha=float(alpha_n), beta=float(d - alpha_n),
-                                   gamma=float(1.0 - alpha_n))
+        moved = params.with_values(
+            alpha=float(alpha_n), beta=float(d - alpha_n), gamma=float(1.0 - alpha_n)
+        )
         modes = PitchPlaneModel(moved).modes()
         freqs[n] = modes.frequencies_hz
         if modes.p is not None:

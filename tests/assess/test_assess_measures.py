@@ -32,8 +32,9 @@ def test_sinusoidal_force_measures_match_closed_forms(mean, amp):
     # the q-quantile of sin at a uniform phase is sin(pi (q - 1/2)), within
     # one sample's phase step (500 samples a period, the same phases each period)
     for q, got in ((0.95, m.p95), (0.99, m.p99)):
-        assert got == pytest.approx(1 + amp / mean * math.sin(math.pi * (q - 0.5)),
-                                    abs=amp / mean * 2 * math.pi / 500)
+        assert got == pytest.approx(
+            1 + amp / mean * math.sin(math.pi * (q - 0.5)), abs=amp / mean * 2 * math.pi / 500
+        )
     assert m.off_post_s == 0.0
 
 
@@ -62,15 +63,17 @@ def test_time_off_the_post_and_the_fourth_power_counts_it_as_zero_force():
     carried = np.clip(f, 0, None)
     assert m.fourth_power == pytest.approx(np.mean(carried**4) ** 0.25 / mean, rel=1e-12)
     assert axle_measures(f, mean, FS, liftoff_fraction=0.0).off_post_fraction == (
-        pytest.approx(0.5 + math.asin(-mean / amp) / math.pi, abs=1e-3))
+        pytest.approx(0.5 + math.asin(-mean / amp) / math.pi, abs=1e-3)
+    )
 
 
 def test_spectrum_names_the_body_and_wheel_hop_peaks_and_load_sharing():
     t = np.arange(round(64 * FS)) / FS
     mid = 60e3 + 5e3 * np.sin(2 * np.pi * 1.75 * t) + 2e3 * np.sin(2 * np.pi * 11.5 * t)
     rear = 66e3 + 5e3 * np.sin(2 * np.pi * 1.75 * t) + 3e3 * np.sin(2 * np.pi * 12.5 * t + 1)
-    forces = WheelForces(FS, ("middle", "rear"), np.column_stack([mid, rear]),
-                         np.array([60e3, 66e3]), np.zeros(2))
+    forces = WheelForces(
+        FS, ("middle", "rear"), np.column_stack([mid, rear]), np.array([60e3, 66e3]), np.zeros(2)
+    )
     a = assess_wheel_forces(forces)
     mid_m, rear_m = a.axles
     assert mid_m.body_peak_hz == pytest.approx(1.75, abs=0.13)

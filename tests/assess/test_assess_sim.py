@@ -29,31 +29,53 @@ def _channels(extra: list[dict] = ()) -> list[dict]:
     return chans + list(extra)
 
 
-def _rig(*, config_platen: float = 100.0, sim: dict | None = None, accel: bool = False,
-         ) -> RigConfig:
+def _rig(
+    *,
+    config_platen: float = 100.0,
+    sim: dict | None = None,
+    accel: bool = False,
+) -> RigConfig:
     # the truth channels: 1 N of noise and no ADC steps, so the stuck-sensor check is quiet
-    sensors = {n: {"measures": "tyre_force", "noise_std": 1.0, "bits": 0}
-               for n in ("middle_tyre", "rear_tyre")}
+    sensors = {
+        n: {"measures": "tyre_force", "noise_std": 1.0, "bits": 0}
+        for n in ("middle_tyre", "rear_tyre")
+    }
     extra = []
     if accel:
-        extra = [{"name": f"{a}_post_accel", "unit": "m/s^2", "kind": "accel",
-                  "range": [-500.0, 500.0]} for a in ("middle", "rear")]
+        extra = [
+            {"name": f"{a}_post_accel", "unit": "m/s^2", "kind": "accel", "range": [-500.0, 500.0]}
+            for a in ("middle", "rear")
+        ]
         sensors.update({f"{a}_post_accel": {"measures": "post_accel"} for a in ("middle", "rear")})
-    acts = [{"name": a, "drive_channel": f"{a}_drive", "position_channel": f"{a}_actuator",
-             "force_channel": f"{a}_load", "platen_mass_kg": config_platen,
-             **({"accel_channel": f"{a}_post_accel"} if accel else {})}
-            for a in ("middle", "rear")]
+    acts = [
+        {
+            "name": a,
+            "drive_channel": f"{a}_drive",
+            "position_channel": f"{a}_actuator",
+            "force_channel": f"{a}_load",
+            "platen_mass_kg": config_platen,
+            **({"accel_channel": f"{a}_post_accel"} if accel else {}),
+        }
+        for a in ("middle", "rear")
+    ]
     settings = {"sensors": sensors, **(sim or {})}
-    return RigConfig.model_validate({
-        "channels": _channels(extra), "actuators": acts, "monitoring": {"enabled": False},
-        "driver": {"name": "sim", "settings": settings}})
+    return RigConfig.model_validate(
+        {
+            "channels": _channels(extra),
+            "actuators": acts,
+            "monitoring": {"enabled": False},
+            "driver": {"name": "sim", "settings": settings},
+        }
+    )
 
 
 @pytest.fixture(scope="module")
 def road_drives(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("roads")
-    return {seed: read_time_history(make_short_target(tmp / f"r{seed}.mcap", seed=seed),
-                                    "/drive") for seed in (2, 5)}
+    return {
+        seed: read_time_history(make_short_target(tmp / f"r{seed}.mcap", seed=seed), "/drive")
+        for seed in (2, 5)
+    }
 
 
 def _play(rig: RigConfig, drive):
@@ -99,9 +121,10 @@ def test_the_rig_configs_platen_is_used_not_the_sims(road_drives):
 def test_a_stiffer_less_damped_suspension_has_a_higher_dlc(road_drives, seed, nonlinear):
     drive = road_drives[seed]
     dlc = {}
-    for name, sim in (("nominal", {}),
-                      ("stiff", {"vehicle": {"stiffness_scale": 1.5},
-                                 "suspension": {"damping_scale": 0.5}})):
+    for name, sim in (
+        ("nominal", {}),
+        ("stiff", {"vehicle": {"stiffness_scale": 1.5}, "suspension": {"damping_scale": 0.5}}),
+    ):
         rig = _rig(sim={"nonlinear": nonlinear, **sim})
         h, static = _play(rig, drive)
         a = assess_wheel_forces(wheel_forces(h, rig, static_n=static))

@@ -21,15 +21,25 @@ pytestmark = pytest.mark.timeout(600)
 
 
 def _rig(sim: dict | None = None, **actuator) -> RigConfig:
-    acts = [{"name": a, "drive_channel": f"{a}_drive", "position_channel": f"{a}_actuator",
-             "force_channel": f"{a}_load", "platen_mass_kg": 100.0, **actuator}
-            for a in ("middle", "rear")]
-    return RigConfig.model_validate({"monitoring": {"enabled": False}, "actuators": acts,
-                                     "driver": {"settings": sim or {}}})
+    acts = [
+        {
+            "name": a,
+            "drive_channel": f"{a}_drive",
+            "position_channel": f"{a}_actuator",
+            "force_channel": f"{a}_load",
+            "platen_mass_kg": 100.0,
+            **actuator,
+        }
+        for a in ("middle", "rear")
+    ]
+    return RigConfig.model_validate(
+        {"monitoring": {"enabled": False}, "actuators": acts, "driver": {"settings": sim or {}}}
+    )
 
 
-@pytest.mark.parametrize(("v", "a", "d"), [(1.0, 60.0, 0.08), (0.5, 20.0, 0.08),
-                                           (1.0, 60.0, 0.01), (2.0, 200.0, 0.05)])
+@pytest.mark.parametrize(
+    ("v", "a", "d"), [(1.0, 60.0, 0.08), (0.5, 20.0, 0.08), (1.0, 60.0, 0.01), (2.0, 200.0, 0.05)]
+)
 def test_the_drop_is_the_minimum_time_move_within_the_limits(v, a, d):
     fs = 1000.0
     x = minimum_time_move(-d, v, a, fs)
@@ -76,14 +86,15 @@ LINEAR = [
 def test_bounce_on_linear_springs_matches_the_linearised_mode(sim):
     rig = _rig(sim)
     fd, zeta = _body_mode(rig)
-    res = run_bounce_test(rig, repeats=2, settle_s=12.0,
-                          play_options={"handle_signals": False})
+    res = run_bounce_test(rig, repeats=2, settle_s=12.0, play_options={"handle_signals": False})
     d = res.to_dict()
     assert not d["tripped"]
     for axle in ("middle", "rear"):
         s = d["axles"][axle]
-        for f, z in ((s["frequency_hz"], s["damping_ratio"]),
-                     (s["fit"]["frequency_hz"], s["fit"]["damping_ratio"])):
+        for f, z in (
+            (s["frequency_hz"], s["damping_ratio"]),
+            (s["fit"]["frequency_hz"], s["fit"]["damping_ratio"]),
+        ):
             assert f == pytest.approx(fd, rel=0.02)
             assert z == pytest.approx(zeta, rel=0.10)
         assert len(s["repeats"]) == 2 and s["frequency_hz_std"] < 0.005 * fd
@@ -107,8 +118,9 @@ def test_the_nonlinear_default_sim_bounces_faster_than_its_linearisation():
 def test_friction_shows_as_a_constant_loss_per_cycle():
     fr = {}
     for friction in (0.0, 1500.0):
-        rig = _rig({"suspension": {"spring_law": "linear", "rebound_ratio": 1.0,
-                                   "friction_n": friction}})
+        rig = _rig(
+            {"suspension": {"spring_law": "linear", "rebound_ratio": 1.0, "friction_n": friction}}
+        )
         d = run_bounce_test(rig, repeats=1, play_options={"handle_signals": False}).to_dict()
         fr[friction] = [s["friction_fraction"] for s in d["axles"].values()]
     assert max(fr[0.0]) < 0.05
@@ -117,14 +129,22 @@ def test_friction_shows_as_a_constant_loss_per_cycle():
 
 def test_cli_damped_and_dampers_disabled_runs(tmp_path, capsys):
     damped = tmp_path / "damped.toml"
-    damped.write_text('[monitoring]\nenabled = false\n[driver.settings]\nnonlinear = false\n'
-                      '[driver.settings.suspension]\ndamping_scale = 5.0\n')
+    damped.write_text(
+        "[monitoring]\nenabled = false\n[driver.settings]\nnonlinear = false\n"
+        "[driver.settings.suspension]\ndamping_scale = 5.0\n"
+    )
     off = tmp_path / "off.toml"
-    off.write_text('[monitoring]\nenabled = false\n[driver.settings]\nnonlinear = false\n'
-                   '[driver.settings.suspension]\ndamping_scale = 0.0\n')
+    off.write_text(
+        "[monitoring]\nenabled = false\n[driver.settings]\nnonlinear = false\n"
+        "[driver.settings.suspension]\ndamping_scale = 0.0\n"
+    )
     out = tmp_path / "bounce.html"
-    assert main(["test", "bounce", "--config", str(damped), "--repeats", "2", "--json",
-                 "-o", str(out)]) == 0
+    assert (
+        main(
+            ["test", "bounce", "--config", str(damped), "--repeats", "2", "--json", "-o", str(out)]
+        )
+        == 0
+    )
     base = json.loads(capsys.readouterr().out)
     assert base["pass"] and all(s["pass"]["damping"] for s in base["axles"].values())
     for s in base["axles"].values():
@@ -132,34 +152,52 @@ def test_cli_damped_and_dampers_disabled_runs(tmp_path, capsys):
         assert s["damping_annex"] > s["damping_ratio"]  # the formula reads high
     assert out.read_text().count("data:image/png;base64,") == 2
     (tmp_path / "base.json").write_text(json.dumps(base))
-    rc = main(["test", "bounce", "--config", str(off), "--repeats", "1", "--dampers-disabled",
-               "--baseline", str(tmp_path / "base.json"), "--json"])
+    rc = main(
+        [
+            "test",
+            "bounce",
+            "--config",
+            str(off),
+            "--repeats",
+            "1",
+            "--dampers-disabled",
+            "--baseline",
+            str(tmp_path / "base.json"),
+            "--json",
+        ]
+    )
     res = json.loads(capsys.readouterr().out)
     assert res["dampers_disabled"]
     for axle, s in res["axles"].items():
         assert s["pass"]["damping"] is None
         assert s["dampers_disabled_ratio"] == pytest.approx(
-            s["damping_annex"] / base["axles"][axle]["damping_annex"])
+            s["damping_annex"] / base["axles"][axle]["damping_annex"]
+        )
         assert s["pass"]["dampers_disabled_ratio"] is True
     assert rc == (0 if res["pass"] else 1)
 
 
 def test_cli_bad_input_exits_2(tmp_path, capsys):
     stiff = tmp_path / "overdamped.toml"
-    stiff.write_text('[monitoring]\nenabled = false\n[driver.settings]\nnonlinear = false\n'
-                     '[driver.settings.suspension]\ndamping_scale = 10.0\n')
+    stiff.write_text(
+        "[monitoring]\nenabled = false\n[driver.settings]\nnonlinear = false\n"
+        "[driver.settings.suspension]\ndamping_scale = 10.0\n"
+    )
     assert main(["test", "bounce", "--config", str(stiff), "--repeats", "1"]) == 2
     assert "too short" in capsys.readouterr().err
     assert main(["test", "bounce", "--channels", "middle=middle_load"]) == 2
     assert "of kind 'lvdt'" in capsys.readouterr().err
-    assert main(["test", "bounce", "--dampers-disabled", "--baseline",
-                 str(tmp_path / "none.json")]) == 2
+    assert (
+        main(["test", "bounce", "--dampers-disabled", "--baseline", str(tmp_path / "none.json")])
+        == 2
+    )
     assert "no such file" in capsys.readouterr().err
     assert main(["test", "bounce", "--dampers-disabled", "--baseline", str(stiff)]) == 2
     assert "not a `rigctl test bounce --json` result" in capsys.readouterr().err
     base = tmp_path / "base.json"
-    base.write_text(json.dumps({"dampers_disabled": False,
-                                "axles": {"middle": {"damping_annex": 0.25}}}))
+    base.write_text(
+        json.dumps({"dampers_disabled": False, "axles": {"middle": {"damping_annex": 0.25}}})
+    )
     assert main(["test", "bounce", "--baseline", str(base)]) == 2
     assert "--dampers-disabled" in capsys.readouterr().err
     assert main(["test", "bounce", "--repeats", "0"]) == 2
@@ -169,9 +207,11 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
 @pytest.mark.parametrize(("at_s", "analysed"), [(3.0, 0), (24.0, 1)])
 def test_a_trip_fails_the_test_with_what_was_recorded(tmp_path, capsys, at_s, analysed):
     cfg = tmp_path / "fault.toml"
-    cfg.write_text('[monitoring]\nenabled = false\n[driver.settings]\nnonlinear = false\n'
-                   f'[[driver.settings.faults]]\nkind = "runaway"\nchannel = "rear"\n'
-                   f'at_s = {at_s}\n')
+    cfg.write_text(
+        "[monitoring]\nenabled = false\n[driver.settings]\nnonlinear = false\n"
+        f'[[driver.settings.faults]]\nkind = "runaway"\nchannel = "rear"\n'
+        f"at_s = {at_s}\n"
+    )
     rc = main(["test", "bounce", "--config", str(cfg), "--repeats", "2", "--json"])
     assert rc == 1  # the rig's failure, not bad input
     out = capsys.readouterr()

@@ -15,8 +15,17 @@ from rigctl.errors import InputError
 FS = 1000.0
 
 
-def _decay(fn: float, zeta: float, *, amp: float = 0.05, offset: float = 0.002,
-           noise: float = 0.0, seconds: float = 12.0, seed: int = 0, phase: float = 0.4):
+def _decay(
+    fn: float,
+    zeta: float,
+    *,
+    amp: float = 0.05,
+    offset: float = 0.002,
+    noise: float = 0.0,
+    seconds: float = 12.0,
+    seed: int = 0,
+    phase: float = 0.4,
+):
     t = np.arange(0, seconds, 1 / FS)
     wn = 2 * np.pi * fn
     wd = wn * math.sqrt(1 - zeta**2)
@@ -49,8 +58,10 @@ def test_frequency_and_damping_of_noisy_decays(zeta, fn, noise, seed):
     assert d.fit.offset == pytest.approx(0.002, abs=1e-4)
     # the cycles timed and the peaks used are the decay's own
     assert len(d.annex.peak_index) >= 3
-    assert all(abs(abs(d.signal[i]) - abs(a)) < 0.05 * 0.05 for i, a in
-               zip(d.annex.peak_index, d.annex.peak_amplitude, strict=True))
+    assert all(
+        abs(abs(d.signal[i]) - abs(a)) < 0.05 * 0.05
+        for i, a in zip(d.annex.peak_index, d.annex.peak_amplitude, strict=True)
+    )
     assert d.annex.cycles >= 1.0
     # no friction (nan: too few pairs to separate it)
     assert math.isnan(d.annex.friction_fraction) or d.annex.friction_fraction < 0.1

@@ -56,7 +56,8 @@ def test_assess_a_recording(recording, capsys, tmp_path):
     st = summary["static_load_n"][1]
     assert res["axles"]["rear"]["dlc"] == pytest.approx(np.std(f - st) / st, rel=1e-3)
     assert res["axles"]["rear"]["fourth_power"] == pytest.approx(
-        np.mean(np.clip(f, 0, None) ** 4) ** 0.25 / st, rel=1e-3)
+        np.mean(np.clip(f, 0, None) ** 4) ** 0.25 / st, rel=1e-3
+    )
     text = out.read_text()
     images = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
     assert len(images) == 2 and all(base64.b64decode(i)[:4] == b"\x89PNG" for i in images)

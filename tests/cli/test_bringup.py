@@ -20,8 +20,15 @@ def _private_lock_dir(monkeypatch, tmp_path):
 
 
 def _write(tmp_path, sensors=None) -> str:
-    lines = ['name = "bringup-sim"', "", "[driver]", 'name = "sim"', "",
-             "[driver.settings]", "seed = 3"]
+    lines = [
+        'name = "bringup-sim"',
+        "",
+        "[driver]",
+        'name = "sim"',
+        "",
+        "[driver.settings]",
+        "seed = 3",
+    ]
     for ch, values in (sensors or {}).items():
         lines += ["", f"[driver.settings.sensors.{ch}]"]
         lines += [f"{k} = {v!r}" for k, v in values.items()]
@@ -37,12 +44,19 @@ def _check(tmp_path, capsys, sensors=None, *extra):
 
 
 def _failed(res):
-    return {(f["channel"], f["what"]) for a in res["actuators"] for f in a["findings"]
-            if not f["ok"]}
+    return {
+        (f["channel"], f["what"]) for a in res["actuators"] for f in a["findings"] if not f["ok"]
+    }
 
 
-@pytest.mark.parametrize("seed_sensors", [None, {"middle_actuator": {"noise_std": 1e-4}},
-                                          {"rear_load": {"noise_std": 200.0, "offset": 500.0}}])
+@pytest.mark.parametrize(
+    "seed_sensors",
+    [
+        None,
+        {"middle_actuator": {"noise_std": 1e-4}},
+        {"rear_load": {"noise_std": 200.0, "offset": 500.0}},
+    ],
+)
 def test_check_passes_on_a_correct_rig(tmp_path, capsys, seed_sensors):
     code, res, out = _check(tmp_path, capsys, seed_sensors)
     assert code == 0, out
@@ -57,14 +71,17 @@ def test_check_passes_on_a_correct_rig(tmp_path, capsys, seed_sensors):
         assert 0.002 <= lat["measured"] <= 0.02
 
 
-@pytest.mark.parametrize(("sensors", "bad"), [
-    ({"middle_actuator": {"gain": 2.0}}, ("middle_actuator", "position")),
-    ({"rear_actuator": {"gain": 0.5}}, ("rear_actuator", "position")),
-    ({"middle_lvdt": {"gain": -1.0}}, ("middle_lvdt", "lvdt")),
-    ({"rear_lvdt": {"gain": -1.0}}, ("rear_lvdt", "lvdt")),
-    ({"rear_lvdt": {"gain": 2.0}}, ("rear_lvdt", "lvdt")),
-    ({"middle_load": {"gain": -1.0}}, ("middle_load", "load")),
-])
+@pytest.mark.parametrize(
+    ("sensors", "bad"),
+    [
+        ({"middle_actuator": {"gain": 2.0}}, ("middle_actuator", "position")),
+        ({"rear_actuator": {"gain": 0.5}}, ("rear_actuator", "position")),
+        ({"middle_lvdt": {"gain": -1.0}}, ("middle_lvdt", "lvdt")),
+        ({"rear_lvdt": {"gain": -1.0}}, ("rear_lvdt", "lvdt")),
+        ({"rear_lvdt": {"gain": 2.0}}, ("rear_lvdt", "lvdt")),
+        ({"middle_load": {"gain": -1.0}}, ("middle_load", "load")),
+    ],
+)
 def test_check_finds_a_flipped_or_mis_scaled_channel(tmp_path, capsys, sensors, bad):
     code, res, _ = _check(tmp_path, capsys, sensors)
     assert code == 1
@@ -85,7 +102,10 @@ def test_check_without_vehicle_skips_load_and_lvdt(tmp_path, capsys):
     code, res, _ = _check(tmp_path, capsys, {"middle_lvdt": {"gain": -1.0}}, "--no-vehicle")
     assert code == 0
     assert {f["what"] for a in res["actuators"] for f in a["findings"]} == {
-        "position", "latency", "still"}
+        "position",
+        "latency",
+        "still",
+    }
 
 
 def test_check_table_and_bad_step(tmp_path, capsys):
@@ -114,8 +134,10 @@ def test_zero_writes_a_reading_that_reads_back(tmp_path, capsys):
 
 def test_zero_refuses_a_dead_channel(tmp_path, capsys):
     cfg = tmp_path / "rig.toml"
-    cfg.write_text('name = "bringup-sim"\n[driver]\nname = "sim"\n[[driver.settings.faults]]\n'
-                   'kind = "nan"\nchannel = "rear_lvdt"\nat_s = 0.0\n')
+    cfg.write_text(
+        'name = "bringup-sim"\n[driver]\nname = "sim"\n[[driver.settings.faults]]\n'
+        'kind = "nan"\nchannel = "rear_lvdt"\nat_s = 0.0\n'
+    )
     assert main(["zero", "--config", str(cfg)]) == 2
     assert "rear_lvdt" in capsys.readouterr().err
 
@@ -123,20 +145,24 @@ def test_zero_refuses_a_dead_channel(tmp_path, capsys):
 def test_jog_and_home(tmp_path, capsys):
     cfg = _write(tmp_path)
     stroke = RigConfig().actuators[0].stroke_m
-    assert main(["jog", "middle", str(0.2 * stroke), "--dwell", "0.2", "--config", cfg,
-                 "--json"]) == 0
+    assert (
+        main(["jog", "middle", str(0.2 * stroke), "--dwell", "0.2", "--config", cfg, "--json"]) == 0
+    )
     res = json.loads(capsys.readouterr().out)
     assert not res["tripped"] and res["samples"] > 0
     assert main(["home", "--config", cfg]) == 0
     assert "at home" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize(("argv", "needle"), [
-    (["jog", "front", "0.01"], "front"),
-    (["jog", "middle", "5.0"], "stroke"),
-    (["jog", "middle", "nan"], "stroke"),
-    (["jog", "middle", "0.01", "--dwell", "-1"], "dwell"),
-])
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["jog", "front", "0.01"], "front"),
+        (["jog", "middle", "5.0"], "stroke"),
+        (["jog", "middle", "nan"], "stroke"),
+        (["jog", "middle", "0.01", "--dwell", "-1"], "dwell"),
+    ],
+)
 def test_jog_bad_input_exits_2(tmp_path, capsys, argv, needle):
     assert main([*argv, "--config", _write(tmp_path)]) == 2
     assert needle in capsys.readouterr().err

@@ -31,8 +31,14 @@ def _modules_after(argv: list[str]) -> set[str]:
         "    pass\n"
         "sys.stderr.write('\\n' + ' '.join(sorted(sys.modules)))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          cwd=ROOT, check=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        check=True,
+        timeout=120,
+    )
     return set(proc.stderr.rsplit("\n", 1)[-1].split())
 
 
@@ -59,8 +65,11 @@ def test_the_table_matches_what_the_modules_register():
     for c in COMMANDS:
         assert helps[c.name] == c.help, c.name
         # a command runs a function, or is a group of subcommands that each do
-        leaves = [q for q in _parsers(sub.choices[c.name])
-                  if not any(isinstance(a, argparse._SubParsersAction) for a in q._actions)]
+        leaves = [
+            q
+            for q in _parsers(sub.choices[c.name])
+            if not any(isinstance(a, argparse._SubParsersAction) for a in q._actions)
+        ]
         assert leaves and all(q.get_default("func") is not None for q in leaves), c.name
 
 
@@ -95,8 +104,11 @@ def broken_command(monkeypatch):
         return real(mod, *a, **k)
 
     monkeypatch.setattr(rigctl.cli.importlib, "import_module", fake_import)
-    monkeypatch.setattr(rigctl.cli, "COMMANDS", (
-        *COMMANDS, Command("broken", "_broken_for_test", "a command whose module fails")))
+    monkeypatch.setattr(
+        rigctl.cli,
+        "COMMANDS",
+        (*COMMANDS, Command("broken", "_broken_for_test", "a command whose module fails")),
+    )
     return name
 
 
@@ -129,18 +141,32 @@ def test_a_module_raising_at_import_is_reported(monkeypatch, capsys):
     monkeypatch.setattr(rigctl.cli.importlib, "import_module", fake_import)
     monkeypatch.setattr(rigctl.cli, "COMMANDS", (*COMMANDS, Command("raises", "_raises", "h")))
     assert main(["raises"]) == 1
-    assert ("rigctl.cli._raises failed to import: RuntimeError: config table is inconsistent"
-            in capsys.readouterr().err)
+    assert (
+        "rigctl.cli._raises failed to import: RuntimeError: config table is inconsistent"
+        in capsys.readouterr().err
+    )
 
 
 def test_python_dash_m_rigctl():
     from rigctl import __version__
 
-    proc = subprocess.run([sys.executable, "-m", "rigctl", "--version"], capture_output=True,
-                          text=True, cwd=ROOT, timeout=60, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "rigctl", "--version"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+        check=False,
+    )
     assert proc.returncode == 0 and proc.stdout.strip() == f"rigctl {__version__}"
-    proc = subprocess.run([sys.executable, "-m", "rigctl", "nonsense"], capture_output=True,
-                          text=True, cwd=ROOT, timeout=60, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "rigctl", "nonsense"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+        check=False,
+    )
     assert proc.returncode == 2 and "invalid choice: 'nonsense'" in proc.stderr
 
 
@@ -155,9 +181,15 @@ def test_info_lists_every_topic_and_its_channels(capsys):
     # The example holds /target and /drive (time histories) and /metadata.
     assert main(["info", str(EXAMPLE)]) == 0
     out = capsys.readouterr().out
-    for text in ("topic /target: time history", "topic /drive: time history",
-                 "topic /metadata: records", "middle_lvdt", "rear_lvdt", "middle_drive",
-                 "rear_drive"):
+    for text in (
+        "topic /target: time history",
+        "topic /drive: time history",
+        "topic /metadata: records",
+        "middle_lvdt",
+        "rear_lvdt",
+        "middle_drive",
+        "rear_drive",
+    ):
         assert text in out, text
     assert main(["info", str(EXAMPLE), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
@@ -181,19 +213,35 @@ def test_info_and_convert_name_the_cli_option(tmp_path, capsys):
     assert main(["convert", str(EXAMPLE), str(tmp_path / "x.csv"), "--topic", "/drive"]) == 0
 
 
-@pytest.mark.parametrize(("line", "expected"), [
-    ("rigctl it", "iterate"),
-    ("rigctl model tr", "transfer"),
-    ("rigctl info --to", "--topic"),
-])
+@pytest.mark.parametrize(
+    ("line", "expected"),
+    [
+        ("rigctl it", "iterate"),
+        ("rigctl model tr", "transfer"),
+        ("rigctl info --to", "--topic"),
+    ],
+)
 def test_shell_completion_with_argcomplete(tmp_path, line, expected):
     pytest.importorskip("argcomplete")
     import os
 
     out = tmp_path / "completions"
-    env = {**os.environ, "_ARGCOMPLETE": "1", "COMP_LINE": line, "COMP_POINT": str(len(line)),
-           "_ARGCOMPLETE_STDOUT_FILENAME": str(out), "_ARGCOMPLETE_IFS": "\n"}
-    proc = subprocess.run([sys.executable, "-m", "rigctl"], env=env, capture_output=True,
-                          text=True, cwd=ROOT, timeout=60, check=False)
+    env = {
+        **os.environ,
+        "_ARGCOMPLETE": "1",
+        "COMP_LINE": line,
+        "COMP_POINT": str(len(line)),
+        "_ARGCOMPLETE_STDOUT_FILENAME": str(out),
+        "_ARGCOMPLETE_IFS": "\n",
+    }
+    proc = subprocess.run(
+        [sys.executable, "-m", "rigctl"],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     assert out.read_text().split() == [expected]

@@ -22,9 +22,11 @@ PAVE = "belgian-pave-20kph-6ch.rsp"
 @pytest.fixture
 def csv_drive(tmp_path: Path) -> Path:
     t = np.arange(1000) / 500.0
-    th = TimeHistory(500.0, [Channel("middle_drive", "m", "setpoint"),
-                             Channel("rear_drive", "m", "setpoint")],
-                     np.column_stack([0.01 * np.sin(2 * np.pi * t), 0.005 * np.cos(2 * np.pi * t)]))
+    th = TimeHistory(
+        500.0,
+        [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")],
+        np.column_stack([0.01 * np.sin(2 * np.pi * t), 0.005 * np.cos(2 * np.pi * t)]),
+    )
     p = tmp_path / "drive.csv"
     write_time_history(p, th)
     return p
@@ -70,8 +72,10 @@ def test_convert_between_formats(csv_drive: Path, tmp_path: Path, ext: str, caps
         out = tmp_path / "copy.csv"
     assert main(["convert", str(csv_drive), str(out), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert result["format_out"] == {".rsp": "rpc3", ".drv": "rpc3", ".mcap": "mcap",
-                                    ".erd": "erd", ".csv": "csv"}[ext]
+    assert (
+        result["format_out"]
+        == {".rsp": "rpc3", ".drv": "rpc3", ".mcap": "mcap", ".erd": "erd", ".csv": "csv"}[ext]
+    )
     src, back = read_time_history(csv_drive), read_time_history(out)
     assert back.names == src.names
     errors = result["max_abs_error"]
@@ -85,8 +89,10 @@ def test_convert_between_formats(csv_drive: Path, tmp_path: Path, ext: str, caps
 
 def test_convert_float32_big_endian_and_back(csv_drive: Path, tmp_path: Path, capsys) -> None:
     drv = tmp_path / "d.drv"
-    assert main(["convert", str(csv_drive), str(drv), "--data-type", "float32",
-                 "--byteorder", "big"]) == 0
+    assert (
+        main(["convert", str(csv_drive), str(drv), "--data-type", "float32", "--byteorder", "big"])
+        == 0
+    )
     assert read_rpc3_header(drv)["FORMAT"] == "BINARY_IEEE_BIG_END"
     assert "max |error|" in capsys.readouterr().out
     back_csv = tmp_path / "back.csv"
@@ -111,16 +117,21 @@ def test_convert_real_rpc3_to_mcap(rpc3_dir: Path, tmp_path: Path) -> None:
         (["info", "{tmp}/bad.rsp"], "bad.rsp: not an RPC III file"),
         (["info", "{tmp}/bad.csv"], "line 3, column 'a': 'x' is not a number"),
         (["convert", "{tmp}/bad.csv", "{tmp}/o.rsp"], "bad.csv: line 3"),
-        (["convert", "{drive}", "{tmp}/o.csv", "--data-type", "int16"],
-         "--data-type and --byteorder apply to RPC III output only"),
-        (["convert", "{drive}", "{tmp}/o.rsp", "--out-topic", "/x"],
-         "--out-topic applies to MCAP output only"),
+        (
+            ["convert", "{drive}", "{tmp}/o.csv", "--data-type", "int16"],
+            "--data-type and --byteorder apply to RPC III output only",
+        ),
+        (
+            ["convert", "{drive}", "{tmp}/o.rsp", "--out-topic", "/x"],
+            "--out-topic applies to MCAP output only",
+        ),
         (["convert", "{drive}", "{drive}"], "output is the input file"),
         (["convert", "{drive}", "{tmp}/no/dir/o.rsp"], "cannot write"),
     ],
 )
-def test_bad_input_exits_2_with_message(csv_drive: Path, tmp_path: Path, argv, match,
-                                        capsys) -> None:
+def test_bad_input_exits_2_with_message(
+    csv_drive: Path, tmp_path: Path, argv, match, capsys
+) -> None:
     (tmp_path / "bad.rsp").write_bytes(b"\x89PNG\r\n" + bytes(600))
     (tmp_path / "bad.csv").write_text("time,a\ns,m\n0,x\n1,2\n")
     args = [a.format(tmp=tmp_path, drive=csv_drive) for a in argv]
@@ -135,12 +146,22 @@ def test_console_script(csv_drive: Path, tmp_path: Path) -> None:
     if exe is None:
         pytest.skip("the rigctl console script is not installed")
     out = tmp_path / "o.rsp"
-    proc = subprocess.run([exe, "convert", str(csv_drive), str(out), "--json"],
-                          check=False, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [exe, "convert", str(csv_drive), str(out), "--json"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["n_samples"] == 1000
-    proc = subprocess.run([exe, "info", str(tmp_path / "nothing.tim")],
-                          check=False, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [exe, "info", str(tmp_path / "nothing.tim")],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert "nothing.tim: file not found" in proc.stderr
     assert "Traceback" not in proc.stderr

@@ -21,8 +21,22 @@ def _no_env_config(monkeypatch):
 def test_identify_writes_the_frf_coherence_and_raw_data(tmp_path, capsys):
     out = tmp_path / "frf.mcap"
     png = tmp_path / "frf.png"
-    code = main(["identify", "-o", str(out), "--duration", "40", "--segment-s", "4",
-                 "--config", str(quick_rig_file(tmp_path)), "--plot", str(png), "--json"])
+    code = main(
+        [
+            "identify",
+            "-o",
+            str(out),
+            "--duration",
+            "40",
+            "--segment-s",
+            "4",
+            "--config",
+            str(quick_rig_file(tmp_path)),
+            "--plot",
+            str(png),
+            "--json",
+        ]
+    )
     s = json.loads(capsys.readouterr().out)
     assert code == 0
     assert set(list_topics(out)) == {"/frf", "/frf/arrays", "/settings", "/excitation", "/response"}
@@ -46,8 +60,9 @@ def test_identify_writes_the_frf_coherence_and_raw_data(tmp_path, capsys):
 
 def test_a_level_over_the_limits_is_refused_before_motion(tmp_path, capsys):
     out = tmp_path / "frf.mcap"
-    code = main(["identify", "-o", str(out), "--level-rms", "0.004", "--duration", "30",
-                 "--no-monitor"])
+    code = main(
+        ["identify", "-o", str(out), "--level-rms", "0.004", "--duration", "30", "--no-monitor"]
+    )
     err = capsys.readouterr().err
     assert code == 2
     assert "peak velocity" in err and "would fit" in err
@@ -56,11 +71,13 @@ def test_a_level_over_the_limits_is_refused_before_motion(tmp_path, capsys):
 
 @pytest.mark.parametrize(
     ("args", "match"),
-    [(["--band", "40,1"], "--band: need 0 < LO < HI"),
-     (["--band", "x"], "expected LO,HI"),
-     (["-o", "frf.csv"], "an FRF file is MCAP"),
-     (["--duration", "-1"], "--duration must be > 0"),
-     (["--duration", "10", "--segment-s", "8"], "at most half the excitation")],
+    [
+        (["--band", "40,1"], "--band: need 0 < LO < HI"),
+        (["--band", "x"], "expected LO,HI"),
+        (["-o", "frf.csv"], "an FRF file is MCAP"),
+        (["--duration", "-1"], "--duration must be > 0"),
+        (["--duration", "10", "--segment-s", "8"], "at most half the excitation"),
+    ],
 )
 def test_bad_options_exit_2(tmp_path, capsys, monkeypatch, args, match):
     monkeypatch.chdir(tmp_path)

@@ -42,16 +42,25 @@ def drive_mcap(tmp_path):
 
 def _tripping_rig(tmp_path: Path, at_s: float) -> Path:
     p = tmp_path / "trip-rig.toml"
-    p.write_text('[driver]\nname = "sim"\n[monitoring]\nenabled = false\n\n'
-                 + NAN_FAULT.format(at=at_s))
+    p.write_text(
+        '[driver]\nname = "sim"\n[monitoring]\nenabled = false\n\n' + NAN_FAULT.format(at=at_s)
+    )
     return p
 
 
-def test_play_writes_its_log_beside_the_recording_and_names_the_trip(drive_mcap, tmp_path,
-                                                                     capsys):
+def test_play_writes_its_log_beside_the_recording_and_names_the_trip(drive_mcap, tmp_path, capsys):
     out = tmp_path / "resp.mcap"
-    code = main(["play", str(drive_mcap), "--config", str(_tripping_rig(tmp_path, 1.2)),
-                 "-o", str(out), "--json"])
+    code = main(
+        [
+            "play",
+            str(drive_mcap),
+            "--config",
+            str(_tripping_rig(tmp_path, 1.2)),
+            "-o",
+            str(out),
+            "--json",
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 1
     trip = json.loads(captured.out)["trip"]
@@ -79,15 +88,41 @@ def test_a_play_without_output_writes_no_log(drive_mcap, tmp_path, capsys):
 
 def test_log_level_and_log_file_before_or_after_the_command(drive_mcap, tmp_path, capsys):
     f1 = tmp_path / "one.log"
-    assert main(["--log-level", "info", "--log-file", str(f1), "play", str(drive_mcap),
-                 "--no-monitor", "--json"]) == 0
+    assert (
+        main(
+            [
+                "--log-level",
+                "info",
+                "--log-file",
+                str(f1),
+                "play",
+                str(drive_mcap),
+                "--no-monitor",
+                "--json",
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     assert "rigctl: INFO: play: drive" in err
     text = f1.read_text()
     assert "rigctl.runtime.play: play: drive" in text and "played 500 samples" in text
     f2 = tmp_path / "two.log"
-    assert main(["play", str(drive_mcap), "--no-monitor", "--json", "--log-file", str(f2),
-                 "--log-level", "DEBUG"]) == 0
+    assert (
+        main(
+            [
+                "play",
+                str(drive_mcap),
+                "--no-monitor",
+                "--json",
+                "--log-file",
+                str(f2),
+                "--log-level",
+                "DEBUG",
+            ]
+        )
+        == 0
+    )
     assert "played 500 samples" in f2.read_text()
     # the default: warnings only; the file still gets info
     capsys.readouterr()
@@ -99,20 +134,27 @@ def test_log_level_and_log_file_before_or_after_the_command(drive_mcap, tmp_path
 
 def test_an_unwritable_log_file_exits_2_before_anything_moves(drive_mcap, tmp_path, capsys):
     out = tmp_path / "resp.mcap"
-    code = main(["--log-file", str(tmp_path / "no" / "dir.log"), "play", str(drive_mcap),
-                 "-o", str(out), "--no-monitor"])
+    code = main(
+        [
+            "--log-file",
+            str(tmp_path / "no" / "dir.log"),
+            "play",
+            str(drive_mcap),
+            "-o",
+            str(out),
+            "--no-monitor",
+        ]
+    )
     assert code == 2
     assert "--log-file" in capsys.readouterr().err and not out.exists()
-    code = main(["play", str(drive_mcap), "-o", str(tmp_path / "no" / "r.mcap"),
-                 "--no-monitor"])
+    code = main(["play", str(drive_mcap), "-o", str(tmp_path / "no" / "r.mcap"), "--no-monitor"])
     assert code == 2 and "r.log: cannot create the log" in capsys.readouterr().err
 
 
 def test_main_leaves_the_loggers_as_it_found_them(drive_mcap, capsys):
     loggers = [logging.getLogger(n) for n in ("rigctl", "drivers")]
     before = [(lg.level, list(lg.handlers)) for lg in loggers]
-    assert main(["--log-level", "debug", "play", str(drive_mcap), "--no-monitor",
-                 "--json"]) == 0
+    assert main(["--log-level", "debug", "play", str(drive_mcap), "--no-monitor", "--json"]) == 0
     assert main(["info", "nothing.csv"]) == 2
     assert [(lg.level, list(lg.handlers)) for lg in loggers] == before
 
@@ -125,8 +167,7 @@ def test_run_log_records_an_error_that_ends_the_run(tmp_path):
     text = path.read_text()
     assert "rigctl.some.module: started" in text
     assert "ERROR" in text and "stopped by RuntimeError: disk on fire" in text
-    assert not any(isinstance(h, logging.FileHandler)
-                   for h in logging.getLogger("rigctl").handlers)
+    assert not any(isinstance(h, logging.FileHandler) for h in logging.getLogger("rigctl").handlers)
 
 
 @pytest.fixture(scope="module")
@@ -134,13 +175,23 @@ def short_target(tmp_path_factory):
     return make_short_target(tmp_path_factory.mktemp("target") / "short.mcap")
 
 
-def test_the_session_log_holds_the_settings_notices_and_the_trip(tmp_path, capsys,
-                                                                 short_target):
+def test_the_session_log_holds_the_settings_notices_and_the_trip(tmp_path, capsys, short_target):
     # identification plays ~42 s of plant time; the NaN at 60 s trips iteration 1
     rig = quick_rig_file(tmp_path, NAN_FAULT.format(at=60.0))
     session = tmp_path / "s"
-    code = main(["iterate", str(short_target), "--session", str(session), "--config", str(rig),
-                 "--initial-drive", "frf", "--json"])
+    code = main(
+        [
+            "iterate",
+            str(short_target),
+            "--session",
+            str(session),
+            "--config",
+            str(rig),
+            "--initial-drive",
+            "frf",
+            "--json",
+        ]
+    )
     out = json.loads(capsys.readouterr().out)
     assert code == 1 and out["tripped"] and out["stopped"] == "tripped"
     log = (session / "session.log").read_text()
@@ -175,9 +226,13 @@ def _prints(path: Path) -> list[str]:
             if isinstance(f, ast.Name) and f.id == "print":
                 found.append(f"{path.relative_to(ROOT)}:{node.lineno}: print()")
             # sys.stdout.write / sys.stderr.write: printing by another name
-            if (isinstance(f, ast.Attribute) and isinstance(f.value, ast.Attribute)
-                    and isinstance(f.value.value, ast.Name) and f.value.value.id == "sys"
-                    and f.value.attr in ("stdout", "stderr")):
+            if (
+                isinstance(f, ast.Attribute)
+                and isinstance(f.value, ast.Attribute)
+                and isinstance(f.value.value, ast.Name)
+                and f.value.value.id == "sys"
+                and f.value.attr in ("stdout", "stderr")
+            ):
                 found.append(f"{path.relative_to(ROOT)}:{node.lineno}: sys.{f.value.attr}")
     return found
 
@@ -187,12 +242,12 @@ def test_library_code_does_not_print():
     files = [f for f in (ROOT / "rigctl").rglob("*.py") if cli not in f.parents]
     assert len(files) > 50
     found = [p for f in files for p in _prints(f)]
-    assert not found, "library code prints (log it, or return it to the CLI):\n" + "\n".join(
-        found)
+    assert not found, "library code prints (log it, or return it to the CLI):\n" + "\n".join(found)
 
 
 def test_the_print_check_sees_a_print(tmp_path, monkeypatch):
     f = ROOT / "rigctl" / "_probe_for_test.py"
-    monkeypatch.setattr(Path, "read_text", lambda self, *a, **k: (
-        "import sys\nprint('x')\nsys.stderr.write('y')\n"))
+    monkeypatch.setattr(
+        Path, "read_text", lambda self, *a, **k: "import sys\nprint('x')\nsys.stderr.write('y')\n"
+    )
     assert len(_prints(f)) == 2

@@ -65,8 +65,9 @@ def test_bad_key_prefix_in_the_config_exits_2(tmp_path, capsys):
 
 
 def test_nothing_to_connect_to_waits_and_ends_cleanly(capsys):
-    code = main(["monitor", "--json", "--connect", f"tcp/127.0.0.1:{free_port()}",
-                 "--duration", "0.5"])
+    code = main(
+        ["monitor", "--json", "--connect", f"tcp/127.0.0.1:{free_port()}", "--duration", "0.5"]
+    )
     out = capsys.readouterr()
     assert code == 0
     lines = [json.loads(x) for x in out.out.splitlines()]
@@ -78,8 +79,13 @@ def test_nothing_to_connect_to_waits_and_ends_cleanly(capsys):
 def _play_later(rig, monitor, delay_s=0.5, duration_s=1.0):
     def go():
         time.sleep(delay_s)
-        play_drive(rig, drive(duration_s), clock="virtual", consumers=monitor.consumers,
-                   handle_signals=False)
+        play_drive(
+            rig,
+            drive(duration_s),
+            clock="virtual",
+            consumers=monitor.consumers,
+            handle_signals=False,
+        )
 
     t = threading.Thread(target=go, daemon=True)
     t.start()
@@ -91,8 +97,18 @@ def test_json_lines_and_count(capsys):
     rig = RigConfig.model_validate({"monitoring": {"listen": [f"tcp/127.0.0.1:{port}"]}})
     with open_monitor(rig, activity="cli-test", required=True) as monitor:
         worker = _play_later(rig, monitor)
-        code = main(["monitor", "--json", "--connect", f"tcp/127.0.0.1:{port}", "--count", "10",
-                     "--duration", "30"])
+        code = main(
+            [
+                "monitor",
+                "--json",
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+                "--count",
+                "10",
+                "--duration",
+                "30",
+            ]
+        )
         worker.join(timeout=30)
     assert code == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
@@ -103,7 +119,9 @@ def test_json_lines_and_count(capsys):
     samples = [x for x in lines if x["kind"] == "samples"]
     assert [x["seq"] for x in samples] == list(range(10))
     assert set(samples[0]["last"]) == {c.name for c in rig.measured_channels()} | {
-        "middle_drive", "rear_drive"}
+        "middle_drive",
+        "rear_drive",
+    }
     assert samples[0]["latency_s"] >= 0
     assert any(x["kind"] == "state" and x["state"] == "running" for x in lines)
     assert any(x["kind"] == "event" and x["type"] == "state" for x in lines)
@@ -132,11 +150,13 @@ def test_play_publishes_unless_no_monitor(tmp_path, capsys):
     write_mcap(p, {"/drive": drive(0.3)})
     # a listening subscriber the rig connects to, so it sees the run from block 0
     sub_port = free_port()
-    cfg.write_text(f'[monitoring]\nlisten = ["tcp/127.0.0.1:{port}"]\n'
-                   f'connect = ["tcp/127.0.0.1:{sub_port}"]\n')
+    cfg.write_text(
+        f'[monitoring]\nlisten = ["tcp/127.0.0.1:{port}"]\nconnect = ["tcp/127.0.0.1:{sub_port}"]\n'
+    )
     client = MonitorClient(
         build_zenoh_config(mode="peer", listen=[f"tcp/127.0.0.1:{sub_port}"], connect=[]),
-        KeyExpressions("rigctl/sim-rig"))
+        KeyExpressions("rigctl/sim-rig"),
+    )
     try:
         assert main(["play", str(p), "--config", str(cfg), "--json"]) == 0
         got = []
@@ -165,8 +185,21 @@ def test_play_warns_and_still_runs_when_the_endpoint_is_taken(tmp_path, capsys):
 
 
 def test_rig_option_sets_the_prefix(capsys):
-    assert main(["monitor", "--json", "--rig", "bay-2", "--connect",
-                 f"tcp/127.0.0.1:{free_port()}", "--duration", "0.2"]) == 0
+    assert (
+        main(
+            [
+                "monitor",
+                "--json",
+                "--rig",
+                "bay-2",
+                "--connect",
+                f"tcp/127.0.0.1:{free_port()}",
+                "--duration",
+                "0.2",
+            ]
+        )
+        == 0
+    )
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     assert lines[-1]["prefix"] == "rigctl/bay-2"
 
@@ -176,20 +209,44 @@ def test_abort_option_reaches_the_supervisor_and_is_acknowledged(capsys):
     rig = RigConfig.model_validate({"monitoring": {"listen": [f"tcp/127.0.0.1:{port}"]}})
     sup = Supervisor(rig)
     with open_monitor(rig, required=True, supervisor=sup) as monitor:
-        code = main(["monitor", "--abort", "rear strap loose", "--sender", "dave@bay",
-                     "--connect", f"tcp/127.0.0.1:{port}", "--json"])
+        code = main(
+            [
+                "monitor",
+                "--abort",
+                "rear strap loose",
+                "--sender",
+                "dave@bay",
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+                "--json",
+            ]
+        )
         requests = list(monitor.abort_requests)
     assert code == 0
     out = json.loads(capsys.readouterr().out.splitlines()[-1])
-    assert out == {"kind": "abort", "acknowledged": True, "sender": "dave@bay",
-                   "run_active": False, "rig": "sim-rig"}
+    assert out == {
+        "kind": "abort",
+        "acknowledged": True,
+        "sender": "dave@bay",
+        "run_active": False,
+        "rig": "sim-rig",
+    }
     assert sup.abort_requested
     assert requests[0]["source"] == "zenoh" and requests[0]["sender_claim"] == "dave@bay"
     assert requests[0]["reason_claim"] == "rear strap loose"
 
 
 def test_abort_without_a_rig_fails(capsys):
-    code = main(["monitor", "--abort", "x", "--connect", f"tcp/127.0.0.1:{free_port()}",
-                 "--duration", "0.3"])
+    code = main(
+        [
+            "monitor",
+            "--abort",
+            "x",
+            "--connect",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--duration",
+            "0.3",
+        ]
+    )
     assert code == 1
     assert "abort NOT sent" in capsys.readouterr().err

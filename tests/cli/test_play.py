@@ -288,8 +288,14 @@ def test_progress_rms_is_the_last_second(rig_config):
     stream = io.StringIO()
     disp = ProgressDisplay(stream, interval_s=0.0)
     keep = Keep(capacity=10_000)
-    play_drive(rig_config, _drive(duration_s=2.0, amp=0.02), clock="virtual", progress=disp,
-               consumers=[keep], handle_signals=False)
+    play_drive(
+        rig_config,
+        _drive(duration_s=2.0, amp=0.02),
+        clock="virtual",
+        progress=disp,
+        consumers=[keep],
+        handle_signals=False,
+    )
     assert disp.lines > 10
     final = stream.getvalue().split("\r")[-1]
     assert final.startswith("ramp_out") and final.endswith("\n")
@@ -309,9 +315,20 @@ def test_ctrl_c_ramps_home_and_finishes_the_recording(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("RIGCTL_CONFIG", None)
     proc = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from rigctl.cli import main; sys.exit(main())",
-         "play", str(p), "-o", str(out), "--realtime", "--json"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        [
+            sys.executable,
+            "-c",
+            "import sys; from rigctl.cli import main; sys.exit(main())",
+            "play",
+            str(p),
+            "-o",
+            str(out),
+            "--realtime",
+            "--json",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
     )
     try:
         deadline = time.monotonic() + 60

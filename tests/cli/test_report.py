@@ -20,8 +20,9 @@ pytestmark = pytest.mark.timeout(300)
 def session(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("report")
     target = make_short_target(tmp / "short.mcap")
-    res = run_session(quick_rig(tmp), target, tmp / "session",
-                      play_options={"handle_signals": False})
+    res = run_session(
+        quick_rig(tmp), target, tmp / "session", play_options={"handle_signals": False}
+    )
     return res.session
 
 
@@ -29,9 +30,17 @@ def test_html_report_is_self_contained(session, tmp_path, capsys):
     out = tmp_path / "report.html"
     assert main(["report", str(session), "-o", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["figures"] == ["overlay", "error-history", "error-spectra", "drive", "frf",
-                                  "error-budget", "wheel-forces", "force-spectra",
-                                  "model-vs-iterated-drive"]
+    assert summary["figures"] == [
+        "overlay",
+        "error-history",
+        "error-spectra",
+        "drive",
+        "frf",
+        "error-budget",
+        "wheel-forces",
+        "force-spectra",
+        "model-vs-iterated-drive",
+    ]
     text = out.read_text()
     images = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
     assert len(images) == 9
@@ -48,21 +57,30 @@ def test_html_report_is_self_contained(session, tmp_path, capsys):
     # The budget's table: one row per channel, its full and in-band figures and parts.
     budget = json.loads((session / "budget.json").read_text())
     b = budget["channels"]["rear_lvdt"]
-    assert (f"<tr><td>rear_lvdt</td><td>{b['rms_error_full_pct']:.2f}</td>"
-            f"<td>{b['rms_error_pct']:.2f}</td>") in text
+    assert (
+        f"<tr><td>rear_lvdt</td><td>{b['rms_error_full_pct']:.2f}</td>"
+        f"<td>{b['rms_error_pct']:.2f}</td>"
+    ) in text
     assert "<th>repeatability</th>" in text and "<th>drive-limit clipping</th>" in text
     zero = json.loads((session / "session.json").read_text())["zero"]
-    assert f"<tr><td>middle_load</td><td>{zero['channels']['middle_load']['mean']:.6g}</td>" \
-        in text
+    assert f"<tr><td>middle_load</td><td>{zero['channels']['middle_load']['mean']:.6g}</td>" in text
 
 
 def test_png_directory_report(session, tmp_path, capsys):
     out = tmp_path / "figs"
     assert main(["report", str(session), "-o", f"{out}/"]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["drive.png", "error-budget.png", "error-history.png", "error-spectra.png",
-                     "force-spectra.png", "frf.png", "model-vs-iterated-drive.png", "overlay.png",
-                     "wheel-forces.png"]
+    assert names == [
+        "drive.png",
+        "error-budget.png",
+        "error-history.png",
+        "error-spectra.png",
+        "force-spectra.png",
+        "frf.png",
+        "model-vs-iterated-drive.png",
+        "overlay.png",
+        "wheel-forces.png",
+    ]
     assert "wrote" in capsys.readouterr().out
 
 
@@ -95,8 +113,7 @@ def test_report_has_the_best_iterations_wheel_force_measures(session, tmp_path, 
     ass = json.loads(capsys.readouterr().out)
     assert rep["road_friendliness"]["axles"] == ass["axles"]
     assert ass["static_load_source"] == "rest"  # the session stored the loads at rest
-    best = json.loads((session / f"iter-{rep['best_iteration']:03d}" / "metrics.json"
-                       ).read_text())
+    best = json.loads((session / f"iter-{rep['best_iteration']:03d}" / "metrics.json").read_text())
     for axle, m in ass["axles"].items():
         assert m["static_n"] == best["static_load_n"][axle]
     text = out.read_text()

@@ -46,11 +46,22 @@ def test_vehicle_files_hold_the_papers_tables(config_dir: Path) -> None:
     optimised = load_vehicle_config(config_dir / "vehicles" / "tanker-optimised.toml")
     for v in (modal, optimised):  # Table 1
         assert (v.mass_kg, v.wheelbase_m, v.alpha, v.beta, v.gamma) == (
-            19535.0, 5.06, 0.58, 0.173, 0.42)
+            19535.0,
+            5.06,
+            0.58,
+            0.173,
+            0.42,
+        )
     assert (modal.inertia_ratio, modal.stiffness_per_mass, modal.damping_lambda_s) == (
-        0.182, (39.95, 39.09, 39.09), 0.011)  # Table 2
-    assert (optimised.inertia_ratio, optimised.stiffness_per_mass,
-            optimised.damping_lambda_s) == (0.140, (44.32, 43.37, 43.37), 0.010)  # Table 3
+        0.182,
+        (39.95, 39.09, 39.09),
+        0.011,
+    )  # Table 2
+    assert (optimised.inertia_ratio, optimised.stiffness_per_mass, optimised.damping_lambda_s) == (
+        0.140,
+        (44.32, 43.37, 43.37),
+        0.010,
+    )  # Table 3
     assert optimised == VehicleConfig()  # the defaults are the optimised tanker
     assert modal.name == "tanker-modal"
 
@@ -78,14 +89,22 @@ def _write(tmp_path: Path, text: str, name: str = "rig.toml") -> Path:
         ("[safety]\ntracking_error_m = 0\n", ["safety.tracking_error_m", "greater than 0"]),
         ('[driver]\nname = ""\n', ["driver.name", "at least 1 character"]),
         ("[vehicle]\nalpha = 0.5\n", ["vehicle", "alpha + gamma must equal 1"]),
-        ("[iteration.identify]\nband_hz = [40.0, 1.0]\n",
-         ["iteration.identify.band_hz", "0 <= low < high", "[40.0, 1.0]"]),
+        (
+            "[iteration.identify]\nband_hz = [40.0, 1.0]\n",
+            ["iteration.identify.band_hz", "0 <= low < high", "[40.0, 1.0]"],
+        ),
         ("[safety]\nmotion_filter_hz = 0\n", ["safety.motion_filter_hz", "greater than 0"]),
-        ("[safety]\nmotion_filter_hz = 300\n",
-         ["safety.motion_filter_hz", "less than or equal to 200", "300"]),
-        ("sample_rate_hz = 200\n[safety]\nmotion_filter_hz = 120\n",
-         ["safety.motion_filter_hz (120 Hz) must be below the Nyquist frequency",
-          "sample_rate_hz (100 Hz)"]),
+        (
+            "[safety]\nmotion_filter_hz = 300\n",
+            ["safety.motion_filter_hz", "less than or equal to 200", "300"],
+        ),
+        (
+            "sample_rate_hz = 200\n[safety]\nmotion_filter_hz = 120\n",
+            [
+                "safety.motion_filter_hz (120 Hz) must be below the Nyquist frequency",
+                "sample_rate_hz (100 Hz)",
+            ],
+        ),
     ],
 )
 def test_invalid_file_names_file_field_and_value(tmp_path: Path, text: str, pieces) -> None:
@@ -118,7 +137,7 @@ def test_unreadable_files(tmp_path: Path) -> None:
         load_rig_config(_write(tmp_path, "name = \n"), env={})
     with pytest.raises(ConfigError, match="not a text file"):
         bad = tmp_path / "bin.toml"
-        bad.write_bytes(b"name = \"\xff\xfe\"\n")
+        bad.write_bytes(b'name = "\xff\xfe"\n')
         load_rig_config(bad, env={})
 
 
@@ -128,8 +147,11 @@ def test_unreadable_files(tmp_path: Path) -> None:
 def test_env_beats_file_and_cli_beats_env(tmp_path: Path) -> None:
     p = _write(tmp_path, "sample_rate_hz = 500.0\n[safety]\ntracking_error_m = 0.02\n")
     assert load_rig_config(p, env={}).sample_rate_hz == 500.0
-    env = {"RIGCTL_SAMPLE_RATE_HZ": "800", "RIGCTL_SAFETY__TRACKING_ERROR_M": "0.03",
-           "RIGCTL_MONITORING__ENABLED": "false"}
+    env = {
+        "RIGCTL_SAMPLE_RATE_HZ": "800",
+        "RIGCTL_SAFETY__TRACKING_ERROR_M": "0.03",
+        "RIGCTL_MONITORING__ENABLED": "false",
+    }
     cfg = load_rig_config(p, env=env)
     assert cfg.sample_rate_hz == 800.0
     assert cfg.safety.tracking_error_m == 0.03
@@ -145,8 +167,11 @@ def test_rigctl_config_names_the_file(tmp_path: Path) -> None:
 
 
 def test_bad_env_and_cli_values_name_their_source(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match=r"environment variable RIGCTL_SAMPLE_RATE_HZ: "
-                                          r"sample_rate_hz: .*'fast'"):
+    with pytest.raises(
+        ConfigError,
+        match=r"environment variable RIGCTL_SAMPLE_RATE_HZ: "
+        r"sample_rate_hz: .*'fast'",
+    ):
         load_rig_config(env={"RIGCTL_SAMPLE_RATE_HZ": "fast"})
     with pytest.raises(ConfigError, match=r"command-line option for safety\.stuck_samples"):
         load_rig_config(env={}, overrides={"safety.stuck_samples": 1})
@@ -192,8 +217,9 @@ def test_config_show_bad_set(capsys) -> None:
 def test_config_check(config_dir: Path, tmp_path: Path, capsys) -> None:
     assert main(["config", "check", str(config_dir / "rig.toml")]) == 0
     assert "valid rig configuration" in capsys.readouterr().out
-    assert main(["config", "check", str(config_dir / "vehicles" / "tanker-modal.toml"),
-                 "--json"]) == 0
+    assert (
+        main(["config", "check", str(config_dir / "vehicles" / "tanker-modal.toml"), "--json"]) == 0
+    )
     data = json.loads(capsys.readouterr().out)
     assert data["valid"] and data["kind"] == "vehicle" and data["inertia_ratio"] == 0.182
     bad = _write(tmp_path, "sample_rate_hz = -5\n")
@@ -210,9 +236,18 @@ def test_config_check(config_dir: Path, tmp_path: Path, capsys) -> None:
 def test_config_check_console_script_exits_2_without_traceback(tmp_path: Path) -> None:
     bad = _write(tmp_path, "[safety]\nstuck_samples = 1\n")
     proc = subprocess.run(
-        [sys.executable, "-c", "import sys; from rigctl.cli import main; sys.exit(main())",
-         "config", "check", str(bad)],
-        check=False, capture_output=True, text=True, timeout=60,
+        [
+            sys.executable,
+            "-c",
+            "import sys; from rigctl.cli import main; sys.exit(main())",
+            "config",
+            "check",
+            str(bad),
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr

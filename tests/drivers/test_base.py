@@ -196,8 +196,9 @@ def test_import_path_driver(rig_config, tmp_path, monkeypatch):
     )
     monkeypatch.syspath_prepend(str(tmp_path))
     cls = load_driver_class("thirdparty_rig:Rig")
-    rig = rig_config.model_copy(update={"driver": rig_config.driver.model_copy(
-        update={"name": "thirdparty_rig:Rig"})})
+    rig = rig_config.model_copy(
+        update={"driver": rig_config.driver.model_copy(update={"name": "thirdparty_rig:Rig"})}
+    )
     with create_driver(rig) as d:
         assert isinstance(d, cls)
         d.configure()
@@ -242,9 +243,13 @@ def test_capabilities_default_to_none_and_are_described(rig_config):
     assert RigDriver.capabilities == Capabilities()
     assert Capabilities().declared() == ()
     d = EchoDriver(rig_config)
-    assert d.capabilities.to_dict() == {"virtual_time": False, "rewind": False,
-                                        "hardware_timed": False, "state_snapshot": False,
-                                        "process_bound": False}
+    assert d.capabilities.to_dict() == {
+        "virtual_time": False,
+        "rewind": False,
+        "hardware_timed": False,
+        "state_snapshot": False,
+        "process_bound": False,
+    }
     assert d.describe()["capabilities"] == d.capabilities.to_dict()
     assert Capabilities(virtual_time=True, rewind=True).declared() == ("virtual_time", "rewind")
     with pytest.raises(TypeError, match=r"Capabilities\.rewind must be True or False, got 1"):
@@ -257,31 +262,58 @@ def test_optional_hooks_have_safe_defaults_that_name_the_capability(rig_config):
     d.activate()
     n = 3
     sp = np.zeros((n, 2))
-    assert d.exchange_block_speculative(sp, np.zeros((n, len(d.channels))), np.zeros(n),
-                                        np.zeros(n, dtype=np.int64)) is None
+    assert (
+        d.exchange_block_speculative(
+            sp, np.zeros((n, len(d.channels))), np.zeros(n), np.zeros(n, dtype=np.int64)
+        )
+        is None
+    )
     assert d.t == 0.0  # nothing exchanged
-    for call, cap in ((lambda: d.rewind(None), "rewind"),
-                      (d.snapshot_state, "state_snapshot"),
-                      (lambda: d.restore_state(b""), "state_snapshot")):
-        with pytest.raises(CapabilityError, match=rf"driver 'echo' cannot .*: it does not "
-                           rf"declare the '{cap}' capability"):
+    for call, cap in (
+        (lambda: d.rewind(None), "rewind"),
+        (d.snapshot_state, "state_snapshot"),
+        (lambda: d.restore_state(b""), "state_snapshot"),
+    ):
+        with pytest.raises(
+            CapabilityError,
+            match=rf"driver 'echo' cannot .*: it does not "
+            rf"declare the '{cap}' capability",
+        ):
             call()
     d.close()
 
 
 @pytest.mark.parametrize(
     ("caps", "methods", "match"),
-    [(Capabilities(rewind=True), {}, r"'rewind' capability but does not implement "
-      r"exchange_block_speculative\(\), rewind\(\)"),
-     (Capabilities(rewind=True), {"rewind": lambda self, s: None},
-      r"does not implement exchange_block_speculative\(\)$"),
-     (Capabilities(rewind=True), {"rewind": None, "exchange_block_speculative": None},
-      r"does not implement exchange_block_speculative\(\), rewind\(\)"),
-     (Capabilities(state_snapshot=True), {"snapshot_state": lambda self: b""},
-      r"'state_snapshot' capability but does not implement restore_state\(\)"),
-     (Capabilities(virtual_time=True, hardware_timed=True), {},
-      "declares both virtual_time .* and hardware_timed"),
-     ({"virtual_time": True}, {}, "capabilities must be a drivers.base.Capabilities, got dict")],
+    [
+        (
+            Capabilities(rewind=True),
+            {},
+            r"'rewind' capability but does not implement "
+            r"exchange_block_speculative\(\), rewind\(\)",
+        ),
+        (
+            Capabilities(rewind=True),
+            {"rewind": lambda self, s: None},
+            r"does not implement exchange_block_speculative\(\)$",
+        ),
+        (
+            Capabilities(rewind=True),
+            {"rewind": None, "exchange_block_speculative": None},
+            r"does not implement exchange_block_speculative\(\), rewind\(\)",
+        ),
+        (
+            Capabilities(state_snapshot=True),
+            {"snapshot_state": lambda self: b""},
+            r"'state_snapshot' capability but does not implement restore_state\(\)",
+        ),
+        (
+            Capabilities(virtual_time=True, hardware_timed=True),
+            {},
+            "declares both virtual_time .* and hardware_timed",
+        ),
+        ({"virtual_time": True}, {}, "capabilities must be a drivers.base.Capabilities, got dict"),
+    ],
 )
 def test_an_unsound_declaration_fails_when_the_class_is_defined(caps, methods, match):
     with pytest.raises(DriverError, match=rf"^driver 'Lab'\W.*{match}"):

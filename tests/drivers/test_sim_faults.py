@@ -177,8 +177,7 @@ def test_runaway_moves_the_post_past_its_limit_to_the_end_stop(rig):
 def test_runaway_at_a_given_velocity_for_a_while(rig):
     fs = rig.sample_rate_hz
     plant = SimulatedRig(rig, {"noise": False})
-    plant.inject_fault("runaway", "rear_actuator", at_s=0.05, duration_s=0.02,
-                       velocity_m_s=-0.8)
+    plant.inject_fault("runaway", "rear_actuator", at_s=0.05, duration_s=0.02, velocity_m_s=-0.8)
     values, *_ = run(plant, np.zeros((200, 2)))
     pos = values[:, col(rig, "rear_actuator")]
     np.testing.assert_allclose(np.diff(pos)[51:69] * fs, -0.8, atol=0.3 / 2**16 * fs)
@@ -221,11 +220,14 @@ def test_out_of_range_needs_a_range(rig):
 
 
 def test_new_faults_from_settings(rig):
-    settings = {"noise": False, "faults": [
-        {"kind": "runaway", "channel": "middle", "at_s": 0.02, "velocity_m_s": 1.2},
-        {"kind": "out_of_range", "channel": "rear_accel", "at_s": 0.01, "value": 501.0},
-        {"kind": "stale", "at_s": 0.03},
-    ]}
+    settings = {
+        "noise": False,
+        "faults": [
+            {"kind": "runaway", "channel": "middle", "at_s": 0.02, "velocity_m_s": 1.2},
+            {"kind": "out_of_range", "channel": "rear_accel", "at_s": 0.01, "value": 501.0},
+            {"kind": "stale", "at_s": 0.03},
+        ],
+    }
     plant = SimulatedRig(rig, settings)
     values, times, status, _ = run(plant, np.zeros((40, 2)))
     pos = values[:, col(rig, "middle_actuator")]
@@ -270,8 +272,12 @@ def test_clear_faults_recovers(rig):
         ("runaway", "middle_lvdt", {}, "names 'middle_lvdt', which is no actuator"),
         ("stale", "rear_load", {}, "fault 'stale' affects the whole rig"),
         ("stale", None, {"value": 1.0}, "fault 'stale' takes no parameter value"),
-        ("out_of_range", "middle_load", {"value": 1e5},
-         r"value 100000 is inside the range \[-500000, 500000\] of channel 'middle_load'"),
+        (
+            "out_of_range",
+            "middle_load",
+            {"value": 1e5},
+            r"value 100000 is inside the range \[-500000, 500000\] of channel 'middle_load'",
+        ),
         ("out_of_range", "middle_load", {"value": float("nan")}, "value must be a finite reading"),
     ],
 )

@@ -24,8 +24,9 @@ def test_suspension_deviation_values():
     # rebound 4/3 c, compression 2/3 c: the same mean as the linear damper
     assert suspension_tension_deviation(0.0, 0.1, k, c, s) == pytest.approx(100.0 / 3)
     assert suspension_tension_deviation(0.0, -0.1, k, c, s) == pytest.approx(100.0 / 3)
-    f = SuspensionSettings(progression=0.0, rebound_ratio=1.0, friction_n=2000.0,
-                           friction_velocity_m_s=0.01)
+    f = SuspensionSettings(
+        progression=0.0, rebound_ratio=1.0, friction_n=2000.0, friction_velocity_m_s=0.01
+    )
     assert suspension_tension_deviation(0.0, 1.0, k, c, f) == pytest.approx(2000.0)
     assert suspension_tension_deviation(0.0, -0.01, k, c, f) == pytest.approx(-2000 * math.tanh(1))
 
@@ -72,8 +73,9 @@ def test_settings_example_in_the_docs_is_valid():
 
     block = module.__doc__.split("::", 1)[1].splitlines()
     # the literal block: its indented lines, up to the first paragraph after it
-    end = next((i for i, line in enumerate(block) if line and not line.startswith("    ")),
-               len(block))
+    end = next(
+        (i for i, line in enumerate(block) if line and not line.startswith("    ")), len(block)
+    )
     toml = "\n".join(line[4:] for line in block[:end])
     settings = parse_settings(tomllib.loads(toml)["driver"]["settings"])
     assert settings.faults[0].kind == "dropout"

@@ -99,8 +99,9 @@ def analytic_response(v, loop_gain, act, f_hz, fs):
                 # the load cell under the platen also accelerates the platen, with
                 # the post's mean acceleration over the sample just ended
                 mean = (1 - np.exp(-sn / fs)) * fs / sn
-                out[f"{axle}_load"][j, n] = ((kt[jj] + sn * ct[jj]) * (a - x[2 + jj])
-                                             + act.platen_masses_kg[jj] * sn**2 * mean * a)
+                out[f"{axle}_load"][j, n] = (kt[jj] + sn * ct[jj]) * (
+                    a - x[2 + jj]
+                ) + act.platen_masses_kg[jj] * sn**2 * mean * a
                 out[f"{axle}_accel"][j, n] = sn**2 * x[2 + jj]
     return out
 
@@ -316,11 +317,12 @@ def test_stable_and_consistent_across_loop_rates(rig):
 
 def with_tyre_channels(rig):
     """The rig with a true tyre-force channel per post, and their settings."""
-    extra = [ChannelConfig(name=f"{axle}_tyre", unit="N", kind="load", range=(-5e5, 5e5))
-             for axle in ("middle", "rear")]
+    extra = [
+        ChannelConfig(name=f"{axle}_tyre", unit="N", kind="load", range=(-5e5, 5e5))
+        for axle in ("middle", "rear")
+    ]
     rig = rig.model_copy(update={"channels": [*rig.channels, *extra]})
-    return rig, {"middle_tyre": {"measures": "tyre_force"},
-                 "rear_tyre": {"measures": "tyre_force"}}
+    return rig, {"middle_tyre": {"measures": "tyre_force"}, "rear_tyre": {"measures": "tyre_force"}}
 
 
 def test_tyre_cannot_pull(rig):
@@ -397,8 +399,10 @@ def test_inner_loop_matches_the_reference_nonlinearities(rig):
     from drivers.sim.actuator import load_flow_factor
     from drivers.sim.suspension import GRAVITY_M_S2, suspension_tension_deviation
 
-    settings = {**QUIET, "suspension": {"friction_n": 1500.0, "rebound_ratio": 2.5,
-                                        "progression": 2.0}}
+    settings = {
+        **QUIET,
+        "suspension": {"friction_n": 1500.0, "rebound_ratio": 2.5, "progression": 2.0},
+    }
     plant = SimulatedRig(rig, settings)
     n = 3000
     h = 1.0 / rig.sample_rate_hz
@@ -411,8 +415,9 @@ def test_inner_loop_matches_the_reference_nonlinearities(rig):
     lev = tp.lever
     d = np.column_stack([x + lev[0] * p, x + lev[1] * p - w2, x + lev[2] * p - w3])
     dd = np.column_stack([xd + lev[0] * pd, xd + lev[1] * pd - w2d, xd + lev[2] * pd - w3d])
-    expected = suspension_tension_deviation(d + 0.5 * h * dd, dd, tp.spring_n_m,
-                                            tp.damper_n_s_m, plant.settings.suspension)
+    expected = suspension_tension_deviation(
+        d + 0.5 * h * dd, dd, tp.spring_n_m, tp.damper_n_s_m, plant.settings.suspension
+    )
     np.testing.assert_allclose(u[1:, 2:5], expected[1:], rtol=1e-9, atol=1e-6)
     # post velocity: valve flow times the load-flow factor at the wheel force
     # (with the previous step's correction in the tyre damper) plus the platen's
@@ -421,8 +426,11 @@ def test_inner_loop_matches_the_reference_nonlinearities(rig):
     platen = plant.settings.actuator.platen_masses_kg
     for j, (a, w, wd, q, g) in enumerate(((a2, w2, w2d, q2, g2), (a3, w3, w3d, q3, g3))):
         dv_prev = u[:-1, 7 + j]
-        wheel = (tp.static_tyre_n[j] + tp.tyre_n_m[j] * (a[1:] - w[1:])
-                 + tp.tyre_n_s_m[j] * (q[1:] + dv_prev - wd[1:]))
+        wheel = (
+            tp.static_tyre_n[j]
+            + tp.tyre_n_m[j] * (a[1:] - w[1:])
+            + tp.tyre_n_s_m[j] * (q[1:] + dv_prev - wd[1:])
+        )
         piston = np.maximum(wheel, 0.0) + platen[j] * (GRAVITY_M_S2 + g[1:])
         static = tp.static_tyre_n[j] + platen[j] * GRAVITY_M_S2
         v = q[1:] * load_flow_factor(q[1:], piston, cap, static, cap)

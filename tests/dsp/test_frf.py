@@ -277,7 +277,9 @@ def test_responses_compose_line_by_line_with_matmul():
     np.testing.assert_allclose(
         apply_lines(want, x), np.stack([want[:, :, k] @ x[k] for k in range(f.size)]), rtol=1e-13
     )
-    first = FrequencyResponse(f, b, np.full((2, f.size), 0.9), ["d1", "d2", "d3", "d4"], ["m1", "m2"])
+    first = FrequencyResponse(
+        f, b, np.full((2, f.size), 0.9), ["d1", "d2", "d3", "d4"], ["m1", "m2"]
+    )
     second = FrequencyResponse(f, a, np.full((3, f.size), 0.5), ["m1", "m2"], ["y1", "y2", "y3"])
     chain = second @ first
     assert chain.input_names == ("d1", "d2", "d3", "d4")
@@ -286,7 +288,8 @@ def test_responses_compose_line_by_line_with_matmul():
     np.testing.assert_allclose(chain.coherence, 0.45)
     with pytest.raises(InputError, match="are not the outputs"):
         first @ second
-    shifted = FrequencyResponse(f + 0.1, b, np.full((2, f.size), 0.9), first.input_names,
-                                first.output_names)
+    shifted = FrequencyResponse(
+        f + 0.1, b, np.full((2, f.size), 0.9), first.input_names, first.output_names
+    )
     with pytest.raises(InputError, match="different frequency lines"):
         second @ shifted

@@ -110,16 +110,20 @@ def test_band_split_puts_each_tone_in_its_part_and_the_parts_add_up():
     # Whole cycles of 0.1, 5 and 60 Hz in a 20 s record: each tone's power
     # (amplitude^2 / 2) lands in one part, exactly.
     t = np.arange(round(20 * FS)) / FS
-    x = (3.0 * np.sin(2 * np.pi * 0.1 * t) + 2.0 * np.sin(2 * np.pi * 5.0 * t)
-         + 1.0 * np.cos(2 * np.pi * 60.0 * t))
+    x = (
+        3.0 * np.sin(2 * np.pi * 0.1 * t)
+        + 2.0 * np.sin(2 * np.pi * 5.0 * t)
+        + 1.0 * np.cos(2 * np.pi * 60.0 * t)
+    )
     below, inside, above = band_split(x, FS, (0.3, 40.0))
     np.testing.assert_allclose([below[0], inside[0], above[0]], [4.5, 2.0, 0.5], rtol=1e-9)
     # Parseval: any signal's parts add up to its variance (odd length: no Nyquist line).
     noise = np.random.default_rng(4).standard_normal((1001, 3)) + 7.0
     parts = band_split(noise, FS, (1.0, 30.0))
     np.testing.assert_allclose(sum(parts), noise.var(axis=0), rtol=1e-12)
-    np.testing.assert_allclose(sum(band_split(noise[:1000], FS, (1.0, 30.0))),
-                               noise[:1000].var(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(
+        sum(band_split(noise[:1000], FS, (1.0, 30.0))), noise[:1000].var(axis=0), rtol=1e-12
+    )
 
 
 def test_band_pass_is_zero_phase_and_keeps_only_the_band():

@@ -150,5 +150,3 @@ def test_band_gains_blend_smoothly_into_the_default():
     assert np.max(np.abs(np.diff(g))) < bound
     with pytest.raises(InputError, match="a gain band is"):
         band_gains(f, [(1.0, 2.0)])
-
-

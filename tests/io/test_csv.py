@@ -41,8 +41,10 @@ def test_round_trip_is_exact(tmp_path: Path, rate: float) -> None:
     rng = np.random.default_rng(1)
     th = TimeHistory(
         rate,
-        [Channel("middle_lvdt", "m", "lvdt", "middle deflection, at the axle"),
-         Channel("rear_drive", "m", "setpoint")],
+        [
+            Channel("middle_lvdt", "m", "lvdt", "middle deflection, at the axle"),
+            Channel("rear_drive", "m", "setpoint"),
+        ],
         rng.normal(size=(1234, 2)) * [1e-3, 1e5],
         start_time=-0.25,
     )

@@ -16,8 +16,11 @@ from rigctl.signals import Channel, TimeHistory
 def drive() -> TimeHistory:
     t = np.arange(2000) / 1000.0
     x = np.column_stack([0.01 * np.sin(2 * np.pi * 1.7 * t), 0.008 * np.sin(2 * np.pi * 2.1 * t)])
-    return TimeHistory(1000.0, [Channel("middle_drive", "m", "setpoint"),
-                                Channel("rear_drive", "m", "setpoint")], x)
+    return TimeHistory(
+        1000.0,
+        [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")],
+        x,
+    )
 
 
 @pytest.mark.parametrize("ext", [".csv", ".mcap", ".rsp", ".drv", ".tim", ".erd", ".CSV"])
@@ -52,9 +55,11 @@ def test_mcap_topic(tmp_path: Path, drive: TimeHistory) -> None:
 
 
 def test_unknown_extension_lists_known_ones(tmp_path: Path, drive: TimeHistory) -> None:
-    for call in (lambda: read_time_history(tmp_path / "x.mat"),
-                 lambda: write_time_history(tmp_path / "x.mat", drive),
-                 lambda: read_time_history(tmp_path / "noext")):
+    for call in (
+        lambda: read_time_history(tmp_path / "x.mat"),
+        lambda: write_time_history(tmp_path / "x.mat", drive),
+        lambda: read_time_history(tmp_path / "noext"),
+    ):
         with pytest.raises(FormatError, match="unknown file extension") as info:
             call()
         for ext in EXTENSIONS:
@@ -73,8 +78,12 @@ def test_road_profile_stays_a_profile(tmp_path: Path, ext: str) -> None:
     if ext == ".mcap":
         pytest.importorskip("rigctl.io.mcap")
     rng = np.random.default_rng(2)
-    profile = TimeHistory(1 / 0.05, [Channel("left", "m", "road"), Channel("right", "m", "road")],
-                          rng.normal(size=(400, 2)) * 0.01, {"axis": "distance", "x_unit": "m"})
+    profile = TimeHistory(
+        1 / 0.05,
+        [Channel("left", "m", "road"), Channel("right", "m", "road")],
+        rng.normal(size=(400, 2)) * 0.01,
+        {"axis": "distance", "x_unit": "m"},
+    )
     path = tmp_path / f"road{ext}"
     write_time_history(path, profile)
     back = read_time_history(path)

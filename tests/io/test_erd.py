@@ -40,8 +40,9 @@ def test_profile_reads_as_spatial_history_in_metres(tmp_path: Path) -> None:
     assert th.names == ("left", "right")
     assert [c.kind for c in th.channels] == ["road", "road"]
     assert [c.unit for c in th.channels] == ["m", "m"]
-    np.testing.assert_allclose(th.samples, [[1.5e-3, -2e-3], [2.5e-3, -1e-3], [3.5e-3, 0],
-                                            [4.5e-3, 1e-3]], rtol=1e-15)
+    np.testing.assert_allclose(
+        th.samples, [[1.5e-3, -2e-3], [2.5e-3, -1e-3], [3.5e-3, 0], [4.5e-3, 1e-3]], rtol=1e-15
+    )
     assert th.duration == 1.0  # metres of road
     assert th.metadata["title"] == "I-94 westbound"
     assert th.metadata["erd"]["keywords"]["DATE"] == "2024-05-01"
@@ -88,8 +89,12 @@ def test_profile_round_trip_is_exact(tmp_path: Path, rate: float) -> None:
 
 
 def test_standard_columns_when_names_fit(tmp_path: Path) -> None:
-    th = TimeHistory(4.0, [Channel("left", "m", "road"), Channel("right", "m", "road")],
-                     np.zeros((3, 2)), {"axis": "distance"})
+    th = TimeHistory(
+        4.0,
+        [Channel("left", "m", "road"), Channel("right", "m", "road")],
+        np.zeros((3, 2)),
+        {"axis": "distance"},
+    )
     write_erd(tmp_path / "c.erd", th)
     lines = (tmp_path / "c.erd").read_text().splitlines()
     assert lines[0] == "ERDFILEV2.00"
@@ -114,8 +119,10 @@ def test_standard_columns_when_names_fit(tmp_path: Path) -> None:
         ("ERDFILEV2.00\n1,2,1,1,0,-1\nEND\n1\n2\n", "sample interval.*must be > 0"),
         ("ERDFILEV2.00\n1,2,1,1,0,1\n1\n2\n", "no END line"),
         ("ERDFILEV2.00\n1,2,1,1,0,1\nXUNITS  furlong\nEND\n1\n2\n", "XUNITS 'furlong'"),
-        ("ERDFILEV2.00\n1,3,1,1,0,1\nEND\n1\n2\n", "3 samples x 1 channels = 3 values, the data "
-                                                   "have 2"),
+        (
+            "ERDFILEV2.00\n1,3,1,1,0,1\nEND\n1\n2\n",
+            "3 samples x 1 channels = 3 values, the data have 2",
+        ),
         ("ERDFILEV2.00\n1,2,1,1,0,1\nEND\n1\nzz\n", "data value 'zz' is not a number"),
         ("ERDFILEV2.00\n1,2,1,1,0,1\nEND\n1\nnan\n", "sample 1: value nan is not finite"),
     ],

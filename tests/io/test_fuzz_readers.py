@@ -21,22 +21,48 @@ from rigctl.io.erd import read_erd, write_erd
 from rigctl.io.rpc3 import read_rpc3, write_rpc3
 from rigctl.signals import Channel, TimeHistory
 
-FUZZ = settings(max_examples=150, deadline=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 
 # Values a header or a cell might be corrupted to: numbers out of range,
 # non-numbers, non-finite, empty, huge.
-NASTY = st.sampled_from([
-    "", "0", "-1", "1", "2", "7", "1e9", "99999999999999999999", "nan", "inf", "-inf",
-    "abc", "1.5", "-0", "0x10", "  ", "BINARY_IEEE_BIG_END", "ASCII", "FLOATING_POINT",
-    "SHORT_INTEGER", "1e-320", "1e308", "\u00e9", ",", "END",
-]) | st.text(max_size=12)
+NASTY = st.sampled_from(
+    [
+        "",
+        "0",
+        "-1",
+        "1",
+        "2",
+        "7",
+        "1e9",
+        "99999999999999999999",
+        "nan",
+        "inf",
+        "-inf",
+        "abc",
+        "1.5",
+        "-0",
+        "0x10",
+        "  ",
+        "BINARY_IEEE_BIG_END",
+        "ASCII",
+        "FLOATING_POINT",
+        "SHORT_INTEGER",
+        "1e-320",
+        "1e308",
+        "\u00e9",
+        ",",
+        "END",
+    ]
+) | st.text(max_size=12)
 
 
 def _history(n: int = 300) -> TimeHistory:
     rng = np.random.default_rng(5)
     return TimeHistory(
-        200.0, [Channel("middle_lvdt", "m", "lvdt", "d"), Channel("rear_load", "N", "load")],
+        200.0,
+        [Channel("middle_lvdt", "m", "lvdt", "d"), Channel("rear_load", "N", "load")],
         rng.normal(size=(n, 2)) * [0.01, 1e4],
         {"axis": "distance"},
     )
@@ -72,8 +98,10 @@ def rpc_bytes(request, tmp_path: Path) -> bytes:
 
 
 @FUZZ
-@given(cut=st.none() | st.integers(0, 10**6),
-       flips=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), max_size=8))
+@given(
+    cut=st.none() | st.integers(0, 10**6),
+    flips=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), max_size=8),
+)
 def test_rpc3_truncation_and_byte_flips(tmp_path: Path, rpc_bytes: bytes, cut, flips) -> None:
     p = tmp_path / "f.rsp"
     p.write_bytes(_corrupt_bytes(rpc_bytes, cut, flips))
@@ -85,7 +113,7 @@ def test_rpc3_truncation_and_byte_flips(tmp_path: Path, rpc_bytes: bytes, cut, f
 def test_rpc3_header_value_edits(tmp_path: Path, rpc_bytes: bytes, record: int, value) -> None:
     b = bytearray(rpc_bytes)
     raw = value.encode("utf-8")[:96]
-    b[record * 128 + 32:record * 128 + 128] = raw.ljust(96, b"\0")
+    b[record * 128 + 32 : record * 128 + 128] = raw.ljust(96, b"\0")
     p = tmp_path / "h.rsp"
     p.write_bytes(bytes(b))
     _check(read_rpc3, p)
@@ -118,8 +146,9 @@ def _text_file(tmp_path: Path, kind: str) -> str:
     return p.read_text()
 
 
-LINE_EDIT = st.tuples(st.sampled_from(["delete", "duplicate", "replace", "cell"]),
-                      st.integers(0, 100), NASTY)
+LINE_EDIT = st.tuples(
+    st.sampled_from(["delete", "duplicate", "replace", "cell"]), st.integers(0, 100), NASTY
+)
 
 
 def _edit_lines(text: str, edits, cut) -> str:
@@ -155,8 +184,9 @@ def test_text_line_edits(tmp_path: Path, kind: str, edits, cut) -> None:
 
 @pytest.mark.parametrize("kind", ["csv", "erd"])
 @FUZZ
-@given(flips=st.lists(st.tuples(st.integers(0, 10**5), st.integers(0, 255)), min_size=1,
-                      max_size=6))
+@given(
+    flips=st.lists(st.tuples(st.integers(0, 10**5), st.integers(0, 255)), min_size=1, max_size=6)
+)
 def test_text_byte_flips(tmp_path: Path, kind: str, flips) -> None:
     raw = _text_file(tmp_path, kind).encode()
     p = tmp_path / f"b.{kind}"

@@ -25,6 +25,7 @@ TEST1 = "test1-5ch-250hz.rsp"
 
 # --------------------------------------------------------------------------- builder
 
+
 def header_bytes(records: list[tuple[str, str]], *, n_blocks: int | None = None) -> bytes:
     """Header blocks for ``records`` with FORMAT/NUM_HEADER_BLOCKS/NUM_PARAMS
     given explicitly by the caller as the first three records (values ``None``
@@ -40,8 +41,8 @@ def header_bytes(records: list[tuple[str, str]], *, n_blocks: int | None = None)
     out = bytearray(blocks * 512)
     for i, (key, value) in enumerate(recs):
         kb, vb = key.encode(), value.encode()
-        out[i * 128:i * 128 + len(kb)] = kb
-        out[i * 128 + 32:i * 128 + 32 + len(vb)] = vb
+        out[i * 128 : i * 128 + len(kb)] = kb
+        out[i * 128 + 32 : i * 128 + 32 + len(vb)] = vb
     return bytes(out)
 
 
@@ -91,7 +92,7 @@ def build_rpc3(
     body = bytearray()
     for g in range(n_groups):
         for c in range(n_ch):
-            seg = padded[g * pts_per_group:(g + 1) * pts_per_group, c]
+            seg = padded[g * pts_per_group : (g + 1) * pts_per_group, c]
             body += seg.astype(dtype).tobytes()
     path.write_bytes(header_bytes(records) + bytes(body))
     return path
@@ -135,8 +136,13 @@ def test_real_file_reproduces_ncode_statistics(rpc3_dir: Path, name: str) -> Non
         s = float(header[f"SCALE.CHAN_{i}"])
         printed_scale = 32768 * _print_precision(header[f"SCALE.CHAN_{i}"])
         want = _ncode_stats(header, i)
-        tol = {"max": s, "min": s, "mean": s / 2 + s / n,
-               "std": s / 2 + s / np.sqrt(n), "rms": s / 2 + s / np.sqrt(n)}
+        tol = {
+            "max": s,
+            "min": s,
+            "mean": s / 2 + s / n,
+            "std": s / 2 + s / np.sqrt(n),
+            "rms": s / 2 + s / np.sqrt(n),
+        }
         for key, expected in want.items():
             bound = tol[key] + 5e-8 * abs(expected) + printed_scale
             got = stats[ch.name][key]
@@ -202,8 +208,15 @@ def test_real_file_rewritten_keeps_samples_and_header_keys(rpc3_dir: Path, tmp_p
 def test_hand_built_int16_file_partial_last_group(tmp_path: Path, fmt: str) -> None:
     counts = np.arange(-30, 30, dtype=float).reshape(20, 3) * 100  # 20 samples, 3 channels
     scales = [0.5, 2.0, 1e-3]
-    path = build_rpc3(tmp_path / "a.rsp", counts, pts_per_frame=4, pts_per_group=8,
-                      scales=scales, fmt=fmt, pad_value=12345)
+    path = build_rpc3(
+        tmp_path / "a.rsp",
+        counts,
+        pts_per_frame=4,
+        pts_per_group=8,
+        scales=scales,
+        fmt=fmt,
+        pad_value=12345,
+    )
     th = read_rpc3(path)
     # 5 frames of 4 = 20 samples in 3 groups of 8: the padding (12345) is gone.
     assert th.samples.shape == (20, 3)
@@ -214,24 +227,30 @@ def test_hand_built_int16_file_partial_last_group(tmp_path: Path, fmt: str) -> N
 
 def test_hand_built_float32_file_big_endian(tmp_path: Path) -> None:
     x = np.linspace(-1.5, 2.5, 24).reshape(12, 2)
-    path = build_rpc3(tmp_path / "f.rsp", x, pts_per_frame=3, pts_per_group=6, float32=True,
-                      fmt="BINARY_IEEE_BIG_END")
+    path = build_rpc3(
+        tmp_path / "f.rsp",
+        x,
+        pts_per_frame=3,
+        pts_per_group=6,
+        float32=True,
+        fmt="BINARY_IEEE_BIG_END",
+    )
     th = read_rpc3(path)
     np.testing.assert_array_equal(th.samples, x.astype(np.float32).astype(np.float64))
 
 
 def test_data_type_absent_means_short_integer(tmp_path: Path) -> None:
     counts = np.array([[1.0], [-2.0], [3.0], [-4.0]])
-    path = build_rpc3(tmp_path / "d.rsp", counts, pts_per_frame=2, pts_per_group=2,
-                      scales=[0.25])
+    path = build_rpc3(tmp_path / "d.rsp", counts, pts_per_frame=2, pts_per_group=2, scales=[0.25])
     assert "DATA_TYPE" not in read_rpc3_header(path)
     np.testing.assert_array_equal(read_rpc3(path).samples, counts * 0.25)
 
 
 def test_blank_or_repeated_descriptions_get_unique_names(tmp_path: Path) -> None:
     counts = np.zeros((2, 3))
-    path = build_rpc3(tmp_path / "n.rsp", counts, pts_per_frame=2, pts_per_group=2,
-                      scales=[1.0, 1.0, 1.0])
+    path = build_rpc3(
+        tmp_path / "n.rsp", counts, pts_per_frame=2, pts_per_group=2, scales=[1.0, 1.0, 1.0]
+    )
     # rename ch2 -> ch1 (a repeat) and blank ch3, in place
     raw = path.read_bytes().replace(b"ch2\0", b"ch1\0").replace(b"ch3\0", b"\0\0\0\0")
     path.write_bytes(raw)
@@ -243,11 +262,15 @@ def test_blank_or_repeated_descriptions_get_unique_names(tmp_path: Path) -> None
 
 def _history(n: int, n_ch: int = 3, rate: float = 512.0, seed: int = 0) -> TimeHistory:
     rng = np.random.default_rng(seed)
-    x = rng.normal(size=(n, n_ch)) * np.array([0.01, 2e4, 3.0])[:n_ch] + np.array(
-        [0.0, 5e4, -1.0])[:n_ch]
-    chans = [Channel("middle_lvdt", "m", "lvdt", "middle suspension deflection"),
-             Channel("middle_load", "N", "load", ""),
-             Channel("middle_accel", "m/s^2", "accel", "axle")][:n_ch]
+    x = (
+        rng.normal(size=(n, n_ch)) * np.array([0.01, 2e4, 3.0])[:n_ch]
+        + np.array([0.0, 5e4, -1.0])[:n_ch]
+    )
+    chans = [
+        Channel("middle_lvdt", "m", "lvdt", "middle suspension deflection"),
+        Channel("middle_load", "N", "load", ""),
+        Channel("middle_accel", "m/s^2", "accel", "axle"),
+    ][:n_ch]
     return TimeHistory(rate, chans, x)
 
 
@@ -267,8 +290,9 @@ def test_int16_round_trip_within_half_a_count(tmp_path: Path, byteorder: str, n:
         # max |x| maps to INT_FULL_SCALE
         assert scale == pytest.approx(np.abs(th[name]).max() / DEFAULT_INT_FULL_SCALE, rel=1e-15)
         assert np.abs(back[name] - th[name]).max() <= scale / 2
-    assert header["FORMAT"] == ("BINARY_IEEE_LITTLE_END" if byteorder == "little"
-                                else "BINARY_IEEE_BIG_END")
+    assert header["FORMAT"] == (
+        "BINARY_IEEE_LITTLE_END" if byteorder == "little" else "BINARY_IEEE_BIG_END"
+    )
 
 
 @pytest.mark.parametrize("byteorder", ["little", "big"])
@@ -287,7 +311,10 @@ def test_round_trip_keeps_rate_start_and_layout_options(tmp_path: Path) -> None:
     write_rpc3(path, th, pts_per_frame=64, frames_per_group=3, int_full_scale=30000)
     header = read_rpc3_header(path)
     assert (header["PTS_PER_GROUP"], header["FRAMES"], header["INT_FULL_SCALE"]) == (
-        "192", "11", "30000")
+        "192",
+        "11",
+        "30000",
+    )
     back = read_rpc3(path)
     assert back.sample_rate == 102.4
     assert back.start_time == 12.5
@@ -322,16 +349,17 @@ def test_rate_without_exact_interval_round_trips(tmp_path: Path) -> None:
 
 
 def _valid(tmp_path: Path) -> Path:
-    return build_rpc3(tmp_path / "v.rsp", np.ones((4, 2)), pts_per_frame=2, pts_per_group=4,
-                      scales=[1.0, 1.0])
+    return build_rpc3(
+        tmp_path / "v.rsp", np.ones((4, 2)), pts_per_frame=2, pts_per_group=4, scales=[1.0, 1.0]
+    )
 
 
 def _edit(path: Path, key: str, value: str) -> Path:
     raw = bytearray(path.read_bytes())
     n = len(raw) // 128
     for i in range(n):
-        if raw[i * 128:i * 128 + 32].rstrip(b"\0") == key.encode():
-            raw[i * 128 + 32:i * 128 + 128] = value.encode().ljust(96, b"\0")
+        if raw[i * 128 : i * 128 + 32].rstrip(b"\0") == key.encode():
+            raw[i * 128 + 32 : i * 128 + 128] = value.encode().ljust(96, b"\0")
             path.write_bytes(bytes(raw))
             return path
     raise AssertionError(key)

@@ -69,17 +69,23 @@ def test_the_mixed_step_reaches_the_target_where_the_errors_contract():
     target = band_limited_target(FS)
     t, _exact, d_prev, d_now = _contracting_pair(frf, target)
     r_prev, r_now = _play(frf, d_prev), _play(frf, d_now)
-    opts = {"method": "tikhonov", "regularisation": 1e-3, "condition_limit": 1e3,
-            "band_hz": (0.3, 12.0)}
+    opts = {
+        "method": "tikhonov",
+        "regularisation": 1e-3,
+        "condition_limit": 1e3,
+        "band_hz": (0.3, 12.0),
+    }
     # An almost-zero gain leaves the mixed drive itself: the secant along the
     # last step finds the exact drive from two plays, whatever the contraction.
-    d_mix = anderson_update(frf, d_now, t, r_now, FS, previous=(d_prev, r_prev), gain=1e-9,
-                            inverse_options=opts)
+    d_mix = anderson_update(
+        frf, d_now, t, r_now, FS, previous=(d_prev, r_prev), gain=1e-9, inverse_options=opts
+    )
     before = _rms_pct(t, r_now).max()
     assert before > 25.0  # |CONTRACTION| x 50 %
     assert _rms_pct(t, _play(frf, d_mix)).max() < 0.05 * before
-    d_next = anderson_update(frf, d_now, t, r_now, FS, previous=(d_prev, r_prev), gain=1.0,
-                             inverse_options=opts)
+    d_next = anderson_update(
+        frf, d_now, t, r_now, FS, previous=(d_prev, r_prev), gain=1.0, inverse_options=opts
+    )
     assert _rms_pct(t, _play(frf, d_next)).max() < 0.05 * before
 
 

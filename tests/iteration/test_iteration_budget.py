@@ -45,8 +45,16 @@ def test_each_part_is_found_where_it_was_put_and_the_parts_add_up():
     noise = 0.004 * np.random.default_rng(2).standard_normal((N, 2))
     repeat = response + noise
     clipped = np.column_stack([CLIPPED, np.zeros(N)])
-    b = error_budget(target, response, ("a", "b"), fs_hz=FS, error_band_hz=BAND,
-                     repeat=repeat, clipped_change=clipped, liftoff=mask)
+    b = error_budget(
+        target,
+        response,
+        ("a", "b"),
+        fs_hz=FS,
+        error_band_hz=BAND,
+        repeat=repeat,
+        clipped_change=clipped,
+        liftoff=mask,
+    )
     t_ms = 0.5
     a = b["a"]
 
@@ -76,12 +84,14 @@ def test_each_part_is_found_where_it_was_put_and_the_parts_add_up():
     full = 100 * np.sqrt(_ms(response[:, 0] - target[:, 0]) / t_ms)
     assert a["rms_error_full_pct"] == pytest.approx(full, rel=1e-6)
     assert a["repeat_measured"] and a["repeat_full_pct"] == pytest.approx(
-        100 * 0.004 / np.sqrt(2) / np.sqrt(t_ms), rel=0.05)
+        100 * 0.004 / np.sqrt(2) / np.sqrt(t_ms), rel=0.05
+    )
     # Channel b: no clipped content, nothing on the lift-off samples but its share of REST.
     pb = b["b"]["parts"]
     assert pb["clipping"]["pct"] == 0.0 and pb["below_band"]["pct"] < 1e-6
     assert (pb["liftoff"]["pct"] / 100) ** 2 * 0.125 == pytest.approx(
-        (_ms(REST[LIFT]) - floor) * f, rel=0.2)
+        (_ms(REST[LIFT]) - floor) * f, rel=0.2
+    )
     lines = budget_message(b, BAND)
     assert lines[0].startswith(f"a: {a['rms_error_full_pct']:.2f}% full band, ")
     assert "below the band" in lines[0] and "drive-limit clipping" in lines[0]
@@ -91,13 +101,15 @@ def test_clipping_counts_only_what_the_clipped_content_would_remove():
     target, response, mask = _case()
     kw = {"fs_hz": FS, "error_band_hz": BAND, "liftoff": mask}
     # Content that would have pushed the error the other way removes nothing.
-    away = error_budget(target, response, ("a", "b"),
-                        clipped_change=np.column_stack([-CLIPPED, 0 * T]), **kw)
+    away = error_budget(
+        target, response, ("a", "b"), clipped_change=np.column_stack([-CLIPPED, 0 * T]), **kw
+    )
     assert away["a"]["parts"]["clipping"]["pct"] == 0.0
     # Twice the error along it: half of it would have been played, so it
     # explains the error along it once (a = 0.5 of 2x).
-    twice = error_budget(target, response, ("a", "b"),
-                         clipped_change=np.column_stack([2 * CLIPPED, 0 * T]), **kw)
+    twice = error_budget(
+        target, response, ("a", "b"), clipped_change=np.column_stack([2 * CLIPPED, 0 * T]), **kw
+    )
     ms = (twice["a"]["parts"]["clipping"]["pct"] / 100) ** 2 * 0.5
     assert ms == pytest.approx(_ms(CLIPPED), rel=0.02)
     # Without a second play the floor is not measured and not guessed.
@@ -110,8 +122,7 @@ def test_clipping_counts_only_what_the_clipped_content_would_remove():
 def test_a_floor_larger_than_the_error_takes_all_of_the_band_and_no_more():
     target, response, _ = _case()
     repeat = response + 0.5 * np.random.default_rng(3).standard_normal((N, 2))
-    b = error_budget(target, response, ("a", "b"), fs_hz=FS, error_band_hz=BAND,
-                     repeat=repeat)
+    b = error_budget(target, response, ("a", "b"), fs_hz=FS, error_band_hz=BAND, repeat=repeat)
     p = b["a"]["parts"]
     assert p["repeatability"]["pct"] == pytest.approx(b["a"]["rms_error_pct"], rel=1e-9)
     assert p["rest"]["pct"] == p["liftoff"]["pct"] == p["clipping"]["pct"] == 0.0

@@ -83,8 +83,9 @@ def test_the_iterator_takes_the_describing_update_and_resumes_identically():
         d = it.frf_initial_drive()
         errs = []
         for k in range(1, 4):
-            r = TimeHistory(FS, [Channel(n, "m", "lvdt") for n in LVDTS],
-                            _true_play(frf, d.samples))
+            r = TimeHistory(
+                FS, [Channel(n, "m", "lvdt") for n in LVDTS], _true_play(frf, d.samples)
+            )
             step = it.step(k, d, r)
             errs.append(step.worst_rms_error_pct)
             if step.next_drive is None:
@@ -103,8 +104,11 @@ def test_bad_inputs_are_refused():
     d = _road_drive()
     with pytest.raises(SignalError, match=r"drive and response lengths differ \(8000, 7999\)"):
         describing_factors(frf, d, d[:-1], FS, (0.5, 8.0))
-    with pytest.raises(InputError, match="update must be one of 'classic', 'adaptive', "
-                                         "'describing', 'anderson', 'newton', got 'secant'"):
+    with pytest.raises(
+        InputError,
+        match="update must be one of 'classic', 'adaptive', "
+        "'describing', 'anderson', 'newton', got 'secant'",
+    ):
         IterationSettings(update="secant")
 
 
@@ -114,6 +118,7 @@ def test_the_rig_configuration_selects_the_describing_update():
 
     rig = load_rig_config(env={}, overrides={"iteration.update": "describing"})
     assert IterationSettings.from_config(rig.iteration).update == "describing"
-    with pytest.raises(ConfigError, match="'classic', 'adaptive', 'describing', 'anderson' or "
-                                          "'newton'"):
+    with pytest.raises(
+        ConfigError, match="'classic', 'adaptive', 'describing', 'anderson' or 'newton'"
+    ):
         load_rig_config(env={}, overrides={"iteration.update": "secant"})

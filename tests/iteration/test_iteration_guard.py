@@ -29,15 +29,18 @@ def test_the_prediction_of_a_linear_plant_is_its_response(frf, target):
     play = plant(frf)
     it = DriveIterator(frf, target, IterationSettings(), list(DRIVES))
     d1 = it.frf_initial_drive()
-    d2 = d1.replace(samples=0.7 * d1.samples + 0.001 * np.sin(np.arange(d1.n_samples) / 50)[
-        :, None])
+    d2 = d1.replace(
+        samples=0.7 * d1.samples + 0.001 * np.sin(np.arange(d1.n_samples) / 50)[:, None]
+    )
     r1, r2 = play(d1).samples, play(d2).samples
     pred = predicted_response(frf, d1.samples, r1, d2.samples, FS)
     np.testing.assert_allclose(pred, r2, atol=1e-9 * np.abs(r2).max())
-    err = predicted_error_pct(frf, target.samples, d1.samples, r1, d2.samples, fs_hz=FS,
-                              error_band_hz=(0.3, 40.0))
-    np.testing.assert_allclose(err, band_rms_error_pct(target.samples, r2, FS, (0.3, 40.0)),
-                               rtol=1e-6)
+    err = predicted_error_pct(
+        frf, target.samples, d1.samples, r1, d2.samples, fs_hz=FS, error_band_hz=(0.3, 40.0)
+    )
+    np.testing.assert_allclose(
+        err, band_rms_error_pct(target.samples, r2, FS, (0.3, 40.0)), rtol=1e-6
+    )
 
 
 def test_disagreement_is_relative_to_the_models_change():
@@ -64,16 +67,20 @@ def test_a_drive_predicted_worse_as_played_falls_back_to_a_smaller_step(frf, tar
     play = plant(frf)
     full = DriveIterator(frf, target, IterationSettings(), list(DRIVES)).frf_initial_drive()
     s = IterationSettings(update=update, tolerance_pct=0.01)
-    it = DriveIterator(frf, target, s, list(DRIVES),
-                       limit=_limit_above(0.8 * np.abs(full.samples).max()))
+    it = DriveIterator(
+        frf, target, s, list(DRIVES), limit=_limit_above(0.8 * np.abs(full.samples).max())
+    )
     half = full.replace(samples=0.5 * full.samples)  # about 50% off the target
     step = it.step(1, half, play(half))
     assert step.worst_rms_error_pct == pytest.approx(50.0, abs=2.0)
     # The full step needs the whole drive: clipped to rest as played, it is
     # predicted worse than the 50% it steps from; the half step is not.
     assert step.next_step == "classic (gain 0.5)"
-    refused = "describing step (the FRF predicts" if update == "anderson" else \
-        "classic step (the FRF predicts"
+    refused = (
+        "describing step (the FRF predicts"
+        if update == "anderson"
+        else "classic step (the FRF predicts"
+    )
     msg = next(n for n in step.notices if n.startswith("iteration 1: not played: "))
     assert refused in msg and "the classic (gain 0.5) step is (predicted" in msg
     # Linear plant: what was predicted is what the rig does.
@@ -84,8 +91,13 @@ def test_a_drive_predicted_worse_as_played_falls_back_to_a_smaller_step(frf, tar
 
 def test_when_no_drive_is_predicted_better_nothing_is_played(frf, target):
     play = plant(frf)
-    it = DriveIterator(frf, target, IterationSettings(update="anderson", tolerance_pct=0.01),
-                       list(DRIVES), limit=_limit_above(0.0))
+    it = DriveIterator(
+        frf,
+        target,
+        IterationSettings(update="anderson", tolerance_pct=0.01),
+        list(DRIVES),
+        limit=_limit_above(0.0),
+    )
     d = it.frf_initial_drive()
     d = d.replace(samples=0.5 * d.samples)
     step = it.step(1, d, play(d))

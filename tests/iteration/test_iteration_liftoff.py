@@ -25,14 +25,18 @@ def _loads(n: int, lifted: list[tuple[float, float]], *, static: float = 70e3) -
     for a, b in lifted:
         rear[(t >= a) & (t < b)] = 0.0
     middle = static + 10e3 * np.sin(2 * np.pi * 2 * t)
-    return TimeHistory(FS, [Channel("middle_load", "N", "load"), Channel("rear_load", "N", "load")],
-                       np.column_stack([middle, rear]))
+    return TimeHistory(
+        FS,
+        [Channel("middle_load", "N", "load"), Channel("rear_load", "N", "load")],
+        np.column_stack([middle, rear]),
+    )
 
 
 def test_lift_off_events_are_found_with_their_times_and_duration():
     r = _loads(2000, [(2.0, 2.1), (6.5, 6.55)])
-    w, events = liftoff_weight(r, ["middle_load", "rear_load"], fraction=0.05, margin_s=0.0,
-                               edge_s=0.0)
+    w, events = liftoff_weight(
+        r, ["middle_load", "rear_load"], fraction=0.05, margin_s=0.0, edge_s=0.0
+    )
     assert [e.channel for e in events] == ["rear_load"]
     ev = events[0]
     assert ev.start_s == pytest.approx((2.0, 6.5), abs=1 / FS)
@@ -68,8 +72,12 @@ def test_no_lift_off_no_weight_and_bad_settings_are_refused():
     lifted = _loads(1000, [(1.0, 1.2)])
     assert liftoff_weight(lifted, ["rear_load"], fraction=0.0) == (None, [])
     assert liftoff_weight(lifted, ["no_such_load"]) == (None, [])  # skipped, not an error
-    for kw, text in (({"fraction": 1.0}, "fraction"), ({"fraction": -0.1}, "fraction"),
-                     ({"margin_s": -1.0}, "margin"), ({"edge_s": -1.0}, "edge")):
+    for kw, text in (
+        ({"fraction": 1.0}, "fraction"),
+        ({"fraction": -0.1}, "fraction"),
+        ({"margin_s": -1.0}, "margin"),
+        ({"edge_s": -1.0}, "edge"),
+    ):
         with pytest.raises(InputError, match=text):
             liftoff_weight(lifted, ["rear_load"], **kw)
 
@@ -90,8 +98,9 @@ def test_fade_ends_brings_both_ends_to_rest_and_leaves_the_middle():
 
 def _iterator(**changes):
     s = IterationSettings(**{"tolerance_pct": 0.01, "update": "classic", **changes})
-    return DriveIterator(second_order_frf(), band_limited_target(), s, list(DRIVES),
-                         ["middle_load", "rear_load"])
+    return DriveIterator(
+        second_order_frf(), band_limited_target(), s, list(DRIVES), ["middle_load", "rear_load"]
+    )
 
 
 def test_every_drive_starts_and_ends_at_rest_with_the_fade():
@@ -118,8 +127,9 @@ def test_lift_off_samples_are_left_out_of_the_correction():
     resp = target.samples.copy()
     resp[burst] += 0.004
     loads = _loads(n, [(19.9, 20.4)])
-    response = TimeHistory(FS, [*target.channels, *loads.channels],
-                           np.column_stack([resp, loads.samples]))
+    response = TimeHistory(
+        FS, [*target.channels, *loads.channels], np.column_stack([resp, loads.samples])
+    )
     d = _iterator(fade_s=0.0).frf_initial_drive()
     watched = _iterator(fade_s=0.0, liftoff_fraction=0.05).step(1, d, response)
     blind = _iterator(fade_s=0.0, liftoff_fraction=0.0).step(1, d, response)

@@ -32,8 +32,12 @@ POSTS = ("middle_actuator", "rear_actuator")
 TRUE_FACTORS = (1.1, 1.05, 1.12, 0.9, 1.3, 0.85)
 #: The true hardening (m^-2): extra tension k_i c_i x_i^3.
 TRUE_HARDENING = np.array([80.0, 120.0, 100.0])
-OPTS = {"method": "tikhonov", "regularisation": 1e-3, "condition_limit": 1e3,
-        "band_hz": (0.3, 40.0)}
+OPTS = {
+    "method": "tikhonov",
+    "regularisation": 1e-3,
+    "condition_limit": 1e3,
+    "band_hz": (0.3, 40.0),
+}
 
 
 def _actuator(f: np.ndarray) -> np.ndarray:
@@ -52,10 +56,13 @@ def configured():
 @pytest.fixture(scope="module")
 def truth(configured):
     v = np.asarray(TRUE_FACTORS)
-    return replace(configured, spring_n_m=configured.spring_n_m * v[:3],
-                   inertia_ratio=configured.inertia_ratio * v[3],
-                   damping_lambda_s=configured.damping_lambda_s * v[4],
-                   tyre_n_m=configured.tyre_n_m * v[5])
+    return replace(
+        configured,
+        spring_n_m=configured.spring_n_m * v[:3],
+        inertia_ratio=configured.inertia_ratio * v[3],
+        damping_lambda_s=configured.damping_lambda_s * v[4],
+        tyre_n_m=configured.tyre_n_m * v[5],
+    )
 
 
 @pytest.fixture(scope="module")
@@ -70,6 +77,7 @@ def frf(truth):
 def _play(truth, drive: np.ndarray, hardening=TRUE_HARDENING) -> np.ndarray:
     """The three deflections (m) for a drive (m): ``r = H d + G n(r)`` by
     fixed-point passes (a contraction at these levels)."""
+
     def h(f):  # evaluated exactly on the record's own lines
         return np.einsum("oaf,aif->oif", truth.post_response(f), _actuator(f))
 
@@ -95,9 +103,16 @@ def _noise_drive(rms_m: float, seconds: float = 32.0, seed: int = 3) -> np.ndarr
 
 
 def _model(configured, frf, target_names=("middle_lvdt", "rear_lvdt")):
-    return NewtonModel(configured, frf, drive_channels=DRIVES, actuator_channels=POSTS,
-                       lvdts=LVDTS3, target_channels=target_names, fs_hz=FS,
-                       inverse_options=OPTS)
+    return NewtonModel(
+        configured,
+        frf,
+        drive_channels=DRIVES,
+        actuator_channels=POSTS,
+        lvdts=LVDTS3,
+        target_channels=target_names,
+        fs_hz=FS,
+        inverse_options=OPTS,
+    )
 
 
 def _below(x: np.ndarray, f_hz: float) -> np.ndarray:
@@ -149,17 +164,29 @@ def test_one_newton_step_lands_on_the_target_of_a_hardening_rig(configured, frf,
 
 def test_the_model_names_what_it_lacks(configured, frf):
     assert suspension_lvdts(["rear_lvdt", "lvdt_x", "front_lvdt"]) == (
-        "front_lvdt", "lvdt_x", "rear_lvdt")
+        "front_lvdt",
+        "lvdt_x",
+        "rear_lvdt",
+    )
     assert suspension_lvdts(["a", "b", "c"]) == ("a", "b", "c")
-    with pytest.raises(InputError, match=r"one LVDT per suspension .* 2 LVDT channel\(s\): "
-                                         r"middle_lvdt, rear_lvdt"):
+    with pytest.raises(
+        InputError,
+        match=r"one LVDT per suspension .* 2 LVDT channel\(s\): "
+        r"middle_lvdt, rear_lvdt",
+    ):
         suspension_lvdts(["middle_lvdt", "rear_lvdt"])
-    with pytest.raises(InputError, match=r"matches the middle and rear LVDTs .* the target's "
-                                         r"channels are middle_accel, rear_accel"):
+    with pytest.raises(
+        InputError,
+        match=r"matches the middle and rear LVDTs .* the target's "
+        r"channels are middle_accel, rear_accel",
+    ):
         _model(configured, frf, ("middle_accel", "rear_accel"))
     lvdt_only = frf.select(outputs=list(LVDTS3))
-    with pytest.raises(InputError, match=r"needs the actuator positions in the FRF .* "
-                                         r"middle_actuator, rear_actuator"):
+    with pytest.raises(
+        InputError,
+        match=r"needs the actuator positions in the FRF .* "
+        r"middle_actuator, rear_actuator",
+    ):
         _model(configured, lvdt_only)
     model = _model(configured, frf)
     with pytest.raises(InputError, match="no pair to calibrate"):
@@ -186,7 +213,8 @@ def _iterate(it: DriveIterator, truth, n: int):
 
 
 def test_the_iterator_takes_model_steps_then_anderson_and_replays_identically(
-        configured, frf, truth):
+    configured, frf, truth
+):
     target = band_limited_target(FS, seconds=40.0)
     target = target.replace(samples=2.0 * target.samples)
     # In band the second model step leaves 0.43% (the rest is below the band):
@@ -194,13 +222,23 @@ def test_the_iterator_takes_model_steps_then_anderson_and_replays_identically(
     s = IterationSettings(update="newton", tolerance_pct=0.05, model_steps=2)
 
     def run():
-        it = DriveIterator(frf, target, s, list(DRIVES), vehicle=configured,
-                           lvdt_channels=LVDTS3, actuator_channels=POSTS)
+        it = DriveIterator(
+            frf,
+            target,
+            s,
+            list(DRIVES),
+            vehicle=configured,
+            lvdt_channels=LVDTS3,
+            actuator_channels=POSTS,
+        )
         return _iterate(it, truth, 4)
 
     steps, last = run()
-    calibrated = [k for k, st in enumerate(steps, 1)
-                  if any("vehicle model calibrated" in m for m in st.notices)]
+    calibrated = [
+        k
+        for k, st in enumerate(steps, 1)
+        if any("vehicle model calibrated" in m for m in st.notices)
+    ]
     assert calibrated == [1, 2]  # two model steps, then the data-driven updates
     assert [st.next_step for st in steps[:2]] == ["model", "model"]
     assert all(st.next_step != "model" for st in steps[2:])
@@ -222,12 +260,16 @@ def test_without_a_vehicle_model_newton_says_so_and_takes_the_anderson_step(frf,
     target = band_limited_target(FS, seconds=40.0)
     runs = {}
     for update in ("newton", "anderson"):
-        it = DriveIterator(frf, target, IterationSettings(update=update, tolerance_pct=0.01),
-                           list(DRIVES))
+        it = DriveIterator(
+            frf, target, IterationSettings(update=update, tolerance_pct=0.01), list(DRIVES)
+        )
         runs[update] = _iterate(it, truth, 3)
     (steps, last), (_, last_a) = runs["newton"], runs["anderson"]
-    assert any("the newton update needs a model of the vehicle on the rig" in m and
-               "taking the Anderson step from the start" in m for m in steps[0].notices)
+    assert any(
+        "the newton update needs a model of the vehicle on the rig" in m
+        and "taking the Anderson step from the start" in m
+        for m in steps[0].notices
+    )
     assert not any("newton" in m for st in steps[1:] for m in st.notices)
     assert np.array_equal(last, last_a)
 
@@ -237,17 +279,27 @@ def test_a_calibration_names_what_makes_it_untrustworthy():
     good = Calibration((1.1, 0.95, 1.02, 0.9, 1.3, 0.85), (99.0, 105.0, 97.0), 2.4, 1)
     assert good.problems(peak, residual_limit_pct=15.0) == []
     # A linear spring fitted a little below zero by noise (1.4% softer at 60 mm) is fine.
-    assert Calibration((1.0,) * 6, (0.0, -4.0, 2.0), 3.0, 1).problems(
-        peak, residual_limit_pct=15.0) == []
-    pinned = Calibration((FACTOR_BOUND, 1 / FACTOR_BOUND, 1.0, 0.9, FACTOR_BOUND, 1.0),
-                         (99.0, -50.0, -200.0), 28.4, 1)
+    assert (
+        Calibration((1.0,) * 6, (0.0, -4.0, 2.0), 3.0, 1).problems(peak, residual_limit_pct=15.0)
+        == []
+    )
+    pinned = Calibration(
+        (FACTOR_BOUND, 1 / FACTOR_BOUND, 1.0, 0.9, FACTOR_BOUND, 1.0),
+        (99.0, -50.0, -200.0),
+        28.4,
+        1,
+    )
     problems = pinned.problems(peak, residual_limit_pct=15.0)
-    assert problems[0] == ("at the calibration bound (x0.667..x1.5 of the configured vehicle): "
-                           "front stiffness x1.500, middle stiffness x0.667, lambda x1.500")
+    assert problems[0] == (
+        "at the calibration bound (x0.667..x1.5 of the configured vehicle): "
+        "front stiffness x1.500, middle stiffness x0.667, lambda x1.500"
+    )
     # -50 m^-2 at 60 mm: 18% softer; -200 at 80 mm: the tangent k(1 + 3 c x^2) < 0.
-    assert problems[1].startswith("negative hardening on the middle spring (c = -50 m^-2, "
-                                  "18% softer at its 60 mm peak")
-    assert problems[2].startswith("negative stiffness: the rear spring's fitted law "
-                                  "(c = -200 m^-2)")
+    assert problems[1].startswith(
+        "negative hardening on the middle spring (c = -50 m^-2, 18% softer at its 60 mm peak"
+    )
+    assert problems[2].startswith(
+        "negative stiffness: the rear spring's fitted law (c = -200 m^-2)"
+    )
     assert problems[3] == "fit residual 28.4% above the limit 15%"
     assert pinned.factors_at_bound() == ["front stiffness", "middle stiffness", "lambda"]

@@ -29,9 +29,21 @@ def short_target(tmp_path_factory) -> Path:
 
 
 def _iterate_cmd(target: Path, session: Path, rig_file: Path) -> list[str]:
-    return [sys.executable, "-c", "import sys; from rigctl.cli import main; sys.exit(main())",
-            "iterate", str(target), "--session", str(session), "--config", str(rig_file),
-            "--no-monitor", "--json", "--update", "classic"]
+    return [
+        sys.executable,
+        "-c",
+        "import sys; from rigctl.cli import main; sys.exit(main())",
+        "iterate",
+        str(target),
+        "--session",
+        str(session),
+        "--config",
+        str(rig_file),
+        "--no-monitor",
+        "--json",
+        "--update",
+        "classic",
+    ]
 
 
 def _drives_and_errors(session: Path) -> tuple[list[np.ndarray], list[dict]]:
@@ -46,8 +58,13 @@ def _drives_and_errors(session: Path) -> tuple[list[np.ndarray], list[dict]]:
 def test_a_session_holds_every_iteration_the_frf_and_a_summary(tmp_path, short_target):
     rig = quick_rig(tmp_path)
     events: list[tuple[str, dict]] = []
-    res = run_session(rig, short_target, tmp_path / "s", on_event=lambda k, d: events.append(
-        (k, d)), play_options={"handle_signals": False})
+    res = run_session(
+        rig,
+        short_target,
+        tmp_path / "s",
+        on_event=lambda k, d: events.append((k, d)),
+        play_options={"handle_signals": False},
+    )
     s = tmp_path / "s"
     assert (s / ses.FRF_FILE).exists() and (s / ses.TARGET_FILE).exists()
     summary = json.loads((s / ses.SUMMARY_FILE).read_text())
@@ -57,8 +74,12 @@ def test_a_session_holds_every_iteration_the_frf_and_a_summary(tmp_path, short_t
     assert res.best_drive.exists()
     for k in ses.completed_iterations(s):
         d = ses.iteration_dir(s, k)
-        assert {p.name for p in d.iterdir()} >= {ses.DRIVE_FILE, ses.RESPONSE_FILE,
-                                                  ses.METRICS_FILE, ses.STATE_FILE}
+        assert {p.name for p in d.iterdir()} >= {
+            ses.DRIVE_FILE,
+            ses.RESPONSE_FILE,
+            ses.METRICS_FILE,
+            ses.STATE_FILE,
+        }
         resp = read_time_history(d / ses.RESPONSE_FILE, "/response")
         assert "middle_lvdt" in resp.names and "rear_load" in resp.names
     # auto: both initial drives were played and both first errors reported
@@ -85,14 +106,26 @@ def test_resume_after_sigkill_gives_the_same_drives_and_errors(tmp_path, short_t
     rig_file = quick_rig_file(tmp_path)
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     whole = tmp_path / "whole"
-    done = subprocess.run(_iterate_cmd(short_target, whole, rig_file), env=env, cwd=REPO,
-                          capture_output=True, text=True, timeout=240, check=False)
+    done = subprocess.run(
+        _iterate_cmd(short_target, whole, rig_file),
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=False,
+    )
     assert done.returncode in (0, 1), done.stderr
     assert json.loads(done.stdout)["iterations"] == 3
 
     cut = tmp_path / "cut"
-    proc = subprocess.Popen(_iterate_cmd(short_target, cut, rig_file), env=env, cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        _iterate_cmd(short_target, cut, rig_file),
+        env=env,
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         deadline = time.monotonic() + 240
         while not (cut / "iter-001").is_dir():  # killed right after iteration 1 is committed
@@ -108,9 +141,21 @@ def test_resume_after_sigkill_gives_the_same_drives_and_errors(tmp_path, short_t
     assert ses.completed_iterations(cut)[:1] == [1]
     assert len(ses.completed_iterations(cut)) < 3
     resumed = subprocess.run(
-        [*_iterate_cmd(short_target, cut, rig_file)[:3], "iterate", "--resume", str(cut),
-         "--no-monitor", "--json"], env=env, cwd=REPO, capture_output=True, text=True,
-        timeout=240, check=False)
+        [
+            *_iterate_cmd(short_target, cut, rig_file)[:3],
+            "iterate",
+            "--resume",
+            str(cut),
+            "--no-monitor",
+            "--json",
+        ],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=False,
+    )
     assert resumed.returncode in (0, 1), resumed.stderr
     out = json.loads(resumed.stdout)
     assert out["iterations"] == 3
@@ -123,9 +168,9 @@ def test_resume_after_sigkill_gives_the_same_drives_and_errors(tmp_path, short_t
 
 
 @pytest.mark.parametrize("update", ["describing", "anderson", "newton"])
-def test_a_describing_session_extended_by_resume_equals_an_uninterrupted_one(tmp_path,
-                                                                             short_target,
-                                                                             update):
+def test_a_describing_session_extended_by_resume_equals_an_uninterrupted_one(
+    tmp_path, short_target, update
+):
     # anderson: the mixing needs the previous pair, rebuilt by the replay;
     # newton: the calibrations too (a model step from iteration 2's pair).
     from rigctl.iteration import IterationSettings
@@ -134,12 +179,14 @@ def test_a_describing_session_extended_by_resume_equals_an_uninterrupted_one(tmp
 
     def settings(n):
         # A tight tolerance: newton reaches 3% at iteration 2 on this rig.
-        return IterationSettings.from_config(rig.iteration, update=update, tolerance_pct=0.5,
-                                             max_iterations=n, initial_drive="frf")
+        return IterationSettings.from_config(
+            rig.iteration, update=update, tolerance_pct=0.5, max_iterations=n, initial_drive="frf"
+        )
 
     opts = {"handle_signals": False}
-    whole = run_session(rig, short_target, tmp_path / "whole", settings=settings(3),
-                        play_options=opts)
+    whole = run_session(
+        rig, short_target, tmp_path / "whole", settings=settings(3), play_options=opts
+    )
     run_session(rig, short_target, tmp_path / "cut", settings=settings(2), play_options=opts)
     resumed = resume_session(tmp_path / "cut", max_iterations=3, play_options=opts)
     assert whole.iterations == resumed.iterations == 3
@@ -171,8 +218,13 @@ def test_an_abort_between_plays_stops_the_session(tmp_path, short_target):
         if kind == "iteration":  # e.g. a remote abort over Zenoh after iteration 1
             sup.request_abort("remote abort", "test")
 
-    res = run_session(rig, short_target, tmp_path / "s", on_event=on_event,
-                      play_options={"handle_signals": False, "supervisor": sup})
+    res = run_session(
+        rig,
+        short_target,
+        tmp_path / "s",
+        on_event=on_event,
+        play_options={"handle_signals": False, "supervisor": sup},
+    )
     assert res.stopped == "aborted" and res.tripped and not res.converged
     assert res.iterations == 1
     assert "aborted before iteration 2" in res.notices
@@ -196,17 +248,24 @@ def test_resume_on_a_driver_without_state_snapshot_continues_from_the_stored_dri
 
     rig = quick_rig(tmp_path)
     opts = {"handle_signals": False}
-    first = run_session(rig, short_target, tmp_path / "s", play_options=dict(opts),
-                        settings=IterationSettings.from_config(rig.iteration, max_iterations=1))
+    first = run_session(
+        rig,
+        short_target,
+        tmp_path / "s",
+        play_options=dict(opts),
+        settings=IterationSettings.from_config(rig.iteration, max_iterations=1),
+    )
     assert first.iterations == 1 and first.clock == "virtual"
     assert (ses.iteration_dir(tmp_path / "s", 1) / ses.STATE_FILE).exists()  # the sim saved it
     drv = NoState(rig)
-    resumed = resume_session(tmp_path / "s", driver=drv, play_options=dict(opts),
-                             max_iterations=2)
+    resumed = resume_session(tmp_path / "s", driver=drv, play_options=dict(opts), max_iterations=2)
     drv.close()
     assert resumed.iterations == 2
-    assert any("cannot restore the saved rig state (no state_snapshot capability): "
-               "continuing from the stored drives" in n for n in resumed.notices)
+    assert any(
+        "cannot restore the saved rig state (no state_snapshot capability): "
+        "continuing from the stored drives" in n
+        for n in resumed.notices
+    )
     # nothing saved for the iteration played by the driver without the capability
     assert not (ses.iteration_dir(tmp_path / "s", 2) / ses.STATE_FILE).exists()
     assert ses.snapshot_driver_state(NoState(rig)) is None

@@ -44,8 +44,11 @@ def test_a_good_target_loads_with_its_model_drive(tmp_path):
 
 def test_unknown_channel_names_are_refused(tmp_path):
     p = _write(tmp_path, _target(names=("middle_lvdt", "rear_deflection")))
-    with pytest.raises(InputError, match=r"'rear_deflection' is not a measured channel of rig "
-                                         r"'sim-rig'.*middle_lvdt"):
+    with pytest.raises(
+        InputError,
+        match=r"'rear_deflection' is not a measured channel of rig "
+        r"'sim-rig'.*middle_lvdt",
+    ):
         load_target(p, RIG)
 
 
@@ -60,15 +63,21 @@ def test_nan_is_refused_with_channel_and_time(tmp_path):
     x = t.samples.copy()
     x[2500:2510, 1] = np.nan
     p = _write(tmp_path, t.replace(samples=x))
-    with pytest.raises(InputError, match=r"'rear_lvdt' has a non-finite sample \(nan\) at "
-                                         r"t = 2\.5 s \(10 in all\)"):
+    with pytest.raises(
+        InputError,
+        match=r"'rear_lvdt' has a non-finite sample \(nan\) at "
+        r"t = 2\.5 s \(10 in all\)",
+    ):
         load_target(p, RIG)
 
 
 def test_too_short_for_the_frf_resolution(tmp_path):
     t = _target(seconds=5.0)
-    with pytest.raises(InputError, match=r"5 s long, too short for the FRF's resolution "
-                                         r"0\.125 Hz \(8 s segments\)"):
+    with pytest.raises(
+        InputError,
+        match=r"5 s long, too short for the FRF's resolution "
+        r"0\.125 Hz \(8 s segments\)",
+    ):
         check_target_length(t, segment_s=8.0)
     check_target_length(_target(seconds=8.0), segment_s=8.0)
 
@@ -88,9 +97,11 @@ def test_missing_file_and_ambiguous_mcap(tmp_path):
 def _drive(peak_m: float, f_hz: float = 1.0, seconds: float = 10.0) -> TimeHistory:
     t = np.arange(round(1000 * seconds)) / 1000
     x = peak_m * np.sin(2 * np.pi * f_hz * t) * np.sin(np.pi * t / seconds) ** 2
-    return TimeHistory(1000.0, [Channel("middle_drive", "m", "setpoint"),
-                                Channel("rear_drive", "m", "setpoint")],
-                       np.stack([x, 0.2 * x], axis=1))
+    return TimeHistory(
+        1000.0,
+        [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")],
+        np.stack([x, 0.2 * x], axis=1),
+    )
 
 
 def test_a_drive_within_the_limits_is_left_alone():
@@ -109,9 +120,11 @@ def test_clipping_warns_with_channel_and_amount_and_fits_the_limits():
     assert r.peak == pytest.approx(np.abs(d["middle_drive"]).max())
     # 0.97 * 100 mm of 130 mm: at least 25% reduction at the peak.
     assert r.max_reduction_pct == pytest.approx(100 * (1 - 0.097 / r.peak), abs=1.0)
-    assert r.message().startswith(f"drive channel 'middle_drive': peak displacement {r.peak:.4g} "
-                                  f"m at t = {r.time_s:.3f} s exceeds the limit 0.1 m; clipped "
-                                  f"by up to {r.max_reduction_pct:.1f}%")
+    assert r.message().startswith(
+        f"drive channel 'middle_drive': peak displacement {r.peak:.4g} "
+        f"m at t = {r.time_s:.3f} s exceeds the limit 0.1 m; clipped "
+        f"by up to {r.max_reduction_pct:.1f}%"
+    )
     validate_drive(RIG, out)  # nothing left over any limit
     assert np.array_equal(out["rear_drive"], d["rear_drive"])
     # Only around the peaks: the quiet start is untouched.
@@ -133,14 +146,17 @@ def test_an_acceleration_excess_is_taken_from_the_fast_content_only():
     env = np.sin(np.pi * t / 20.0) ** 2
     slow = 0.05 * np.sin(2 * np.pi * 0.5 * t) * env
     fast = 0.008 * np.sin(2 * np.pi * 15.0 * t) * env
-    d = TimeHistory(1000.0, [Channel("middle_drive", "m", "setpoint"),
-                             Channel("rear_drive", "m", "setpoint")],
-                    np.stack([slow + fast, slow], axis=1))
+    d = TimeHistory(
+        1000.0,
+        [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")],
+        np.stack([slow + fast, slow], axis=1),
+    )
     out, reports = enforce_drive_limits(d, RIG, "clip")
     # 15 Hz lies in the crossover of the 16 Hz split (11.3-22.6 Hz), whose
     # part above 16 Hz is enough to reduce.
     assert [(r.channel, r.quantity, r.scope) for r in reports] == [
-        ("middle_drive", "acceleration", "its content above 16 Hz")]
+        ("middle_drive", "acceleration", "its content above 16 Hz")
+    ]
     assert "(its content above 16 Hz)" in reports[0].message()
     validate_drive(RIG, out)
     spec = np.fft.rfft(out["middle_drive"])
@@ -157,9 +173,11 @@ def _slow_plus(f_fast: float, amp_fast: float, f_mid: float = 0.0, amp_mid: floa
     slow = 0.05 * np.sin(2 * np.pi * 0.5 * t) * env
     mid = amp_mid * np.sin(2 * np.pi * f_mid * t) * env
     fast = amp_fast * np.sin(2 * np.pi * f_fast * t) * env
-    d = TimeHistory(1000.0, [Channel("middle_drive", "m", "setpoint"),
-                             Channel("rear_drive", "m", "setpoint")],
-                    np.stack([slow + mid + fast, slow], axis=1))
+    d = TimeHistory(
+        1000.0,
+        [Channel("middle_drive", "m", "setpoint"), Channel("rear_drive", "m", "setpoint")],
+        np.stack([slow + mid + fast, slow], axis=1),
+    )
     return t, slow, mid, d
 
 
@@ -174,8 +192,7 @@ def test_an_acceleration_excess_above_the_wheel_hop_leaves_the_content_below_16_
     # target needs) and the 0.5 Hz body motion stay as they were.
     t, slow, mid, d = _slow_plus(22.0, 0.004, 6.0, 0.006)
     out, reports = enforce_drive_limits(d, RIG, "clip")
-    assert [(r.quantity, r.scope) for r in reports] == [("acceleration",
-                                                        "its content above 16 Hz")]
+    assert [(r.quantity, r.scope) for r in reports] == [("acceleration", "its content above 16 Hz")]
     validate_drive(RIG, out)
     x = out["middle_drive"]
     for f_hz, ref in ((0.5, slow), (6.0, mid)):
@@ -188,16 +205,19 @@ def test_the_next_lower_split_is_used_when_the_content_above_16_hz_is_not_enough
     # 16 Hz split's crossover: the 8 Hz split takes it.
     t, slow, _, d = _slow_plus(12.0, 0.011)
     out, reports = enforce_drive_limits(d, RIG, "clip")
-    assert [(r.quantity, r.scope) for r in reports] == [("acceleration",
-                                                        "its content above 8 Hz")]
+    assert [(r.quantity, r.scope) for r in reports] == [("acceleration", "its content above 8 Hz")]
     validate_drive(RIG, out)
-    assert _amplitude(out["middle_drive"], t, 0.5) == pytest.approx(_amplitude(slow, t, 0.5),
-                                                                    rel=0.01)
+    assert _amplitude(out["middle_drive"], t, 0.5) == pytest.approx(
+        _amplitude(slow, t, 0.5), rel=0.01
+    )
 
 
 def test_stop_action_refuses_naming_channel_and_limit():
-    with pytest.raises(IterationError, match=r"'middle_drive' needs a peak displacement of "
-                                             r"0\.129. m .* over the limit 0\.1 m; stopped"):
+    with pytest.raises(
+        IterationError,
+        match=r"'middle_drive' needs a peak displacement of "
+        r"0\.129. m .* over the limit 0\.1 m; stopped",
+    ):
         enforce_drive_limits(_drive(0.13), RIG, "stop")
 
 
@@ -217,8 +237,9 @@ def test_the_default_level_fits_the_default_rig():
 
 
 def test_a_configured_level_over_the_limits_is_fitted_with_a_notice():
-    s = IdentifySettings.from_config(RIG.iteration.identify, level_rms_m=0.004, duration_s=30.0,
-                                     fit_level=True)
+    s = IdentifySettings.from_config(
+        RIG.iteration.identify, level_rms_m=0.004, duration_s=30.0, fit_level=True
+    )
     ex, notices = plan_excitation(RIG, s)
     assert len(notices) == 1
     assert "scaled down to" in notices[0] and "80% of the tightest limit" in notices[0]

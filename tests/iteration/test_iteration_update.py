@@ -32,8 +32,9 @@ def _run(settings: IterationSettings, plant_gain: float, n: int):
 def test_an_exact_model_converges_at_once_and_a_wrong_gain_geometrically(update):
     # Exact model: the first drive H^-1 target reproduces the target up to the
     # band edges and the regularisation.
-    s = IterationSettings(tolerance_pct=0.5, max_iterations=6, gain=0.8, update=update,
-                          band_hz=(0.3, 40.0))
+    s = IterationSettings(
+        tolerance_pct=0.5, max_iterations=6, gain=0.8, update=update, band_hz=(0.3, 40.0)
+    )
     _, steps = _run(s, 1.0, 6)
     assert steps[0].worst_rms_error_pct < 2.0
     # The plant has 25% less gain than the model: error after k classic steps
@@ -66,8 +67,9 @@ def test_divergence_guard_reduces_the_gain_and_keeps_the_best_drive():
 def test_guard_stops_below_the_minimum_gain_with_the_best_drive():
     # 20x too much gain: no gain >= min_gain converges (0.05 * 20 = 1 ... the
     # first drive is already 1900% off, every step makes it worse).
-    s = IterationSettings(tolerance_pct=1.0, max_iterations=12, gain=0.8, update="classic",
-                          min_gain=0.2)
+    s = IterationSettings(
+        tolerance_pct=1.0, max_iterations=12, gain=0.8, update="classic", min_gain=0.2
+    )
     it, steps = _run(s, -1.0, 12)
     assert steps[-1].stopped == "diverged"
     assert steps[-1].next_drive is None
@@ -104,7 +106,7 @@ def test_secant_update_learns_a_gain_error_along_the_step_only():
     rng = np.random.default_rng(3)
     n = frf.settings["segment_length"] * 4
     # A road-like step: the rear drive is the middle one delayed (rank one).
-    u = np.convolve(rng.standard_normal(n + 50), np.ones(20) / 20, mode="same")[:n + 50]
+    u = np.convolve(rng.standard_normal(n + 50), np.ones(20) / 20, mode="same")[: n + 50]
     dd = np.stack([u[50:], u[:-50]], axis=1)
     true = frf.H * 1.3  # the plant is 30% stiffer than the model
     dr = plant(frf, 1.3)(TimeHistory(200.0, list(DRIVES), dd)).samples
@@ -126,13 +128,18 @@ def test_secant_update_learns_a_gain_error_along_the_step_only():
 
 @pytest.mark.parametrize(
     ("field", "value", "match"),
-    [("tolerance_pct", 0.0, "tolerance must be > 0"),
-     ("gain", 3.0, r"gain must be in \(0, 2\]"),
-     ("update", "secant",
-      "update must be one of 'classic', 'adaptive', 'describing', 'anderson', 'newton', "
-      "got 'secant'"),
-     ("initial_drive", "zero", "initial drive must be"),
-     ("drive_limit_action", "ignore", "drive_limit_action must be 'clip' or 'stop'")],
+    [
+        ("tolerance_pct", 0.0, "tolerance must be > 0"),
+        ("gain", 3.0, r"gain must be in \(0, 2\]"),
+        (
+            "update",
+            "secant",
+            "update must be one of 'classic', 'adaptive', 'describing', 'anderson', 'newton', "
+            "got 'secant'",
+        ),
+        ("initial_drive", "zero", "initial drive must be"),
+        ("drive_limit_action", "ignore", "drive_limit_action must be 'clip' or 'stop'"),
+    ],
 )
 def test_bad_settings_are_refused(field, value, match):
     with pytest.raises(InputError, match=match):

@@ -11,15 +11,27 @@ from rigctl.monitoring.client import LiveView, StreamRecorder
 from rigctl.signals import Channel
 
 FS = 1000.0
-CHANNELS = [Channel("middle_lvdt", "m", "lvdt").to_dict(),
-            Channel("rear_load", "N", "load").to_dict(),
-            Channel("middle_drive", "m", "setpoint").to_dict()]
+CHANNELS = [
+    Channel("middle_lvdt", "m", "lvdt").to_dict(),
+    Channel("rear_load", "N", "load").to_dict(),
+    Channel("middle_drive", "m", "setpoint").to_dict(),
+]
 
 
 def header(seq, start, n, run_id="r1", wall=None):
-    h = {"format": "rigctl.samples/1", "seq": seq, "start_time_s": start, "n_samples": n,
-         "sample_rate_hz": FS, "channels": CHANNELS, "phase": "drive", "status": 0,
-         "run": 1, "run_id": run_id, "rig": "sim-rig"}
+    h = {
+        "format": "rigctl.samples/1",
+        "seq": seq,
+        "start_time_s": start,
+        "n_samples": n,
+        "sample_rate_hz": FS,
+        "channels": CHANNELS,
+        "phase": "drive",
+        "status": 0,
+        "run": 1,
+        "run_id": run_id,
+        "rig": "sim-rig",
+    }
     if wall is not None:
         h["wall_time_s"] = wall
     return h
@@ -69,8 +81,14 @@ def test_block_summary_and_latency():
 
 def test_state_changes_are_told_apart_from_heartbeats():
     view = LiveView()
-    base = {"state": "running", "lifecycle": "ACTIVE", "phase": "drive", "run_id": "a",
-            "activity": "play", "time_s": 1.0}
+    base = {
+        "state": "running",
+        "lifecycle": "ACTIVE",
+        "phase": "drive",
+        "run_id": "a",
+        "activity": "play",
+        "time_s": 1.0,
+    }
     assert view.on_state(base)
     assert not view.on_state({**base, "time_s": 2.0, "reason": "heartbeat"})
     assert view.on_state({**base, "phase": "ramp_out"})
@@ -80,18 +98,40 @@ def test_state_changes_are_told_apart_from_heartbeats():
 def test_text_view_shows_state_channels_iteration_and_events():
     view = LiveView()
     assert "waiting for the rig" in view.render("rigctl/sim-rig")
-    view.on_state({"state": "running", "lifecycle": "ACTIVE", "phase": "drive",
-                   "activity": "iterate", "run": 3, "time_s": 2.5})
+    view.on_state(
+        {
+            "state": "running",
+            "lifecycle": "ACTIVE",
+            "phase": "drive",
+            "activity": "iterate",
+            "run": 3,
+            "time_s": 2.5,
+        }
+    )
     for h, rows in blocks(np.ones((100, 3)) * [0.001, 2e4, 0.0]):
         view.on_samples(h, rows, received_s=0.0)
-    view.on_iteration({"iteration": 2, "iterations": 6, "rms_error": 0.0312,
-                       "rms_error_pct": {"middle_lvdt": 3.25, "rear_lvdt": 4.5}})
-    view.on_event({"type": "abort", "time_s": 1.234, "reason": "abort",
-                   "source": "zenoh:alice", "message": "remote operator abort by alice"})
+    view.on_iteration(
+        {
+            "iteration": 2,
+            "iterations": 6,
+            "rms_error": 0.0312,
+            "rms_error_pct": {"middle_lvdt": 3.25, "rear_lvdt": 4.5},
+        }
+    )
+    view.on_event(
+        {
+            "type": "abort",
+            "time_s": 1.234,
+            "reason": "abort",
+            "source": "zenoh:alice",
+            "message": "remote operator abort by alice",
+        }
+    )
     text = view.render("rigctl/sim-rig")
     assert "state running" in text and "phase drive" in text and "run 3" in text
-    assert "iteration 2/6: rms_error 0.0312, rms_error_pct (middle_lvdt 3.25, rear_lvdt 4.5)" \
-        in text
+    assert (
+        "iteration 2/6: rms_error 0.0312, rms_error_pct (middle_lvdt 3.25, rear_lvdt 4.5)" in text
+    )
     assert "rear_load" in text and "rms (1 s)" in text and "20000" in text
     assert "abort" in text and "t = 1.234 s" in text and "zenoh:alice" in text
     assert "\x1b" not in text  # plain text: no terminal escapes in the view itself
@@ -101,8 +141,18 @@ def test_stream_recorder_writes_the_recording_layout_one_file_per_run(tmp_path):
     out = tmp_path / "live.mcap"
     rec = StreamRecorder(out, {"command": "test"})
     x = np.arange(300.0).reshape(100, 3)
-    rec.on_event({"type": "state", "time_s": 0.0, "reason": "drive", "run_id": "r1",
-                  "format": "rigctl.event/1", "rig": "sim-rig", "run": 1, "wall_time_s": 5.0})
+    rec.on_event(
+        {
+            "type": "state",
+            "time_s": 0.0,
+            "reason": "drive",
+            "run_id": "r1",
+            "format": "rigctl.event/1",
+            "rig": "sim-rig",
+            "run": 1,
+            "wall_time_s": 5.0,
+        }
+    )
     for h, rows in blocks(x):
         rec.on_samples(h, rows)
     rec.on_state({"state": "finished", "run_id": "r1", "summary": {"samples": 100}})

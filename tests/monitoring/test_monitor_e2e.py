@@ -130,34 +130,72 @@ def check_example_saw(procs: Procs, n_blocks: int) -> None:
     assert lines[-1] == f"summary blocks={n_blocks} missing=0 out_of_order=0 dropped=0", lines[-3:]
     seqs = [int(line.split()[1].split("=")[1]) for line in lines if line.startswith("samples")]
     assert seqs == list(range(n_blocks))
-    assert any(line.startswith("state finished") or line.startswith("state aborted")
-               for line in lines)
+    assert any(
+        line.startswith("state finished") or line.startswith("state aborted") for line in lines
+    )
 
 
 def test_peer_to_peer_every_block_reaches_every_subscriber(tmp_path):
     pa, pb, pc, pp = (free_port() for _ in range(4))
     drive = write_drive(tmp_path / "drive.mcap", 3.0)
-    rig = write_rig(tmp_path / "rig.toml", mode="peer", listen=[ep(pp)],
-                    connect=[ep(pa), ep(pb), ep(pc)])
+    rig = write_rig(
+        tmp_path / "rig.toml", mode="peer", listen=[ep(pp)], connect=[ep(pa), ep(pb), ep(pc)]
+    )
     procs = Procs(tmp_path)
     probe = None
     try:
         # The subscribers listen and the rig connects to them: they are there
         # before the rig's session opens, so they see the run from block 0.
-        procs.start("mon_a", [*RIGCTL, "monitor", "--json", "--listen", ep(pa),
-                              "--connect", ep(pp), "--duration", "90"])
-        procs.start("mon_b", [*RIGCTL, "monitor", "--json", "--listen", ep(pb),
-                              "--connect", ep(pp), "--duration", "90",
-                              "--record", str(tmp_path / "live.mcap")])
+        procs.start(
+            "mon_a",
+            [
+                *RIGCTL,
+                "monitor",
+                "--json",
+                "--listen",
+                ep(pa),
+                "--connect",
+                ep(pp),
+                "--duration",
+                "90",
+            ],
+        )
+        procs.start(
+            "mon_b",
+            [
+                *RIGCTL,
+                "monitor",
+                "--json",
+                "--listen",
+                ep(pb),
+                "--connect",
+                ep(pp),
+                "--duration",
+                "90",
+                "--record",
+                str(tmp_path / "live.mcap"),
+            ],
+        )
         procs.start("example", [*EXAMPLE, "--listen", ep(pc), "--duration", "90"])
         for name in ("mon_a", "mon_b"):
             procs.wait_for(name, '"status": "ready"')
         procs.wait_for("example", "ready")
-        play = procs.start("play", [*RIGCTL, "play", str(drive), "--realtime", "--config",
-                                    str(rig), "-o", str(tmp_path / "rec.mcap"), "--json"])
+        play = procs.start(
+            "play",
+            [
+                *RIGCTL,
+                "play",
+                str(drive),
+                "--realtime",
+                "--config",
+                str(rig),
+                "-o",
+                str(tmp_path / "rec.mcap"),
+                "--json",
+            ],
+        )
         # The info queryable, asked from yet another process-independent session.
-        probe = MonitorClient(build_zenoh_config(mode="peer", listen=[], connect=[ep(pp)]),
-                              KEYS)
+        probe = MonitorClient(build_zenoh_config(mode="peer", listen=[], connect=[ep(pp)]), KEYS)
         info = None
         while info is None and play.poll() is None:
             info = probe.query_info(0.5)
@@ -184,7 +222,8 @@ def test_peer_to_peer_every_block_reaches_every_subscriber(tmp_path):
     assert live.channels == rec.channels
     np.testing.assert_array_equal(live.samples, rec.samples)
     assert [e["reason"] for e in read_records(tmp_path / "live.mcap", "/events")] == [
-        e["reason"] for e in read_records(tmp_path / "rec.mcap", "/events")]
+        e["reason"] for e in read_records(tmp_path / "rec.mcap", "/events")
+    ]
     assert read_records(tmp_path / "live.mcap", "/summary")[0]["samples"] == 3000
 
 
@@ -198,17 +237,31 @@ def test_through_a_router_with_a_remote_abort(tmp_path):
     operator = None
     try:
         for name in ("mon_a", "mon_b"):
-            procs.start(name, [*RIGCTL, "monitor", "--json", "--connect", ep(pr),
-                               "--duration", "90"])
+            procs.start(
+                name, [*RIGCTL, "monitor", "--json", "--connect", ep(pr), "--duration", "90"]
+            )
         procs.start("example", [*EXAMPLE, "--connect", ep(pr), "--duration", "90"])
-        operator = MonitorClient(build_zenoh_config(mode="client", listen=[],
-                                                    connect=[ep(pr)]), KEYS)
+        operator = MonitorClient(
+            build_zenoh_config(mode="client", listen=[], connect=[ep(pr)]), KEYS
+        )
         for name in ("mon_a", "mon_b"):
             procs.wait_for(name, '"status": "ready"')
         procs.wait_for("example", "ready")
         time.sleep(0.3)  # the subscriptions reach the router
-        play = procs.start("play", [*RIGCTL, "play", str(drive), "--realtime", "--config",
-                                    str(rig), "-o", str(tmp_path / "rec.mcap"), "--json"])
+        play = procs.start(
+            "play",
+            [
+                *RIGCTL,
+                "play",
+                str(drive),
+                "--realtime",
+                "--config",
+                str(rig),
+                "-o",
+                str(tmp_path / "rec.mcap"),
+                "--json",
+            ],
+        )
         deadline = time.monotonic() + 60
         in_drive = False
         while not in_drive:
@@ -220,8 +273,20 @@ def test_through_a_router_with_a_remote_abort(tmp_path):
         assert info is not None and info["state"]["phase"] == "drive"
         time.sleep(0.5)
         # The abort from another process: `rigctl monitor --abort` through the router.
-        procs.start("abort", [*RIGCTL, "monitor", "--abort", "strap loose", "--sender",
-                              "operator-e2e@control-room", "--connect", ep(pr), "--json"])
+        procs.start(
+            "abort",
+            [
+                *RIGCTL,
+                "monitor",
+                "--abort",
+                "strap loose",
+                "--sender",
+                "operator-e2e@control-room",
+                "--connect",
+                ep(pr),
+                "--json",
+            ],
+        )
         assert procs.procs["abort"].wait(timeout=30) == 0, procs.stderr("abort")
         ack = json.loads(procs.lines("abort")[-1])
         assert ack["acknowledged"] is True and ack["run_active"] is True
@@ -255,8 +320,9 @@ def test_through_a_router_with_a_remote_abort(tmp_path):
     for name in ("mon_a", "mon_b"):
         objs = monitor_lines(procs, name)
         n = check_monitor_saw_every_block(objs)
-        assert [o for o in objs if o["kind"] == "state" and "summary" in o][-1]["state"] == \
-            "aborted"
+        assert [o for o in objs if o["kind"] == "state" and "summary" in o][-1][
+            "state"
+        ] == "aborted"
         ev = [o for o in objs if o["kind"] == "event" and o["type"] == "abort"]
         assert ev and ev[0]["source"] == "zenoh"
     check_example_saw(procs, n)

@@ -22,14 +22,16 @@ from rigctl.monitoring.payload import (
 )
 from rigctl.signals import Channel, TimeHistory
 
-CHANNELS = (Channel("middle_lvdt", "m", "lvdt", "middle deflection"),
-            Channel("rear_load", "N", "load"), Channel("middle_drive", "m", "setpoint"))
+CHANNELS = (
+    Channel("middle_lvdt", "m", "lvdt", "middle deflection"),
+    Channel("rear_load", "N", "load"),
+    Channel("middle_drive", "m", "setpoint"),
+)
 
 
 def _payload(rows, seq=7, start=0.14, phase="drive", status=0, wall=1.7e9):
     head = SampleHeader("sim-rig", 1000.0, CHANNELS, run=2, run_id="abc")
-    header = head.header_bytes(seq, start, len(rows), phase=phase, status=status,
-                               wall_time_s=wall)
+    header = head.header_bytes(seq, start, len(rows), phase=phase, status=status, wall_time_s=wall)
     return encode_samples(header, rows)
 
 
@@ -54,8 +56,11 @@ def test_samples_round_trip_is_bit_exact_including_nan():
     rng = np.random.default_rng(3)
     rows = rng.normal(size=(20, 3)) * [0.01, 5e4, 0.02]
     rows[5, 0] = np.nan
-    header, back = decode_samples(_payload(rows, seq=123456, start=12.345, phase="trip_ramp",
-                                           status=5, wall=1797271851.2157018))
+    header, back = decode_samples(
+        _payload(
+            rows, seq=123456, start=12.345, phase="trip_ramp", status=5, wall=1797271851.2157018
+        )
+    )
     np.testing.assert_array_equal(back, rows)
     assert back.dtype == np.float64 and back.flags.writeable
     assert header["seq"] == 123456 and header["phase"] == "trip_ramp"
@@ -82,8 +87,16 @@ def test_bad_samples_payloads_are_refused_with_the_reason(mutate, match):
 
 
 def test_wrong_format_version_is_refused():
-    body = json.dumps({"format": "rigctl.samples/9", "seq": 0, "start_time_s": 0.0,
-                       "sample_rate_hz": 1000.0, "n_samples": 0, "channels": []}).encode()
+    body = json.dumps(
+        {
+            "format": "rigctl.samples/9",
+            "seq": 0,
+            "start_time_s": 0.0,
+            "sample_rate_hz": 1000.0,
+            "n_samples": 0,
+            "channels": [],
+        }
+    ).encode()
     with pytest.raises(FormatError, match=r"rigctl\.samples/9"):
         decode_samples(struct.pack("<4sI", b"RGS1", len(body)) + body)
 
@@ -110,7 +123,11 @@ def test_info_channels_are_the_mcap_channel_descriptions(rig_config, tmp_path):
     assert info["sample_rate_hz"] == 1000.0 and info["block_period_s"] == 0.02
     mid = info["actuators"][0]
     assert (mid["stroke_m"], mid["velocity_m_s"], mid["acceleration_m_s2"], mid["force_n"]) == (
-        0.1, 1.0, 60.0, 250e3)
+        0.1,
+        1.0,
+        60.0,
+        250e3,
+    )
     assert info["keys"]["cmd/abort"] == "rigctl/sim-rig/cmd/abort"
     json.loads(encode_json(info))  # publishable as strict JSON
 
@@ -119,12 +136,23 @@ def test_the_documented_info_fields(rig_config):
     """docs/monitoring.md 2.5: setpoint_channels are channel descriptions, and
     each actuator names its drive, position and force channels."""
     info = rig_info(rig_config, key_prefix="rigctl/sim-rig", version="9.9")
-    assert info["setpoint_channels"][0] == {"name": "middle_drive", "unit": "m",
-                                            "kind": "setpoint",
-                                            "description": "middle actuator setpoint"}
+    assert info["setpoint_channels"][0] == {
+        "name": "middle_drive",
+        "unit": "m",
+        "kind": "setpoint",
+        "description": "middle actuator setpoint",
+    }
     assert set(info["actuators"][0]) == {
-        "name", "drive_channel", "position_channel", "force_channel", "home_m", "stroke_m",
-        "velocity_m_s", "acceleration_m_s2", "force_n"}
+        "name",
+        "drive_channel",
+        "position_channel",
+        "force_channel",
+        "home_m",
+        "stroke_m",
+        "velocity_m_s",
+        "acceleration_m_s2",
+        "force_n",
+    }
     assert info["actuators"][1]["drive_channel"] == "rear_drive"
     assert 2000 < len(encode_json(info)) < 3500  # "about 2.7 kB"
 
@@ -136,10 +164,12 @@ def test_the_documented_block_sizes_of_the_default_rig(rig_config, seq):
     import uuid
 
     cols = [*rig_config.measured_channels(), *rig_config.setpoint_channels()]
-    head = SampleHeader(rig_config.name, rig_config.sample_rate_hz, cols, run=1,
-                        run_id=uuid.uuid4().hex)
-    h = head.header_bytes(seq, seq * 0.02 + 1 / 3, 20, phase="ramp_in", status=0,
-                          wall_time_s=1797271851.2157123)
+    head = SampleHeader(
+        rig_config.name, rig_config.sample_rate_hz, cols, run=1, run_id=uuid.uuid4().hex
+    )
+    h = head.header_bytes(
+        seq, seq * 0.02 + 1 / 3, 20, phase="ramp_in", status=0, wall_time_s=1797271851.2157123
+    )
     buf = encode_samples(h, np.zeros((20, len(cols))))
     assert len(cols) == 11
     assert 1317 <= len(h) <= 1339

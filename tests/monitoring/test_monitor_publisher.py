@@ -82,8 +82,15 @@ def test_every_block_arrives_in_order_and_equals_the_recording(rig, monitor, cli
     rec = tmp_path / "rec.mcap"
     sup = Supervisor(rig)
     monitor.attach(sup)
-    result = play_drive(rig, drive(1.0), clock="virtual", output=rec, supervisor=sup,
-                        consumers=monitor.consumers, handle_signals=False)
+    result = play_drive(
+        rig,
+        drive(1.0),
+        clock="virtual",
+        output=rec,
+        supervisor=sup,
+        consumers=monitor.consumers,
+        handle_signals=False,
+    )
     msgs = collect_until_run_end(client)
     blocks = [m for m in msgs if m.kind == "samples"]
     assert [m.body["seq"] for m in blocks] == list(range(len(blocks)))
@@ -99,7 +106,7 @@ def test_every_block_arrives_in_order_and_equals_the_recording(rig, monitor, cli
     np.testing.assert_allclose(starts, np.r_[0, np.cumsum(counts)[:-1]] / FS, atol=1e-9)
     assert {m.body["phase"] for m in blocks} == {"ramp_in", "drive", "ramp_out"}
     states = [m.body["state"] for m in msgs if m.kind == "state"]
-    run = states[states.index("running"):]  # an idle heartbeat may come first
+    run = states[states.index("running") :]  # an idle heartbeat may come first
     assert set(run) == {"running", "finished"} and run[-1] == "finished"
     phases = [m.body["reason"] for m in msgs if m.kind == "events" and m.body["type"] == "state"]
     assert phases == ["ramp_in", "drive", "ramp_out"]
@@ -129,23 +136,27 @@ class AbortAt(BlockConsumer):
             self.sent_at_s = block.start_time
 
 
-def test_remote_abort_ramps_home_and_is_recorded_with_the_sender(rig, monitor, client,
-                                                                 tmp_path):
+def test_remote_abort_ramps_home_and_is_recorded_with_the_sender(rig, monitor, client, tmp_path):
     rec = tmp_path / "abort.mcap"
     sup = Supervisor(rig)
     monitor.attach(sup)
     trigger = AbortAt(client, seq=80)
     # 20 s of drive in virtual time: the abort arrives long before its end.
     played = drive(20.0, amp=0.02, f=1.0)
-    result = play_drive(rig, played, clock="virtual", output=rec,
-                        supervisor=sup, consumers=(*monitor.consumers, trigger),
-                        handle_signals=False)
+    result = play_drive(
+        rig,
+        played,
+        clock="virtual",
+        output=rec,
+        supervisor=sup,
+        consumers=(*monitor.consumers, trigger),
+        handle_signals=False,
+    )
     assert trigger.sent_at_s is not None
     assert result.tripped and result.trip.kind == "abort"
     assert result.trip.source == "zenoh"
     details = result.to_dict()["trip"]["details"]
-    assert (details["sender_claim"], details["reason_claim"]) == ("bob@control-room",
-                                                                  "test abort")
+    assert (details["sender_claim"], details["reason_claim"]) == ("bob@control-room", "test abort")
     assert details["authenticated_identity"] == "unauthenticated"
     assert result.samples < 20_000
     events = read_records(rec, "/events")
@@ -172,8 +183,14 @@ def test_abort_while_idle_stops_the_next_run_before_motion(rig, monitor, client)
         assert time.monotonic() < deadline, "abort never reached the supervisor"
         time.sleep(0.01)
     assert monitor.abort_requests[0]["run_active"] is False
-    result = play_drive(rig, drive(1.0), clock="virtual", supervisor=sup,
-                        consumers=monitor.consumers, handle_signals=False)
+    result = play_drive(
+        rig,
+        drive(1.0),
+        clock="virtual",
+        supervisor=sup,
+        consumers=monitor.consumers,
+        handle_signals=False,
+    )
     assert result.tripped and result.trip.kind == "abort" and result.samples == 0
     assert result.trip.cycle == 0
 
@@ -187,8 +204,9 @@ def test_no_remote_command_starts_motion(rig, monitor, client):
     assert monitor._state["state"] == "idle"
 
 
-def test_a_slow_network_loses_counted_blocks_and_never_stalls_the_loop(rig, monitor, client,
-                                                                       monkeypatch):
+def test_a_slow_network_loses_counted_blocks_and_never_stalls_the_loop(
+    rig, monitor, client, monkeypatch
+):
     monitor.consumer.capacity = 4  # a short queue, so the slow network shows at once
     real_put = monitor._put_samples
 
@@ -197,8 +215,9 @@ def test_a_slow_network_loses_counted_blocks_and_never_stalls_the_loop(rig, moni
         real_put(payload)
 
     monkeypatch.setattr(monitor, "_put_samples", slow_put)
-    result = play_drive(rig, drive(2.0), clock="virtual", consumers=monitor.consumers,
-                        handle_signals=False)
+    result = play_drive(
+        rig, drive(2.0), clock="virtual", consumers=monitor.consumers, handle_signals=False
+    )
     assert result.samples == 2000  # the run completed in full
     assert result.dropped_blocks > 0 and result.dropped_blocks == monitor.consumer.dropped
     msgs = collect_until_run_end(client)
@@ -257,8 +276,13 @@ def test_idle_worker_wakes_once_per_block_just_after_it_is_due(monitor, monkeypa
     pub._period_s = 0.02
     pub._last_stamp = 1000.0
     pub._last_state = time.monotonic()  # no heartbeat due
-    for now, expected in ((1000.002, 0.019), (1000.006, 0.015), (1000.0205, 0.0005),
-                          (1000.0399, 0.0011), (1000.5, 0.001)):
+    for now, expected in (
+        (1000.002, 0.019),
+        (1000.006, 0.015),
+        (1000.0205, 0.0005),
+        (1000.0399, 0.0011),
+        (1000.5, 0.001),
+    ):
         monkeypatch.setattr(publisher_mod.time, "time", lambda now=now: now)
         pub.on_idle()
         # the next wake-up lands at stamp + k * period + 1 ms (never sooner than 0.5 ms)

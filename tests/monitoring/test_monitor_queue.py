@@ -45,10 +45,12 @@ class Rig:
         self.session = zenoh.open(cfg)
         self.header = SampleHeader(RIG_NAME, 1000.0, CHANNELS, run=1, run_id="r1")
         block = zenoh.CongestionControl.BLOCK
-        self.samples = self.session.declare_publisher(KEYS.prefix + "/samples",
-                                                      congestion_control=block)
-        self.events = self.session.declare_publisher(KEYS.prefix + "/events",
-                                                     congestion_control=block)
+        self.samples = self.session.declare_publisher(
+            KEYS.prefix + "/samples", congestion_control=block
+        )
+        self.events = self.session.declare_publisher(
+            KEYS.prefix + "/events", congestion_control=block
+        )
 
     def wait_for_subscriber(self, timeout_s: float = 30.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -59,13 +61,17 @@ class Rig:
 
     def blocks(self, first: int, n: int, rows: int = 20) -> None:
         for seq in range(first, first + n):
-            head = self.header.header_bytes(seq, seq * rows / 1000.0, rows, phase="drive",
-                                            status=0, wall_time_s=time.time())
+            head = self.header.header_bytes(
+                seq, seq * rows / 1000.0, rows, phase="drive", status=0, wall_time_s=time.time()
+            )
             self.samples.put(encode_samples(head, np.full((rows, len(CHANNELS)), float(seq))))
 
     def event(self, reason: str) -> None:
-        self.events.put(encode_json({"format": "rigctl.event/1", "type": "state",
-                                     "reason": reason, "time_s": 0.0}))
+        self.events.put(
+            encode_json(
+                {"format": "rigctl.event/1", "type": "state", "reason": reason, "time_s": 0.0}
+            )
+        )
 
     def close(self) -> None:
         self.session.close()
@@ -80,9 +86,11 @@ def rig_and_port():
 
 
 def _client(rig: Rig, port: int, max_queued: int) -> MonitorClient:
-    c = MonitorClient(build_zenoh_config(mode="client", listen=[],
-                                         connect=[f"tcp/127.0.0.1:{port}"]),
-                      KEYS, max_queued=max_queued)
+    c = MonitorClient(
+        build_zenoh_config(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{port}"]),
+        KEYS,
+        max_queued=max_queued,
+    )
     rig.wait_for_subscriber()
     return c
 
@@ -142,8 +150,7 @@ def test_a_slow_consumer_loses_counted_blocks_but_no_event(rig_and_port):
 
 def test_the_queue_bound_is_checked():
     with pytest.raises(ValueError, match="max_queued must be an integer >= 1, got 0"):
-        MonitorClient(build_zenoh_config(mode="peer", listen=[], connect=[]), KEYS,
-                      max_queued=0)
+        MonitorClient(build_zenoh_config(mode="peer", listen=[], connect=[]), KEYS, max_queued=0)
 
 
 def test_rigctl_monitor_says_when_it_drops(rig_and_port, monkeypatch, capsys):
@@ -176,8 +183,20 @@ def test_rigctl_monitor_says_when_it_drops(rig_and_port, monkeypatch, capsys):
 
     t = threading.Thread(target=publish, daemon=True)
     t.start()
-    code = main(["monitor", "--json", "--rig", RIG_NAME, "--connect",
-                 f"tcp/127.0.0.1:{port}", "--queue", "20", "--duration", "12"])
+    code = main(
+        [
+            "monitor",
+            "--json",
+            "--rig",
+            RIG_NAME,
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--queue",
+            "20",
+            "--duration",
+            "12",
+        ]
+    )
     t.join(timeout=30)
     assert code == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]

@@ -50,8 +50,9 @@ def test_empty_listen_replaces_zenohs_listen_everywhere_default():
 
 
 def test_overrides_and_multicast_only_when_configured():
-    mon = RigConfig.model_validate({"monitoring": {"multicast_scouting": True,
-                                                   "mode": "client"}}).monitoring
+    mon = RigConfig.model_validate(
+        {"monitoring": {"multicast_scouting": True, "mode": "client"}}
+    ).monitoring
     cfg = config_from_monitoring(mon, listen=[], connect=["tcp/127.0.0.1:7000"], mode="peer")
     assert _get(cfg, "scouting/multicast/enabled") is True
     assert _get(cfg, "mode") == "peer"
@@ -59,28 +60,51 @@ def test_overrides_and_multicast_only_when_configured():
 
 
 def test_tls_and_user_password_map_to_zenoh_keys():
-    tls = TlsConfig(root_ca_certificate="/etc/rig/ca.pem", connect_certificate="/etc/rig/c.pem",
-                    connect_private_key="/etc/rig/c.key", listen_certificate="/etc/rig/l.pem",
-                    listen_private_key="/etc/rig/l.key")
-    cfg = build_zenoh_config(mode="router", listen=["tls/10.0.0.5:7447"], connect=[], tls=tls,
-                             user="rig", password="pw", auth_dictionary_file="/etc/rig/users")
+    tls = TlsConfig(
+        root_ca_certificate="/etc/rig/ca.pem",
+        connect_certificate="/etc/rig/c.pem",
+        connect_private_key="/etc/rig/c.key",
+        listen_certificate="/etc/rig/l.pem",
+        listen_private_key="/etc/rig/l.key",
+    )
+    cfg = build_zenoh_config(
+        mode="router",
+        listen=["tls/10.0.0.5:7447"],
+        connect=[],
+        tls=tls,
+        user="rig",
+        password="pw",
+        auth_dictionary_file="/etc/rig/users",
+    )
     t = _get(cfg, "transport/link/tls")
     assert t["root_ca_certificate"] == "/etc/rig/ca.pem"
-    assert (t["connect_certificate"], t["connect_private_key"]) == ("/etc/rig/c.pem",
-                                                                    "/etc/rig/c.key")
-    assert (t["listen_certificate"], t["listen_private_key"]) == ("/etc/rig/l.pem",
-                                                                  "/etc/rig/l.key")
+    assert (t["connect_certificate"], t["connect_private_key"]) == (
+        "/etc/rig/c.pem",
+        "/etc/rig/c.key",
+    )
+    assert (t["listen_certificate"], t["listen_private_key"]) == (
+        "/etc/rig/l.pem",
+        "/etc/rig/l.key",
+    )
     assert t["enable_mtls"] is True
     auth = _get(cfg, "transport/auth/usrpwd")
     assert auth == {"user": "rig", "password": "pw", "dictionary_file": "/etc/rig/users"}
 
 
 def test_server_only_tls_does_not_ask_for_client_certificates():
-    cfg = build_zenoh_config(mode="peer", listen=[], connect=["tls/rig:7447"],
-                             tls=TlsConfig(root_ca_certificate="/ca.pem"))
+    cfg = build_zenoh_config(
+        mode="peer",
+        listen=[],
+        connect=["tls/rig:7447"],
+        tls=TlsConfig(root_ca_certificate="/ca.pem"),
+    )
     assert _get(cfg, "transport/link/tls")["enable_mtls"] is None
-    explicit = build_zenoh_config(mode="peer", listen=["tls/127.0.0.1:7447"], connect=[],
-                                  tls=TlsConfig(root_ca_certificate="/ca.pem", enable_mtls=True))
+    explicit = build_zenoh_config(
+        mode="peer",
+        listen=["tls/127.0.0.1:7447"],
+        connect=[],
+        tls=TlsConfig(root_ca_certificate="/ca.pem", enable_mtls=True),
+    )
     assert _get(explicit, "transport/link/tls")["enable_mtls"] is True
 
 
@@ -104,16 +128,25 @@ def test_key_expressions_under_the_rig_prefix():
     keys = rig_keys(RigConfig())
     assert keys.prefix == "rigctl/sim-rig"
     assert (keys.state, keys.samples, keys.iteration, keys.events, keys.info, keys.abort) == (
-        "rigctl/sim-rig/state", "rigctl/sim-rig/samples", "rigctl/sim-rig/iteration",
-        "rigctl/sim-rig/events", "rigctl/sim-rig/info", "rigctl/sim-rig/cmd/abort")
+        "rigctl/sim-rig/state",
+        "rigctl/sim-rig/samples",
+        "rigctl/sim-rig/iteration",
+        "rigctl/sim-rig/events",
+        "rigctl/sim-rig/info",
+        "rigctl/sim-rig/cmd/abort",
+    )
     assert keys.all == "rigctl/sim-rig/**"
     assert KeyExpressions(resolve_prefix("lab/{rig}/", "r2")).samples == "lab/r2/samples"
 
 
 @pytest.mark.parametrize(
     ("template", "match"),
-    [("lab/*/{rig}", "wildcard"), ("lab//{rig}", "empty key chunk"), ("", "empty key chunk"),
-     ("lab/$x", "wildcard")],
+    [
+        ("lab/*/{rig}", "wildcard"),
+        ("lab//{rig}", "empty key chunk"),
+        ("", "empty key chunk"),
+        ("lab/$x", "wildcard"),
+    ],
 )
 def test_bad_prefixes_are_refused(template, match):
     with pytest.raises(ConfigError, match=match):
@@ -146,19 +179,32 @@ def test_user_password_authentication_on_loopback(tmp_path):
     users = tmp_path / "users.txt"
     users.write_text("alice:secret\nrig:rigpw\n")
     port = free_port()
-    router = zenoh.open(build_zenoh_config(
-        mode="router", listen=[f"tcp/127.0.0.1:{port}"], connect=[], user="rig",
-        password="rigpw", auth_dictionary_file=str(users)))
+    router = zenoh.open(
+        build_zenoh_config(
+            mode="router",
+            listen=[f"tcp/127.0.0.1:{port}"],
+            connect=[],
+            user="rig",
+            password="rigpw",
+            auth_dictionary_file=str(users),
+        )
+    )
     try:
         ep = [f"tcp/127.0.0.1:{port}"]
-        ok = zenoh.open(build_zenoh_config(mode="client", listen=[], connect=ep, user="alice",
-                                           password="secret"))
+        ok = zenoh.open(
+            build_zenoh_config(
+                mode="client", listen=[], connect=ep, user="alice", password="secret"
+            )
+        )
         assert ok.info.routers_zid()
         ok.close()
         for user, password in (("alice", "wrong"), (None, None)):
             with pytest.raises(zenoh.ZError, match="Unable to connect"):
-                zenoh.open(build_zenoh_config(mode="client", listen=[], connect=ep, user=user,
-                                              password=password))
+                zenoh.open(
+                    build_zenoh_config(
+                        mode="client", listen=[], connect=ep, user=user, password=password
+                    )
+                )
     finally:
         router.close()
 
@@ -179,28 +225,69 @@ def certs(tmp_path_factory):
     ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")
     (d / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1\n")
     for ca in ("ca", "other"):
-        _openssl("req", "-x509", *ec, "-keyout", f"{ca}.key", "-out", f"{ca}.pem", "-days", "2",
-                 "-subj", f"/CN=rigctl test {ca}", cwd=d)
+        _openssl(
+            "req",
+            "-x509",
+            *ec,
+            "-keyout",
+            f"{ca}.key",
+            "-out",
+            f"{ca}.pem",
+            "-days",
+            "2",
+            "-subj",
+            f"/CN=rigctl test {ca}",
+            cwd=d,
+        )
     for who in ("rig", "mon"):
-        _openssl("req", *ec, "-keyout", f"{who}.key", "-out", f"{who}.csr", "-subj",
-                 "/CN=127.0.0.1", cwd=d)
-        _openssl("x509", "-req", "-in", f"{who}.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
-                 "-CAcreateserial", "-out", f"{who}.pem", "-days", "2", "-extfile", "ext.cnf",
-                 cwd=d)
+        _openssl(
+            "req",
+            *ec,
+            "-keyout",
+            f"{who}.key",
+            "-out",
+            f"{who}.csr",
+            "-subj",
+            "/CN=127.0.0.1",
+            cwd=d,
+        )
+        _openssl(
+            "x509",
+            "-req",
+            "-in",
+            f"{who}.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            f"{who}.pem",
+            "-days",
+            "2",
+            "-extfile",
+            "ext.cnf",
+            cwd=d,
+        )
     return d
 
 
 def _tls_router(certs, port, **extra):
-    tls = TlsConfig(root_ca_certificate=str(certs / "ca.pem"),
-                    listen_certificate=str(certs / "rig.pem"),
-                    listen_private_key=str(certs / "rig.key"), **extra)
-    return zenoh.open(build_zenoh_config(mode="router", listen=[f"tls/127.0.0.1:{port}"],
-                                         connect=[], tls=tls))
+    tls = TlsConfig(
+        root_ca_certificate=str(certs / "ca.pem"),
+        listen_certificate=str(certs / "rig.pem"),
+        listen_private_key=str(certs / "rig.key"),
+        **extra,
+    )
+    return zenoh.open(
+        build_zenoh_config(mode="router", listen=[f"tls/127.0.0.1:{port}"], connect=[], tls=tls)
+    )
 
 
 def _tls_client(port, tls):
-    return zenoh.open(build_zenoh_config(mode="client", listen=[],
-                                         connect=[f"tls/127.0.0.1:{port}"], tls=tls))
+    return zenoh.open(
+        build_zenoh_config(mode="client", listen=[], connect=[f"tls/127.0.0.1:{port}"], tls=tls)
+    )
 
 
 def test_tls_on_loopback_carries_data_and_refuses_a_foreign_ca(certs):
@@ -221,8 +308,9 @@ def test_tls_on_loopback_carries_data_and_refuses_a_foreign_ca(certs):
         with pytest.raises(zenoh.ZError, match="Unable to connect"):
             _tls_client(port, TlsConfig(root_ca_certificate=str(certs / "other.pem")))
         with pytest.raises(zenoh.ZError, match="Unable to connect"):  # plain TCP to a TLS port
-            zenoh.open(build_zenoh_config(mode="client", listen=[],
-                                          connect=[f"tcp/127.0.0.1:{port}"]))
+            zenoh.open(
+                build_zenoh_config(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+            )
     finally:
         router.close()
 
@@ -233,9 +321,14 @@ def test_mutual_tls_requires_a_client_certificate(certs):
     try:
         with pytest.raises(zenoh.ZError, match="Unable to connect"):
             _tls_client(port, TlsConfig(root_ca_certificate=str(certs / "ca.pem")))
-        ok = _tls_client(port, TlsConfig(root_ca_certificate=str(certs / "ca.pem"),
-                                         connect_certificate=str(certs / "mon.pem"),
-                                         connect_private_key=str(certs / "mon.key")))
+        ok = _tls_client(
+            port,
+            TlsConfig(
+                root_ca_certificate=str(certs / "ca.pem"),
+                connect_certificate=str(certs / "mon.pem"),
+                connect_private_key=str(certs / "mon.key"),
+            ),
+        )
         assert ok.info.routers_zid()
         ok.close()
     finally:

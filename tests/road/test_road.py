@@ -272,7 +272,9 @@ def test_drive_reproduces_the_target_through_the_lab_response(road_case, model):
     """Playing the model-based drive on the model of the rig (front axle on the
     stand) gives the on-road deflections: the consistency of EQ 24."""
     _, target, drive = road_case
-    lab = apply_frequency_response(drive.samples, drive.sample_rate, lambda f: lab_response(model, f))
+    lab = apply_frequency_response(
+        drive.samples, drive.sample_rate, lambda f: lab_response(model, f)
+    )
     err = lab - target.samples
     rms = np.sqrt(np.mean(target.samples**2, axis=0))
     assert np.all(np.sqrt(np.mean(err**2, axis=0)) < 1e-3 * rms)
@@ -318,7 +320,9 @@ def test_delays_in_distance_agree_with_delays_in_frequency(model):
         # front stand deflects no spring), so its inverse there is the limit
         # f -> 0, taken at 1e-4 Hz (below the grid's first line of 5e-3 Hz).
         f = np.where(f == 0.0, 1e-4, f)
-        return np.einsum("ijf,jkf->ikf", shakers_from_deflections(model, f), deflection_per_wheel(f))
+        return np.einsum(
+            "ijf,jkf->ikf", shakers_from_deflections(model, f), deflection_per_wheel(f)
+        )
 
     for ours, response in ((target, deflection_per_wheel), (drive, drive_per_wheel)):
         other = apply_frequency_response(x, fs, response)

@@ -526,7 +526,8 @@ def test_cycle_0_is_on_time_after_a_costly_start_up(rig_config):
     drv = LagRig(rig)
     drv.configure()
     res = DriveLoop(rig, drv, clock=RealTimeClock(), consumers=[SlowStart()]).run(
-        sine_drive(0.1).samples)
+        sine_drive(0.1).samples
+    )
     del junk
     assert res.trip is None and res.timing.realtime
     assert res.lateness_s.shape == (res.timing.cycles,)
@@ -543,8 +544,14 @@ def test_abort_pending_before_the_run_moves_nothing(rig_config):
     drv = LagRig(rig_config, start_position=[0.03, 0.0])  # not at home: nothing may move
     drv.configure()
     col = Collect()
-    res = play_drive(rig_config, sine_drive(0.5), driver=drv, supervisor=sup, consumers=[col],
-                     handle_signals=False)
+    res = play_drive(
+        rig_config,
+        sine_drive(0.5),
+        driver=drv,
+        supervisor=sup,
+        consumers=[col],
+        handle_signals=False,
+    )
     assert res.tripped and res.trip.kind == "abort" and res.trip.source == "zenoh"
     assert res.samples == 0 and res.timing.cycles == 0 and res.ramp_in_s == 0.0
     assert drv.activations == 0 and drv.sent == [] and drv.state is State.INACTIVE

@@ -29,8 +29,16 @@ class Collect(BlockConsumer):
         self.blocks, self.events = [], []
 
     def handle_block(self, block):
-        self.blocks.append((block.seq, block.start_time, block.phase, int(block.status),
-                            block.values.copy(), block.setpoints.copy()))
+        self.blocks.append(
+            (
+                block.seq,
+                block.start_time,
+                block.phase,
+                int(block.status),
+                block.values.copy(),
+                block.setpoints.copy(),
+            )
+        )
 
     def handle_event(self, event):
         self.events.append(event)
@@ -62,7 +70,10 @@ def _assert_same_run(a, b):
     assert ra.trip == rb.trip
     assert ra.timing.cycles == rb.timing.cycles
     assert (ra.drive_samples_played, ra.ramp_in_samples, ra.ramp_out_samples) == (
-        rb.drive_samples_played, rb.ramp_in_samples, rb.ramp_out_samples)
+        rb.drive_samples_played,
+        rb.ramp_in_samples,
+        rb.ramp_out_samples,
+    )
     assert len(ca.blocks) == len(cb.blocks)
     for x, y in zip(ca.blocks, cb.blocks, strict=True):
         assert x[:4] == y[:4]
@@ -75,8 +86,9 @@ def test_speculation_is_on_only_for_virtual_time_and_a_rewindable_driver(rig_con
     drv = SimDriver(rig_config)
     assert DriveLoop(rig_config, drv, clock=VirtualClock()).speculative_rows == SPECULATIVE_ROWS
     assert DriveLoop(rig_config, drv, clock=RealTimeClock()).speculative_rows == 0
-    assert DriveLoop(rig_config, drv, clock=VirtualClock(), speculative_rows=1
-                     ).speculative_rows == 0
+    assert (
+        DriveLoop(rig_config, drv, clock=VirtualClock(), speculative_rows=1).speculative_rows == 0
+    )
 
     class Plain(SimDriver):  # the same sim, declaring it cannot rewind
         capabilities = dataclasses.replace(SimDriver.capabilities, rewind=False)
@@ -88,6 +100,7 @@ def test_speculation_is_on_only_for_virtual_time_and_a_rewindable_driver(rig_con
 def test_a_subclass_with_its_own_exchange_is_not_bypassed(rig_config):
     """A sim subclass that changes the per-cycle exchange gets no speculative
     blocks (they would skip its override): its run is the per-cycle one."""
+
     class Offset(SimDriver):
         def _exchange(self, setpoints, frame, active):
             status = super()._exchange(setpoints, frame, active)
@@ -144,8 +157,11 @@ def test_velocity_trip_identical_to_per_cycle(rig_config):
     x = 0.85 / 60.0 * np.sin(60.0 * t) * fade  # 0.85 m/s, 51 m/s^2 at the peaks
     drive = np.c_[x, -x]
     rise = int(np.argmax(np.diff(-x)))  # the rear post's fastest rise
-    fault = {"kind": "runaway", "channel": "rear",
-             "at_s": PRE_MOTION_S + (1000 + rise + 18) / FS}  # ramp in: 1000 cycles
+    fault = {
+        "kind": "runaway",
+        "channel": "rear",
+        "at_s": PRE_MOTION_S + (1000 + rise + 18) / FS,
+    }  # ramp in: 1000 cycles
     per_cycle = _run(rig_config, 0, drive, [fault])
     assert per_cycle[0].trip.reason == "velocity"
     _assert_same_run(per_cycle, _run(rig_config, SPECULATIVE_ROWS, drive, [fault]))
@@ -211,17 +227,25 @@ def _frames(rig, n, seed):
 def _per_cycle(sup, sp, values, stamps, statuses, c0):
     for i in range(len(sp)):
         t = (c0 + i) / FS
-        trip = sup.check(values[i], stamps[i], int(statuses[i]), sp[i], t, cycle=c0 + i,
-                         now_s=t)
+        trip = sup.check(values[i], stamps[i], int(statuses[i]), sp[i], t, cycle=c0 + i, now_s=t)
         if trip is not None:
             return trip
     return None
 
 
 def _state(sup):
-    return (np.array(sup._sp_cols).tolist(), sup._sp_head, list(sup._sp_prev),
-            list(sup._prev_values), list(sup._repeats), list(sup._est_x), list(sup._est_v),
-            list(sup._est_a), sup._last_timestamp, sup._last_fresh_s)
+    return (
+        np.array(sup._sp_cols).tolist(),
+        sup._sp_head,
+        list(sup._sp_prev),
+        list(sup._prev_values),
+        list(sup._repeats),
+        list(sup._est_x),
+        list(sup._est_v),
+        list(sup._est_a),
+        sup._last_timestamp,
+        sup._last_fresh_s,
+    )
 
 
 def _speed_up(sp, v, i):
@@ -246,9 +270,16 @@ SPOILERS = {
     "jump": lambda sp, v, ts, st, i: v.__setitem__((slice(i, None), 6), v[i:, 6] + 0.004),
     "velocity": lambda sp, v, ts, st, i: _speed_up(sp, v, i),
 }
-REASONS = {"nan": "nan", "range": "out_of_range", "stroke": "stroke", "force": "force",
-           "status": "driver_status", "stuck": "stuck", "jump": "acceleration",
-           "velocity": "velocity"}
+REASONS = {
+    "nan": "nan",
+    "range": "out_of_range",
+    "stroke": "stroke",
+    "force": "force",
+    "status": "driver_status",
+    "stuck": "stuck",
+    "jump": "acceleration",
+    "velocity": "velocity",
+}
 
 
 @pytest.mark.parametrize("spoiler", list(SPOILERS))

@@ -109,9 +109,11 @@ def _expect_block(blk, seq, rows, n_ch, n_act):
     assert blk.phase == ("ramp_in", "drive", "ramp_out")[seq % 3]
     assert blk.start_time == seq * rows / 1000.0
     np.testing.assert_array_equal(
-        blk.values, (seq * 1000.0 + np.arange(rows * n_ch).reshape(rows, n_ch))[:n])
+        blk.values, (seq * 1000.0 + np.arange(rows * n_ch).reshape(rows, n_ch))[:n]
+    )
     np.testing.assert_array_equal(
-        blk.setpoints, (-seq - np.arange(rows * n_act).reshape(rows, n_act) / 1e3)[:n])
+        blk.setpoints, (-seq - np.arange(rows * n_act).reshape(rows, n_act) / 1e3)[:n]
+    )
 
 
 def test_ring_full_drops_and_counts_never_waits():
@@ -193,16 +195,21 @@ def test_ring_messages_and_bad_sizes():
 
 def _fault_rig(rig):
     rig = rig.model_copy(deep=True)
-    rig.driver.settings = {"faults": [{"kind": "out_of_range", "channel": "rear_lvdt",
-                                       "at_s": 1.8, "duration_s": 0.05}]}
+    rig.driver.settings = {
+        "faults": [
+            {"kind": "out_of_range", "channel": "rear_lvdt", "at_s": 1.8, "duration_s": 0.05}
+        ]
+    }
     return rig
 
 
 @pytest.mark.parametrize("case", ["default", "variant", "trip"])
 def test_separate_process_run_equals_inline_bit_for_bit(rig_config, case):
-    rig = {"default": lambda: rig_config,
-           "variant": lambda: sample_cases(9, seed=3)[4].rig(rig_config),
-           "trip": lambda: _fault_rig(rig_config)}[case]()
+    rig = {
+        "default": lambda: rig_config,
+        "variant": lambda: sample_cases(9, seed=3)[4].rig(rig_config),
+        "trip": lambda: _fault_rig(rig_config),
+    }[case]()
     drives = [sine_drive(2.0), sine_drive(1.0, amp=0.02, f=3.0)]
     ref = _inline(rig, drives)
     with RealtimeRunner(rig, clock="virtual") as runner:
@@ -223,8 +230,14 @@ def test_realtime_clock_in_its_own_process_plays_the_same_run(rig_config, tmp_pa
     drive = sine_drive(0.5)
     (ref,) = _inline(rig_config, [drive])
     col = Collect()
-    res = play_drive(rig_config, drive, clock="realtime", output=tmp_path / "rt.mcap",
-                     consumers=[col], handle_signals=False)
+    res = play_drive(
+        rig_config,
+        drive,
+        clock="realtime",
+        output=tmp_path / "rt.mcap",
+        consumers=[col],
+        handle_signals=False,
+    )
     assert res.process == "separate" and res.clock == "realtime"
     # the sim's physics do not depend on the wall clock: the same bits
     np.testing.assert_array_equal(res.response.samples, ref[0].response)
@@ -281,8 +294,14 @@ def test_abort_pending_before_the_run_moves_nothing(rig_config):
     sup = Supervisor(rig_config)
     sup.request_abort("remote abort between jobs", "zenoh")
     col = Collect()
-    res = play_drive(rig_config, sine_drive(0.5), clock="realtime", supervisor=sup,
-                     consumers=[col], handle_signals=False)
+    res = play_drive(
+        rig_config,
+        sine_drive(0.5),
+        clock="realtime",
+        supervisor=sup,
+        consumers=[col],
+        handle_signals=False,
+    )
     assert res.process == "separate"
     assert res.trip.kind == "abort" and res.trip.source == "zenoh" and res.samples == 0
 
@@ -296,8 +315,9 @@ def test_sigint_to_the_parent_reaches_the_child_as_abort(rig_config):
             os.kill(os.getpid(), signal.SIGINT)  # the parent only, as a terminal would too
 
     col = Collect(on_block=on_block)
-    res = play_drive(rig_config, sine_drive(4.0), clock="realtime", consumers=[col],
-                     handle_signals=True)
+    res = play_drive(
+        rig_config, sine_drive(4.0), clock="realtime", consumers=[col], handle_signals=True
+    )
     assert res.tripped and res.trip.kind == "abort" and res.trip.source == "signal"
     np.testing.assert_allclose(col.sp[-1], [a.home_m for a in rig_config.actuators], atol=1e-12)
 
@@ -326,8 +346,14 @@ def test_sigkilled_child_gives_a_clear_error_and_a_readable_recording(rig_config
     RealtimeRunner.start = start
     try:
         with pytest.raises(RealtimeProcessError, match=r"died.*signal 9"):
-            play_drive(rig_config, sine_drive(3.0), clock="realtime", output=out,
-                       consumers=[col], handle_signals=False)
+            play_drive(
+                rig_config,
+                sine_drive(3.0),
+                clock="realtime",
+                output=out,
+                consumers=[col],
+                handle_signals=False,
+            )
     finally:
         RealtimeRunner.start = orig_start
     th = read_time_history(out, "/samples")
@@ -344,7 +370,7 @@ def test_parent_that_dies_makes_the_child_ramp_home(rig_config, tmp_path):
     ready = tmp_path / "child.pid"
     script = textwrap.dedent(f"""
         import sys, time
-        sys.path[:0] = [{str(ROOT / 'tests' / 'runtime')!r}, {str(ROOT / 'tests')!r}]
+        sys.path[:0] = [{str(ROOT / "tests" / "runtime")!r}, {str(ROOT / "tests")!r}]
         from pathlib import Path
         from rigctl.config import load_rig_config
         from rigctl.runtime.blocks import BlockConsumer
@@ -388,8 +414,9 @@ def test_parent_that_dies_makes_the_child_ramp_home(rig_config, tmp_path):
     assert trip["type"] == "abort" and trip["source"] == "parent"
     assert rec["parent_alive"] is False and rec["driver_state"] == "INACTIVE"
     assert rec["summary"]["samples"] < 20_000
-    np.testing.assert_allclose(rec["last_setpoint_m"], [a.home_m for a in rig_config.actuators],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        rec["last_setpoint_m"], [a.home_m for a in rig_config.actuators], atol=1e-12
+    )
 
 
 def _running(pid):
@@ -467,8 +494,7 @@ def test_a_process_bound_driver_stays_in_process(rig_config):
     rig.driver.settings = {"channel": "rtprocess-bound", "interface": "virtual"}
     assert create_driver(rig).check_capabilities().process_bound
     with pytest.raises(CapabilityError, match="process_bound"):
-        play_drive(rig, sine_drive(0.2), clock="realtime", process="separate",
-                   handle_signals=False)
+        play_drive(rig, sine_drive(0.2), clock="realtime", process="separate", handle_signals=False)
     with pytest.raises(CapabilityError, match="process_bound"):
         RealtimeRunner(rig, clock="realtime").start()
     other = rig.model_copy(deep=True)

@@ -393,8 +393,11 @@ def test_position_noise_does_not_trip_a_drive_near_the_limits(rig_config):
 
 def test_motion_filter_above_nyquist_is_a_config_error(rig_config):
     rig = rig_config.model_copy(update={"sample_rate_hz": 100.0})  # not validated
-    with pytest.raises(ConfigError, match=r"safety.motion_filter_hz: .*60 Hz must be > 0 and "
-                       r"below the Nyquist frequency 50 Hz"):
+    with pytest.raises(
+        ConfigError,
+        match=r"safety.motion_filter_hz: .*60 Hz must be > 0 and "
+        r"below the Nyquist frequency 50 Hz",
+    ):
         Supervisor(rig)
 
 

@@ -18,8 +18,9 @@ CHANNELS = [Channel("middle_lvdt", "m", "lvdt"), Channel("middle_load", "N", "lo
 
 def _readings(n: int = 2000, seed: int = 1) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return np.column_stack([0.012 + 2e-5 * rng.standard_normal(n),
-                            7.2e4 + 50.0 * rng.standard_normal(n)])
+    return np.column_stack(
+        [0.012 + 2e-5 * rng.standard_normal(n), 7.2e4 + 50.0 * rng.standard_normal(n)]
+    )
 
 
 def test_rest_statistics_give_the_offset_the_noise_and_a_small_drift():
@@ -46,22 +47,29 @@ def test_a_drift_beyond_the_noise_is_refused_and_named():
     x = _readings()
     # A vehicle still settling: 40 um over the 2 s, twice the noise std.
     x[:, 0] += np.linspace(0.0, 4e-5, x.shape[0])
-    with pytest.raises(ZeroingError, match=r"channel 'middle_lvdt' drifted by 2\.[0-9]+e-05 m "
-                                           r"while the rig was held at rest .* limit 1\)"):
+    with pytest.raises(
+        ZeroingError,
+        match=r"channel 'middle_lvdt' drifted by 2\.[0-9]+e-05 m "
+        r"while the rig was held at rest .* limit 1\)",
+    ):
         rest_statistics(x, CHANNELS, sample_rate_hz=FS)
     # The noise std is taken about the drift's line: the drift does not hide in it.
     r = rest_statistics(x, CHANNELS, sample_rate_hz=FS, drift_limit=2.0)
     assert r.channels["middle_lvdt"].noise_std == pytest.approx(2e-5, rel=0.05)
     # The thirds' means are 2/3 of the record apart; noise scatters them by sigma sqrt(6/n).
-    assert r.channels["middle_lvdt"].drift == pytest.approx(4e-5 * 2 / 3,
-                                                            abs=4 * 2e-5 * np.sqrt(6 / 2000))
+    assert r.channels["middle_lvdt"].drift == pytest.approx(
+        4e-5 * 2 / 3, abs=4 * 2e-5 * np.sqrt(6 / 2000)
+    )
 
 
 def test_nan_too_few_readings_and_a_bad_limit_are_refused():
     x = _readings()
     x[1500:1510, 1] = np.nan
-    with pytest.raises(ZeroingError, match=r"channel 'middle_load' read a non-finite value at "
-                                           r"rest \(10 of 2000 readings, the first at 1\.500 s\)"):
+    with pytest.raises(
+        ZeroingError,
+        match=r"channel 'middle_load' read a non-finite value at "
+        r"rest \(10 of 2000 readings, the first at 1\.500 s\)",
+    ):
         rest_statistics(x, CHANNELS, sample_rate_hz=FS)
     with pytest.raises(ZeroingError, match="at least 30 readings"):
         rest_statistics(_readings()[:10], CHANNELS, sample_rate_hz=FS)
@@ -75,16 +83,14 @@ def test_read_at_rest_holds_the_driver_and_reads_every_lvdt_and_load(rig_config)
     drv.inject("range", 0.0, "rear_lvdt", 0.015)  # an LVDT 15 mm off at ride height
     r = read_at_rest(rig_config, drv, duration_s=1.0, clock="virtual")
     assert drv.state is State.INACTIVE and drv.activations == 0 and not drv.sent
-    assert list(r.channels) == [c.name for c in rig_config.channels
-                                if c.kind in ("lvdt", "load")]
+    assert list(r.channels) == [c.name for c in rig_config.channels if c.kind in ("lvdt", "load")]
     assert r.channels["rear_lvdt"].mean == pytest.approx(0.015, rel=1e-12)
     assert r.channels["rear_lvdt"].noise_std < 1e-15 and r.channels["rear_lvdt"].drift == 0.0
     # LagRig: load = static + 1e6 * position, LVDTs 0.3 * the mean position.
     assert r.channels["middle_load"].mean == pytest.approx(60e3 + 4e3, abs=1e-3)
     assert r.channels["middle_lvdt"].mean == pytest.approx(0.3 * 0.001, abs=2e-6)
     assert r.n_samples == 1000
-    only = read_at_rest(rig_config, drv, duration_s=0.1, channels=["front_lvdt"],
-                        clock="virtual")
+    only = read_at_rest(rig_config, drv, duration_s=0.1, channels=["front_lvdt"], clock="virtual")
     assert list(only.channels) == ["front_lvdt"]
     drv.close()
 
@@ -138,10 +144,18 @@ def test_a_session_on_a_settling_rig_stops_before_identification(rig_config, tmp
 
     target = make_short_target(tmp_path / "short.mcap")
     drv = _Settling(rig_config, rate=1e-4)
-    with pytest.raises(ZeroingError, match=r"'middle_lvdt' drifted by .* Wait and zero again; "
-                                           r"nothing moved"):
-        run_session(rig_config, target, tmp_path / "s", driver=drv,
-                    play_options={"handle_signals": False, "clock": "virtual"})
+    with pytest.raises(
+        ZeroingError,
+        match=r"'middle_lvdt' drifted by .* Wait and zero again; "
+        r"nothing moved",
+    ):
+        run_session(
+            rig_config,
+            target,
+            tmp_path / "s",
+            driver=drv,
+            play_options={"handle_signals": False, "clock": "virtual"},
+        )
     # Nothing moved, nothing identified or iterated; the session's record is kept.
     assert drv.activations == 0 and not drv.sent
     assert (tmp_path / "s" / "session.json").exists()

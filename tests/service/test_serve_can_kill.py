@@ -46,10 +46,14 @@ finally:
 @pytest.mark.netns
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@pytest.mark.xfail(strict=False, reason=(
-    "not reached yet: the in-process service misses the CAN heartbeat (16 RigHeartbeat frames "
-    "lost, 'controller_heartbeat_lost') around drives/put and play on this 2-core machine, so "
-    "the drive never starts; the real-time loop in its own process is meant to fix that"))
+@pytest.mark.xfail(
+    strict=False,
+    reason=(
+        "not reached yet: the in-process service misses the CAN heartbeat (16 RigHeartbeat frames "
+        "lost, 'controller_heartbeat_lost') around drives/put and play on this 2-core machine, so "
+        "the drive never starts; the real-time loop in its own process is meant to fix that"
+    ),
+)
 def test_service_killed_mid_drive_on_a_can_rig():
     if os.environ.get(INNER):
         pytest.skip("already inside the namespace")
@@ -57,10 +61,22 @@ def test_service_killed_mid_drive_on_a_can_rig():
     if reason:
         pytest.skip(reason)
     inner = f"{Path(__file__).resolve()}::test_inside_the_namespace"
-    cmd = ["unshare", "-n", "sh", "-c",
-           f"{NS_SETUP} && exec {sys.executable} -m pytest {inner} -q -x -p no:cacheprovider"]
-    r = subprocess.run(cmd, check=False, env={**os.environ, INNER: "1"}, cwd=ROOT,
-                       capture_output=True, text=True, timeout=280)
+    cmd = [
+        "unshare",
+        "-n",
+        "sh",
+        "-c",
+        f"{NS_SETUP} && exec {sys.executable} -m pytest {inner} -q -x -p no:cacheprovider",
+    ]
+    r = subprocess.run(
+        cmd,
+        check=False,
+        env={**os.environ, INNER: "1"},
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=280,
+    )
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-3000:]
     assert "1 passed" in r.stdout
 
@@ -77,36 +93,73 @@ def test_inside_the_namespace(tmp_path):
 
     can_port = 44000 + os.getpid() % 1000
     zport = free_port()
-    settings = {"interface": "udp_multicast", "channel": GROUP, "bitrate": None,
-                "bus_options": {"port": can_port}, "connect_timeout_s": 10.0,
-                "rx_timeout_s": 0.05}
+    settings = {
+        "interface": "udp_multicast",
+        "channel": GROUP,
+        "bitrate": None,
+        "bus_options": {"port": can_port},
+        "connect_timeout_s": 10.0,
+        "rx_timeout_s": 0.05,
+    }
     # 0.25 s of heartbeat on both sides: three Python processes on two shared
     # cores saw a 52 ms gap in the feedback with the default 50 ms.
     safety = {"heartbeat_timeout_s": 0.25}
-    rig = {"driver": {"name": "can", "settings": settings}, "safety": safety,
-           "monitoring": {"listen": [f"tcp/127.0.0.1:{zport}"]},
-           "service": {"state_dir": str(tmp_path / "state"), "lock_dir": str(tmp_path / "lock"),
-                       "zero_frames": 50, "lease_timeout_s": 2.0}}
+    rig = {
+        "driver": {"name": "can", "settings": settings},
+        "safety": safety,
+        "monitoring": {"listen": [f"tcp/127.0.0.1:{zport}"]},
+        "service": {
+            "state_dir": str(tmp_path / "state"),
+            "lock_dir": str(tmp_path / "lock"),
+            "zero_frames": 50,
+            "lease_timeout_s": 2.0,
+        },
+    }
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     emu_cfg = tmp_path / "emulator.toml"
     emu_cfg.write_text("[safety]\nheartbeat_timeout_s = 0.25\n")
     emu = subprocess.Popen(
-        [sys.executable, "-m", "drivers.can.emulator", "--config", str(emu_cfg),
-         "--interface", "udp_multicast",
-         "--channel", GROUP, "--port", str(can_port), "--mode", "paced", "--duration", "200"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        [
+            sys.executable,
+            "-m",
+            "drivers.can.emulator",
+            "--config",
+            str(emu_cfg),
+            "--interface",
+            "udp_multicast",
+            "--channel",
+            GROUP,
+            "--port",
+            str(can_port),
+            "--mode",
+            "paced",
+            "--duration",
+            "200",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     serve = None
     try:
         line = emu.stdout.readline()
         assert line.startswith("emulator: paced on udp_multicast"), line + emu.stderr.read()
-        serve = subprocess.Popen([sys.executable, "-c", SERVE, json.dumps(rig)], cwd=tmp_path,
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                 env=env)
+        serve = subprocess.Popen(
+            [sys.executable, "-c", SERVE, json.dumps(rig)],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         line = serve.stdout.readline()
         assert "held at rest" in line, line + serve.stderr.read()[-3000:]
         write_drive(tmp_path / "long.mcap", 30.0, amp=0.01, f=1.0)
-        with RigClient([f"tcp/127.0.0.1:{zport}"], "rigctl/sim-rig", client="lab",
-                       timeout_s=10.0) as c:
+        with RigClient(
+            [f"tcp/127.0.0.1:{zport}"], "rigctl/sim-rig", client="lab", timeout_s=10.0
+        ) as c:
             c.acquire()
             c.upload(tmp_path / "long.mcap")
             if c.status()["state"] == "fault":
@@ -121,8 +174,9 @@ def test_inside_the_namespace(tmp_path):
             serve.send_signal(signal.SIGKILL)
             serve.wait(timeout=10)
         time.sleep(1.5)  # the emulator's heartbeat timeout (0.25 s) and its ramp home
-        cfg = RigConfig.model_validate({"driver": {"name": "can", "settings": settings},
-                                        "safety": safety})
+        cfg = RigConfig.model_validate(
+            {"driver": {"name": "can", "settings": settings}, "safety": safety}
+        )
         with CanDriver(cfg) as drv:
             drv.configure()
             frames = []

@@ -42,8 +42,7 @@ def test_upload_play_record_and_log(service_factory, tmp_path):
         # zeroed at start: the static axle loads of the trailer, with their noise
         zero = st["zero"]["channels"]
         assert zero["middle_load"]["mean"] > 1e4 and zero["middle_load"]["std"] >= 0
-        assert set(zero) == {"front_lvdt", "middle_lvdt", "rear_lvdt", "middle_load",
-                             "rear_load"}
+        assert set(zero) == {"front_lvdt", "middle_lvdt", "rear_lvdt", "middle_load", "rear_load"}
         with pytest.raises(CommandRefused, match="needs the lease"):
             c.play("sine.mcap")
         c.acquire()
@@ -83,15 +82,32 @@ def test_upload_play_record_and_log(service_factory, tmp_path):
 def test_malformed_requests_are_refused_never_crash(service_factory, tmp_path):
     svc = service_factory()
     bad_payloads = [
-        b"{bad", b"\xff\xfe", b"[1, 2]", b'"text"', b"null", b"1" * 100,
-        b"[" * 100 + b"]" * 100, b'{"client": 5}', b'{"token": ["x"]}',
-        b'{"drive": {"a": 1}}', b"{" + b'"x": 1,' * 4000 + b'"y": 2}',
+        b"{bad",
+        b"\xff\xfe",
+        b"[1, 2]",
+        b'"text"',
+        b"null",
+        b"1" * 100,
+        b"[" * 100 + b"]" * 100,
+        b'{"client": 5}',
+        b'{"token": ["x"]}',
+        b'{"drive": {"a": 1}}',
+        b"{" + b'"x": 1,' * 4000 + b'"y": 2}',
         json.dumps({"drive": "../../etc/passwd"}).encode(),
     ]
     with svc.client("fuzz") as c:
         c.acquire()
-        for command in ("play", "status", "lease/renew", "jog", "drives/put", "zero",
-                        "iterate", "identify", "nonsense"):
+        for command in (
+            "play",
+            "status",
+            "lease/renew",
+            "jog",
+            "drives/put",
+            "zero",
+            "iterate",
+            "identify",
+            "nonsense",
+        ):
             for p in bad_payloads:
                 try:
                     reply = c.request(command, payload=p, timeout_s=2.0)
@@ -127,9 +143,14 @@ def test_an_uploaded_drive_gets_the_pre_flight_of_one_on_disk(service_factory, t
     ok = write_drive(tmp_path / "ok.mcap", 2.0)
 
     def play_on_disk(path):
-        return subprocess.run([*RIGCTL, "play", str(path), "--no-monitor", "--config",
-                               str(svc.config)], env=svc.env, capture_output=True, text=True,
-                              timeout=60, check=False)
+        return subprocess.run(
+            [*RIGCTL, "play", str(path), "--no-monitor", "--config", str(svc.config)],
+            env=svc.env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
 
     # a good drive on disk: refused by the rig lock, the service holds the rig
     disk = play_on_disk(ok)
@@ -198,8 +219,13 @@ def test_a_killed_client_s_lease_expires_and_the_rig_comes_to_rest(service_facto
         "print(c.play('long.mcap'), flush=True)\n"
         "time.sleep(600)\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", script], env=svc.env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script],
+        env=svc.env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         job = proc.stdout.readline().strip()
         assert job, proc.stderr.read()
@@ -253,8 +279,7 @@ def test_sigterm_mid_drive_ramps_home_then_exits(service_factory, tmp_path):
 def test_user_password_authentication_and_the_access_list(service_factory, tmp_path):
     users = tmp_path / "users.txt"
     users.write_text("alice:secret\nbob:hunter2\nrig:rigpw\n")
-    extra = (f'auth_dictionary_file = "{users}"\nuser = "rig"\npassword = "rigpw"\n'
-             "mode = \"router\"\n")
+    extra = f'auth_dictionary_file = "{users}"\nuser = "rig"\npassword = "rigpw"\nmode = "router"\n'
     svc = service_factory(extra=extra)
     cfg = svc.config.read_text().replace("[service]\n", '[service]\naccess = ["alice"]\n')
     # the access list is read at start: restart with it
@@ -268,17 +293,23 @@ def test_user_password_authentication_and_the_access_list(service_factory, tmp_p
         with pytest.raises(ServiceUnavailable):
             RigClient([svc.endpoint], PREFIX, client="alice", timeout_s=2.0).open()
         with pytest.raises(ServiceUnavailable):
-            RigClient([svc.endpoint], PREFIX, client="alice", user="alice",
-                      password="wrong", timeout_s=2.0).open()
+            RigClient(
+                [svc.endpoint],
+                PREFIX,
+                client="alice",
+                user="alice",
+                password="wrong",
+                timeout_s=2.0,
+            ).open()
         # a login, but not on the access list
-        with RigClient([svc.endpoint], PREFIX, client="bob", user="bob",
-                       password="hunter2") as b:
+        with RigClient([svc.endpoint], PREFIX, client="bob", user="bob", password="hunter2") as b:
             with pytest.raises(CommandRefused, match=r"not in service\.access"):
                 b.acquire()
             assert b.status()["authentication"] == "usrpwd"
             assert b.abort()["accepted"]  # anyone connected may abort
-        with RigClient([svc.endpoint], PREFIX, client="alice", user="alice",
-                       password="secret") as a:
+        with RigClient(
+            [svc.endpoint], PREFIX, client="alice", user="alice", password="secret"
+        ) as a:
             lease = a.acquire()
             assert lease["identity"] == "usrpwd:alice"
         assert svc.stop() == 0

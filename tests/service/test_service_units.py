@@ -63,8 +63,9 @@ def test_an_expired_lease_can_be_taken_before_the_watchdog_runs():
 
 
 def test_request_reader_on_good_and_bad_input():
-    r = parse_request("play", json.dumps({"client": "lab", "token": "ab", "drive": "x.mcap"})
-                      .encode())
+    r = parse_request(
+        "play", json.dumps({"client": "lab", "token": "ab", "drive": "x.mcap"}).encode()
+    )
     assert isinstance(r, Request) and r.client == "lab" and r.token == "ab"
     assert parse_request("status", b"").body == {}
     cases = {
@@ -109,20 +110,23 @@ def test_loopback_rules():
     rig = RigConfig.model_validate({"monitoring": {"listen": ["tcp/0.0.0.0:7447"]}})
     with pytest.raises(ConfigError, match="accepts loopback clients only"):
         check_endpoints(rig)
-    ok = RigConfig.model_validate({"monitoring": {"listen": ["tcp/0.0.0.0:7447"],
-                                                  "auth_dictionary_file": "users.txt"}})
+    ok = RigConfig.model_validate(
+        {"monitoring": {"listen": ["tcp/0.0.0.0:7447"], "auth_dictionary_file": "users.txt"}}
+    )
     check_endpoints(ok)  # authentication on: any interface
 
 
 def test_rig_lock_is_exclusive_across_processes_and_released_by_death(tmp_path):
     rig = RigConfig.model_validate({"service": {"lock_dir": str(tmp_path)}})
-    code = ("import sys, time\n"
-            "from rigctl.config import RigConfig\n"
-            "from rigctl.runtime.riglock import RigLock\n"
-            f"rig = RigConfig.model_validate({{'service': {{'lock_dir': {str(tmp_path)!r}}}}})\n"
-            "RigLock(rig, 'holder test', {'service': True}).acquire()\n"
-            "print('locked', flush=True)\n"
-            "time.sleep(60)\n")
+    code = (
+        "import sys, time\n"
+        "from rigctl.config import RigConfig\n"
+        "from rigctl.runtime.riglock import RigLock\n"
+        f"rig = RigConfig.model_validate({{'service': {{'lock_dir': {str(tmp_path)!r}}}}})\n"
+        "RigLock(rig, 'holder test', {'service': True}).acquire()\n"
+        "print('locked', flush=True)\n"
+        "time.sleep(60)\n"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "locked"
@@ -140,8 +144,9 @@ def test_rig_lock_is_exclusive_across_processes_and_released_by_death(tmp_path):
             proc.wait()
 
 
-@pytest.mark.parametrize("offsets", [{"middle": 0.05}, {"rear": -0.08, "middle": 0.02},
-                                     {"rear_drive": 0.1}])
+@pytest.mark.parametrize(
+    "offsets", [{"middle": 0.05}, {"rear": -0.08, "middle": 0.02}, {"rear_drive": 0.1}]
+)
 def test_jog_and_home_drives_pass_the_real_pre_flight(offsets):
     rig = RigConfig()
     drive = jog_drive(rig, offsets, 0.3)
@@ -158,11 +163,17 @@ def test_jog_and_home_drives_pass_the_real_pre_flight(offsets):
     preflight(rig, home_drive(rig))
 
 
-@pytest.mark.parametrize(("offsets", "text"), [
-    ({}, "jog needs"), ({"front": 0.01}, "no actuator 'front'"),
-    ({"middle": 0.2}, "beyond its stroke"), ({"middle": "x"}, "finite number"),
-    ({"middle": float("nan")}, "finite number"), ({"middle": True}, "finite number"),
-])
+@pytest.mark.parametrize(
+    ("offsets", "text"),
+    [
+        ({}, "jog needs"),
+        ({"front": 0.01}, "no actuator 'front'"),
+        ({"middle": 0.2}, "beyond its stroke"),
+        ({"middle": "x"}, "finite number"),
+        ({"middle": float("nan")}, "finite number"),
+        ({"middle": True}, "finite number"),
+    ],
+)
 def test_bad_jogs_are_refused_with_the_reason(offsets, text):
     with pytest.raises(InputError, match=text):
         jog_drive(RigConfig(), offsets, 0.5)

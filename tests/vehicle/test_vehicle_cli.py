@@ -77,8 +77,10 @@ def test_modes_human(capsys, t2_file):
 
 
 def test_transfer_json_matches_the_library(capsys, t3_file):
-    d = _json(capsys, ["model", "transfer", str(t3_file), "--speed-kmh", "85",
-                       "--freq", "0.5,1.8,5", "--json"])
+    d = _json(
+        capsys,
+        ["model", "transfer", str(t3_file), "--speed-kmh", "85", "--freq", "0.5,1.8,5", "--json"],
+    )
     model = PitchPlaneModel.from_config(load_vehicle_config(t3_file))
     expected = shaker_transfer(model, [0.5, 1.8, 5.0], 85 / 3.6)
     assert d["frequency_hz"] == [0.5, 1.8, 5.0]
@@ -91,8 +93,23 @@ def test_transfer_json_matches_the_library(capsys, t3_file):
 
 def test_transfer_two_speeds_with_plot(capsys, t3_file, tmp_path):
     png = tmp_path / "tf.png"
-    d = _json(capsys, ["model", "transfer", str(t3_file), "--speed-kmh", "85,55",
-                       "--freq", "0.1:20:50", "--match", "x2", "--plot", str(png), "--json"])
+    d = _json(
+        capsys,
+        [
+            "model",
+            "transfer",
+            str(t3_file),
+            "--speed-kmh",
+            "85,55",
+            "--freq",
+            "0.1:20:50",
+            "--match",
+            "x2",
+            "--plot",
+            str(png),
+            "--json",
+        ],
+    )
     assert [s["speed_kmh"] for s in d["by_speed"]] == [85.0, 55.0]
     assert len(d["frequency_hz"]) == 50
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -113,8 +130,10 @@ def test_sweep_cg_plot_table_and_json(capsys, t3_file, tmp_path):
     out = capsys.readouterr().out
     assert "critical alpha" in out and len(out.strip().splitlines()) == 2 + 11 + 1
     assert png.stat().st_size > 1000
-    d = _json(capsys, ["model", "sweep-cg", str(t3_file), "--json", "--points", "5",
-                       "--alpha-range", "0.4,0.7"])
+    d = _json(
+        capsys,
+        ["model", "sweep-cg", str(t3_file), "--json", "--points", "5", "--alpha-range", "0.4,0.7"],
+    )
     assert [r["alpha"] for r in d["rows"]] == pytest.approx([0.4, 0.475, 0.55, 0.625, 0.7])
     assert d["critical_alpha"] == pytest.approx(0.5801, abs=1e-4)
 
@@ -143,19 +162,22 @@ def test_estimate_human(capsys):
     [
         (["transfer", "{t3}", "--speed-kmh", "0"], r"--speed-kmh must be > 0 km/h, got 0"),
         (["transfer", "{t3}", "--speed-kmh", "fast"], r"--speed-kmh: expected comma-separated"),
-        (["transfer", "{t3}", "--speed-kmh", "85", "--freq", "1,-2"],
-         r"frequencies must be >= 0 Hz, got -2"),
+        (
+            ["transfer", "{t3}", "--speed-kmh", "85", "--freq", "1,-2"],
+            r"frequencies must be >= 0 Hz, got -2",
+        ),
         (["transfer", "{t3}", "--speed-kmh", "85", "--freq", "5:1:10"], r"START < STOP"),
         (["transfer", "{t3}", "--speed-kmh", "85", "--freq", "a:b"], r"START:STOP:N"),
-        (["transfer", "{t3}", "--speed-kmh", "85", "--plot", "/nonexistent/dir/x.png"],
-         r"cannot write plot /nonexistent/dir/x.png"),
+        (
+            ["transfer", "{t3}", "--speed-kmh", "85", "--plot", "/nonexistent/dir/x.png"],
+            r"cannot write plot /nonexistent/dir/x.png",
+        ),
         (["sweep-cg", "{t3}", "--alpha-range", "0.8,0.3"], r"--alpha-range must be LOW,HIGH"),
         (["sweep-cg", "{t3}", "--points", "1"], r"--points must be >= 2"),
         (["modes", "{bad}"], r"alpha \+ gamma must equal 1"),
         (["modes", "{missing}"], r"configuration file not found"),
         (["estimate", "{t3}"], r"weighing: Field required"),
-        (["estimate", str(EXAMPLE), "-o", "/nonexistent/dir/v.toml"],
-         r"cannot write vehicle file"),
+        (["estimate", str(EXAMPLE), "-o", "/nonexistent/dir/v.toml"], r"cannot write vehicle file"),
     ],
 )
 def test_bad_input_exits_2_with_the_parameter_named(capsys, tmp_path, t3_file, argv, match):

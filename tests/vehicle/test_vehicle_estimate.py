@@ -29,15 +29,24 @@ UNSPRUNG = [700.0, 800.0, 800.0]
 
 
 def _geometry_of(params) -> AxleGeometry:
-    return AxleGeometry(params.mass_kg, params.wheelbase_m, params.alpha * params.wheelbase_m,
-                        params.alpha, params.beta, params.gamma, (0.0, 0.0, 0.0))
+    return AxleGeometry(
+        params.mass_kg,
+        params.wheelbase_m,
+        params.alpha * params.wheelbase_m,
+        params.alpha,
+        params.beta,
+        params.gamma,
+        (0.0, 0.0, 0.0),
+    )
 
 
 def _measured(params) -> list[MeasuredMode]:
     modes = PitchPlaneModel(params).modes()
     ends = modes.axle_mode_shapes[[0, 2]]
-    return [MeasuredMode(modes.frequencies_hz[i], modes.damping_ratios[i],
-                         (ends[0, i], ends[1, i])) for i in range(2)]
+    return [
+        MeasuredMode(modes.frequencies_hz[i], modes.damping_ratios[i], (ends[0, i], ends[1, i]))
+        for i in range(2)
+    ]
 
 
 def test_geometry_from_table1_loads():
@@ -112,14 +121,15 @@ def test_round_trip_model_modes_estimate(vehicle, request):
     assert p.damping_lambda_s == pytest.approx(truth.damping_lambda_s, rel=1e-9)
     assert_allclose(e.p, PitchPlaneModel(truth).modes().p, rtol=1e-6)
     # EQ A9 sums as the model computes them
-    assert_allclose(e.stiffness_sums, PitchPlaneModel(truth).stiffness_sums, rtol=1e-6,
-                    atol=1e-9)
+    assert_allclose(e.stiffness_sums, PitchPlaneModel(truth).stiffness_sums, rtol=1e-6, atol=1e-9)
 
 
 def test_mode_order_shape_scale_and_sign_do_not_matter(coupled):
     modes = _measured(coupled)
-    flipped = [MeasuredMode(m.frequency_hz, m.damping_ratio, (-3 * m.shape[0], -3 * m.shape[1]))
-               for m in modes[::-1]]
+    flipped = [
+        MeasuredMode(m.frequency_hz, m.damping_ratio, (-3 * m.shape[0], -3 * m.shape[1]))
+        for m in modes[::-1]
+    ]
     a = parameters_from_modes(_geometry_of(coupled), modes).parameters
     b = parameters_from_modes(_geometry_of(coupled), flipped).parameters
     assert_allclose(b.stiffness_per_mass, a.stiffness_per_mass, rtol=1e-12)
@@ -169,8 +179,9 @@ def test_estimate_errors(coupled):
     with pytest.raises(ModelError, match=r"the two mode shapes are the same"):
         parameters_from_modes(g, [modes[0], MeasuredMode(2.2, 0.05, modes[0].shape)])
     with pytest.raises(ModelError, match=r"p_1 p_2 = .* >= 0"):
-        parameters_from_modes(g, [MeasuredMode(1.5, 0.05, (1.0, 1.2)),
-                                  MeasuredMode(2.2, 0.05, (1.0, 1.1))])
+        parameters_from_modes(
+            g, [MeasuredMode(1.5, 0.05, (1.0, 1.2)), MeasuredMode(2.2, 0.05, (1.0, 1.1))]
+        )
 
 
 def test_inconsistent_modes_give_negative_stiffness_error(coupled):

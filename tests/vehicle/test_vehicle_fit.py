@@ -49,10 +49,17 @@ def test_fit_from_table2_recovers_table3(table2, table3):
 def test_fit_with_equal_tandem_and_front_deflection(coupled):
     truth = coupled.with_values(stiffness_per_mass=(40.0, 47.0, 47.0))
     drives, deflections = _lab_record(truth, seed=5)
-    start = truth.with_values(inertia_ratio=0.17, stiffness_per_mass=(36.0, 50.0, 50.0),
-                              damping_lambda_s=0.015)
-    result = fit_lab_response(drives, deflections, FS, start, equal_tandem=True,
-                              deflection_axles=("front", "middle", "rear"))
+    start = truth.with_values(
+        inertia_ratio=0.17, stiffness_per_mass=(36.0, 50.0, 50.0), damping_lambda_s=0.015
+    )
+    result = fit_lab_response(
+        drives,
+        deflections,
+        FS,
+        start,
+        equal_tandem=True,
+        deflection_axles=("front", "middle", "rear"),
+    )
     k = result.parameters.stiffness_per_mass
     assert k[1] == k[2]
     _assert_recovered(result.parameters, truth, TOLERANCE)
@@ -76,8 +83,12 @@ def test_fit_from_time_histories_with_settling(table3, table2):
     with pytest.raises(ModelError, match="sample rates differ"):
         fit_lab_time_histories(drive.resample(50.0), response, table2)
     with pytest.raises(ModelError, match="does not start with front_, middle_ or rear_"):
-        fit_lab_time_histories(drive, response.rename({"rear_lvdt": "x_lvdt"}), table2,
-                               response_channels=("middle_lvdt", "x_lvdt"))
+        fit_lab_time_histories(
+            drive,
+            response.rename({"rear_lvdt": "x_lvdt"}),
+            table2,
+            response_channels=("middle_lvdt", "x_lvdt"),
+        )
 
 
 @pytest.mark.parametrize(
@@ -88,8 +99,12 @@ def test_fit_from_time_histories_with_settling(table3, table2):
         (np.ones((100, 2)), np.zeros((100, 2)), {}, r"identically zero"),
         (np.ones((100, 2)), np.ones((100, 2)), {"settle_s": 5.0}, r"too short to fit"),
         (np.ones((100, 2)), np.ones((100, 2)), {"settle_s": -1.0}, r"settle_s must be"),
-        (np.ones((100, 2)), np.ones((100, 2)), {"deflection_axles": ("mid", "rear")},
-         r"deflection_axles must be distinct names"),
+        (
+            np.ones((100, 2)),
+            np.ones((100, 2)),
+            {"deflection_axles": ("mid", "rear")},
+            r"deflection_axles must be distinct names",
+        ),
         (np.full((100, 2), np.nan), np.ones((100, 2)), {}, r"must be finite"),
     ],
 )
@@ -100,5 +115,6 @@ def test_bad_fit_inputs(table3, drives, deflections, kwargs, match):
 
 def test_zero_damping_start_is_refused(table3):
     with pytest.raises(ModelError, match="initial damping_lambda_s must be > 0"):
-        fit_lab_response(np.ones((100, 2)), np.ones((100, 2)), FS,
-                         table3.with_values(damping_lambda_s=0.0))
+        fit_lab_response(
+            np.ones((100, 2)), np.ones((100, 2)), FS, table3.with_values(damping_lambda_s=0.0)
+        )

@@ -82,14 +82,22 @@ def test_name_defaults_to_the_file_stem(tmp_path):
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        (COINCIDENT.replace("damping_ratio = 0.0598", "damping_ratio = 1.5"),
-         r"modes\.0\.damping_ratio"),
-        (COINCIDENT.replace("[weighing]", "[weighing]\ncolour = 'red'"),
-         r"weighing\.colour: Extra inputs are not permitted"),
-        (COINCIDENT.replace('axle_positions_m = [0.0, 3.81018, 5.06]', ""),
-         r"weighing\.axle_positions_m: Field required"),
-        (COINCIDENT.replace("[[modes]]\nfrequency_hz = 1.73\ndamping_ratio = 0.0598\n", ""),
-         r"modes: Field required"),
+        (
+            COINCIDENT.replace("damping_ratio = 0.0598", "damping_ratio = 1.5"),
+            r"modes\.0\.damping_ratio",
+        ),
+        (
+            COINCIDENT.replace("[weighing]", "[weighing]\ncolour = 'red'"),
+            r"weighing\.colour: Extra inputs are not permitted",
+        ),
+        (
+            COINCIDENT.replace("axle_positions_m = [0.0, 3.81018, 5.06]", ""),
+            r"weighing\.axle_positions_m: Field required",
+        ),
+        (
+            COINCIDENT.replace("[[modes]]\nfrequency_hz = 1.73\ndamping_ratio = 0.0598\n", ""),
+            r"modes: Field required",
+        ),
         ("this is = = not toml", r"not valid TOML"),
         ('method = "guess"\n' + COINCIDENT, r"method: Input should be"),
     ],
@@ -122,7 +130,7 @@ def test_vehicle_toml_refuses_non_finite():
     from rigctl.config import VehicleConfig
 
     cfg = VehicleConfig()
-    cfg.description = "quote \" and backslash \\"
+    cfg.description = 'quote " and backslash \\'
     text = vehicle_toml(cfg)
     import tomllib
 

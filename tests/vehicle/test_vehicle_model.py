@@ -67,9 +67,13 @@ def test_matrices_from_the_equations_of_motion(table3):
     k = np.array(table3.stiffness_per_mass)
     a, b, g = table3.alpha, table3.beta, table3.gamma
     # A6/A7 divided by m (and by m L I_r... times I_r for the pitch row)
-    assert_allclose(m.K, [[k.sum(), g * k[2] + b * k[1] - a * k[0]],
-                          [g * k[2] + b * k[1] - a * k[0], a * a * k[0] + b * b * k[1]
-                           + g * g * k[2]]])
+    assert_allclose(
+        m.K,
+        [
+            [k.sum(), g * k[2] + b * k[1] - a * k[0]],
+            [g * k[2] + b * k[1] - a * k[0], a * a * k[0] + b * b * k[1] + g * g * k[2]],
+        ],
+    )
     assert_allclose(m.C, 0.010 * m.K)
     assert_allclose(m.M, np.diag([1.0, 0.14]))
     assert_allclose(m.W, [k, [-a * k[0], b * k[1], g * k[2]]])
@@ -91,8 +95,14 @@ def test_pure_bounce_and_pitch_when_k2_is_exactly_zero(table3):
 def test_modes_to_dict_is_ascending_and_complete(table3, table2):
     d = PitchPlaneModel(table3).modes().to_dict()
     assert d["frequencies_hz"] == sorted(d["frequencies_hz"])
-    assert set(d) >= {"frequencies_hz", "damping_ratios", "mode_shapes", "K", "p",
-                      "p_undefined_reason"}
+    assert set(d) >= {
+        "frequencies_hz",
+        "damping_ratios",
+        "mode_shapes",
+        "K",
+        "p",
+        "p_undefined_reason",
+    }
     assert len(d["p"]) == 2 and d["p_undefined_reason"] is None
     d2 = PitchPlaneModel(table2).modes().to_dict()
     assert d2["p"] is None and d2["p_undefined_reason"].startswith("undefined")

@@ -11,8 +11,12 @@ from rigctl.errors import InputError, ModelError
 from rigctl.vehicle import PitchPlaneModel, VehicleParameters
 
 GOOD = {
-    "alpha": 0.58, "beta": 0.173, "gamma": 0.42, "inertia_ratio": 0.14,
-    "stiffness_per_mass": (44.32, 43.37, 43.37), "damping_lambda_s": 0.01,
+    "alpha": 0.58,
+    "beta": 0.173,
+    "gamma": 0.42,
+    "inertia_ratio": 0.14,
+    "stiffness_per_mass": (44.32, 43.37, 43.37),
+    "damping_lambda_s": 0.01,
 }
 
 
@@ -50,8 +54,14 @@ def test_model_error_is_an_input_error():
 
 
 def test_from_config_uses_every_model_field():
-    cfg = VehicleConfig(inertia_ratio=0.182, stiffness_per_mass=(39.95, 39.09, 39.09),
-                        damping_lambda_s=0.011, name="t2", mass_kg=20000.0, wheelbase_m=5.0)
+    cfg = VehicleConfig(
+        inertia_ratio=0.182,
+        stiffness_per_mass=(39.95, 39.09, 39.09),
+        damping_lambda_s=0.011,
+        name="t2",
+        mass_kg=20000.0,
+        wheelbase_m=5.0,
+    )
     p = VehicleParameters.from_config(cfg)
     assert p.inertia_ratio == 0.182
     assert p.stiffness_per_mass == (39.95, 39.09, 39.09)

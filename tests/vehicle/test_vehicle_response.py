@@ -43,8 +43,9 @@ def test_road_deflections_match_the_modal_route(vehicle, speed_kmh, request):
 @pytest.mark.parametrize("vehicle", ["table3", "inertia_check", "coupled"])
 def test_lab_response_matches_eq24(vehicle, request):
     model = PitchPlaneModel(request.getfixturevalue(vehicle))
-    assert_allclose(lab_response(model, FREQ), lab_response_modal(model, FREQ),
-                    rtol=1e-9, atol=1e-9)
+    assert_allclose(
+        lab_response(model, FREQ), lab_response_modal(model, FREQ), rtol=1e-9, atol=1e-9
+    )
 
 
 def test_modal_route_refuses_coincident_modes(table2):
@@ -63,8 +64,11 @@ def test_static_and_high_frequency_limits(model3):
     assert_allclose(road_deflections(model3, [0.0], 20.0), 0.0, atol=1e-12)
     # far above the body modes the body stands still: deflection = -input
     assert_allclose(lab_response(model3, [500.0])[..., 0], -np.eye(2), atol=2e-3)
-    assert_allclose(road_deflections(model3, [500.0], 20.0)[:, 0],
-                    -road_wheel_inputs(model3, [500.0], 20.0)[:, 0], atol=2e-3)
+    assert_allclose(
+        road_deflections(model3, [500.0], 20.0)[:, 0],
+        -road_wheel_inputs(model3, [500.0], 20.0)[:, 0],
+        atol=2e-3,
+    )
 
 
 def test_undamped_resonance_is_infinite_response_direction(table3):
@@ -98,8 +102,7 @@ def test_x2x3_transfer_at_dc_is_the_continuous_limit(model3, table3):
     T = shaker_transfer(model3, [0.0, 1e-3, 1e-2], 85.0 * KMH)
     assert np.isreal(T[:, 0]).all()
     # at DC the drives rotate the body about the front stand
-    assert T[1, 0].real / T[0, 0].real == pytest.approx(1 / (table3.alpha + table3.beta),
-                                                         rel=1e-6)
+    assert T[1, 0].real / T[0, 0].real == pytest.approx(1 / (table3.alpha + table3.beta), rel=1e-6)
     # continuous: the real part varies as f^2, the imaginary part as f
     assert_allclose(T[:, 0].real, T[:, 1].real, rtol=1e-5)
     assert_allclose(T[:, 1].real, T[:, 2].real, rtol=2e-4)
@@ -148,8 +151,11 @@ def test_transfer_depends_on_speed_near_the_modes(model3):
     assert rel.max() > 0.5
     # while far above the modes the speed hardly matters in magnitude
     hi = np.array([25.0, 30.0])
-    assert_allclose(np.abs(shaker_transfer(model3, hi, 85 * KMH)),
-                    np.abs(shaker_transfer(model3, hi, 55 * KMH)), atol=0.02)
+    assert_allclose(
+        np.abs(shaker_transfer(model3, hi, 85 * KMH)),
+        np.abs(shaker_transfer(model3, hi, 55 * KMH)),
+        atol=0.02,
+    )
 
 
 def test_speed_vector_equals_scalar_calls(model3):
@@ -221,8 +227,13 @@ def test_bad_match(model3):
 
 vehicles = st.builds(
     lambda alpha, mid, ir, k, lam: VehicleParameters(
-        alpha=alpha, beta=mid - alpha, gamma=1 - alpha, inertia_ratio=ir,
-        stiffness_per_mass=k, damping_lambda_s=lam),
+        alpha=alpha,
+        beta=mid - alpha,
+        gamma=1 - alpha,
+        inertia_ratio=ir,
+        stiffness_per_mass=k,
+        damping_lambda_s=lam,
+    ),
     alpha=st.floats(0.2, 0.8),
     mid=st.floats(0.55, 0.9),
     ir=st.floats(0.08, 0.3),
@@ -254,13 +265,18 @@ def test_x2x3_transfer_reproduces_road_for_random_vehicles(params, speed):
     assert_allclose(lab, road_deflections(model, f, speed)[1:], rtol=1e-8, atol=1e-12)
 
 
-
 def test_undamped_response_at_resonance_is_refused():
     # chosen so that w^2 = 36 is an exact eigenvalue: det(K - 36 M) = 18 * 1.125 - 4.5^2 = 0
     from rigctl.vehicle.response import _deflection_per_wheel
 
-    params = VehicleParameters(alpha=0.5, beta=0.25, gamma=0.5, inertia_ratio=0.25,
-                               stiffness_per_mass=(18.0, 18.0, 18.0), damping_lambda_s=0.0)
+    params = VehicleParameters(
+        alpha=0.5,
+        beta=0.25,
+        gamma=0.5,
+        inertia_ratio=0.25,
+        stiffness_per_mass=(18.0, 18.0, 18.0),
+        damping_lambda_s=0.0,
+    )
     model = PitchPlaneModel(params)
     with pytest.raises(ModelError, match=r"infinite response at its natural frequency 0.95493"):
         _deflection_per_wheel(model, np.array([1.0, 6.0]))

@@ -23,7 +23,7 @@ def _multisine(t: np.ndarray, phases: np.ndarray, amplitude: float = 0.005) -> n
 
 
 def _tone_phasors(x: np.ndarray) -> np.ndarray:
-    seg = x[int(SETTLE_S * FS):]
+    seg = x[int(SETTLE_S * FS) :]
     spectrum = np.fft.rfft(seg) / seg.size
     return spectrum[np.round(TONES * WINDOW_S).astype(int)]
 
@@ -89,8 +89,12 @@ def test_static_step_settles_to_the_static_solution(model3):
 
 def test_simulate_time_history_maps_channels(model3):
     n = 500
-    drive = TimeHistory(100.0, ["middle_drive", "rear_drive"],
-                        np.column_stack([np.linspace(0, 0.01, n), np.zeros(n)]), start_time=2.0)
+    drive = TimeHistory(
+        100.0,
+        ["middle_drive", "rear_drive"],
+        np.column_stack([np.linspace(0, 0.01, n), np.zeros(n)]),
+        start_time=2.0,
+    )
     out = simulate_time_history(model3, drive)
     assert out.names == ("bounce", "pitch", "front_lvdt", "middle_lvdt", "rear_lvdt")
     assert out.start_time == 2.0 and out.sample_rate == 100.0

@@ -49,8 +49,10 @@ def test_rows_are_json_ready(table3):
     assert rows[1]["cg_from_front_m"] == pytest.approx(0.5 * 5.06)
 
 
-@pytest.mark.parametrize(("alpha", "match"), [([], "non-empty"), ([0.5, 1.2], "in \\(0, 1\\)"),
-                                              ([np.nan], "in \\(0, 1\\)")])
+@pytest.mark.parametrize(
+    ("alpha", "match"),
+    [([], "non-empty"), ([0.5, 1.2], "in \\(0, 1\\)"), ([np.nan], "in \\(0, 1\\)")],
+)
 def test_bad_alpha(table3, alpha, match):
     with pytest.raises(ModelError, match=match):
         sweep_cg(table3, alpha)

@@ -34,24 +34,28 @@ from rigctl.config import RigConfig
 
 VARIANTS = {
     "linear model": {"nonlinear": False},
-    "linear springs, symmetric dampers": {"suspension": {"spring_law": "linear",
-                                                         "rebound_ratio": 1.0}},
+    "linear springs, symmetric dampers": {
+        "suspension": {"spring_law": "linear", "rebound_ratio": 1.0}
+    },
     "linear springs, rebound 2:1": {"suspension": {"spring_law": "linear"}},
     "linear model, dampers x5": {"nonlinear": False, "suspension": {"damping_scale": 5.0}},
-    "linear model, mass 0.7, k 1.2": {"nonlinear": False,
-                                      "vehicle": {"mass_scale": 0.7, "stiffness_scale": 1.2}},
+    "linear model, mass 0.7, k 1.2": {
+        "nonlinear": False,
+        "vehicle": {"mass_scale": 0.7, "stiffness_scale": 1.2},
+    },
     "default (cubic springs)": {},
     "air springs": {"suspension": {"spring_law": "air"}},
     "cubic springs, dampers x5": {"suspension": {"damping_scale": 5.0}},
-    "linear springs, friction 1.5 kN": {"suspension": {"spring_law": "linear",
-                                                       "rebound_ratio": 1.0,
-                                                       "friction_n": 1500.0}},
+    "linear springs, friction 1.5 kN": {
+        "suspension": {"spring_law": "linear", "rebound_ratio": 1.0, "friction_n": 1500.0}
+    },
 }
 
 
 def _rig(sim: dict, extra: dict | None = None) -> RigConfig:
-    return RigConfig.model_validate({"monitoring": {"enabled": False},
-                                     "driver": {"settings": sim}, **(extra or {})})
+    return RigConfig.model_validate(
+        {"monitoring": {"enabled": False}, "driver": {"settings": sim}, **(extra or {})}
+    )
 
 
 def _mode(rig: RigConfig) -> tuple[float, float]:
@@ -66,8 +70,7 @@ def bounce_rows(repeats: int) -> list[dict]:
         rig = _rig(sim)
         fd, zeta = _mode(rig)
         t0 = time.perf_counter()
-        d = run_bounce_test(rig, repeats=repeats,
-                            play_options={"handle_signals": False}).to_dict()
+        d = run_bounce_test(rig, repeats=repeats, play_options={"handle_signals": False}).to_dict()
         wall = time.perf_counter() - t0
         for axle, s in d["axles"].items():
             rows.append({
@@ -90,30 +93,58 @@ def platen_rows() -> list[dict]:
     with tempfile.TemporaryDirectory() as tmp:
         target = Path(tmp) / "road.mcap"
         with contextlib.redirect_stdout(io.StringIO()):  # its JSON is not ours
-            rc = main(["target", "from-road", "iso8608:C", "--speed-kmh", "85", "--length-m",
-                       "500", "--seed", "2", "--settle-s", "3", "--wavelength-m",
-                       "1.5,100", "-o", str(target), "--json"])
+            rc = main(
+                [
+                    "target",
+                    "from-road",
+                    "iso8608:C",
+                    "--speed-kmh",
+                    "85",
+                    "--length-m",
+                    "500",
+                    "--seed",
+                    "2",
+                    "--settle-s",
+                    "3",
+                    "--wavelength-m",
+                    "1.5,100",
+                    "-o",
+                    str(target),
+                    "--json",
+                ]
+            )
         assert rc == 0
         drive = read_time_history(target, "/drive")
     rows = []
     chans = [c.model_dump() for c in RigConfig().channels]
-    chans += [{"name": f"{a}_tyre", "unit": "N", "kind": "other", "range": [-5e5, 5e5]}
-              for a in ("middle", "rear")]
-    sensors = {f"{a}_tyre": {"measures": "tyre_force", "noise_std": 1.0, "bits": 0}
-               for a in ("middle", "rear")}
+    chans += [
+        {"name": f"{a}_tyre", "unit": "N", "kind": "other", "range": [-5e5, 5e5]}
+        for a in ("middle", "rear")
+    ]
+    sensors = {
+        f"{a}_tyre": {"measures": "tyre_force", "noise_std": 1.0, "bits": 0}
+        for a in ("middle", "rear")
+    }
     for platen in (50.0, 100.0, 200.0):
         acts = [a.model_dump() | {"platen_mass_kg": platen} for a in RigConfig().actuators]
-        rig = _rig({"sensors": sensors, "actuator": {"platen_mass_kg": platen}},
-                   {"channels": chans, "actuators": acts})
+        rig = _rig(
+            {"sensors": sensors, "actuator": {"platen_mass_kg": platen}},
+            {"channels": chans, "actuators": acts},
+        )
         r = play_drive(rig, drive, handle_signals=False)
         st = dict(zip(("middle", "rear"), r.static_load_n, strict=True))
         wf = wheel_forces(r.response, rig, static_n=st)
         for j, a in enumerate(("middle", "rear")):
             truth = r.response[f"{a}_tyre"]
-            rows.append({"platen_kg": platen, "axle": a,
-                         "raw_err_n": float(np.std(r.response[f"{a}_load"] - truth)),
-                         "corrected_err_n": float(np.std(wf.force_n[:, j] - truth)),
-                         "dynamic_rms_n": float(np.std(truth))})
+            rows.append(
+                {
+                    "platen_kg": platen,
+                    "axle": a,
+                    "raw_err_n": float(np.std(r.response[f"{a}_load"] - truth)),
+                    "corrected_err_n": float(np.std(wf.force_n[:, j] - truth)),
+                    "dynamic_rms_n": float(np.std(truth)),
+                }
+            )
     return rows
 
 
@@ -127,19 +158,25 @@ def main() -> int:
         print(json.dumps({"bounce": rows, "platen": platen}))
         return 0
     print(f"bounce test vs the sim's linearised body mode ({args.repeats} drops per run)")
-    print(f"{'variant':36s} {'axle':6s} {'mode Hz':>8s} {'zeta':>7s} {'Annex f':>8s} "
-          f"{'zeta':>7s} {'fit f':>7s} {'zeta':>7s} {'D':>7s} {'fric':>5s} {'run s':>6s}")
+    print(
+        f"{'variant':36s} {'axle':6s} {'mode Hz':>8s} {'zeta':>7s} {'Annex f':>8s} "
+        f"{'zeta':>7s} {'fit f':>7s} {'zeta':>7s} {'D':>7s} {'fric':>5s} {'run s':>6s}"
+    )
     for r in rows:
         fr = "-" if r["friction_fraction"] is None else f"{r['friction_fraction']:.2f}"
-        print(f"{r['variant']:36s} {r['axle']:6s} {r['mode_hz']:8.4f} {r['mode_zeta']:7.4f} "
-              f"{r['annex_f_err_pct']:+7.2f}% {r['annex_zeta_err_pct']:+6.1f}% "
-              f"{r['fit_f_err_pct']:+6.2f}% {r['fit_zeta_err_pct']:+6.1f}% "
-              f"{r['annex_D']:7.4f} {fr:>5s} {r['run_s']:6.1f}")
+        print(
+            f"{r['variant']:36s} {r['axle']:6s} {r['mode_hz']:8.4f} {r['mode_zeta']:7.4f} "
+            f"{r['annex_f_err_pct']:+7.2f}% {r['annex_zeta_err_pct']:+6.1f}% "
+            f"{r['fit_f_err_pct']:+6.2f}% {r['fit_zeta_err_pct']:+6.1f}% "
+            f"{r['annex_D']:7.4f} {fr:>5s} {r['run_s']:6.1f}"
+        )
     print("\nplaten inertia: wheel-force error against the true tyre force (RMS, N)")
     print(f"{'platen kg':>9s} {'axle':6s} {'raw':>8s} {'corrected':>10s} {'dynamic RMS':>12s}")
     for r in platen:
-        print(f"{r['platen_kg']:9.0f} {r['axle']:6s} {r['raw_err_n']:8.1f} "
-              f"{r['corrected_err_n']:10.1f} {r['dynamic_rms_n']:12.0f}")
+        print(
+            f"{r['platen_kg']:9.0f} {r['axle']:6s} {r['raw_err_n']:8.1f} "
+            f"{r['corrected_err_n']:10.1f} {r['dynamic_rms_n']:12.0f}"
+        )
     return 0
 
 

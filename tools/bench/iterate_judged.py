@@ -49,8 +49,9 @@ def _with_sim(rig, **settings: Any):
 
 
 def _identify(rig, tmp: Path, name: str) -> Path:
-    ident = identify_rig(rig, IdentifySettings.from_config(rig.iteration.identify),
-                         handle_signals=False)
+    ident = identify_rig(
+        rig, IdentifySettings.from_config(rig.iteration.identify), handle_signals=False
+    )
     p = tmp / f"{name}-frf.mcap"
     save_identification(p, ident)
     return p
@@ -58,8 +59,9 @@ def _identify(rig, tmp: Path, name: str) -> Path:
 
 def _run(rig, frf: Path, tmp: Path, name: str, iterations: int, **changes):
     s = IterationSettings.from_config(rig.iteration, **{"max_iterations": iterations, **changes})
-    return run_session(rig, TARGET, tmp / name, settings=s, frf_path=frf,
-                       play_options={"handle_signals": False})
+    return run_session(
+        rig, TARGET, tmp / name, settings=s, frf_path=frf, play_options={"handle_signals": False}
+    )
 
 
 @contextlib.contextmanager
@@ -71,8 +73,7 @@ def _configured_stiffness(scale: float):
 
     def iterator(rig, frf, target, settings, **kw):
         v = rig.vehicle
-        off = v.model_copy(update={"stiffness_per_mass": [scale * k for k in
-                                                          v.stiffness_per_mass]})
+        off = v.model_copy(update={"stiffness_per_mass": [scale * k for k in v.stiffness_per_mass]})
         return real(rig.model_copy(update={"vehicle": off}), frf, target, settings, **kw)
 
     run_module._iterator = iterator
@@ -89,10 +90,12 @@ def _worst(res) -> list[float]:
 def _guard_row(label: str, res) -> dict[str, Any]:
     worst = _worst(res)
     return {
-        "case": label, "worst_per_iteration": worst,
+        "case": label,
+        "worst_per_iteration": worst,
         "next_step": [h.get("next_step") for h in res.history],
         "worse_than_before": [k + 2 for k, (a, b) in enumerate(pairwise(worst)) if b > a],
-        "best_rms_error_pct": res.rms_error_pct, "stopped": res.stopped,
+        "best_rms_error_pct": res.rms_error_pct,
+        "stopped": res.stopped,
         "refusals": [n for n in res.notices if "not played" in n],
     }
 
@@ -112,9 +115,16 @@ def main(argv: list[str] | None = None) -> int:
         res = _run(rig, frf, tmp, "default", n)
         out["band_vs_full"] = {
             "error_band_hz": list(res.error_band_hz),
-            "per_iteration": [{"iteration": h["iteration"], "band": h["rms_error_pct"],
-                               "full": h["rms_error_full_pct"]} for h in res.history],
-            "converged": res.converged, "best_iteration": res.best_iteration,
+            "per_iteration": [
+                {
+                    "iteration": h["iteration"],
+                    "band": h["rms_error_pct"],
+                    "full": h["rms_error_full_pct"],
+                }
+                for h in res.history
+            ],
+            "converged": res.converged,
+            "best_iteration": res.best_iteration,
             "budget": res.budget,
         }
         # 2. offsets
@@ -122,8 +132,14 @@ def main(argv: list[str] | None = None) -> int:
         for mm in (0, 10, 20):
             r = _with_sim(rig, sensors={c: {"offset": mm / 1e3} for c in LVDTS})
             runs[mm] = _run(r, frf, tmp, f"off{mm}", n)
-        raw = _run(_with_sim(rig, sensors={c: {"offset": 0.02} for c in LVDTS}), frf, tmp,
-                   "off20-raw", n, zero_s=0.0)
+        raw = _run(
+            _with_sim(rig, sensors={c: {"offset": 0.02} for c in LVDTS}),
+            frf,
+            tmp,
+            "off20-raw",
+            n,
+            zero_s=0.0,
+        )
 
         def errs(x):
             return [list(h["rms_error_pct"].values()) for h in x.history]
@@ -131,11 +147,19 @@ def main(argv: list[str] | None = None) -> int:
         ref = errs(runs[0])
         out["offsets"] = {
             "per_iteration_worst": {f"{mm} mm": _worst(x) for mm, x in runs.items()},
-            "max_abs_diff_pct": {f"{mm} mm": max(abs(a - b) for ra, rb in zip(
-                errs(x), ref, strict=False) for a, b in zip(ra, rb, strict=True))
-                for mm, x in runs.items() if mm},
-            "measured_offset_mm": {f"{mm} mm": {c: 1e3 * x.zero["channels"][c]["mean"]
-                                                for c in LVDTS} for mm, x in runs.items()},
+            "max_abs_diff_pct": {
+                f"{mm} mm": max(
+                    abs(a - b)
+                    for ra, rb in zip(errs(x), ref, strict=False)
+                    for a, b in zip(ra, rb, strict=True)
+                )
+                for mm, x in runs.items()
+                if mm
+            },
+            "measured_offset_mm": {
+                f"{mm} mm": {c: 1e3 * x.zero["channels"][c]["mean"] for c in LVDTS}
+                for mm, x in runs.items()
+            },
             "20 mm without zeroing": _worst(raw),
         }
         # 3. the model guard
@@ -143,22 +167,30 @@ def main(argv: list[str] | None = None) -> int:
         for scale in (0.5, 1.8):
             r = _with_sim(rig, vehicle={"stiffness_scale": scale})
             f = _identify(r, tmp, f"truth{scale}")
-            rows.append(_guard_row(f"sim truth stiffness x{scale}", _run(
-                r, f, tmp, f"truth{scale}", n)))
+            rows.append(
+                _guard_row(f"sim truth stiffness x{scale}", _run(r, f, tmp, f"truth{scale}", n))
+            )
         for scale in (0.5, 1.8):
             with _configured_stiffness(scale):
-                rows.append(_guard_row(f"configured stiffness x{scale}", _run(
-                    rig, frf, tmp, f"conf{scale}", n)))
+                rows.append(
+                    _guard_row(
+                        f"configured stiffness x{scale}", _run(rig, frf, tmp, f"conf{scale}", n)
+                    )
+                )
         out["guard"] = rows
     if args.json:
         print(json.dumps(out, indent=1))
         return 0
     b = out["band_vs_full"]
-    print(f"1. default sim, shipped target, error band {b['error_band_hz']} Hz "
-          f"(judged / full band, %)")
+    print(
+        f"1. default sim, shipped target, error band {b['error_band_hz']} Hz "
+        f"(judged / full band, %)"
+    )
     for h in b["per_iteration"]:
-        print(f"   iter {h['iteration']}: " + ", ".join(
-            f"{c} {h['band'][c]:.2f} / {h['full'][c]:.2f}" for c in h["band"]))
+        print(
+            f"   iter {h['iteration']}: "
+            + ", ".join(f"{c} {h['band'][c]:.2f} / {h['full'][c]:.2f}" for c in h["band"])
+        )
     from rigctl.iteration.budget import budget_message
 
     if b["budget"]:
@@ -170,14 +202,19 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in o["per_iteration_worst"].items():
         print(f"   {k}: " + " ".join(f"{x:.2f}" for x in v))
     for k, v in o["max_abs_diff_pct"].items():
-        print(f"   {k}: largest difference from 0 mm {v:.4f} %-points; measured offsets "
-              + ", ".join(f"{c} {m:.3f} mm" for c, m in o["measured_offset_mm"][k].items()))
+        print(
+            f"   {k}: largest difference from 0 mm {v:.4f} %-points; measured offsets "
+            + ", ".join(f"{c} {m:.3f} mm" for c, m in o["measured_offset_mm"][k].items())
+        )
     print("   20 mm without zeroing: " + " ".join(f"{x:.2f}" for x in o["20 mm without zeroing"]))
     print("3. model guard (worst judged error per iteration, %; next step)")
     for r in out["guard"]:
-        print(f"   {r['case']}: " + " ".join(f"{x:.2f}" for x in r["worst_per_iteration"])
-              + f"; steps {r['next_step']}; worse than before at {r['worse_than_before'] or '-'}"
-              + f"; stopped {r['stopped']}")
+        print(
+            f"   {r['case']}: "
+            + " ".join(f"{x:.2f}" for x in r["worst_per_iteration"])
+            + f"; steps {r['next_step']}; worse than before at {r['worse_than_before'] or '-'}"
+            + f"; stopped {r['stopped']}"
+        )
         for msg in r["refusals"]:
             print(f"     {msg}")
     return 0

@@ -69,8 +69,9 @@ def targets_for(n: int, seed: int) -> list[tuple[str, float, int]]:
     return [(c, v, 1000 + seed * 100 + i) for i, (c, v) in enumerate(column)]
 
 
-def make_target(path: Path, road_class: str, speed_kmh: float, road_seed: int,
-                road_s: float) -> Path:
+def make_target(
+    path: Path, road_class: str, speed_kmh: float, road_seed: int, road_s: float
+) -> Path:
     """A target from an ISO 8608 road, made as the shipped example."""
     from rigctl.cli import main as cli
 
@@ -94,14 +95,19 @@ def _summary(res: Any, tol: float, wall_s: float) -> dict[str, Any]:
     hist = res.history
     band = [_worst(h.get("rms_error_pct")) for h in hist]
     full = [_worst(h.get("rms_error_full_pct", h.get("rms_error_pct"))) for h in hist]
-    reached = next((h["iteration"] for h, b in zip(hist, band, strict=True) if b is not None and b <= tol),
-                   None)
+    reached = next(
+        (h["iteration"] for h, b in zip(hist, band, strict=True) if b is not None and b <= tol),
+        None,
+    )
     budget = getattr(res, "budget", None) or {}
     floor = None
     channels = budget.get("channels", {}) if isinstance(budget, dict) else {}
     if channels:
-        rep = [c.get("parts", {}).get("repeatability", {}).get("pct")
-               for c in channels.values() if c.get("repeat_measured", True)]
+        rep = [
+            c.get("parts", {}).get("repeatability", {}).get("pct")
+            for c in channels.values()
+            if c.get("repeat_measured", True)
+        ]
         rep = [r for r in rep if r is not None]
         floor = max(rep) if rep else None
     best = _worst(res.rms_error_pct)
@@ -130,24 +136,35 @@ def run_case(job: dict[str, Any]) -> dict[str, Any]:
         tmp = Path(d)
         # Each case is a simulated rig of its own: its own rig lock, so that the
         # cases run side by side (one lock per rig name would serialise them).
-        rig = rig.model_validate({**rig.model_dump(), "monitoring": {"enabled": False},
-                                  "service": {**rig.service.model_dump(), "lock_dir": str(tmp)}})
+        rig = rig.model_validate(
+            {
+                **rig.model_dump(),
+                "monitoring": {"enabled": False},
+                "service": {**rig.service.model_dump(), "lock_dir": str(tmp)},
+            }
+        )
         tol = rig.iteration.tolerance_pct
         road_class, speed, road_seed = job["road"]
         try:
-            target = make_target(tmp / "target.mcap", road_class, speed, road_seed,
-                                 job["road_s"])
+            target = make_target(tmp / "target.mcap", road_class, speed, road_seed, job["road_s"])
         except Exception as exc:  # a case that cannot be built is reported, not hidden
             out["error"] = f"target: {type(exc).__name__}: {exc}"
             return out
         frf = None
         for upd in job["updates"]:
-            settings = IterationSettings.from_config(rig.iteration, update=upd,
-                                                     max_iterations=job["iterations"])
+            settings = IterationSettings.from_config(
+                rig.iteration, update=upd, max_iterations=job["iterations"]
+            )
             t0 = time.perf_counter()
             try:
-                res = run_session(rig, target, tmp / upd, settings=settings, frf_path=frf,
-                                  play_options={"handle_signals": False})
+                res = run_session(
+                    rig,
+                    target,
+                    tmp / upd,
+                    settings=settings,
+                    frf_path=frf,
+                    play_options={"handle_signals": False},
+                )
             except Exception as exc:
                 out["updates"][upd] = {"error": f"{type(exc).__name__}: {exc}"}
                 continue
@@ -157,15 +174,19 @@ def run_case(job: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def aggregate(rows: list[dict[str, Any]], updates: list[str], tol: float,
-              within: int = 5) -> dict[str, Any]:
+def aggregate(
+    rows: list[dict[str, Any]], updates: list[str], tol: float, within: int = 5
+) -> dict[str, Any]:
     """Per update: share within ``tol`` in at most ``within`` iterations, and more."""
     agg = {}
     for upd in updates:
         res = [r["updates"].get(upd) for r in rows]
         ok = [r for r in res if r and "error" not in r]
-        hit = [r for r in ok if r["iterations_to_tolerance"] is not None
-               and r["iterations_to_tolerance"] <= within]
+        hit = [
+            r
+            for r in ok
+            if r["iterations_to_tolerance"] is not None and r["iterations_to_tolerance"] <= within
+        ]
         its = [r["iterations_to_tolerance"] for r in hit]
         best = [r["best_band_pct"] for r in ok if r["best_band_pct"] is not None]
         agg[upd] = {
@@ -190,8 +211,9 @@ def print_table(rows: list[dict[str, Any]], agg: dict[str, Any], tol: float, fil
     print(f"tolerance {tol:g} % (error band); band / full % at iterations 1-5", file=file)
     for r in rows:
         road = r["road"]
-        print(f"\n#{r['index']:<3} {road[0]} {road[1]:g} km/h seed {road[2]}  {r['case']}",
-              file=file)
+        print(
+            f"\n#{r['index']:<3} {road[0]} {road[1]:g} km/h seed {road[2]}  {r['case']}", file=file
+        )
         if "error" in r:
             print(f"     ERROR {r['error']}", file=file)
             continue
@@ -199,20 +221,32 @@ def print_table(rows: list[dict[str, Any]], agg: dict[str, Any], tol: float, fil
             if "error" in s:
                 print(f"  {upd:<10} ERROR {s['error']}", file=file)
                 continue
-            cells = " ".join(f"{_fmt(b, 5)}/{_fmt(f, 5).strip():<5}"
-                             for b, f in list(zip(s["band_pct"], s["full_pct"], strict=True))[:5])
+            cells = " ".join(
+                f"{_fmt(b, 5)}/{_fmt(f, 5).strip():<5}"
+                for b, f in list(zip(s["band_pct"], s["full_pct"], strict=True))[:5]
+            )
             floor = "" if s["best_over_floor"] is None else f" x{s['best_over_floor']:.1f} floor"
-            flags = ("TRIP " if s["tripped"] else "") + (
-                f"clip{s['clipped']} " if s["clipped"] else "") + (
-                f"grew{s['diverged']}" if s["diverged"] else "")
-            print(f"  {upd:<10} to-tol {s['iterations_to_tolerance'] or '-':>2}  {cells}"
-                  f"  best {_fmt(s['best_band_pct'], 5)}{floor} {flags}", file=file)
-    print("\nupdate      within tol in <=5  median its  median best  worst best  trips  errors",
-          file=file)
+            flags = (
+                ("TRIP " if s["tripped"] else "")
+                + (f"clip{s['clipped']} " if s["clipped"] else "")
+                + (f"grew{s['diverged']}" if s["diverged"] else "")
+            )
+            print(
+                f"  {upd:<10} to-tol {s['iterations_to_tolerance'] or '-':>2}  {cells}"
+                f"  best {_fmt(s['best_band_pct'], 5)}{floor} {flags}",
+                file=file,
+            )
+    print(
+        "\nupdate      within tol in <=5  median its  median best  worst best  trips  errors",
+        file=file,
+    )
     for upd, a in agg.items():
-        print(f"{upd:<11} {a['within_tolerance_pct']:>10.1f} %  {_fmt(a['median_iterations'], 10)}"
-              f"  {_fmt(a['median_best_band_pct'], 11)}  {_fmt(a['worst_best_band_pct'], 10)}"
-              f"  {a['trips']:>5}  {a['errors']:>6}", file=file)
+        print(
+            f"{upd:<11} {a['within_tolerance_pct']:>10.1f} %  {_fmt(a['median_iterations'], 10)}"
+            f"  {_fmt(a['median_best_band_pct'], 11)}  {_fmt(a['worst_best_band_pct'], 10)}"
+            f"  {a['trips']:>5}  {a['errors']:>6}",
+            file=file,
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -249,8 +283,11 @@ def main(argv: list[str] | None = None) -> int:
                 with partial.open("a") as fh:
                     fh.write(json.dumps(row, default=str) + "\n")
             if not args.json:
-                print(f"case {row['index']} done ({time.perf_counter() - t0:.0f} s)",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"case {row['index']} done ({time.perf_counter() - t0:.0f} s)",
+                    file=sys.stderr,
+                    flush=True,
+                )
     tol = load_rig_config(env={}).iteration.tolerance_pct
     agg = aggregate(rows, updates, tol)
     result = {"cases": args.cases, "seed": args.seed, "updates": updates,

@@ -98,8 +98,10 @@ class ExactModel:
     def frf(self, f_hz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``H`` (3 LVDTs x 2 post commands) and ``G`` (3 LVDTs x 3 tensions), (o, i, f)."""
         s = 2j * np.pi * np.asarray(f_hz)
-        full = np.einsum("ok,kf,ki->oif", self._cv, 1.0 / (s[None, :] - self._eig[:, None]),
-                         self._vib) + self._d[:, :, None]
+        full = (
+            np.einsum("ok,kf,ki->oif", self._cv, 1.0 / (s[None, :] - self._eig[:, None]), self._vib)
+            + self._d[:, :, None]
+        )
         h = full[:, POST_INPUTS] * np.exp(-s * self.delay_s)
         return h, full[:, TENSION_INPUTS]
 
@@ -196,10 +198,14 @@ CASES = (
     ("default update (newton)", None),
     ("exact linear model", {"nonlinear": False, "dampers": False, "liftoff_weight": True}),
     ("exact model + spring law", {"nonlinear": True, "dampers": False, "liftoff_weight": True}),
-    ("exact model + springs + dampers",
-     {"nonlinear": True, "dampers": True, "liftoff_weight": True}),
-    ("exact model + springs, no lift-off weight",
-     {"nonlinear": True, "dampers": False, "liftoff_weight": False}),
+    (
+        "exact model + springs + dampers",
+        {"nonlinear": True, "dampers": True, "liftoff_weight": True},
+    ),
+    (
+        "exact model + springs, no lift-off weight",
+        {"nonlinear": True, "dampers": False, "liftoff_weight": False},
+    ),
 )
 
 
@@ -214,40 +220,75 @@ def main(argv=None) -> int:
     rows = []
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        ident = identify_rig(rig, IdentifySettings.from_config(rig.iteration.identify),
-                             handle_signals=False)
+        ident = identify_rig(
+            rig, IdentifySettings.from_config(rig.iteration.identify), handle_signals=False
+        )
         frf = tmp / "frf.mcap"
         save_identification(frf, ident)
         # Sanity check of the exact model against the rig: away from the
         # lightly damped body modes (where the 8 s identification smears) the
         # identified FRF must agree with it to within its random error.
         h_exact, _ = model.frf(CHECK_HZ)
-        h_ident = ident.frf.interpolate(CHECK_HZ).select(
-            outputs=list(LVDTS[1:]), inputs=rig.drive_channels).H
+        h_ident = (
+            ident.frf.interpolate(CHECK_HZ)
+            .select(outputs=list(LVDTS[1:]), inputs=rig.drive_channels)
+            .H
+        )
         check = np.abs(h_ident - h_exact[1:]).max(axis=(0, 1)) / np.abs(h_exact[1:]).max(
-            axis=(0, 1))
+            axis=(0, 1)
+        )
         settings = IterationSettings.from_config(rig.iteration, max_iterations=args.iterations)
         for i, (label, options) in enumerate(CASES):
             t0 = time.perf_counter()
-            ctx = contextlib.nullcontext() if options is None else exact_update(
-                model=model, **options)
+            ctx = (
+                contextlib.nullcontext()
+                if options is None
+                else exact_update(model=model, **options)
+            )
             with ctx:
-                res = run_session(rig, TARGET, tmp / f"case{i}", settings=settings,
-                                  frf_path=frf, play_options={"handle_signals": False})
+                res = run_session(
+                    rig,
+                    TARGET,
+                    tmp / f"case{i}",
+                    settings=settings,
+                    frf_path=frf,
+                    play_options={"handle_signals": False},
+                )
             per = [h["rms_error_pct"] for h in res.history]
-            reached = next((h["iteration"] for h in res.history
-                            if max(h["rms_error_pct"].values()) <= tol), None)
-            rows.append({"case": label, "per_iteration": per, "iterations_to_tolerance": reached,
-                         "stopped": res.stopped, "wall_s": time.perf_counter() - t0})
+            reached = next(
+                (h["iteration"] for h in res.history if max(h["rms_error_pct"].values()) <= tol),
+                None,
+            )
+            rows.append(
+                {
+                    "case": label,
+                    "per_iteration": per,
+                    "iterations_to_tolerance": reached,
+                    "stopped": res.stopped,
+                    "wall_s": time.perf_counter() - t0,
+                }
+            )
     frf_check = dict(zip(CHECK_HZ.tolist(), (100 * check).tolist(), strict=True))
     if args.json:
-        print(json.dumps({"target": str(TARGET.relative_to(ROOT)), "tolerance_pct": tol,
-                          "exact_vs_identified_frf_pct": frf_check, "cases": rows}))
+        print(
+            json.dumps(
+                {
+                    "target": str(TARGET.relative_to(ROOT)),
+                    "tolerance_pct": tol,
+                    "exact_vs_identified_frf_pct": frf_check,
+                    "cases": rows,
+                }
+            )
+        )
         return 0
-    print(f"target {TARGET.relative_to(ROOT)}, tolerance {tol:g}% RMS; "
-          f"middle/rear LVDT RMS error % per iteration")
-    print("exact vs identified FRF (middle/rear LVDT rows), largest difference / |H|: "
-          + ", ".join(f"{f:g} Hz {v:.1f}%" for f, v in frf_check.items()))
+    print(
+        f"target {TARGET.relative_to(ROOT)}, tolerance {tol:g}% RMS; "
+        f"middle/rear LVDT RMS error % per iteration"
+    )
+    print(
+        "exact vs identified FRF (middle/rear LVDT rows), largest difference / |H|: "
+        + ", ".join(f"{f:g} Hz {v:.1f}%" for f, v in frf_check.items())
+    )
     for r in rows:
         reach = "-" if r["iterations_to_tolerance"] is None else r["iterations_to_tolerance"]
         per = "  ".join("/".join(f"{v:.2f}" for v in p.values()) for p in r["per_iteration"])

@@ -82,8 +82,9 @@ def _drive(duration_s: float, rate_hz: float) -> TimeHistory:
     y = 0.004 * np.sin(2 * np.pi * 2.3 * t + 1.0) + 0.002 * np.sin(2 * np.pi * 5.1 * t)
     # faded to rest at both ends: a drive that starts moving is refused (joins)
     xy = fade_ends(np.c_[x, y], round(0.2 * rate_hz))
-    return TimeHistory(rate_hz, ["middle_drive", "rear_drive"], xy,
-                       {"source": "loop_jitter benchmark"})
+    return TimeHistory(
+        rate_hz, ["middle_drive", "rear_drive"], xy, {"source": "loop_jitter benchmark"}
+    )
 
 
 def _free_port() -> int:
@@ -127,9 +128,15 @@ def bare_child(cycles: int, rate_hz: float) -> int:
         wall = time.perf_counter() - t0
     finally:
         leave_realtime(saved)
-    t = TimingStats.from_arrays(lateness, np.zeros(cycles), overruns=clock.overruns,
-                                realtime=True, wall_s=wall, cpu_s=time.process_time() - cpu0,
-                                scheduling=saved[2])
+    t = TimingStats.from_arrays(
+        lateness,
+        np.zeros(cycles),
+        overruns=clock.overruns,
+        realtime=True,
+        wall_s=wall,
+        cpu_s=time.process_time() - cpu0,
+        scheduling=saved[2],
+    )
     print(json.dumps(_row(t, rate_hz, dropped=0, tripped=False)))
     return 0
 
@@ -137,14 +144,24 @@ def bare_child(cycles: int, rate_hz: float) -> int:
 def run_bare(cycles: int, rate_hz: float) -> dict:
     out = subprocess.run(
         [sys.executable, __file__, "--bare-child", str(cycles), "--rate", str(rate_hz)],
-        check=True, capture_output=True, text=True,
+        check=True,
+        capture_output=True,
+        text=True,
     )
     return json.loads(out.stdout.splitlines()[-1])
 
 
 def run_drive(rig, drive, mode: str, out: Path, consumers=(), supervisor=None) -> dict:
-    res = play_drive(rig, drive, clock="realtime", output=out, consumers=consumers,
-                     supervisor=supervisor, handle_signals=False, process=mode)
+    res = play_drive(
+        rig,
+        drive,
+        clock="realtime",
+        output=out,
+        consumers=consumers,
+        supervisor=supervisor,
+        handle_signals=False,
+        process=mode,
+    )
     assert res.process == mode
     return _row(res.timing, rig.sample_rate_hz, dropped=res.dropped_blocks, tripped=res.tripped)
 
@@ -181,15 +198,26 @@ class Subscribers:
         self._timer: threading.Timer | None = None
         self.killed = False
         for i, port in enumerate(self.ports):
-            cmd = [*RIGCTL, "monitor", "--json", "--listen", f"tcp/127.0.0.1:{port}",
-                   "--duration", str(duration_s + 120)]
+            cmd = [
+                *RIGCTL,
+                "monitor",
+                "--json",
+                "--listen",
+                f"tcp/127.0.0.1:{port}",
+                "--duration",
+                str(duration_s + 120),
+            ]
             if i == 1:  # slow: nobody reads its stdout after "ready"
-                self.procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE,
-                                                   stderr=subprocess.DEVNULL, env=env))
+                self.procs.append(
+                    subprocess.Popen(
+                        cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env
+                    )
+                )
             else:
                 with open(folder / f"sub{i}-{port}.jsonl", "wb") as f:
-                    self.procs.append(subprocess.Popen(cmd, stdout=f, stderr=subprocess.DEVNULL,
-                                                       env=env))
+                    self.procs.append(
+                        subprocess.Popen(cmd, stdout=f, stderr=subprocess.DEVNULL, env=env)
+                    )
         self.files = [folder / f"sub{i}-{p}.jsonl" for i, p in enumerate(self.ports)]
         deadline = time.monotonic() + 60
         for i in (0, 2):
@@ -231,8 +259,9 @@ def _monitor_rig(rig, endpoints: list[str]):
     return type(rig).model_validate(data)
 
 
-def run_condition(cond: str, modes: list[str], rig, drive, cycles: int, tmp: Path,
-                  duration_s: float) -> dict[str, dict]:
+def run_condition(
+    cond: str, modes: list[str], rig, drive, cycles: int, tmp: Path, duration_s: float
+) -> dict[str, dict]:
     rows: dict[str, dict] = {}
     busy = _busy_loops() if cond == "loaded" else []
     try:
@@ -260,8 +289,7 @@ def run_condition(cond: str, modes: list[str], rig, drive, cycles: int, tmp: Pat
             try:
                 mrig = _monitor_rig(rig, subs.endpoints)
                 sup = Supervisor(mrig)
-                with open_monitor(mrig, activity="benchmark", supervisor=sup,
-                                  required=True) as mon:
+                with open_monitor(mrig, activity="benchmark", supervisor=sup, required=True) as mon:
                     subs.start_run()
                     row = run_drive(mrig, drive, mode, out, mon.consumers, sup)
                     row["published"] = mon.consumer.published
@@ -294,8 +322,7 @@ def virtual_speed(rig, duration_s: float) -> dict:
         res2 = runner.run(setpoints, [])
         out["separate_run_s"] = time.perf_counter() - t1
     out["separate_total_s"] = time.perf_counter() - t0
-    out["same_response"] = bool(np.array_equal(res.response.samples, res2.response,
-                                               equal_nan=True))
+    out["same_response"] = bool(np.array_equal(res.response.samples, res2.response, equal_nan=True))
     out["rig_s"] = res.timing.cycles / rig.sample_rate_hz
     return out
 
@@ -308,20 +335,28 @@ def _goal(row: dict, bare: dict | None) -> dict:
         return {}
     over = row["lateness_us"]["max"] - bare["lateness_us"]["max"]
     more = row["late_over_1ms"] - bare["late_over_1ms"]
-    return {"max_over_bare_us": over, "late_over_bare": more,
-            "meets_goal": over <= GOAL_MAX_OVER_BARE_US and more <= 0}
+    return {
+        "max_over_bare_us": over,
+        "late_over_bare": more,
+        "meets_goal": over <= GOAL_MAX_OVER_BARE_US and more <= 0,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=30.0, help="drive length per run (s)")
     ap.add_argument("--rate", type=float, default=1000.0, help="loop rate (Hz)")
-    ap.add_argument("--conditions", default=",".join(CONDITIONS),
-                    help=f"comma list of {', '.join(CONDITIONS)}")
+    ap.add_argument(
+        "--conditions", default=",".join(CONDITIONS), help=f"comma list of {', '.join(CONDITIONS)}"
+    )
     ap.add_argument("--modes", default=",".join(MODES), help=f"comma list of {', '.join(MODES)}")
     ap.add_argument("--rounds", type=int, default=1, help="runs of every mode per condition")
-    ap.add_argument("--virtual-duration", type=float, default=60.0,
-                    help="drive length of the virtual-time comparison (s); 0 skips it")
+    ap.add_argument(
+        "--virtual-duration",
+        type=float,
+        default=60.0,
+        help="drive length of the virtual-time comparison (s); 0 skips it",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--bare-child", type=int, metavar="CYCLES", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -351,43 +386,63 @@ def main(argv: list[str] | None = None) -> int:
                         table.append((cond, m, rows[m]))
         virtual = virtual_speed(rig, args.virtual_duration) if args.virtual_duration > 0 else None
     if args.json:
-        print(json.dumps({"rate_hz": args.rate, "duration_s": args.duration, "cycles": cycles,
-                          "goal": {"max_over_bare_us": GOAL_MAX_OVER_BARE_US,
-                                   "late_over_bare": 0},
-                          "rows": [{"condition": c, "mode": m, **r} for c, m, r in table],
-                          "virtual": virtual}))
+        print(
+            json.dumps(
+                {
+                    "rate_hz": args.rate,
+                    "duration_s": args.duration,
+                    "cycles": cycles,
+                    "goal": {"max_over_bare_us": GOAL_MAX_OVER_BARE_US, "late_over_bare": 0},
+                    "rows": [{"condition": c, "mode": m, **r} for c, m, r in table],
+                    "virtual": virtual,
+                }
+            )
+        )
         return 0
-    print(f"drive loop at {args.rate:g} Hz, {cycles} cycles per run ({args.duration:g} s drive "
-          f"+ ramps), sim + MCAP recorder")
-    head = (f"{'condition':<9} {'mode':<9}{'p50 us':>8}{'p99 us':>8}{'p99.9 us':>9}"
-            f"{'max us':>9}{'overruns':>9}{'>1ms':>6}{'drops':>6}{'max-bare ms':>12}"
-            f"{'>1ms-bare':>10}  goal")
+    print(
+        f"drive loop at {args.rate:g} Hz, {cycles} cycles per run ({args.duration:g} s drive "
+        f"+ ramps), sim + MCAP recorder"
+    )
+    head = (
+        f"{'condition':<9} {'mode':<9}{'p50 us':>8}{'p99 us':>8}{'p99.9 us':>9}"
+        f"{'max us':>9}{'overruns':>9}{'>1ms':>6}{'drops':>6}{'max-bare ms':>12}"
+        f"{'>1ms-bare':>10}  goal"
+    )
     print(head)
     print("-" * len(head))
     for cond, mode, r in table:
         lat = r["lateness_us"]
         over = r.get("max_over_bare_us")
         goal = r.get("meets_goal")
-        print(f"{cond:<9} {mode:<9}{lat['p50']:8.1f}{lat['p99']:8.1f}{lat['p999']:9.1f}"
-              f"{lat['max']:9.0f}{r['overruns']:9d}{r['late_over_1ms']:6d}"
-              f"{r['dropped_blocks']:6d}"
-              f"{'' if over is None else f'{over / 1e3:.2f}':>12}"
-              f"{'' if over is None else r['late_over_bare']:>10}  "
-              f"{'-' if goal is None else ('met' if goal else 'MISSED')}"
-              + (f"  [published {r['published']}, normal subscriber got "
-                 f"{r['received_normal']}, killed: {r['killed_subscriber']}]"
-                 if "published" in r else ""))
+        print(
+            f"{cond:<9} {mode:<9}{lat['p50']:8.1f}{lat['p99']:8.1f}{lat['p999']:9.1f}"
+            f"{lat['max']:9.0f}{r['overruns']:9d}{r['late_over_1ms']:6d}"
+            f"{r['dropped_blocks']:6d}"
+            f"{'' if over is None else f'{over / 1e3:.2f}':>12}"
+            f"{'' if over is None else r['late_over_bare']:>10}  "
+            f"{'-' if goal is None else ('met' if goal else 'MISSED')}"
+            + (
+                f"  [published {r['published']}, normal subscriber got "
+                f"{r['received_normal']}, killed: {r['killed_subscriber']}]"
+                if "published" in r
+                else ""
+            )
+        )
     sched = sorted({r["scheduling"] for _, _, r in table})
     print(f"scheduling: {'; '.join(sched)}")
-    print(f"goal (separate): worst lateness within {GOAL_MAX_OVER_BARE_US / 1e3:g} ms of the "
-          f"bare loop's, cycles over 1 ms late no more than the bare loop's")
+    print(
+        f"goal (separate): worst lateness within {GOAL_MAX_OVER_BARE_US / 1e3:g} ms of the "
+        f"bare loop's, cycles over 1 ms late no more than the bare loop's"
+    )
     if virtual:
-        print(f"virtual time, {virtual['rig_s']:.1f} s of rig time: inline "
-              f"{virtual['inline_s']:.2f} s ({virtual['rig_s'] / virtual['inline_s']:.0f}x real), "
-              f"separate run {virtual['separate_run_s']:.2f} s "
-              f"({virtual['rig_s'] / virtual['separate_run_s']:.0f}x real; ratio to inline "
-              f"{virtual['separate_run_s'] / virtual['inline_s']:.2f}), process start "
-              f"{virtual['separate_start_s']:.2f} s; same response: {virtual['same_response']}")
+        print(
+            f"virtual time, {virtual['rig_s']:.1f} s of rig time: inline "
+            f"{virtual['inline_s']:.2f} s ({virtual['rig_s'] / virtual['inline_s']:.0f}x real), "
+            f"separate run {virtual['separate_run_s']:.2f} s "
+            f"({virtual['rig_s'] / virtual['separate_run_s']:.0f}x real; ratio to inline "
+            f"{virtual['separate_run_s'] / virtual['inline_s']:.2f}), process start "
+            f"{virtual['separate_start_s']:.2f} s; same response: {virtual['same_response']}"
+        )
     return 0
 
 

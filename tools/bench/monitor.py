@@ -67,14 +67,21 @@ def drive(duration_s: float) -> TimeHistory:
     t = np.arange(round(duration_s * RATE_HZ)) / RATE_HZ
     x = 0.004 * np.sin(2 * np.pi * 1.7 * t) + 0.002 * np.sin(2 * np.pi * 7.3 * t)
     y = 0.004 * np.sin(2 * np.pi * 2.3 * t + 1.0) + 0.002 * np.sin(2 * np.pi * 5.1 * t)
-    return TimeHistory(RATE_HZ, ["middle_drive", "rear_drive"], np.c_[x, y],
-                       {"source": "monitor benchmark"})
+    return TimeHistory(
+        RATE_HZ, ["middle_drive", "rear_drive"], np.c_[x, y], {"source": "monitor benchmark"}
+    )
 
 
 def _timing(result) -> dict:
     t = result.timing
-    return {"cycles": t.cycles, "lateness_us": dict(t.lateness_us), "overruns": t.overruns,
-            "late_over_1ms": t.late_over_1ms, "wall_s": t.wall_s, "scheduling": t.scheduling}
+    return {
+        "cycles": t.cycles,
+        "lateness_us": dict(t.lateness_us),
+        "overruns": t.overruns,
+        "late_over_1ms": t.late_over_1ms,
+        "wall_s": t.wall_s,
+        "scheduling": t.scheduling,
+    }
 
 
 def run_off(duration_s: float) -> dict:
@@ -109,11 +116,22 @@ def run_on(duration_s: float, n_subscribers: int, folder: Path) -> dict:
     try:
         for i, port in enumerate(ports):
             out = open(folder / f"sub{i}.jsonl", "wb")  # noqa: SIM115 (the child owns it)
-            procs.append(subprocess.Popen(
-                [*RIGCTL, "monitor", "--json", "--listen", f"tcp/127.0.0.1:{port}",
-                 "--duration", str(duration_s + 120)],
-                stdout=out, stderr=subprocess.DEVNULL, env=env,
-            ))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        *RIGCTL,
+                        "monitor",
+                        "--json",
+                        "--listen",
+                        f"tcp/127.0.0.1:{port}",
+                        "--duration",
+                        str(duration_s + 120),
+                    ],
+                    stdout=out,
+                    stderr=subprocess.DEVNULL,
+                    env=env,
+                )
+            )
             out.close()
         deadline = time.monotonic() + 60
         for i in range(n_subscribers):
@@ -125,8 +143,14 @@ def run_on(duration_s: float, n_subscribers: int, folder: Path) -> dict:
         rig = bench_rig([f"tcp/127.0.0.1:{p}" for p in ports])
         sup = Supervisor(rig)
         with open_monitor(rig, activity="benchmark", supervisor=sup, required=True) as mon:
-            result = play_drive(rig, drive(duration_s), clock="realtime", supervisor=sup,
-                                consumers=mon.consumers, handle_signals=False)
+            result = play_drive(
+                rig,
+                drive(duration_s),
+                clock="realtime",
+                supervisor=sup,
+                consumers=mon.consumers,
+                handle_signals=False,
+            )
             published = mon.consumer.published
             dropped = mon.consumer.dropped
             time.sleep(1.0)  # the last blocks are in flight
@@ -140,30 +164,45 @@ def run_on(duration_s: float, n_subscribers: int, folder: Path) -> dict:
                 p.kill()
                 p.wait()
     subs = [_subscriber_summary(folder / f"sub{i}.jsonl") for i in range(n_subscribers)]
-    return {"scenario": "on", **_timing(result), "blocks_published": published,
-            "blocks_dropped_by_rig": dropped, "subscribers": subs}
+    return {
+        "scenario": "on",
+        **_timing(result),
+        "blocks_published": published,
+        "blocks_dropped_by_rig": dropped,
+        "subscribers": subs,
+    }
 
 
 def table(off: dict, on: dict) -> str:
-    rows = [f"{'scenario':<9} {'cycles':>7} {'late p50':>9} {'p99':>8} {'p99.9':>8} "
-            f"{'overruns':>8} {'>1ms':>5}  (lateness in us)"]
+    rows = [
+        f"{'scenario':<9} {'cycles':>7} {'late p50':>9} {'p99':>8} {'p99.9':>8} "
+        f"{'overruns':>8} {'>1ms':>5}  (lateness in us)"
+    ]
     for r in (off, on):
         lat = r["lateness_us"]
-        rows.append(f"{r['scenario']:<9} {r['cycles']:>7} {lat['p50']:>9.1f} {lat['p99']:>8.1f} "
-                    f"{lat['p999']:>8.1f} {r['overruns']:>8} {r['late_over_1ms']:>5}")
+        rows.append(
+            f"{r['scenario']:<9} {r['cycles']:>7} {lat['p50']:>9.1f} {lat['p99']:>8.1f} "
+            f"{lat['p999']:>8.1f} {r['overruns']:>8} {r['late_over_1ms']:>5}"
+        )
     ratio = on["lateness_us"]["p99"] / max(off["lateness_us"]["p99"], 1e-9)
     rows.append(f"{'on/off':<9} {'':>7} {'':>9} {ratio:>8.2f}")
     rows.append(f"loop scheduling: {on['scheduling'] or off['scheduling']}")
     rows.append("")
-    rows.append(f"published {on['blocks_published']} blocks, dropped by the rig "
-                f"{on['blocks_dropped_by_rig']}")
-    rows.append(f"{'subscriber':<11} {'received':>8} {'missing':>8} {'disorder':>8} "
-                f"{'lat p50':>8} {'p99':>8} {'max':>8}  (latency in ms)")
+    rows.append(
+        f"published {on['blocks_published']} blocks, dropped by the rig "
+        f"{on['blocks_dropped_by_rig']}"
+    )
+    rows.append(
+        f"{'subscriber':<11} {'received':>8} {'missing':>8} {'disorder':>8} "
+        f"{'lat p50':>8} {'p99':>8} {'max':>8}  (latency in ms)"
+    )
     for i, s in enumerate(on["subscribers"]):
         lat = s["latency_ms"]
-        fmt = (lambda v: f"{v:>8.2f}" if v is not None else f"{'-':>8}")  # noqa: E731
-        rows.append(f"{i:<11} {s['received']:>8} {s['missing']!s:>8} {s['out_of_order']!s:>8} "
-                    f"{fmt(lat['p50'])} {fmt(lat['p99'])} {fmt(lat['max'])}")
+        fmt = lambda v: f"{v:>8.2f}" if v is not None else f"{'-':>8}"  # noqa: E731
+        rows.append(
+            f"{i:<11} {s['received']:>8} {s['missing']!s:>8} {s['out_of_order']!s:>8} "
+            f"{fmt(lat['p50'])} {fmt(lat['p99'])} {fmt(lat['max'])}"
+        )
     return "\n".join(rows)
 
 
@@ -178,11 +217,23 @@ def main() -> int:
         on = run_on(args.duration, args.subscribers, Path(tmp))
     ratio = on["lateness_us"]["p99"] / max(off["lateness_us"]["p99"], 1e-9)
     if args.json:
-        print(json.dumps({"rate_hz": RATE_HZ, "channels": 8, "duration_s": args.duration,
-                          "off": off, "on": on, "lateness_p99_ratio_on_off": ratio}))
+        print(
+            json.dumps(
+                {
+                    "rate_hz": RATE_HZ,
+                    "channels": 8,
+                    "duration_s": args.duration,
+                    "off": off,
+                    "on": on,
+                    "lateness_p99_ratio_on_off": ratio,
+                }
+            )
+        )
     else:
-        print(f"monitor benchmark: {RATE_HZ:g} Hz, 8 channels + 2 setpoints, "
-              f"{args.subscribers} subscribers, {args.duration:g} s per scenario\n")
+        print(
+            f"monitor benchmark: {RATE_HZ:g} Hz, 8 channels + 2 setpoints, "
+            f"{args.subscribers} subscribers, {args.duration:g} s per scenario\n"
+        )
         print(table(off, on))
     return 0
 

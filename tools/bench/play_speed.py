@@ -73,10 +73,15 @@ def _row(name: str, runs: list[tuple[float, object]], fs: float) -> dict:
     cycles = runs[0][1].timing.cycles
     med = statistics.median(times)
     return {
-        "case": name, "cycles": cycles, "tripped": any(r[1].trip is not None for r in runs),
+        "case": name,
+        "cycles": cycles,
+        "tripped": any(r[1].trip is not None for r in runs),
         "dropped_blocks": max(r[1].dropped_blocks for r in runs),
-        "median_s": med, "min_s": min(times), "samples_per_s": cycles / med,
-        "x_real_time": cycles / fs / med, "best_x_real_time": cycles / fs / min(times),
+        "median_s": med,
+        "min_s": min(times),
+        "samples_per_s": cycles / med,
+        "x_real_time": cycles / fs / med,
+        "best_x_real_time": cycles / fs / min(times),
     }
 
 
@@ -142,8 +147,7 @@ def _check_per_cycle(rig, program, values, stamps, status) -> tuple[float, bool]
     t0 = time.perf_counter()
     for i in range(len(program)):
         t = i * period
-        if check(values[i], stamps[i], int(status[i]), program[i], t, cycle=i,
-                 now_s=t) is not None:
+        if check(values[i], stamps[i], int(status[i]), program[i], t, cycle=i, now_s=t) is not None:
             return time.perf_counter() - t0, True
     return time.perf_counter() - t0, False
 
@@ -198,12 +202,16 @@ def main(argv: list[str] | None = None) -> int:
         play_drive(rig, short, clock="virtual", handle_signals=False)  # warm-up
         rows.append(_row("play_drive", [_timed(play) for _ in range(reps)], fs))
         out = Path(tmp) / "r.mcap"
-        rows.append(_row("play_drive + MCAP",
-                         [_timed(lambda: play(out)) for _ in range(reps)], fs))
+        rows.append(_row("play_drive + MCAP", [_timed(lambda: play(out)) for _ in range(reps)], fs))
         rows.append(_row("DriveLoop, reused driver", [_timed(loop) for _ in range(reps)], fs))
         if per_cycle_supported:
-            rows.append(_row("DriveLoop, per cycle",
-                             [_timed(lambda: loop(speculative_rows=0)) for _ in range(reps)], fs))
+            rows.append(
+                _row(
+                    "DriveLoop, per cycle",
+                    [_timed(lambda: loop(speculative_rows=0)) for _ in range(reps)],
+                    fs,
+                )
+            )
     driver.close()
 
     cycles = rows[0]["cycles"]
@@ -223,30 +231,48 @@ def main(argv: list[str] | None = None) -> int:
     stage_s["play_drive beyond the loop"] = max(0.0, rows[0]["median_s"] - loop_s)
     stage_s["recorder (MCAP - plain)"] = max(0.0, rows[1]["median_s"] - rows[0]["median_s"])
     breakdown = [
-        {"stage": k, "s": v, "us_per_cycle": 1e6 * v / cycles, "in_play": k in used or
-         not k.startswith(("sim", "check"))}
-        for k, v in stage_s.items() if v is not None
+        {
+            "stage": k,
+            "s": v,
+            "us_per_cycle": 1e6 * v / cycles,
+            "in_play": k in used or not k.startswith(("sim", "check")),
+        }
+        for k, v in stage_s.items()
+        if v is not None
     ]
     info = {
-        "benchmark": "play_speed", "sample_rate_hz": fs, "seconds": args.seconds,
-        "repeats": reps, "python": sys.version.split()[0], "machine": platform.machine(),
-        "rows": rows, "stages": breakdown,
+        "benchmark": "play_speed",
+        "sample_rate_hz": fs,
+        "seconds": args.seconds,
+        "repeats": reps,
+        "python": sys.version.split()[0],
+        "machine": platform.machine(),
+        "rows": rows,
+        "stages": breakdown,
     }
     if args.json:
         print(json.dumps(info))
         return 0
-    print(f"virtual clock, default nonlinear sim at {fs:.0f} Hz, {args.seconds:g} s drive "
-          f"({cycles} cycles with the ramps), median of {reps}")
-    print(f"{'case':<27}{'samples/s':>11}{'x real time':>13}{'best x rt':>11}{'median s':>10}"
-          f"{'dropped':>9}")
+    print(
+        f"virtual clock, default nonlinear sim at {fs:.0f} Hz, {args.seconds:g} s drive "
+        f"({cycles} cycles with the ramps), median of {reps}"
+    )
+    print(
+        f"{'case':<27}{'samples/s':>11}{'x real time':>13}{'best x rt':>11}{'median s':>10}"
+        f"{'dropped':>9}"
+    )
     for r in rows:
-        print(f"{r['case']:<27}{r['samples_per_s']:>11.0f}{r['x_real_time']:>13.1f}"
-              f"{r['best_x_real_time']:>11.1f}{r['median_s']:>10.3f}{r['dropped_blocks']:>9}")
+        print(
+            f"{r['case']:<27}{r['samples_per_s']:>11.0f}{r['x_real_time']:>13.1f}"
+            f"{r['best_x_real_time']:>11.1f}{r['median_s']:>10.3f}{r['dropped_blocks']:>9}"
+        )
     print(f"\n{'stage (run alone)':<32}{'us/cycle':>10}   * = on the path play_drive takes")
     for b in breakdown:
         print(f"{b['stage']:<32}{b['us_per_cycle']:>10.2f}   {'*' if b['in_play'] else ''}")
-    print("x real time: cycles / rate / median wall clock; best: the fastest repeat "
-          "(least disturbed by other processes on a shared machine)")
+    print(
+        "x real time: cycles / rate / median wall clock; best: the fastest repeat "
+        "(least disturbed by other processes on a shared machine)"
+    )
     return 0
 
 

@@ -53,8 +53,9 @@ def _time_run(nonlinear: bool, mode: str, drive: np.ndarray, block: int) -> tupl
             exchange(drive[i])
     else:
         for k in range(0, n, block):
-            driver.exchange_block(drive[k : k + block], values[k : k + block],
-                                  stamps[k : k + block])
+            driver.exchange_block(
+                drive[k : k + block], values[k : k + block], stamps[k : k + block]
+            )
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     driver.close()
     return elapsed, cpu
@@ -78,18 +79,20 @@ def main(argv: list[str] | None = None) -> int:
             times = [r[0] for r in runs]
             med = statistics.median(times)
             cpu = statistics.median(r[1] for r in runs)
-            rows.append({
-                "model": "nonlinear" if nonlinear else "linear",
-                "exchange": mode,
-                "samples": n,
-                "median_s": med,
-                "min_s": min(times),
-                "samples_per_s": n / med,
-                "x_real_time": n / fs / med,
-                "best_x_real_time": n / fs / min(times),
-                # process CPU of all threads (BLAS may add threads): not a speed
-                "cpu_s": cpu,
-            })
+            rows.append(
+                {
+                    "model": "nonlinear" if nonlinear else "linear",
+                    "exchange": mode,
+                    "samples": n,
+                    "median_s": med,
+                    "min_s": min(times),
+                    "samples_per_s": n / med,
+                    "x_real_time": n / fs / med,
+                    "best_x_real_time": n / fs / min(times),
+                    # process CPU of all threads (BLAS may add threads): not a speed
+                    "cpu_s": cpu,
+                }
+            )
     base = rows[0]["median_s"]
     for r in rows:
         r["ratio_to_first"] = base / r["median_s"]
@@ -106,14 +109,20 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(info))
         return 0
     print(f"simulated rig at {fs:.0f} Hz, {args.seconds:g} s per run, median of {args.repeats}")
-    print(f"{'model':<10} {'exchange':<11} {'samples/s':>11} {'x real time':>12} "
-          f"{'best x rt':>10} {'vs first':>9}")
+    print(
+        f"{'model':<10} {'exchange':<11} {'samples/s':>11} {'x real time':>12} "
+        f"{'best x rt':>10} {'vs first':>9}"
+    )
     for r in rows:
-        print(f"{r['model']:<10} {r['exchange']:<11} {r['samples_per_s']:>11.0f} "
-              f"{r['x_real_time']:>12.0f} {r['best_x_real_time']:>10.0f} "
-              f"{r['ratio_to_first']:>9.2f}")
-    print("x real time: median wall clock over the repeats; best: the fastest repeat "
-          "(least disturbed by other processes on a shared machine)")
+        print(
+            f"{r['model']:<10} {r['exchange']:<11} {r['samples_per_s']:>11.0f} "
+            f"{r['x_real_time']:>12.0f} {r['best_x_real_time']:>10.0f} "
+            f"{r['ratio_to_first']:>9.2f}"
+        )
+    print(
+        "x real time: median wall clock over the repeats; best: the fastest repeat "
+        "(least disturbed by other processes on a shared machine)"
+    )
     return 0
 
 

@@ -46,28 +46,46 @@ def _cases(root: Path) -> dict[str, list[str]]:
         "rigctl --help": [py, "-c", _MAIN, "--help"],
         "rigctl info": [py, "-c", _MAIN, "info", str(mcap)],
         "rigctl model transfer (20 speeds)": [
-            py, "-c", _MAIN, "model", "transfer", str(vehicle), "--speed-kmh", speeds, "--json",
+            py,
+            "-c",
+            _MAIN,
+            "model",
+            "transfer",
+            str(vehicle),
+            "--speed-kmh",
+            speeds,
+            "--json",
         ],
     }
 
 
 def _time(cmd: list[str], root: Path) -> tuple[float, int]:
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                          check=False)
+    proc = subprocess.run(
+        cmd, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False
+    )
     return time.perf_counter() - t0, proc.returncode
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=9, help="runs per case (default 9)")
-    ap.add_argument("--root", type=Path, default=Path(__file__).resolve().parents[2],
-                    help="the checkout whose rigctl is measured (default: this one)")
+    ap.add_argument(
+        "--root",
+        type=Path,
+        default=Path(__file__).resolve().parents[2],
+        help="the checkout whose rigctl is measured (default: this one)",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
     root = args.root.resolve()
-    check = subprocess.run([sys.executable, "-c", "import rigctl; print(rigctl.__file__)"],
-                           cwd=root, capture_output=True, text=True, check=True)
+    check = subprocess.run(
+        [sys.executable, "-c", "import rigctl; print(rigctl.__file__)"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     cases = _cases(root)
     times: dict[str, list[float]] = {name: [] for name in cases}
     codes: dict[str, set[int]] = {name: set() for name in cases}
@@ -81,19 +99,27 @@ def main() -> int:
     rows = []
     for name in cases:
         med = statistics.median(times[name])
-        rows.append({"case": name, "median_s": med, "min_s": min(times[name]),
-                     "ratio": med / base, "goal_ratio": GOALS.get(name),
-                     "exit_codes": sorted(codes[name])})
+        rows.append(
+            {
+                "case": name,
+                "median_s": med,
+                "min_s": min(times[name]),
+                "ratio": med / base,
+                "goal_ratio": GOALS.get(name),
+                "exit_codes": sorted(codes[name]),
+            }
+        )
     if args.json:
-        print(json.dumps({"rigctl": check.stdout.strip(), "repeats": args.repeats,
-                          "cases": rows}))
+        print(json.dumps({"rigctl": check.stdout.strip(), "repeats": args.repeats, "cases": rows}))
         return 0
     print(f"rigctl from {check.stdout.strip()}; median of {args.repeats} runs")
     print(f"{'case':<36} {'median s':>9} {'min s':>7} {'ratio':>7} {'goal':>6}  exit")
     for r in rows:
         goal = "" if r["goal_ratio"] is None else f"{r['goal_ratio']:.1f}x"
-        print(f"{r['case']:<36} {r['median_s']:>9.3f} {r['min_s']:>7.3f} "
-              f"{r['ratio']:>6.2f}x {goal:>6}  {','.join(map(str, r['exit_codes']))}")
+        print(
+            f"{r['case']:<36} {r['median_s']:>9.3f} {r['min_s']:>7.3f} "
+            f"{r['ratio']:>6.2f}x {goal:>6}  {','.join(map(str, r['exit_codes']))}"
+        )
     return 0
 
 

@@ -40,8 +40,13 @@ EPS_RELATIVE = 0.1
 DELTA_ABSOLUTE = 1e-2
 
 
-def secant_model_update(model: FrequencyResponse, drive: np.ndarray, response: np.ndarray,
-                        fs_hz: float, band_hz: tuple[float, float]) -> FrequencyResponse:
+def secant_model_update(
+    model: FrequencyResponse,
+    drive: np.ndarray,
+    response: np.ndarray,
+    fs_hz: float,
+    band_hz: tuple[float, float],
+) -> FrequencyResponse:
     """The model updated with one (drive change, response change) pair.
 
     Parameters
@@ -74,11 +79,15 @@ def secant_model_update(model: FrequencyResponse, drive: np.ndarray, response: n
     inband = band_weight(f, band_hz) > 0
     ref = float(np.median(tr[inband])) if inband.any() else float(tr.max())
     mu = EPS_RELATIVE * tr + DELTA_ABSOLUTE * ref
-    H0 = model.interpolate(f, outside="edge").H.transpose(2, 0, 1) if f.size != \
-        model.n_frequencies or not np.allclose(f, model.freq_hz) else model.H.transpose(2, 0, 1)
+    H0 = (
+        model.interpolate(f, outside="edge").H.transpose(2, 0, 1)
+        if f.size != model.n_frequencies or not np.allclose(f, model.freq_hz)
+        else model.H.transpose(2, 0, 1)
+    )
     reg = Gxx + mu[:, None, None] * np.eye(n_in)[None]
-    H = H0 + np.linalg.solve(reg.transpose(0, 2, 1), (Gyx - H0 @ Gxx).transpose(0, 2, 1)
-                             ).transpose(0, 2, 1)
+    H = H0 + np.linalg.solve(reg.transpose(0, 2, 1), (Gyx - H0 @ Gxx).transpose(0, 2, 1)).transpose(
+        0, 2, 1
+    )
     H = np.where(inband[:, None, None], H, H0)
     upd = FrequencyResponse(f, H.transpose(1, 2, 0), model.interpolate(
         f, outside="edge").coherence if f.size != model.n_frequencies else model.coherence,

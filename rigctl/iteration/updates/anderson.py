@@ -65,8 +65,9 @@ SHRINK = 1e-2
 MAX_THETA = 2.0
 
 
-def mixing_weights(e_prev: np.ndarray, e_now: np.ndarray, fs_hz: float,
-                   band_hz: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+def mixing_weights(
+    e_prev: np.ndarray, e_now: np.ndarray, fs_hz: float, band_hz: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-line Anderson weights ``theta`` (zero outside the band).
 
     Parameters
@@ -113,23 +114,31 @@ def mixing_weights(e_prev: np.ndarray, e_now: np.ndarray, fs_hz: float,
     return f, np.where(inband, theta, 0.0)
 
 
-def _mix(now: np.ndarray, prev: np.ndarray, theta: np.ndarray, f: np.ndarray,
-         fs_hz: float) -> np.ndarray:
+def _mix(
+    now: np.ndarray, prev: np.ndarray, theta: np.ndarray, f: np.ndarray, fs_hz: float
+) -> np.ndarray:
     # The same weight on every channel: filtered one channel at a time, so no
     # (m, m, n_f) diagonal response is made (460 MB for two channels of 1 h).
     out = np.empty_like(now, dtype=float)
     w = theta[None, None, :]
     for i in range(now.shape[1]):
-        step = now[:, i:i + 1] - prev[:, i:i + 1]
+        step = now[:, i : i + 1] - prev[:, i : i + 1]
         out[:, i] = now[:, i] - apply_frequency_response(step, fs_hz, w, freq_hz=f)[:, 0]
     return out
 
 
-def anderson_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndarray,
-                    response: np.ndarray, fs_hz: float, *,
-                    previous: tuple[np.ndarray, np.ndarray], gain: float,
-                    inverse_options: dict,
-                    error_weight: np.ndarray | None = None) -> np.ndarray:
+def anderson_update(
+    model: FrequencyResponse,
+    drive: np.ndarray,
+    target: np.ndarray,
+    response: np.ndarray,
+    fs_hz: float,
+    *,
+    previous: tuple[np.ndarray, np.ndarray],
+    gain: float,
+    inverse_options: dict,
+    error_weight: np.ndarray | None = None,
+) -> np.ndarray:
     """The describing step from the Anderson-mixed pair of the last two plays.
 
     Parameters
@@ -162,8 +171,7 @@ def anderson_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndar
     """
     d_prev, r_prev = previous
     if d_prev.shape != drive.shape:
-        raise SignalError(f"the previous drive differs in shape ({d_prev.shape}, "
-                          f"{drive.shape})")
+        raise SignalError(f"the previous drive differs in shape ({d_prev.shape}, {drive.shape})")
     t = target - target.mean(axis=0)
     r_now = response - response.mean(axis=0)
     r_prev = r_prev - r_prev.mean(axis=0)
@@ -171,6 +179,14 @@ def anderson_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndar
     d_mix = _mix(drive, d_prev, theta, f, fs_hz)
     r_mix = _mix(r_now, r_prev, theta, f, fs_hz)
     del f, theta  # one fine grid each (58 and 115 MB on 1 h) while the re-fit makes its own
-    return describing_update(model, drive, target, r_now, fs_hz, gain=gain,
-                             inverse_options=inverse_options, base=(d_mix, r_mix),
-                             error_weight=error_weight)
+    return describing_update(
+        model,
+        drive,
+        target,
+        r_now,
+        fs_hz,
+        gain=gain,
+        inverse_options=inverse_options,
+        base=(d_mix, r_mix),
+        error_weight=error_weight,
+    )

@@ -58,8 +58,14 @@ from rigctl.dsp.frf import FrequencyResponse, apply_lines
 from rigctl.dsp.inverse import invert_frf
 from rigctl.errors import SignalError
 
-__all__ = ["INVERSE_BLOCK", "MAX_FACTOR", "SHRINK", "SMOOTH_HZ", "describing_factors",
-           "describing_update"]
+__all__ = [
+    "INVERSE_BLOCK",
+    "MAX_FACTOR",
+    "SHRINK",
+    "SMOOTH_HZ",
+    "describing_factors",
+    "describing_update",
+]
 
 #: Width (Hz) of the running mean over lines: about the body modes'
 #: half-power bandwidth (2 * 0.044 * 1.67 Hz), so a mode's shift is resolved.
@@ -77,13 +83,19 @@ def _smooth(x: np.ndarray, width: int) -> np.ndarray:
     if width <= 1:
         return x
     if np.iscomplexobj(x):
-        return (uniform_filter1d(x.real, width, axis=0, mode="nearest")
-                + 1j * uniform_filter1d(x.imag, width, axis=0, mode="nearest"))
+        return uniform_filter1d(x.real, width, axis=0, mode="nearest") + 1j * uniform_filter1d(
+            x.imag, width, axis=0, mode="nearest"
+        )
     return uniform_filter1d(x, width, axis=0, mode="nearest")
 
 
-def _fit(model: FrequencyResponse, drive: np.ndarray, response: np.ndarray, fs_hz: float,
-         band_hz: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, FrequencyResponse]:
+def _fit(
+    model: FrequencyResponse,
+    drive: np.ndarray,
+    response: np.ndarray,
+    fs_hz: float,
+    band_hz: tuple[float, float],
+) -> tuple[np.ndarray, np.ndarray, FrequencyResponse]:
     """Fine grid, factors (n_f, n_outputs) and the model on the fine grid."""
     n = drive.shape[0]
     if response.shape[0] != n:
@@ -92,9 +104,16 @@ def _fit(model: FrequencyResponse, drive: np.ndarray, response: np.ndarray, fs_h
     f = np.fft.rfftfreq(n_fft, 1.0 / fs_hz)
     # Only H and the coherence are needed on the fine grid (the ordinary and
     # partial coherences of an identification would double the memory).
-    fine = FrequencyResponse(model.freq_hz, model.H, model.coherence, model.input_names,
-                             model.output_names, model.estimator, model.settings,
-                             model.n_averages).interpolate(f, outside="edge")  # (out, in, f)
+    fine = FrequencyResponse(
+        model.freq_hz,
+        model.H,
+        model.coherence,
+        model.input_names,
+        model.output_names,
+        model.estimator,
+        model.settings,
+        model.n_averages,
+    ).interpolate(f, outside="edge")  # (out, in, f)
     # The prediction H0 d per response, then the record's spectra are let go:
     # on a 1 h record each of these arrays is some 100 MB.
     P = apply_lines(fine.H, np.fft.rfft(drive, n=n_fft, axis=0))
@@ -115,9 +134,13 @@ def _fit(model: FrequencyResponse, drive: np.ndarray, response: np.ndarray, fs_h
     return f, np.where(inband[:, None], a, 1.0), fine
 
 
-def describing_factors(model: FrequencyResponse, drive: np.ndarray, response: np.ndarray,
-                       fs_hz: float, band_hz: tuple[float, float]
-                       ) -> tuple[np.ndarray, np.ndarray]:
+def describing_factors(
+    model: FrequencyResponse,
+    drive: np.ndarray,
+    response: np.ndarray,
+    fs_hz: float,
+    band_hz: tuple[float, float],
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-response, per-line factors ``a`` with ``r ~ diag(a) H0 d``.
 
     Parameters
@@ -148,11 +171,18 @@ def describing_factors(model: FrequencyResponse, drive: np.ndarray, response: np
     return f, a.T
 
 
-def describing_update(model: FrequencyResponse, drive: np.ndarray, target: np.ndarray,
-                      response: np.ndarray, fs_hz: float, *, gain: float,
-                      inverse_options: dict,
-                      base: tuple[np.ndarray, np.ndarray] | None = None,
-                      error_weight: np.ndarray | None = None) -> np.ndarray:
+def describing_update(
+    model: FrequencyResponse,
+    drive: np.ndarray,
+    target: np.ndarray,
+    response: np.ndarray,
+    fs_hz: float,
+    *,
+    gain: float,
+    inverse_options: dict,
+    base: tuple[np.ndarray, np.ndarray] | None = None,
+    error_weight: np.ndarray | None = None,
+) -> np.ndarray:
     """The next drive ``d + g (diag(a) H0)^-1 w (target - response)``.
 
     Parameters
@@ -191,9 +221,16 @@ def describing_update(model: FrequencyResponse, drive: np.ndarray, target: np.nd
     H_inv = np.empty((H.shape[1], H.shape[0], f.size), dtype=complex)
     for lo in range(0, f.size, INVERSE_BLOCK):
         sl = slice(lo, lo + INVERSE_BLOCK)
-        block = FrequencyResponse(f[sl], H[:, :, sl], coh[:, sl], model.input_names,
-                                  model.output_names, "describing", dict(model.settings),
-                                  model.n_averages)
+        block = FrequencyResponse(
+            f[sl],
+            H[:, :, sl],
+            coh[:, sl],
+            model.input_names,
+            model.output_names,
+            "describing",
+            dict(model.settings),
+            model.n_averages,
+        )
         H_inv[:, :, sl] = invert_frf(block, **inverse_options).H_inv
     del H, coh
     H_inv *= gain
@@ -202,4 +239,3 @@ def describing_update(model: FrequencyResponse, drive: np.ndarray, target: np.nd
     if error_weight is not None:
         e = e * error_weight[:, None]
     return d0 + apply_frequency_response(e, fs_hz, H_inv, freq_hz=f)
-

@@ -130,8 +130,14 @@ FRONT_PASSES = 2
 #: Calibration factors stay within 1/FACTOR_BOUND .. FACTOR_BOUND.
 FACTOR_BOUND = 1.5
 #: The calibrated factors, in order.
-FACTOR_NAMES = ("front stiffness", "middle stiffness", "rear stiffness", "I_r", "lambda",
-                "tyre stiffness")
+FACTOR_NAMES = (
+    "front stiffness",
+    "middle stiffness",
+    "rear stiffness",
+    "I_r",
+    "lambda",
+    "tyre stiffness",
+)
 #: A factor this close (relative) to its bound counts as at the bound.
 AT_BOUND_RTOL = 1e-3
 #: A fitted spring softer than this fraction at its peak deflection
@@ -210,8 +216,7 @@ class Calibration:
     def factors_at_bound(self) -> list[str]:
         """The factors at their bound (1/:data:`FACTOR_BOUND` or :data:`FACTOR_BOUND`)."""
         hi, lo = FACTOR_BOUND * (1 - AT_BOUND_RTOL), (1 + AT_BOUND_RTOL) / FACTOR_BOUND
-        return [n for n, v in zip(FACTOR_NAMES, self.factors, strict=True)
-                if v >= hi or v <= lo]
+        return [n for n, v in zip(FACTOR_NAMES, self.factors, strict=True) if v >= hi or v <= lo]
 
     def problems(self, peak_m: Sequence[float], *, residual_limit_pct: float) -> list[str]:
         """What makes this calibration untrustworthy for a model step.
@@ -233,32 +238,44 @@ class Calibration:
         out = []
         pinned = self.factors_at_bound()
         if pinned:
-            vals = ", ".join(f"{n} x{v:.3f}" for n, v in zip(FACTOR_NAMES, self.factors,
-                                                              strict=True) if n in pinned)
-            out.append(f"at the calibration bound (x{1 / FACTOR_BOUND:.3f}..x{FACTOR_BOUND:g} "
-                       f"of the configured vehicle): {vals}")
+            vals = ", ".join(
+                f"{n} x{v:.3f}"
+                for n, v in zip(FACTOR_NAMES, self.factors, strict=True)
+                if n in pinned
+            )
+            out.append(
+                f"at the calibration bound (x{1 / FACTOR_BOUND:.3f}..x{FACTOR_BOUND:g} "
+                f"of the configured vehicle): {vals}"
+            )
         for axle, c, x in zip(AXLES, self.hardening_per_m2, peak_m, strict=True):
             cx2 = c * float(x) ** 2
             if 1 + 3 * cx2 <= 0:
-                out.append(f"negative stiffness: the {axle} spring's fitted law (c = {c:.0f} "
-                           f"m^-2) has a negative tangent stiffness within its "
-                           f"{1e3 * float(x):.0f} mm peak deflection")
+                out.append(
+                    f"negative stiffness: the {axle} spring's fitted law (c = {c:.0f} "
+                    f"m^-2) has a negative tangent stiffness within its "
+                    f"{1e3 * float(x):.0f} mm peak deflection"
+                )
             elif cx2 < -SOFTENING_LIMIT:
-                out.append(f"negative hardening on the {axle} spring (c = {c:.0f} m^-2, "
-                           f"{-100 * cx2:.0f}% softer at its {1e3 * float(x):.0f} mm peak; a "
-                           f"suspension spring hardens)")
+                out.append(
+                    f"negative hardening on the {axle} spring (c = {c:.0f} m^-2, "
+                    f"{-100 * cx2:.0f}% softer at its {1e3 * float(x):.0f} mm peak; a "
+                    f"suspension spring hardens)"
+                )
         if self.residual_pct > residual_limit_pct:
-            out.append(f"fit residual {self.residual_pct:.1f}% above the limit "
-                       f"{residual_limit_pct:g}%")
+            out.append(
+                f"fit residual {self.residual_pct:.1f}% above the limit {residual_limit_pct:g}%"
+            )
         return out
 
     def message(self, k: int) -> str:
         f = ", ".join(f"{n} x{v:.3f}" for n, v in zip(FACTOR_NAMES, self.factors, strict=True))
         c = "/".join(f"{v:.0f}" for v in self.hardening_per_m2)
-        return (f"iteration {k}: vehicle model calibrated on {self.n_pairs} pair(s): {f}; "
-                f"spring hardening c = {c} m^-2 (front/middle/rear); fit residual "
-                f"{self.residual_pct:.1f}% of the response in {FIT_BAND_HZ[0]:g}-"
-                f"{FIT_BAND_HZ[1]:g} Hz")
+        return (
+            f"iteration {k}: vehicle model calibrated on {self.n_pairs} pair(s): {f}; "
+            f"spring hardening c = {c} m^-2 (front/middle/rear); fit residual "
+            f"{self.residual_pct:.1f}% of the response in {FIT_BAND_HZ[0]:g}-"
+            f"{FIT_BAND_HZ[1]:g} Hz"
+        )
 
 
 class NewtonModel:
@@ -290,10 +307,18 @@ class NewtonModel:
         the actuator rows.
     """
 
-    def __init__(self, vehicle: RigVehicleModel, frf: FrequencyResponse, *,
-                 drive_channels: Sequence[str], actuator_channels: Sequence[str],
-                 lvdts: tuple[str, str, str], target_channels: Sequence[str], fs_hz: float,
-                 inverse_options: dict) -> None:
+    def __init__(
+        self,
+        vehicle: RigVehicleModel,
+        frf: FrequencyResponse,
+        *,
+        drive_channels: Sequence[str],
+        actuator_channels: Sequence[str],
+        lvdts: tuple[str, str, str],
+        target_channels: Sequence[str],
+        fs_hz: float,
+        inverse_options: dict,
+    ) -> None:
         if sorted(target_channels) != sorted(lvdts[1:]):
             raise InputError(
                 f"the newton update matches the middle and rear LVDTs ({lvdts[1]}, {lvdts[2]}); "
@@ -330,15 +355,19 @@ class NewtonModel:
     def _scaled(self, x: np.ndarray) -> RigVehicleModel:
         v = np.exp(x)
         b = self.base
-        return replace(b, spring_n_m=b.spring_n_m * v[:3], inertia_ratio=b.inertia_ratio * v[3],
-                       damping_lambda_s=b.damping_lambda_s * v[4], tyre_n_m=b.tyre_n_m * v[5])
+        return replace(
+            b,
+            spring_n_m=b.spring_n_m * v[:3],
+            inertia_ratio=b.inertia_ratio * v[3],
+            damping_lambda_s=b.damping_lambda_s * v[4],
+            tyre_n_m=b.tyre_n_m * v[5],
+        )
 
     def _rebuild(self) -> None:
         f = self.grid_hz
         self.h_grid = compose(self.vehicle.post_response(f), self._a_grid)
         self.g_grid = self.vehicle.tension_response(f)
-        h = FrequencyResponse(f, self.h_grid[1:], np.ones((2, f.size)), self.drives,
-                              self.lvdts[1:])
+        h = FrequencyResponse(f, self.h_grid[1:], np.ones((2, f.size)), self.drives, self.lvdts[1:])
         self.inverse: InverseFrf = invert_frf(h, **self.inverse_options)
 
     def tension(self, x: np.ndarray) -> np.ndarray:
@@ -363,19 +392,22 @@ class NewtonModel:
             raise InputError(f"pairs of different lengths ({self._lines[0]} and {n} samples)")
         _, idx, _ = self._fit_lines(n)
         n_fft = next_fast_len(n + round(8 * self.fs), real=True)
-        self._pairs.append((_spectra(drive, n_fft, idx), _spectra(lvdt, n_fft, idx),
-                            _spectra(lvdt**3, n_fft, idx)))
+        self._pairs.append(
+            (_spectra(drive, n_fft, idx), _spectra(lvdt, n_fft, idx), _spectra(lvdt**3, n_fft, idx))
+        )
 
-    def _residual(self, x: np.ndarray, f: np.ndarray, a: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, float, RigVehicleModel]:
+    def _residual(
+        self, x: np.ndarray, f: np.ndarray, a: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float, RigVehicleModel]:
         vm = self._scaled(x)
         h = compose(vm.post_response(f), a)
         g = vm.tension_response(f)
         ys, cols, ref = [], [], 0.0
         for d, r, q in self._pairs:
             ys.append((r - np.einsum("oif,if->of", h, d)).ravel())
-            cols.append(np.stack([(g[:, i] * vm.spring_n_m[i] * q[i]).ravel()
-                                  for i in range(3)], axis=1))
+            cols.append(
+                np.stack([(g[:, i] * vm.spring_n_m[i] * q[i]).ravel() for i in range(3)], axis=1)
+            )
             ref += float(np.sum(np.abs(r) ** 2))
         y, xm = np.concatenate(ys), np.concatenate(cols)
         yr, xr = np.concatenate([y.real, y.imag]), np.concatenate([xm.real, xm.imag])
@@ -395,21 +427,29 @@ class NewtonModel:
         if self._x is None:
             # A resonant model's cost has local minima in the stiffness and
             # inertia: start from the best point of a coarse grid.
-            starts = [np.array([ks, ks, ks, ki, 0.0, 0.0]) for ks in np.log(_START_STIFFNESS)
-                      for ki in np.log(_START_INERTIA)]
+            starts = [
+                np.array([ks, ks, ks, ki, 0.0, 0.0])
+                for ks in np.log(_START_STIFFNESS)
+                for ki in np.log(_START_INERTIA)
+            ]
             x0 = min(starts, key=lambda x: float(np.sum(resid(x) ** 2)))
         else:
             x0 = self._x
         bound = np.log(FACTOR_BOUND)
-        sol = scipy.optimize.least_squares(resid, x0, x_scale=0.1, max_nfev=200,
-                                           bounds=(np.full(6, -bound), np.full(6, bound)))
+        sol = scipy.optimize.least_squares(
+            resid, x0, x_scale=0.1, max_nfev=200, bounds=(np.full(6, -bound), np.full(6, bound))
+        )
         self._x = sol.x
         r, c, _, vm = self._residual(sol.x, f, a)
         self.vehicle, self.hardening = vm, c
         self.factors = np.exp(sol.x)
         self._rebuild()
-        return Calibration(tuple(self.factors.tolist()), tuple(c.tolist()),
-                           float(100 * np.linalg.norm(r)), len(self._pairs))
+        return Calibration(
+            tuple(self.factors.tolist()),
+            tuple(c.tolist()),
+            float(100 * np.linalg.norm(r)),
+            len(self._pairs),
+        )
 
     # -- prediction ---------------------------------------------------------
 
@@ -437,8 +477,11 @@ class NewtonModel:
         x = lvdt + linear
         for _ in range(FRONT_PASSES + 1):
             dn = self.tension(x) - n_now
-            x = lvdt + linear + apply_frequency_response(dn - dn.mean(axis=0), fs, self.g_grid,
-                                                         freq_hz=f)
+            x = (
+                lvdt
+                + linear
+                + apply_frequency_response(dn - dn.mean(axis=0), fs, self.g_grid, freq_hz=f)
+            )
         change = x - lvdt
         out = np.empty((delta.shape[0], 2))
         for row, col in enumerate(self._target_cols):
@@ -447,9 +490,16 @@ class NewtonModel:
 
     # -- step ---------------------------------------------------------------
 
-    def step(self, drive: np.ndarray, lvdt: np.ndarray, target: np.ndarray,
-             response: np.ndarray, *, gain: float,
-             error_weight: np.ndarray | None = None) -> np.ndarray:
+    def step(
+        self,
+        drive: np.ndarray,
+        lvdt: np.ndarray,
+        target: np.ndarray,
+        response: np.ndarray,
+        *,
+        gain: float,
+        error_weight: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The next drive from a pair (module docstring).
 
         Parameters
@@ -481,8 +531,12 @@ class NewtonModel:
             want = np.column_stack([front, t + lvdt[:, 1:].mean(axis=0)])
             dn = self.tension(want) - n_now
             change = apply_frequency_response(dn - dn.mean(axis=0), fs, self.g_grid, freq_hz=f)
-            delta = apply_frequency_response(e - change[:, 1:], fs, self.inverse.H_inv,
-                                             freq_hz=self.inverse.freq_hz)
-            front = (lvdt[:, 0] + change[:, 0]
-                     + apply_frequency_response(delta, fs, self.h_grid[:1], freq_hz=f)[:, 0])
+            delta = apply_frequency_response(
+                e - change[:, 1:], fs, self.inverse.H_inv, freq_hz=self.inverse.freq_hz
+            )
+            front = (
+                lvdt[:, 0]
+                + change[:, 0]
+                + apply_frequency_response(delta, fs, self.h_grid[:1], freq_hz=f)[:, 0]
+            )
         return drive + gain * delta
