@@ -23,6 +23,8 @@ nav:
   - User guide: user-guide.md
   - Bring-up of a real rig: bring-up.md
   - Python API: api.md
+  - The rig as a service: service.md
+  - Road friendliness: road-friendliness.md
   - Reference:
       - The vehicle model: model.md
       - Units and signs: conventions.md
@@ -30,4 +32,10 @@ nav:
       - Safety: safety.md
       - File formats: formats.md
       - Live monitoring: monitoring.md
+      - The command line: cli.md
       - Architecture: architecture.md
+  - Measured figures:
+      - Iteration on the example: notes/iterate-judged.md
+      - Iteration on a matrix of rigs: notes/iterate-matrix.md
+      - MCAP input and output: notes/mcap-io.md
+      - The real-time process: notes/realtime-process.md
