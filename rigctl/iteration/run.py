@@ -326,7 +326,12 @@ class _Runner:
             if played.tripped:
                 break
         ok = {n: r[2] for n, r in results.items() if r[2] is not None}
-        if ok:
+        tripped = [n for n, r in results.items() if r[1].tripped]
+        if tripped:
+            # A trip on any candidate ends the session as tripped: the driver is in
+            # FAULT, and nothing plays on after a trip without the operator.
+            chosen = tripped[0]
+        elif ok:
             chosen = min(ok, key=lambda n: max(v["rms_error_pct"] for v in ok[n].values()))
         else:
             chosen = next(iter(results))

@@ -64,3 +64,17 @@ def test_a_matrix_case_converges_with_the_default_update(index):
     assert res["best_band_pct"] <= TOLERANCE_PCT
     # the judged figure is the band's; the full band can only hold more error
     assert all(f >= b - 1e-9 for b, f in zip(res["band_pct"], res["full_pct"], strict=True))
+
+
+def test_a_trip_on_an_initial_drive_candidate_ends_the_session_as_tripped():
+    """Case 29 (class D road at 85 km/h): the model-based candidate of the
+    first iteration trips the force limit. The session must end as tripped,
+    not play on with the driver in FAULT (it raised DriverStateError)."""
+    index = 29
+    case = sample_cases(N_CASES, SEED)[index]
+    job = {"index": index, "levels": [list(x) for x in case.levels],
+           "road": matrix.targets_for(N_CASES, SEED)[index], "updates": ["newton"],
+           "iterations": 2, "road_s": ROAD_S}  # fmt: skip
+    res = matrix.run_case(job)["updates"]["newton"]
+    assert "error" not in res, res.get("error")
+    assert res["tripped"] and res["stopped"] == "tripped"
