@@ -4,7 +4,8 @@ Plays band-limited random noise on every actuator at once (level, band,
 duration, spectrum and signal from ``[iteration.identify]`` or the options),
 estimates the FRF from the drives played to every measured channel and
 writes it with its coherence, the settings, the raw excitation and response
-to an MCAP file (``-o``, default ``frf.mcap``). A level that would exceed an
+to an MCAP file (``-o``, default ``frf.mcap``), and the run's log beside it
+(``frf.log``: settings, notices, trips). A level that would exceed an
 actuator limit is refused before anything moves (exit 2). ``--plot`` draws
 magnitude, phase and coherence (needs matplotlib: ``rigctl[plot]``).
 """
@@ -43,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--output",
         default="frf.mcap",
         metavar="FRF.mcap",
-        help="FRF file to write (default frf.mcap)",
+        help="FRF file to write (default frf.mcap); the log of the run is written beside it (.log)",
     )
     p.add_argument("--level-rms", type=float, metavar="M", help="RMS displacement per actuator (m)")
     p.add_argument("--band", metavar="LO,HI", help="excitation band (Hz)")
@@ -95,6 +96,7 @@ def _summary(ident, output: Path) -> dict:
 def run(args: argparse.Namespace) -> int:
     from rigctl.cli.progress import ProgressDisplay
     from rigctl.iteration.identify import IdentifySettings, identify_rig, save_identification
+    from rigctl.runtime.runlog import log_path_for, run_log
 
     rig = load_config(args)
     output = Path(args.output)
@@ -115,11 +117,16 @@ def run(args: argparse.Namespace) -> int:
     )  # fmt: skip
     progress = ProgressDisplay(sys.stdout) if not args.json and sys.stdout.isatty() else None
 
-    with open_monitor_for(rig, args, "identify") as monitor:
+    # The log is opened before anything moves: a directory that cannot take it
+    # is a bad -o (exit 2), not a lost record of a run that happened.
+    with (
+        run_log(log_path_for(output), mode="w"),
+        open_monitor_for(rig, args, "identify") as monitor,
+    ):
         opts: dict = {}
         attach_supervisor(monitor, rig, opts)
         ident = identify_rig(rig, settings, progress=progress, clock=args.clock, **opts)
-    save_identification(output, ident)
+        save_identification(output, ident)
     summary = _summary(ident, output)
     if args.plot:
         from rigctl.iteration.plots import plot_frf

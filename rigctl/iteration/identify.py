@@ -25,6 +25,7 @@ still read by :func:`load_frf`.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +59,8 @@ __all__ = [
     "plan_excitation",
     "save_identification",
 ]
+
+logger = logging.getLogger(__name__)
 
 #: Fraction of the tightest actuator limit a fitted excitation level may use.
 FIT_MARGIN = 0.8
@@ -267,6 +270,9 @@ def identify_rig(
 
     s = settings or IdentifySettings.from_config(rig.iteration.identify)
     ex, notices = plan_excitation(rig, s)
+    logger.info("identification settings: %s", s.to_dict())
+    for n in notices:
+        logger.warning("identification: %s", n)
     result = play_drive(
         rig, ex.drive, driver=driver, progress=progress, consumers=consumers,
         handle_signals=handle_signals, supervisor=supervisor, clock=clock,
@@ -296,6 +302,16 @@ def identify_rig(
         frf.freq_hz, frf.H, frf.coherence, frf.input_names, frf.output_names, frf.estimator,
         {**frf.settings, "identification": used}, frf.n_averages,
         frf.ordinary_coherence, frf.partial_coherence,
+    )  # fmt: skip
+    band = (frf.freq_hz >= s.band_hz[0]) & (frf.freq_hz <= s.band_hz[1])
+    logger.info(
+        "FRF %d responses x %d drives, %d lines, %d averages (%s); coherence min in band: %s",
+        len(frf.output_names), len(frf.input_names), frf.n_frequencies, frf.n_averages,
+        frf.estimator,
+        ", ".join(
+            f"{n} {float(np.min(frf.coherence[i, band])):.3f}"
+            for i, n in enumerate(frf.output_names)
+        ),
     )  # fmt: skip
     return Identification(frf, ex.drive, response, used, notices, clock=result.clock)
 

@@ -84,3 +84,32 @@ def test_bad_options_exit_2(tmp_path, capsys, monkeypatch, args, match):
     code = main(["identify", "--no-monitor", *args])
     assert code == 2
     assert match in capsys.readouterr().err
+
+
+def test_identify_writes_its_log_beside_the_frf(tmp_path, capsys):
+    out = tmp_path / "frf.mcap"
+    code = main(
+        ["identify", "-o", str(out), "--duration", "20", "--segment-s", "4", "--virtual",
+         "--no-monitor", "--config", str(quick_rig_file(tmp_path)), "--json"]
+    )  # fmt: skip
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    log = (tmp_path / "frf.log").read_text()
+    # The settings, the play and the coherence the summary reports, in the log.
+    assert "identification settings:" in log and "'duration_s': 20.0" in log
+    assert "rigctl.runtime.play: play: drive rigctl excitation" in log
+    assert "played 20000 samples" in log
+    lvdt_min = summary["coherence_min_in_band"]["middle_lvdt"]
+    assert f"middle_lvdt {lvdt_min:.3f}" in log
+
+
+def test_identify_to_a_directory_that_does_not_exist_moves_nothing(tmp_path, capsys):
+    out = tmp_path / "missing" / "frf.mcap"
+    code = main(
+        ["identify", "-o", str(out), "--duration", "20", "--segment-s", "4", "--virtual",
+         "--no-monitor", "--config", str(quick_rig_file(tmp_path))]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "frf.log" in err and "cannot create the log" in err
+    assert not out.parent.exists()
