@@ -43,9 +43,12 @@ def test_gaussian_force_against_an_independent_computation():
     static = 65e3
     f = static + 9e3 * rng.standard_normal(200_000)
     m = axle_measures(f, static, FS)
-    # independent: scipy's moments about zero and its standard deviation
+    # independent: scipy's standard deviation, and the moment about zero from
+    # scipy's central moments (the binomial expansion about the mean)
     assert m.dlc == pytest.approx(stats.tstd(f, ddof=0) / static, rel=1e-3)
-    raw4 = stats.moment(f, order=4, center=0.0)
+    mu = float(np.mean(f))
+    c2, c3, c4 = (float(stats.moment(f, k)) for k in (2, 3, 4))
+    raw4 = c4 + 4 * mu * c3 + 6 * mu**2 * c2 + mu**4
     assert m.fourth_power == pytest.approx(raw4**0.25 / static, rel=1e-3)
     # and the analytic value of a normal force: mu^4 + 6 mu^2 s^2 + 3 s^4
     analytic = (static**4 + 6 * static**2 * 9e3**2 + 3 * 9e3**4) ** 0.25 / static
