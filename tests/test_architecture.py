@@ -35,6 +35,19 @@ ALLOWED = {
         "rigctl.iteration",
     },
     "rigctl.client": CORE | {"rigctl.config", "rigctl.monitoring"},
+    "rigctl.programme": CORE
+    | {
+        "rigctl.config",
+        "drivers",
+        "rigctl.dsp",
+        "rigctl.io",
+        "rigctl.vehicle",
+        "rigctl.road",
+        "rigctl.runtime",
+        "rigctl.monitoring",
+        "rigctl.iteration",
+        "rigctl.assess",
+    },
 }
 
 

@@ -98,6 +98,12 @@ COMMANDS: tuple[Command, ...] = (
     ),
     Command("test", "rigtest", "standard tests on the rig (bounce)"),
     Command(
+        "programme",
+        "programme",
+        "test programmes: roads x speeds x loads iterated and assessed, the bounce test, "
+        "the report",
+    ),
+    Command(
         "check",
         "bringup",
         "bring-up check: a small slow step on each actuator; signs, "
