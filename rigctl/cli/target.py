@@ -4,7 +4,9 @@
 profile (an ``.erd`` or distance-based ``.csv`` file, or ``iso8608:C`` for a
 synthetic ISO 8608 road of class C), runs it through the pitch-plane model
 of the vehicle (``--vehicle VEHICLE.toml``, default the rig configuration's
-vehicle) at a constant speed, and writes an MCAP target file with topics
+vehicle) at a constant speed (``--speed-table SPEED.csv|.toml``: a speed
+varying along the road, a time or distance to speed table), and writes an
+MCAP target file with topics
 ``/target`` (``middle_lvdt``, ``rear_lvdt``: the on-road suspension
 deflections), ``/drive`` (``middle_drive``, ``rear_drive``: the EQ 24 shaker
 drives) and one ``/metadata`` record saying how they were made. The drive is
@@ -46,7 +48,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "from-road",
         help="targets and shaker drives from a road profile through the vehicle model",
         description="Compute the on-road suspension deflections (targets) and the "
-        "model-based shaker drives for a road profile at a constant speed, and write them "
+        "model-based shaker drives for a road profile at a constant speed (or a speed "
+        "varying along the road, --speed-table), and write them "
         "to an MCAP target file (/target, /drive, /metadata).",
     )
     q.add_argument(
@@ -59,8 +62,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="VEHICLE.toml",
         help="vehicle parameters (default: the rig configuration's vehicle)",
     )
-    q.add_argument(
-        "--speed-kmh", type=float, required=True, metavar="V", help="vehicle speed (km/h)"
+    speed = q.add_mutually_exclusive_group()
+    speed.add_argument("--speed-kmh", type=float, metavar="V", help="constant vehicle speed (km/h)")
+    speed.add_argument(
+        "--speed-table",
+        metavar="SPEED.csv|SPEED.toml",
+        help="a speed that varies along the road: CSV with a header time_s,speed_kmh or "
+        "distance_m,speed_kmh (from the road's start), or TOML with axis and points",
     )
     q.add_argument(
         "-o",
@@ -202,11 +210,15 @@ def drive_limit_report(drive: TimeHistory, rig: RigConfig) -> dict[str, dict[str
 
 def _from_road(args: argparse.Namespace) -> int:
     from rigctl.io.mcap import write_mcap
+    from rigctl.road import read_speed_table
     from rigctl.vehicle.model import PitchPlaneModel
 
     rig = load_config(args)
     vehicle = load_vehicle_config(args.vehicle) if args.vehicle else rig.vehicle
-    if not (math.isfinite(args.speed_kmh) and args.speed_kmh > 0):
+    if args.speed_kmh is None and args.speed_table is None:
+        raise InputError("give --speed-kmh or --speed-table (the vehicle's speed on the road)")
+    table = None if args.speed_table is None else read_speed_table(args.speed_table)
+    if table is None and not (math.isfinite(args.speed_kmh) and args.speed_kmh > 0):
         raise InputError(f"--speed-kmh must be finite and > 0 km/h, got {args.speed_kmh:g}")
     rate = rig.sample_rate_hz if args.rate is None else args.rate
     if not (math.isfinite(rate) and rate > 0):
@@ -220,7 +232,7 @@ def _from_road(args: argparse.Namespace) -> int:
     )
     detrend: Literal["parabola", "mean", "none"] = args.detrend or ("mean" if iso else "parabola")
     model = PitchPlaneModel.from_config(vehicle)
-    speed = args.speed_kmh / 3.6
+    speed = table if table is not None else args.speed_kmh / 3.6
     target, drive = target_from_road(
         profile,
         model,
@@ -263,7 +275,10 @@ def _from_road(args: argparse.Namespace) -> int:
         "rms": {k: v["rms"] for k, v in stats.items()},
         "target_peak_m": {k: max(abs(stats[k]["max"]), abs(stats[k]["min"])) for k in target.names},
         "drive_peak_m": {k: max(abs(stats[k]["max"]), abs(stats[k]["min"])) for k in drive.names},
-        "speed_kmh": args.speed_kmh,
+        "speed_kmh": drive.metadata["speed_kmh"],
+        "speed_table": None if table is None else table.to_dict(),
+        "speed_table_file": args.speed_table,
+        "road_duration_s": drive.metadata["road_duration_s"],
         "profile": args.profile,
         "road_rms_m": drive.metadata["road_rms_m"],
         "road_start_s": drive.metadata["road_start_s"],
@@ -305,9 +320,14 @@ def _print_summary(s: dict[str, Any]) -> None:
         f"({s['duration_s']:.1f} s; road from {s['road_start_s']:.1f} s, "
         f"lead-in/out {s['lead_in_s']:.1f}/{s['lead_out_s']:.1f} s)"
     )
+    at = (
+        f"{s['speed_kmh']:g} km/h"
+        if s["speed_table"] is None
+        else f"the speeds of {s['speed_table_file']} (mean {s['speed_kmh']:.1f} km/h)"
+    )
     print(
-        f"profile {s['profile']} (road RMS {1e3 * s['road_rms_m']:.2f} mm) at "
-        f"{s['speed_kmh']:g} km/h, vehicle {s['vehicle']}"
+        f"profile {s['profile']} (road RMS {1e3 * s['road_rms_m']:.2f} mm) at {at}, "
+        f"vehicle {s['vehicle']}"
     )
     print(f"{'channel':<14}{'rms (mm)':>10}{'peak (mm)':>11}")
     peaks = {**s["target_peak_m"], **s["drive_peak_m"]}

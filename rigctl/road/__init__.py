@@ -34,8 +34,13 @@ wheel leaves the profile; finally the targets and drives are faded to zero
 over the outer ``fade_s`` seconds, where they are already at that level. The
 drive file therefore starts and ends at exactly zero with zero slope.
 
+A speed that varies along the road (a time or distance to speed table,
+:class:`SpeedProfile`, :func:`read_speed_table`) is accepted by
+:func:`target_from_road` and :func:`wheel_inputs` in place of a constant one.
+
 Modules: :mod:`~rigctl.road.profiles`, :mod:`~rigctl.road.iso8608`,
-:mod:`~rigctl.road.targets`; everything is re-exported here.
+:mod:`~rigctl.road.speed`, :mod:`~rigctl.road.targets`; everything is
+re-exported here.
 """
 
 from rigctl.road.iso8608 import (
@@ -53,18 +58,21 @@ from rigctl.road.profiles import (
     remove_parabola,
     wheel_inputs,
 )
+from rigctl.road.speed import SpeedProfile, read_speed_table
 from rigctl.road.targets import settling_time, target_from_road
 
 __all__ = [
     "ISO8608_BAND",
     "ISO8608_CLASSES",
     "N0_CYCLES_PER_M",
+    "SpeedProfile",
     "band_pass",
     "iso8608_gd",
     "iso8608_profile",
     "iso8608_rms",
     "make_profile",
     "profile_to_time",
+    "read_speed_table",
     "remove_parabola",
     "settling_time",
     "target_from_road",

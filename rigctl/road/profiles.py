@@ -13,6 +13,7 @@ from scipy import ndimage
 
 from rigctl.dsp.filtering import apply_frequency_response
 from rigctl.errors import InputError, ModelError, SignalError
+from rigctl.road.speed import SpeedProfile, n_road_samples
 from rigctl.signals import Channel, TimeHistory
 
 __all__ = ["band_pass", "make_profile", "profile_to_time", "remove_parabola", "wheel_inputs"]
@@ -219,7 +220,7 @@ def _geometry(vehicle: Any) -> tuple[float, float, float, float]:
 def wheel_inputs(
     profile: TimeHistory,
     vehicle: Any,
-    speed_m_s: float,
+    speed_m_s: float | SpeedProfile,
     sample_rate_hz: float,
     *,
     channel: str | None = None,
@@ -230,7 +231,9 @@ def wheel_inputs(
     rear wheels follow ``(alpha+beta) L`` and ``(alpha+gamma) L`` behind,
     i.e. delayed by ``(alpha+beta) L / v`` and ``(alpha+gamma) L / v``. Before
     a wheel reaches the profile it sees the first elevation, after it leaves
-    the last one.
+    the last one. With a :class:`~rigctl.road.speed.SpeedProfile` the front
+    wheel is at ``s(t)`` of the varying speed and the others ``(alpha+beta) L``
+    and ``L`` behind it (their delays then vary).
 
     Returns
     -------
@@ -239,22 +242,33 @@ def wheel_inputs(
         paper's ``X_F, Y_F, Z_F``.
     """
     p = _track(_check_profile(profile), channel)
-    v = _positive("speed_m_s", speed_m_s, "m/s")
     fs = _positive("sample_rate_hz", sample_rate_hz, "Hz")
     alpha, beta, gamma, wheelbase = _geometry(vehicle)
+    behind = np.array([0.0, alpha + beta, alpha + gamma]) * wheelbase
+    if isinstance(speed_m_s, SpeedProfile):
+        length = (p.n_samples - 1) / p.sample_rate
+        n = n_road_samples(length, speed_m_s, fs)
+        front = p.start_time + speed_m_s.distance_at(np.arange(n) / fs)
+        step = speed_m_s.max_speed_m_s / fs
+        values = np.column_stack([_resample_to(p, front - b, step)[:, 0] for b in behind])
+        meta = dict(p.metadata, axis="time", x_unit="s", speed_table=speed_m_s.to_dict())
+        return TimeHistory(fs, _wheel_channels(), values, meta)
+    v = _positive("speed_m_s", speed_m_s, "m/s")
     step = v / fs
     n = math.floor((p.n_samples - 1) / p.sample_rate / step + 1e-9) + 1
     front = p.start_time + step * np.arange(n)
-    behind = np.array([0.0, alpha + beta, alpha + gamma]) * wheelbase
     values = np.column_stack([_resample_to(p, front - b, step)[:, 0] for b in behind])
-    chans = [
-        Channel(f"{axle}_road", "m", "road", f"road input under the {axle} wheel ({sym})")
-        for axle, sym in (("front", "X_F"), ("middle", "Y_F"), ("rear", "Z_F"))
-    ]
     meta = dict(
         p.metadata, axis="time", x_unit="s", speed_m_s=v, wheel_delays_s=(behind / v).tolist()
     )
-    return TimeHistory(fs, chans, values, meta)
+    return TimeHistory(fs, _wheel_channels(), values, meta)
+
+
+def _wheel_channels() -> list[Channel]:
+    return [
+        Channel(f"{axle}_road", "m", "road", f"road input under the {axle} wheel ({sym})")
+        for axle, sym in (("front", "X_F"), ("middle", "Y_F"), ("rear", "Z_F"))
+    ]
 
 
 def _track(p: TimeHistory, channel: str | None) -> TimeHistory:
