@@ -25,6 +25,7 @@ nav:
   - Python API: api.md
   - The rig as a service: service.md
   - Road friendliness: road-friendliness.md
+  - Test programmes: programmes.md
   - Reference:
       - The vehicle model: model.md
       - Units and signs: conventions.md

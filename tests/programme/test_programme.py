@@ -389,3 +389,22 @@ def test_report_bad_input(tmp_path, capsys):
     assert "not a programme directory" in capsys.readouterr().err
     assert main(["programme", "report", str(tmp_path), "-o", str(tmp_path / "r.png")]) == 2
     assert "give a file ending in .html" in capsys.readouterr().err
+
+
+def test_an_abort_between_steps_stops_the_programme_before_the_next(whole, tmp_path):
+    from rigctl.runtime.safety import Supervisor
+
+    out = tmp_path / "kept"
+    shutil.copytree(whole["dir"], out)
+    state = json.loads((out / STATE_FILE).read_text())
+    state["steps"]["as-configured/bounce"] = {"status": "pending", "kind": "bounce"}
+    (out / STATE_FILE).write_text(json.dumps(state))
+    shutil.rmtree(out / "loads/as-configured/bounce")  # as if the bounce test were next
+    prog = load_programme(whole["file"])
+    rig = load_rig_config(prog.rig)
+    supervisor = Supervisor(rig)
+    supervisor.request_abort("remote abort on cmd/abort", "zenoh")
+    result = run_programme(prog, rig, out, play_options={"supervisor": supervisor})
+    assert result.stopped == "aborted" and not result.ok
+    assert result.steps["as-configured/bounce"]["status"] == "pending"  # never started
+    assert not (out / "loads/as-configured/bounce").exists()
