@@ -3,6 +3,7 @@ profile, the target at a speed, and the assessment of the iterated run."""
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from pathlib import Path
@@ -10,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from rigctl.errors import ConfigError, InputError
 from rigctl.programme.config import LoadCase, RoadSpec, TargetSettings
+from rigctl.road.speed import SpeedProfile
 
 if TYPE_CHECKING:
     from rigctl.config import RigConfig
@@ -108,12 +110,15 @@ def make_target(
     road: RoadSpec,
     *,
     rig: RigConfig,
-    speed_kmh: float,
+    speed: float | SpeedProfile,
     settings: TargetSettings,
     path: Path,
 ) -> dict[str, Any]:
     """Write the target file of one case (``/target``, ``/drive``, ``/metadata``,
-    as ``rigctl target from-road``) and return its metadata."""
+    as ``rigctl target from-road``) and return its metadata.
+
+    ``speed``: km/h, or a :class:`~rigctl.road.speed.SpeedProfile` (m/s).
+    """
     from rigctl.io.mcap import write_mcap
     from rigctl.iteration.session import atomic_path
     from rigctl.road import target_from_road
@@ -124,7 +129,7 @@ def make_target(
     target, drive = target_from_road(
         profile,
         model,
-        speed_kmh / 3.6,
+        speed if isinstance(speed, SpeedProfile) else speed / 3.6,
         rig.sample_rate_hz,
         channel=road.channel,
         detrend=detrend,
@@ -134,6 +139,8 @@ def make_target(
     )
     meta = {k: v for k, v in drive.metadata.items() if k not in ("role", "created") and _plain(v)}
     meta.update(road=road.name, road_class=road.road_class, vehicle=rig.vehicle.name)
+    if isinstance(speed, SpeedProfile):
+        meta["speed_table"] = json.dumps(speed.to_dict())
     with atomic_path(path) as tmp:
         write_mcap(
             tmp,

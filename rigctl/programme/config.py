@@ -17,6 +17,7 @@ Example (paths relative to the programme file)::
     [[roads]]
     name = "motorway"
     profile = "motorway.erd"      # a distance-axis profile file (.erd, .csv)
+    speed_table = "speed.csv"     # optional: the road test's own speeds, instead of speeds_kmh
 
     [[loads]]
     name = "laden"                # payload on the configured vehicle (kg)
@@ -85,6 +86,11 @@ class RoadSpec(_Model):
     spacing_m: float = Field(0.05, gt=0, le=1.0, description="iso_class: sample spacing (m)")
     channel: str | None = Field(None, description="profile track (default the mean of all)")
     detrend: Literal["parabola", "mean", "none"] | None = None
+    speed_table: str | None = Field(
+        None,
+        description="a speed varying along this road (CSV or TOML time/distance to speed "
+        "table): the road runs once at it instead of at speeds_kmh",
+    )
 
     @field_validator("name")
     @classmethod
@@ -249,7 +255,12 @@ def load_programme(path: str | Path) -> ProgrammeConfig:
         return str(f)
 
     roads = [
-        r.model_copy(update={"profile": resolve(f"roads[{i}] {r.name!r} profile", r.profile)})
+        r.model_copy(
+            update={
+                "profile": resolve(f"roads[{i}] {r.name!r} profile", r.profile),
+                "speed_table": resolve(f"roads[{i}] {r.name!r} speed_table", r.speed_table),
+            }
+        )
         for i, r in enumerate(prog.roads)
     ]
     loads = [

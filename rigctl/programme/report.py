@@ -49,6 +49,7 @@ def case_rows(steps: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
                     "road": r["road"],
                     "road_class": r["road_class"],
                     "speed_kmh": r["speed_kmh"],
+                    "speed_table": r.get("speed_table"),
                     "converged": r["converged"],
                     "rms_error_pct": r["rms_error_pct"],
                     "axle": axle,
@@ -88,6 +89,13 @@ def _td(v: Any, fmt: str = "{:.4f}") -> str:
     return f"<td>{'-' if v is None else fmt.format(v)}</td>"
 
 
+def _speed_td(r: dict[str, Any]) -> str:
+    if r.get("speed_table"):  # the road's own speed record: its mean over the road
+        name = html.escape(Path(r["speed_table"]).name)
+        return f"<td>{r['speed_kmh']:.1f} (mean of {name})</td>"
+    return _td(r["speed_kmh"], "{:g}")
+
+
 def _cases_table(rows: list[dict[str, Any]]) -> str:
     head = (
         "<tr><th>load</th><th>road</th><th>class</th><th>speed (km/h)</th><th>axle</th>"
@@ -96,7 +104,7 @@ def _cases_table(rows: list[dict[str, Any]]) -> str:
     )
     body = "".join(
         f"<tr><td>{html.escape(r['load'])}</td><td>{html.escape(r['road'])}</td>"
-        f"<td>{html.escape(r['road_class'])}</td>{_td(r['speed_kmh'], '{:g}')}"
+        f"<td>{html.escape(r['road_class'])}</td>{_speed_td(r)}"
         f"<td>{html.escape(r['axle'])}</td>{_td(r['static_n'] / 1e3, '{:.2f}')}"
         f"{_td(r['dlc'])}{_td(r['peak'], '{:.3f}')}{_td(r['p99'], '{:.3f}')}"
         f"{_td(r['fourth_power'])}{_td(r['off_post_s'], '{:.3f}')}"

@@ -101,9 +101,13 @@ def check_programme(prog: ProgrammeConfig, rig: RigConfig) -> dict[str, TimeHist
     """
     from rigctl.assess.bounce import decay_channels
     from rigctl.assess.bouncedrive import bounce_drive
+    from rigctl.road import read_speed_table
     from rigctl.runtime.play import preflight
 
     profiles = {r.name: load_road(r, prog.target) for r in prog.roads}
+    for r in prog.roads:
+        if r.speed_table is not None:
+            read_speed_table(r.speed_table)
     for load in prog.loads:
         lrig = rig_for_load(rig, load, prog.iteration)
         if prog.bounce.enabled:
@@ -160,13 +164,18 @@ class _Run:
         from rigctl.iteration.update import IterationSettings
 
         rig = self.rigs[step.load]
+        from rigctl.road import read_speed_table
+
         road = next(r for r in self.prog.roads if r.name == step.road)
-        assert step.speed_kmh is not None
+        speed = (
+            read_speed_table(road.speed_table) if road.speed_table is not None else step.speed_kmh
+        )
+        assert speed is not None
         meta = make_target(
             self.profiles[road.name],
             road,
             rig=rig,
-            speed_kmh=step.speed_kmh,
+            speed=speed,
             settings=self.prog.target,
             path=d / "target.mcap",
         )
@@ -196,7 +205,8 @@ class _Run:
         result: dict[str, Any] = {
             "road": road.name,
             "road_class": road.road_class,
-            "speed_kmh": step.speed_kmh,
+            "speed_kmh": step.speed_kmh if step.speed_kmh is not None else meta["speed_kmh"],
+            "speed_table": road.speed_table,
             "load": step.load,
             "road_rms_m": meta.get("road_rms_m"),
             "converged": session.converged,

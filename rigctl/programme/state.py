@@ -6,7 +6,7 @@ Layout (``DIR/``)::
                             status and results, rewritten atomically after each step
     loads/<load>/identify/frf.mcap  the rig identified with the vehicle at that load
     loads/<load>/bounce/bounce.json  its bounce test (``rigctl test bounce --json``)
-    cases/<load>/<road>-<speed>kmh/
+    cases/<load>/<road>-<speed>kmh/   (<road>-table/ for a road with its own speed table)
         target.mcap         the target and model drive from the road at that speed
         session/            the iteration session (``rigctl iterate``)
         result.json         the case's outcome and road-friendliness measures
@@ -50,7 +50,8 @@ class Step:
     def directory(self) -> Path:
         """The step's directory, relative to the programme directory."""
         if self.kind == "case":
-            return Path("cases") / self.load / f"{self.road}-{self.speed_kmh:g}kmh"
+            at = "table" if self.speed_kmh is None else f"{self.speed_kmh:g}kmh"
+            return Path("cases") / self.load / f"{self.road}-{at}"
         return Path("loads") / self.load / self.kind
 
 
@@ -60,6 +61,9 @@ def plan_steps(prog: ProgrammeConfig) -> list[Step]:
     for load in prog.loads:
         steps.append(Step(f"{load.name}/identify", "identify", load.name))
         for road in prog.roads:
+            if road.speed_table is not None:  # its own speeds: one case
+                steps.append(Step(f"{load.name}/{road.name}/table", "case", load.name, road.name))
+                continue
             for v in prog.speeds_kmh:
                 steps.append(
                     Step(f"{load.name}/{road.name}/{v:g}kmh", "case", load.name, road.name, v)

@@ -408,3 +408,94 @@ def test_an_abort_between_steps_stops_the_programme_before_the_next(whole, tmp_p
     assert result.stopped == "aborted" and not result.ok
     assert result.steps["as-configured/bounce"]["status"] == "pending"  # never started
     assert not (out / "loads/as-configured/bounce").exists()
+
+
+def test_progress_arrives_on_zenoh_over_loopback(tmp_path, capsys):
+    import socket
+
+    import zenoh
+
+    from rigctl.monitoring.session import build_zenoh_config
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    prog_file = write_programme(tmp_path, speeds="[60]")
+    # the subscriber listens on loopback, the rig's session connects to it
+    (tmp_path / "rig.toml").write_text(
+        RIG.replace(
+            "enabled = false",
+            f'enabled = true\nmode = "peer"\nlisten = []\nconnect = ["{endpoint}"]',
+        )
+    )
+    got: list[tuple[str, dict]] = []
+    session = zenoh.open(build_zenoh_config(mode="peer", listen=[endpoint], connect=[]))
+    subs = [
+        session.declare_subscriber(
+            f"rigctl/sim-rig/{key}",
+            lambda sample, key=key: got.append((key, json.loads(sample.payload.to_bytes()))),
+        )
+        for key in ("events", "iteration")
+    ]
+    try:
+        code = main(["programme", "run", str(prog_file), "-o", str(tmp_path / "out")])
+        time.sleep(0.5)
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+    assert code == 0, capsys.readouterr().err
+    events = [body for key, body in got if key == "events" and body.get("type") == "programme"]
+    starts = [e["step"] for e in events if e["status"] == "start"]
+    assert starts == ["as-configured/identify", "as-configured/C-1/60kmh", "as-configured/bounce"]
+    assert [e["status"] for e in events if e["step"] == "as-configured/bounce"] == [
+        "start",
+        "done",
+    ]
+    its = [body for key, body in got if key == "iteration"]
+    assert its and all(i["case"] == "as-configured/C-1/60kmh" for i in its)
+
+
+def test_a_road_with_its_own_speed_table_runs_once_at_it(tmp_path, capsys):
+    from rigctl.io.mcap import read_records
+
+    (tmp_path / "speed.csv").write_text("time_s,speed_kmh\n0,50\n8,70\n")
+    prog_file = write_programme(
+        tmp_path,
+        speeds="[60]",
+        extra='speed_table = "speed.csv"\n[bounce]\nenabled = false',
+    )
+    prog_file.write_text(prog_file.read_text().replace("[bounce]\nrepeats = 1\nsettle_s = 8\n", ""))
+    prog = load_programme(prog_file)
+    result = run_programme(
+        prog, load_rig_config(prog.rig), tmp_path / "out", play_options={"handle_signals": False}
+    )
+    assert list(result.steps) == ["as-configured/identify", "as-configured/C-1/table"]
+    res = result.steps["as-configured/C-1/table"]["result"]
+    meta = read_records(tmp_path / "out/cases/as-configured/C-1-table/target.mcap", "/metadata")[0]
+    assert json.loads(meta["speed_table"])["speed_kmh"] == [50.0, 70.0]
+    # ~160 m: 8 s of a ramp from 50 to 70 km/h covers 133.3 m, the rest at 70 km/h
+    length = meta["profile_length_m"]
+    assert length == pytest.approx(160.0, abs=0.1)
+    ramp_m = (50 + 70) / 2 / 3.6 * 8
+    road_s = 8 + (length - ramp_m) / (70 / 3.6)
+    assert meta["road_duration_s"] == pytest.approx(road_s, abs=2e-3)
+    assert res["speed_kmh"] == pytest.approx(3.6 * length / road_s, rel=1e-3)
+    out = tmp_path / "r.html"
+    assert main(["programme", "report", str(tmp_path / "out"), "-o", str(out)]) == 0
+    assert f"<td>{res['speed_kmh']:.1f} (mean of speed.csv)</td>" in out.read_text()
+    bad = write_programme(tmp_path / "bad", extra='speed_table = "none.csv"')
+    assert main(["programme", "run", str(bad), "-o", str(tmp_path / "x")]) == 2
+    assert "speed_table: file 'none.csv' not found" in capsys.readouterr().err
+
+
+def test_the_example_programme_is_valid_and_plans_nine_cases():
+    from rigctl.programme import check_programme
+    from rigctl.programme.state import plan_steps
+
+    prog = load_programme(REPO / "config" / "examples" / "programme-tanker.toml")
+    steps = plan_steps(prog)
+    assert [s.kind for s in steps] == ["identify", *["case"] * 9, "bounce"]
+    profiles = check_programme(prog, load_rig_config(env={}))  # roads, bounce pre-flight
+    assert set(profiles) == {"B-1", "C-2", "C-3"}
