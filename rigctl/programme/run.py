@@ -85,6 +85,14 @@ def _nothing(kind: str, data: dict[str, Any]) -> None:
     pass
 
 
+def _rig_digest(rig: RigConfig) -> str:
+    import hashlib
+    import json
+
+    text = json.dumps(rig.model_dump(mode="json"), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def check_programme(prog: ProgrammeConfig, rig: RigConfig) -> dict[str, TimeHistory]:
     """Refuse a bad programme before anything moves: every load's rig, every
     road's profile, every case's target (made in memory), the bounce drive.
@@ -274,7 +282,7 @@ def run_programme(
     emit = on_event or _nothing
     options = dict(play_options or {})
     profiles = check_programme(prog, rig)
-    state = ProgrammeState.open(directory, prog)
+    state = ProgrammeState.open(directory, prog, _rig_digest(rig))
     run = _Run(
         prog=prog,
         rig=rig,

@@ -81,13 +81,17 @@ class ProgrammeState:
         self.record = record
 
     @classmethod
-    def open(cls, path: str | Path, prog: ProgrammeConfig) -> ProgrammeState:
+    def open(cls, path: str | Path, prog: ProgrammeConfig, rig_digest: str) -> ProgrammeState:
         """The state of ``path``: new, or the one a previous run left.
+
+        ``rig_digest`` is the checksum of the rig configuration: a programme
+        is resumed on the rig it started on only.
 
         Raises
         ------
         InputError
-            ``path`` holds another programme, or a damaged state file.
+            ``path`` holds another programme, one run on another rig
+            configuration, or a damaged state file.
         """
         p = Path(path)
         f = p / STATE_FILE
@@ -100,6 +104,12 @@ class ProgrammeState:
                     f"{p} holds another programme ({rec.get('name')!r}, made from a different "
                     f"programme file): give a new -o DIR, or the programme that made it"
                 )
+            if rec.get("rig_digest") != rig_digest:
+                raise InputError(
+                    f"{p} was run on another rig configuration: resume it with the rig it "
+                    f"started on (the programme's rig, --config or $RIGCTL_CONFIG), or give "
+                    f"a new -o DIR"
+                )
             return cls(p, rec)
         if p.exists() and any(p.iterdir()):
             raise InputError(f"{p}: not empty and not a programme directory: give a new -o DIR")
@@ -107,6 +117,7 @@ class ProgrammeState:
             "format_version": FORMAT_VERSION,
             "name": prog.name,
             "digest": prog.digest(),
+            "rig_digest": rig_digest,
             "programme": prog.model_dump(mode="json"),
             "steps": {s.id: {"status": "pending", "kind": s.kind} for s in plan_steps(prog)},
         }

@@ -266,6 +266,18 @@ def test_another_programme_on_a_programme_directory_is_refused(whole, tmp_path, 
     assert _snapshot(out) == before
 
 
+def test_a_resume_on_another_rig_configuration_is_refused(whole, tmp_path, capsys):
+    out = tmp_path / "kept"
+    shutil.copytree(whole["dir"], out)
+    before = _snapshot(out)
+    other_rig = tmp_path / "other-rig.toml"
+    other_rig.write_text(RIG.replace("nonlinear = false", "nonlinear = true"))
+    args = ["programme", "run", str(whole["file"]), "-o", str(out), "--config", str(other_rig)]
+    assert main(args) == 2
+    assert "was run on another rig configuration" in capsys.readouterr().err
+    assert _snapshot(out) == before
+
+
 def test_a_response_without_load_cells_is_refused_by_name(whole, tmp_path):
     from rigctl.io.mcap import read_time_history, write_mcap
 
