@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from rigctl.config import RigConfig
     from rigctl.signals import TimeHistory
 
-__all__ = ["assess_session", "load_road", "make_target", "rig_for_load"]
+__all__ = ["assess_session", "case_target", "load_road", "rig_for_load", "write_target"]
 
 logger = logging.getLogger(__name__)
 
@@ -105,50 +105,55 @@ def load_road(road: RoadSpec, settings: TargetSettings) -> TimeHistory:
     return profile
 
 
-def make_target(
+def case_target(
     profile: TimeHistory,
     road: RoadSpec,
     *,
     rig: RigConfig,
     speed: float | SpeedProfile,
     settings: TargetSettings,
-    path: Path,
-) -> dict[str, Any]:
-    """Write the target file of one case (``/target``, ``/drive``, ``/metadata``,
-    as ``rigctl target from-road``) and return its metadata.
-
-    ``speed``: km/h, or a :class:`~rigctl.road.speed.SpeedProfile` (m/s).
-    """
-    from rigctl.io.mcap import write_mcap
-    from rigctl.iteration.session import atomic_path
+) -> tuple[TimeHistory, TimeHistory, dict[str, Any]]:
+    """The target, model drive and metadata of one case (as ``rigctl target
+    from-road``); ``speed`` in km/h, or a
+    :class:`~rigctl.road.speed.SpeedProfile` (m/s)."""
     from rigctl.road import target_from_road
     from rigctl.vehicle.model import PitchPlaneModel
 
     model = PitchPlaneModel.from_config(rig.vehicle)
     detrend = road.detrend or ("mean" if road.iso_class else "parabola")
-    target, drive = target_from_road(
-        profile,
-        model,
-        speed if isinstance(speed, SpeedProfile) else speed / 3.6,
-        rig.sample_rate_hz,
-        channel=road.channel,
-        detrend=detrend,
-        wavelength_m=settings.wavelength_m,
-        taper_s=settings.taper_s,
-        settle_s=settings.settle_s,
-    )
+    try:
+        target, drive = target_from_road(
+            profile,
+            model,
+            speed if isinstance(speed, SpeedProfile) else speed / 3.6,
+            rig.sample_rate_hz,
+            channel=road.channel,
+            detrend=detrend,
+            wavelength_m=settings.wavelength_m,
+            taper_s=settings.taper_s,
+            settle_s=settings.settle_s,
+        )
+    except InputError as exc:
+        raise InputError(f"road {road.name!r}: {exc}") from None
     meta = {k: v for k, v in drive.metadata.items() if k not in ("role", "created") and _plain(v)}
     meta.update(road=road.name, road_class=road.road_class, vehicle=rig.vehicle.name)
     if isinstance(speed, SpeedProfile):
         meta["speed_table"] = json.dumps(speed.to_dict())
+    return target, drive, meta
+
+
+def write_target(path: Path, target: TimeHistory, drive: TimeHistory, meta: dict[str, Any]) -> None:
+    """Write a case's target file (``/target``, ``/drive``, ``/metadata``), crash-safe."""
+    from rigctl.io.mcap import write_mcap
+    from rigctl.iteration.session import atomic_path
+
     with atomic_path(path) as tmp:
         write_mcap(
             tmp,
             {"/target": target, "/drive": drive},
             records={"/metadata": [meta]},
-            metadata={"created_by": "rigctl programme run", "road": road.name},
+            metadata={"created_by": "rigctl programme run", "road": str(meta.get("road", ""))},
         )
-    return meta
 
 
 def _plain(v: Any) -> bool:

@@ -18,7 +18,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rigctl.iteration.session import write_json_atomic
-from rigctl.programme.cases import assess_session, load_road, make_target, rig_for_load
+from rigctl.programme.cases import (
+    assess_session,
+    case_target,
+    load_road,
+    rig_for_load,
+    write_target,
+)
 from rigctl.programme.config import ProgrammeConfig
 from rigctl.programme.state import ProgrammeState, Step, plan_steps
 
@@ -95,7 +101,8 @@ def _rig_digest(rig: RigConfig) -> str:
 
 def check_programme(prog: ProgrammeConfig, rig: RigConfig) -> dict[str, TimeHistory]:
     """Refuse a bad programme before anything moves: every load's rig, every
-    road's profile, every case's target (made in memory), the bounce drive.
+    road's profile and speed table, every case's target (made in memory, long
+    enough for the identification's resolution), the bounce drive.
 
     Returns
     -------
@@ -109,15 +116,26 @@ def check_programme(prog: ProgrammeConfig, rig: RigConfig) -> dict[str, TimeHist
     """
     from rigctl.assess.bounce import decay_channels
     from rigctl.assess.bouncedrive import bounce_drive
+    from rigctl.iteration.target import check_target_length
     from rigctl.road import read_speed_table
     from rigctl.runtime.play import preflight
 
     profiles = {r.name: load_road(r, prog.target) for r in prog.roads}
-    for r in prog.roads:
-        if r.speed_table is not None:
-            read_speed_table(r.speed_table)
+    tables = {r.name: read_speed_table(r.speed_table) for r in prog.roads if r.speed_table}
     for load in prog.loads:
         lrig = rig_for_load(rig, load, prog.iteration)
+        for step in plan_steps(prog):
+            if step.kind != "case" or step.load != load.name:
+                continue
+            road = next(r for r in prog.roads if r.name == step.road)
+            speed = tables.get(road.name) or step.speed_kmh
+            assert speed is not None
+            target, _, _ = case_target(
+                profiles[road.name], road, rig=lrig, speed=speed, settings=prog.target
+            )
+            check_target_length(
+                target, segment_s=lrig.iteration.identify.segment_s, source=f"case {step.id}"
+            )
         if prog.bounce.enabled:
             decay_channels(lrig)
             preflight(
@@ -179,14 +197,10 @@ class _Run:
             read_speed_table(road.speed_table) if road.speed_table is not None else step.speed_kmh
         )
         assert speed is not None
-        meta = make_target(
-            self.profiles[road.name],
-            road,
-            rig=rig,
-            speed=speed,
-            settings=self.prog.target,
-            path=d / "target.mcap",
+        target, drive, meta = case_target(
+            self.profiles[road.name], road, rig=rig, speed=speed, settings=self.prog.target
         )
+        write_target(d / "target.mcap", target, drive, meta)
         frf = self.state.path / Step(f"{step.load}/identify", "identify", step.load).directory
         monitor = self.monitor
 

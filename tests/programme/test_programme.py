@@ -238,6 +238,10 @@ def _snapshot(d: Path) -> dict[str, tuple[int, int]]:
         ),
         ({"speeds": "[60, -5]"}, r"every speed must be 0 < speed <= 200 km/h, got \[-5"),
         (
+            {"extra": '[[roads]]\nname = "short"\niso_class = "C"\nlength_m = 5'},
+            r"case as-configured/short/60kmh.*too short for the FRF's resolution",
+        ),
+        (
             {"extra": '[[roads]]\nname = "both"\niso_class = "B"\nprofile = "x.erd"'},
             r"give exactly one of profile \(a file\) or iso_class",
         ),
