@@ -515,3 +515,26 @@ def test_the_example_programme_is_valid_and_plans_nine_cases():
     assert [s.kind for s in steps] == ["identify", *["case"] * 9, "bounce"]
     profiles = check_programme(prog, load_rig_config(env={}))  # roads, bounce pre-flight
     assert set(profiles) == {"B-1", "C-2", "C-3"}
+
+
+def test_a_programme_through_a_third_party_driver(tmp_path, monkeypatch):
+    """A lab's own driver, loaded by its import path: the programme sees only
+    its declared capabilities (virtual time here)."""
+    monkeypatch.syspath_prepend(str(REPO / "tests"))
+    import lab_rig
+
+    lab_rig.INSTANCES.clear()
+    prog_file = write_programme(tmp_path, speeds="[70]")
+    (tmp_path / "rig.toml").write_text(RIG + '[driver]\nname = "lab_rig:LabSimRig"\n')
+    prog = load_programme(prog_file)
+    result = run_programme(
+        prog, load_rig_config(prog.rig), tmp_path / "out", play_options={"handle_signals": False}
+    )
+    assert result.complete
+    case = result.steps["as-configured/C-1/70kmh"]["result"]
+    assert case["assessment"]["axles"]["rear"]["dlc"] > 0
+    assert set(result.steps["as-configured/bounce"]["result"]["axles"]) == {"middle", "rear"}
+    # identification, the case's session and the bounce test each made the lab's driver
+    assert len(lab_rig.INSTANCES) >= 3
+    assert all(isinstance(d, lab_rig.LabSimRig) for d in lab_rig.INSTANCES)
+    assert sum(d.exchanges for d in lab_rig.INSTANCES) > 0
