@@ -4,7 +4,7 @@ that a typo or an impossible value is an error naming the field.
 
 Example (paths relative to the programme file)::
 
-    name = "tanker, air suspension"
+    name = "tanker-air"           # names the default directory, programmes/<name>
     rig = "../rig.toml"           # optional: default --config, else the built-in sim
     speeds_kmh = [60, 80, 100]
 
@@ -177,6 +177,11 @@ class ProgrammeConfig(_Model):
         default_factory=dict, description="merged into the rig's [iteration] table"
     )
     bounce: BounceSettings = Field(default_factory=BounceSettings)
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        return _check_name("programme", v)
 
     @field_validator("roads")
     @classmethod

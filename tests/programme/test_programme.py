@@ -237,6 +237,7 @@ def _snapshot(d: Path) -> dict[str, tuple[int, int]]:
             r"roads\[1\] 'measured' profile: file 'no-such-road.erd' not found",
         ),
         ({"speeds": "[60, -5]"}, r"every speed must be 0 < speed <= 200 km/h, got \[-5"),
+        ({"name": "../elsewhere"}, r"programme name '../elsewhere' must be 1-64 letters"),
         (
             {"extra": '[[roads]]\nname = "short"\niso_class = "C"\nlength_m = 5'},
             r"case as-configured/short/60kmh.*too short for the FRF's resolution",
