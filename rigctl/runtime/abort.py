@@ -1,5 +1,7 @@
-"""Operator abort by signal: Ctrl-C or SIGTERM asks the supervisor for a
-controlled stop (ramp to rest, then home); a second signal does not skip the ramp."""
+"""Operator abort: the request flag the supervisor reads every cycle
+(:class:`AbortFlag`, a base of :class:`rigctl.runtime.safety.Supervisor`),
+and Ctrl-C or SIGTERM turned into a request for a controlled stop (ramp to
+rest, then home); a second signal does not skip the ramp."""
 
 from __future__ import annotations
 
@@ -9,23 +11,56 @@ import signal
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from typing import TYPE_CHECKING, TextIO
+from typing import Any, TextIO
 
-if TYPE_CHECKING:
-    from rigctl.runtime.safety import Supervisor
-
-__all__ = ["abort_on_signals"]
+__all__ = ["AbortFlag", "abort_on_signals"]
 
 logger = logging.getLogger(__name__)
 
 
+class AbortFlag:
+    """An abort request: reason, source and details, or None.
+
+    Set from any thread or a signal handler by :meth:`request_abort`; the
+    supervisor's per-cycle check turns it into the abort's trip record.
+    """
+
+    _abort: tuple[str, str, dict[str, Any] | None] | None = None
+
+    def request_abort(
+        self,
+        reason: str = "operator abort",
+        source: str = "operator",
+        details: dict[str, Any] | None = None,
+    ) -> None:
+        """Ask the running loop to stop with a controlled ramp to home.
+
+        Thread-safe and safe in a signal handler; the first request wins and
+        later ones are ignored. Never skips a ramp that is already running.
+        ``details`` (optional) goes into the abort's :class:`TripRecord`; the
+        caller may complete it afterwards with one ``details.update(...)``.
+        """
+        # One attribute assignment is atomic under the GIL, and a lock could
+        # deadlock in a signal handler that interrupts its own holder.
+        if self._abort is None:
+            self._abort = (str(reason), str(source), details)
+
+    @property
+    def abort_requested(self) -> bool:
+        return self._abort is not None
+
+    def clear_abort(self) -> None:
+        """Forget an abort request (before the next job of a long-running service)."""
+        self._abort = None
+
+
 @contextmanager
 def abort_on_signals(
-    supervisor: Supervisor,
+    supervisor: AbortFlag,
     signals: Sequence[int] = (signal.SIGINT, signal.SIGTERM),
     stream: TextIO | None = None,
 ) -> Iterator[None]:
-    """Turn SIGINT/SIGTERM into :meth:`Supervisor.request_abort` while the
+    """Turn SIGINT/SIGTERM into :meth:`AbortFlag.request_abort` of the supervisor while the
     block runs; the previous handlers are restored afterwards.
 
     The first signal starts the controlled ramp to home and says so, as a

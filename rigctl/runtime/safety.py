@@ -23,39 +23,29 @@ The rig carries a 20-tonne vehicle, so three rules hold everywhere here:
   included, before the driver is activated.
 
 Joins
-    A ramp starts and ends at rest, so the sample where it meets the drive
-    carries a velocity step equal to the drive's velocity at that end ``v``:
-    an acceleration of about ``v * fs`` (0.5 m/s at 1 kHz: 500 m/s^2). The
-    rule is that of the whole sequence: a drive end is *at rest* exactly when
-    the commanded sequence across its join stays within the velocity and
-    acceleration limits, in the pre-flight definitions (first and second
-    differences), which in practice means ``|v| <= acceleration_m_s2 / fs``
-    (0.06 m/s on the default rig). Drives faded to rest (iteration,
-    identification, road drives) always are. An end that is not is handled
-    by the join policy (``join=``, ``rigctl play --join``, config
-    ``safety.join``): ``"refuse"`` (default) raises
-    :class:`~rigctl.errors.DriveJoinError` naming the channel, the end, its
-    velocity, the join acceleration and the limit; ``"ramp"`` adds a
-    segment (:func:`stop_segment`) that continues from the drive's last
-    sample with its velocity (and its acceleration, where the limits allow)
-    and brings every actuator to rest within its velocity and acceleration
-    limits, before the usual minimum-jerk ramp home; at the start, the time
-    reverse: a segment from rest that arrives at the first drive sample with
-    its velocity. Such a segment travels about ``0.94 v^2 / a_max`` beyond
-    the drive end (``v^2 / 2 a_max`` when the smooth one does not fit); one
-    that would leave the stroke is refused. The segments belong to the ramps:
-    the response stays aligned to drive sample 0.
+    A ramp starts and ends at rest, so where it meets a moving drive end the
+    velocity steps by the drive's velocity there ``v``: an acceleration of
+    about ``v * fs`` (0.5 m/s at 1 kHz: 500 m/s^2). A drive end is *at rest*
+    exactly when the sequence across its join stays within the velocity and
+    acceleration limits in the pre-flight definitions, in practice
+    ``|v| <= acceleration_m_s2 / fs`` (0.06 m/s on the default rig); drives
+    faded to rest always are. Any other end follows the join policy
+    (``join=``, ``rigctl play --join``, ``safety.join``): ``"refuse"``
+    (default) raises :class:`~rigctl.errors.DriveJoinError` naming the
+    channel, the end, its velocity, the join acceleration and the limit;
+    ``"ramp"`` joins it to rest within the limits by
+    :func:`stop_segment` (its travel and the time-reversed start are
+    documented in :mod:`rigctl.runtime.program`); a segment that would leave
+    the stroke is refused. The segments belong to the ramps: the response
+    stays aligned to drive sample 0.
 Trip ramp
     On a trip or an abort the loop continues from the last commanded position
-    *and velocity* (its difference with the one before): each actuator stops
-    along :func:`stop_segment` within its velocity and acceleration limits
-    (not matching the acceleration: a trip stops as soon as the limits
-    allow), then ramps home. Where the smooth stop would leave the stroke,
-    the stop at the acceleration limit is taken: it goes no further than the
-    checked program itself would have before coming to rest, so it stays
-    within the stroke. Computed once, when the trip happens (about 0.1 ms);
-    the speculative blocks of the loop replay cycle by cycle up to a trip, so
-    the ramp starts from the same cycle either way.
+    *and velocity*: each actuator stops along :func:`stop_segment` as soon as
+    its limits allow, or at the acceleration limit where the smooth stop
+    would leave the stroke (never further than the checked program would
+    have gone), then ramps home (:func:`trip_ramp`, computed once when the
+    trip happens). The speculative blocks of the loop replay cycle by cycle
+    up to a trip, so the ramp starts from the same cycle either way.
 
 Choices documented here because they are safety decisions:
 
@@ -73,25 +63,23 @@ Tracking error
     window and does not overshoot stays inside it, whatever the exact delay,
     while a stalled or run-away actuator leaves it at once.
 Velocity and acceleration
-    Checked on an *estimate* from the measured position (:mod:`rigctl.runtime.motion`:
-    a critically damped tracking filter with its poles at
-    ``safety.motion_filter_hz``, 60 Hz by default: 5 ms of delay in velocity,
-    8 ms in acceleration, 0.1 mm of position noise read as 0.011 m/s and
-    3.7 m/s^2 RMS), never on a raw difference, which turns transducer noise
-    into trips (0.1 mm RMS is 0.14 m/s RMS in a first difference at 1 kHz).
-    Without noise the estimate never exceeds the largest difference of the
-    motion. The velocity trips at :data:`VELOCITY_TRIP_MARGIN` (1.2) times the
+    Checked on an *estimate* from the measured position, never on a raw
+    difference, which turns transducer noise into trips (0.1 mm RMS is
+    0.14 m/s RMS in a first difference at 1 kHz): the critically damped
+    tracking filter of :mod:`rigctl.runtime.motion`, poles at
+    ``safety.motion_filter_hz`` (60 Hz by default), whose delays, noise
+    gains and cycles to a trip are worked out there. Without noise the
+    estimate never exceeds the largest difference of the motion. The
+    velocity trips at :data:`VELOCITY_TRIP_MARGIN` (1.2) times the
     actuator's ``velocity_m_s``, the acceleration at
     :data:`ACCELERATION_TRIP_MARGIN` (1.5) times its ``acceleration_m_s2``:
     pre-flight already holds the commanded motion to the limits, and a post
     following a drive at its limits stays below the margins (the simulated
     30 Hz post under an acceleration square wave of +/- the limit reaches
     1.07 x the limit in its own second difference, 0.95 x in the estimate),
-    so the run-time checks catch a post that moves on its own: a run-away (a
-    velocity step to 1.5 x the limit trips in 8 cycles on velocity; a sudden
-    one from a standstill trips sooner on acceleration), an unstable servo
-    (an oscillation the velocity estimate attenuates has a large
-    acceleration: 1.2 m/s at 30 Hz reads 0.96 m/s and 162 m/s^2). The
+    so the run-time checks catch a post that moves on its own: a run-away,
+    an unstable servo (an oscillation the velocity estimate attenuates has a
+    large acceleration: 1.2 m/s at 30 Hz reads 0.96 m/s and 162 m/s^2). The
     estimator starts at the mean position measured at rest before motion,
     at zero velocity and acceleration, so no transient follows the start.
 Driver status
@@ -109,12 +97,14 @@ from __future__ import annotations
 
 import math
 import operator
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from drivers.base import Status
 from rigctl.errors import ConfigError
+from rigctl.runtime.abort import AbortFlag
+from rigctl.runtime.blockcheck import BlockCheck
 from rigctl.runtime.motion import MotionFilter
 from rigctl.runtime.preflight import ramp, ramp_duration_s, validate_drive
 from rigctl.runtime.program import (
@@ -126,10 +116,19 @@ from rigctl.runtime.program import (
     stop_segment,
     trip_ramp,
 )
+from rigctl.runtime.trips import (
+    ACCELERATION_TRIP_MARGIN,
+    FAULT_MASK,
+    HELD_BIT,
+    VELOCITY_TRIP_MARGIN,
+    TripRecord,
+    limit_trip,
+    motion_trip,
+    sensor_trip,
+)
 
 if TYPE_CHECKING:
     from rigctl.config import RigConfig
-from rigctl.runtime.trips import TripRecord
 
 __all__ = [
     "ACCELERATION_TRIP_MARGIN",
@@ -148,15 +147,8 @@ __all__ = [
     "validate_drive",
 ]
 
-#: The estimated actuator velocity trips at this multiple of the velocity limit.
-VELOCITY_TRIP_MARGIN = 1.2
-#: The estimated actuator acceleration trips at this multiple of the acceleration limit.
-ACCELERATION_TRIP_MARGIN = 1.5
-_FAULT_MASK = int(~Status.HELD & 0xFFFF)
-_HELD = int(Status.HELD)
 
-
-class Supervisor:
+class Supervisor(AbortFlag, BlockCheck):
     """Per-cycle limits of one rig, and the abort flag.
 
     Parameters
@@ -231,34 +223,6 @@ class Supervisor:
         self._last_fresh_s = 0.0
         self.static_load_n = np.zeros(n_act)
         self.expect_active = False
-        self._abort: tuple[str, str, dict[str, Any] | None] | None = None
-
-    # -- abort (any thread) ----------------------------------------------------------
-
-    def request_abort(
-        self,
-        reason: str = "operator abort",
-        source: str = "operator",
-        details: dict[str, Any] | None = None,
-    ) -> None:
-        """Ask the running loop to stop with a controlled ramp to home.
-
-        Thread-safe and safe in a signal handler; the first request wins and
-        later ones are ignored. Never skips a ramp that is already running.
-        ``details`` (optional) goes into the abort's :class:`TripRecord`; the
-        caller may complete it afterwards with one ``details.update(...)``.
-        """
-        # One attribute assignment is atomic under the GIL, and a lock could
-        # deadlock in a signal handler that interrupts its own holder.
-        if self._abort is None:
-            self._abort = (str(reason), str(source), details)
-
-    @property
-    def abort_requested(self) -> bool:
-        return self._abort is not None
-
-    def clear_abort(self) -> None:
-        """Forget an abort request (before the next job of a long-running service)."""
         self._abort = None
 
     # -- real time ---------------------------------------------------------------------
@@ -324,27 +288,6 @@ class Supervisor:
         self._last_fresh_s = float(t_s)
         self.expect_active = expect_active
 
-    def _trip(
-        self,
-        reason: str,
-        message: str,
-        t_s: float,
-        cycle: int,
-        *args: Any,
-    ) -> TripRecord:
-        # args: channel, value, limit (positional to keep the call sites short).
-        channel, value, limit = (*args, None, None, None)[:3]
-        return TripRecord(
-            "trip",
-            reason,
-            message,
-            float(t_s),
-            int(cycle),
-            channel,
-            None if value is None else float(value),
-            None if limit is None else float(limit),
-        )
-
     def check(
         self,
         values: np.ndarray,
@@ -394,15 +337,15 @@ class Supervisor:
                 details=abort[2],
             )
         st = int(status)
-        if st & _FAULT_MASK:
+        if st & FAULT_MASK:
             bits = Status(st).describe()
-            return self._trip(
+            return limit_trip(
                 "driver_status", f"driver reports {bits}", t_s, cycle, None, float(st)
             )
-        if st & _HELD and self.expect_active:
+        if st & HELD_BIT and self.expect_active:
             # Not a fault bit, but during motion it means the setpoints are ignored
             # (the driver left ACTIVE behind the loop's back): stop supervising blind.
-            return self._trip(
+            return limit_trip(
                 "driver_held",
                 "driver holds the actuators: setpoints are not honoured",
                 t_s,
@@ -415,7 +358,7 @@ class Supervisor:
             self._last_timestamp = timestamp
             self._last_fresh_s = now
         elif now - self._last_fresh_s > self._heartbeat_s:
-            return self._trip(
+            return limit_trip(
                 "heartbeat",
                 f"no new frame from the driver for {now - self._last_fresh_s:.3g} s",
                 t_s,
@@ -430,7 +373,7 @@ class Supervisor:
             all(map(operator.le, self._lo_list, vals))
             and all(map(operator.le, vals, self._hi_list))
         ):
-            return self._sensor_trip(vals, t_s, cycle)
+            return sensor_trip(self.channel_names, self._ranges, vals, t_s, cycle)
         sps = setpoints.tolist() if isinstance(setpoints, np.ndarray) else list(setpoints)
         # Stuck: count repeats while the setpoints move; hold the count at rest.
         moving = max([abs(a - b) for a, b in zip(sps, self._sp_prev, strict=True)]) > 1e-12
@@ -448,7 +391,7 @@ class Supervisor:
         worst = max(repeats)
         if worst >= self._stuck_limit:
             i = repeats.index(worst)
-            return self._trip(
+            return limit_trip(
                 "stuck",
                 f"channel {self.channel_names[i]!r} has read {vals[i]:.6g} for "
                 f"{repeats[i] + 1} cycles while the rig moves",
@@ -464,7 +407,7 @@ class Supervisor:
         ]
         j = excess.index(max(excess))
         if abs(pos[j] - self._home_list[j]) > self._stroke_list[j]:
-            return self._trip(
+            return limit_trip(
                 "stroke",
                 f"actuator {self.rig.actuators[j].name!r} at {pos[j]:.6g} m is outside home "
                 f"{self._home[j]:g} +/- {self._stroke[j]:g} m",
@@ -491,13 +434,21 @@ class Supervisor:
             if not (-vlim[j] <= vn <= vlim[j] and -alim[j] <= a <= alim[j]):
                 over = True
         if over:
-            return self._motion_trip(t_s, cycle)
+            return motion_trip(
+                self.rig.actuators,
+                ev,
+                ea,
+                self._velocity_list,
+                self._accel_list,
+                t_s=t_s,
+                cycle=cycle,
+            )
         force = [vals[i] for i in self._force_list]
         excess = [abs(f) - lim for f, lim in zip(force, self._force_limit_list, strict=True)]
         j = excess.index(max(excess))
         if abs(force[j]) > self._force_limit_list[j]:
             act = self.rig.actuators[j]
-            return self._trip(
+            return limit_trip(
                 "force",
                 f"load cell {act.force_channel!r} reads {force[j]:.6g} N (static load "
                 f"{self.static_load_n[j]:.6g} N), limit +/-{self._force_limit[j]:.6g} N",
@@ -520,7 +471,7 @@ class Supervisor:
         j = outside.index(max(outside))
         if outside[j] > self._tracking_m:
             act = self.rig.actuators[j]
-            return self._trip(
+            return limit_trip(
                 "tracking",
                 f"actuator {act.name!r} at {pos[j]:.6g} m is {outside[j]:.6g} m "
                 f"outside its setpoints of the last {self.rig.safety.tracking_lag_s:g} s "
@@ -532,186 +483,3 @@ class Supervisor:
                 self._tracking_m,
             )
         return None
-
-    def _motion_trip(self, t_s: float, cycle: int) -> TripRecord:
-        """The trip for the worst velocity estimate over its level, else the
-        worst acceleration estimate (one of them is over)."""
-        ev, ea = self._est_v, self._est_a
-        excess = [abs(v) - lim for v, lim in zip(ev, self._velocity_list, strict=True)]
-        j = excess.index(max(excess))
-        if abs(ev[j]) > self._velocity_list[j]:
-            return self._trip(
-                "velocity",
-                f"actuator {self.rig.actuators[j].name!r} moves at {ev[j]:.6g} m/s "
-                f"(estimated), over +/-{self._velocity_trip[j]:.6g} m/s "
-                f"({VELOCITY_TRIP_MARGIN:g} x the limit)",
-                t_s,
-                cycle,
-                self.rig.actuators[j].position_channel,
-                ev[j],
-                self._velocity_trip[j],
-            )
-        excess = [abs(a) - lim for a, lim in zip(ea, self._accel_list, strict=True)]
-        j = excess.index(max(excess))
-        return self._trip(
-            "acceleration",
-            f"actuator {self.rig.actuators[j].name!r} accelerates at {ea[j]:.6g} m/s^2 "
-            f"(estimated), over +/-{self._accel_trip[j]:.6g} m/s^2 "
-            f"({ACCELERATION_TRIP_MARGIN:g} x the limit)",
-            t_s,
-            cycle,
-            self.rig.actuators[j].position_channel,
-            ea[j],
-            self._accel_trip[j],
-        )
-
-    def _sensor_trip(self, vals: list[float], t_s: float, cycle: int) -> TripRecord:
-        """The trip for a NaN (first NaN channel) or else the first out-of-range one."""
-        for i, v in enumerate(vals):
-            if math.isnan(v):
-                return self._trip(
-                    "nan",
-                    f"channel {self.channel_names[i]!r} reads NaN",
-                    t_s,
-                    cycle,
-                    self.channel_names[i],
-                    math.nan,
-                )
-        for i, (v, (lo, hi)) in enumerate(zip(vals, self._ranges, strict=True)):
-            if not lo <= v <= hi:
-                return self._trip(
-                    "out_of_range",
-                    f"channel {self.channel_names[i]!r} reads {v:.6g}, outside its range "
-                    f"[{lo:.6g}, {hi:.6g}]",
-                    t_s,
-                    cycle,
-                    self.channel_names[i],
-                    v,
-                    lo if v < lo else hi,
-                )
-        raise AssertionError("no sensor fault in this frame")  # pragma: no cover
-
-    def check_block(
-        self,
-        values: np.ndarray,
-        timestamps: np.ndarray,
-        statuses: np.ndarray,
-        setpoints: np.ndarray,
-        now_s: float,
-    ) -> bool:
-        """Whether ``m`` consecutive cycles all pass :meth:`check` (virtual time).
-
-        True: no cycle of the block would trip (nor an abort be pending), and
-        the per-cycle state is now exactly what ``m`` calls of :meth:`check`
-        would have left. False: the state is untouched and the caller must
-        replay the block cycle by cycle with :meth:`check`, which then finds
-        the trip at its cycle (the drive loop rewinds the simulated rig for
-        that). False may also mean only "not certainly clear" (a frame
-        without a new timestamp): the replay decides.
-
-        Every test below is the per-cycle one on the same float operations,
-        so the answer is exact; it allocates temporaries, so it is for the
-        virtual-time loop, not the real-time one.
-
-        Parameters
-        ----------
-        values : numpy.ndarray, shape (m, n_channels)
-        timestamps : numpy.ndarray, shape (m,)
-            Driver timestamps (s).
-        statuses : numpy.ndarray of int, shape (m,)
-        setpoints : numpy.ndarray, shape (m, n_actuators)
-            Setpoints sent (m).
-        now_s : float
-            The loop clock's time at the last cycle of the block (s).
-        """
-        m = values.shape[0]
-        if self._abort is not None or m == 0:
-            return False
-        st = int(np.bitwise_or.reduce(statuses))
-        if st & _FAULT_MASK or (st & _HELD and self.expect_active):
-            return False
-        # Heartbeat: a block whose every frame is new cannot trip it, and the
-        # last frame is then the fresh one. Anything else: let check() judge.
-        if timestamps[0] == self._last_timestamp or not (timestamps[1:] != timestamps[:-1]).all():
-            return False
-        # NaN fails both comparisons, so this is the NaN and the range check.
-        if not ((values >= self._range_lo) & (values <= self._range_hi)).all():
-            return False
-        # Stuck: the repeat count of check(), cycle by cycle, in closed form:
-        # zero on a changed reading, +1 on a repeat while moving, held at rest.
-        prev_values = np.vstack((self._prev_values, values[:-1]))
-        same = values == prev_values
-        prev_sp = np.vstack((self._sp_prev, setpoints[:-1]))
-        moving = np.abs(setpoints - prev_sp).max(axis=1) > 1e-12
-        counts = np.zeros((m + 1, values.shape[1]), dtype=np.int64)
-        np.cumsum(same & moving[:, None], axis=0, out=counts[1:])
-        last_change = np.maximum.accumulate(np.where(same, -1, np.arange(m)[:, None]), axis=0)
-        repeats = (
-            counts[1:]
-            - np.take_along_axis(counts, last_change + 1, axis=0)
-            + np.where(last_change < 0, self._repeats, 0)
-        )
-        if repeats.max() >= self._stuck_limit:
-            return False
-        pos = values[:, self._pos_idx]
-        if (np.abs(pos - self._home) > self._stroke).any():
-            return False
-        # Velocity and acceleration: the estimator's recursion, in Python floats
-        # like check() (a numpy filter would round differently).
-        motion = []
-        run = self.motion_filter.run
-        for j, col in enumerate(pos.T.tolist()):
-            state = run(
-                col,
-                (self._est_x[j], self._est_v[j], self._est_a[j]),
-                self._velocity_list[j],
-                self._accel_list[j],
-            )
-            if state is None:
-                return False
-            motion.append(state)
-        if (np.abs(values[:, self._force_idx]) > self._force_limit).any():
-            return False
-        # Tracking: each cycle's window is its setpoint and the lag_n - 1 before.
-        hist = np.array(self._sp_cols).T  # (lag_n, n_actuators), ring order
-        lag_n, head = hist.shape[0], self._sp_head
-        recent = np.vstack((hist[head:], hist[:head]))[1:]  # oldest first, oldest dropped
-        joined = np.vstack((recent, setpoints))
-        lo = _running(joined, lag_n, np.minimum)
-        hi = _running(joined, lag_n, np.maximum)
-        outside = np.maximum(lo - pos, pos - hi)
-        if (outside > self._tracking_m).any():
-            return False
-        # Clear: leave the state as m calls of check() would.
-        keep = min(m, lag_n)
-        hist[(head + np.arange(m - keep, m)) % lag_n] = setpoints[m - keep :]
-        self._sp_cols = hist.T.tolist()
-        self._sp_head = (head + m) % lag_n
-        self._sp_prev = setpoints[-1].tolist()
-        self._prev_values = values[-1].tolist()
-        self._repeats = repeats[-1].tolist()
-        self._est_x = [s[0] for s in motion]
-        self._est_v = [s[1] for s in motion]
-        self._est_a = [s[2] for s in motion]
-        self._last_timestamp = float(timestamps[-1])
-        self._last_fresh_s = now_s
-        return True
-
-
-def _running(x: np.ndarray, width: int, op: np.ufunc) -> np.ndarray:
-    """``op`` (np.minimum or np.maximum) over every window of ``width``
-    consecutive rows of ``x`` (n, k): row ``i`` of the result is over rows
-    ``i .. i + width - 1``. Exact, and O(n) (van Herk / Gil-Werman: the
-    rows in blocks of ``width``, a window is a block suffix joined to the
-    next block's prefix), where a strided window view reduces ``n * width``
-    values slowly."""
-    n, k = x.shape
-    m = n - width + 1
-    nb = -(-n // width)
-    padded = np.empty((nb * width, k))
-    padded[:n] = x
-    padded[n:] = x[-1]  # never inside a window: they end by row n - 1
-    blocks = padded.reshape(nb, width, k)
-    prefix = op.accumulate(blocks, axis=1).reshape(nb * width, k)
-    suffix = op.accumulate(blocks[:, ::-1], axis=1)[:, ::-1].reshape(nb * width, k)
-    return op(suffix[:m], prefix[width - 1 : width - 1 + m])

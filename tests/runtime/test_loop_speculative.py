@@ -334,7 +334,7 @@ def test_virtual_clock_advance_equals_waits():
 @pytest.mark.parametrize("width", [2, 3, 21, 250, 251])
 @pytest.mark.parametrize("rows", [1, 7, 250])
 def test_running_min_max_is_the_brute_force_one(width, rows):
-    from rigctl.runtime.safety import _running
+    from rigctl.runtime.blockcheck import running_extreme as _running
 
     x = np.random.default_rng(width * 1000 + rows).normal(size=(width - 1 + rows, 2))
     windows = np.lib.stride_tricks.sliding_window_view(x, width, axis=0)
