@@ -20,7 +20,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from drivers.base import Status
+
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
     from rigctl.signals import Channel
 
 __all__ = ["BlockConsumer", "RunInfo", "SampleBlock"]
@@ -77,6 +81,40 @@ class SampleBlock:
     @property
     def setpoints(self) -> np.ndarray:
         return self._setpoints[: self.n]
+
+    def hand_over(self, consumers: Sequence[BlockConsumer]) -> None:
+        """Offer the rows so far to every consumer (when there are any) and
+        start the next block: ``seq`` counts on, ``n`` and ``status`` reset."""
+        if self.n:
+            for c in consumers:
+                c.offer(self)
+            self.seq += 1
+        self.n = 0
+        self.status = 0
+
+    def append_rows(
+        self,
+        values: np.ndarray,
+        setpoints: np.ndarray,
+        statuses: np.ndarray,
+        cycle: int,
+        consumers: Sequence[BlockConsumer],
+    ) -> None:
+        """Append a speculative block's cycles (from ``cycle`` on) and hand
+        full blocks to the consumers where the per-cycle path would."""
+        rows, m, i = self._values.shape[0], values.shape[0], 0
+        period = 1.0 / self.sample_rate  # the loop's period, the same float
+        while i < m:
+            n0 = self.n
+            r = min(rows - n0, m - i)
+            self._values[n0 : n0 + r] = values[i : i + r]
+            self._setpoints[n0 : n0 + r] = setpoints[i : i + r]
+            self.status |= Status(int(np.bitwise_or.reduce(statuses[i : i + r])))
+            self.n = n0 + r
+            i += r
+            if self.n == rows:
+                self.hand_over(consumers)
+                self.start_time = (cycle + i) * period
 
     def copy_from(self, other: SampleBlock) -> None:
         n = other.n

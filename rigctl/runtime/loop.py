@@ -4,17 +4,10 @@ sample blocks to non-real-time consumers (recording, monitoring, display).
 
 Design (after ros2_control's controller manager):
 
-* **Clocks.** :class:`RealTimeClock` sleeps to absolute deadlines
-  (``next += period``), wakes early and spins the last ~200 us; a cycle that
-  starts a whole period late counts the missed deadlines as overruns and
-  skips them (no burst to catch up: each executed cycle sends the next
-  setpoint, so the drive stretches in time rather than jumping).
-  :class:`VirtualClock` never sleeps: a simulation runs in virtual time as
-  fast as the machine allows. :class:`HardwareClock` never sleeps either: a
-  hardware-timed driver's exchange waits for its own clock. The clock is
-  chosen by :func:`clock_for` from the driver's declared
-  :class:`~drivers.base.Capabilities`; virtual time on a driver that does not
-  declare it is refused before anything moves.
+* **Clocks.** The loop's time is a :class:`Clock` (real time, hardware
+  timed or virtual, :mod:`rigctl.runtime.clock`), chosen by :func:`clock_for`
+  from the driver's declared :class:`~drivers.base.Capabilities`; virtual
+  time on a driver that does not declare it is refused before anything moves.
 * **Speculative blocks (virtual time only).** One exchange and one
   supervisor check per cycle cost ~25 us of Python per cycle, ten times the
   simulated physics. So in virtual time, with a driver that declares the
@@ -75,7 +68,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
-from drivers.base import State, Status
+from drivers.base import State
 from rigctl.errors import DriveLimitError, DriverStateError, SafetyError
 from rigctl.runtime.blocks import BlockConsumer, RunInfo, SampleBlock
 from rigctl.runtime.clock import (
@@ -87,6 +80,7 @@ from rigctl.runtime.clock import (
     enter_realtime,
     leave_realtime,
 )
+from rigctl.runtime.premotion import PRE_MOTION_S, read_at_rest
 from rigctl.runtime.safety import (
     Supervisor,
     TripRecord,
@@ -105,6 +99,7 @@ if TYPE_CHECKING:
 from rigctl.runtime.results import LoopResult, TimingStats
 
 __all__ = [
+    "PRE_MOTION_S",
     "BlockConsumer",
     "Clock",
     "DriveLoop",
@@ -118,9 +113,6 @@ __all__ = [
     "clock_for",
 ]
 
-#: Frames read with the actuators held before motion (s): the start position
-#: and the static loads are their means.
-PRE_MOTION_S = 0.05
 #: GIL switch interval during a real-time run (s).
 REALTIME_SWITCH_INTERVAL_S = 1e-4
 _PHASES = ("ramp_in", "drive", "ramp_out", "trip_ramp")
@@ -203,75 +195,6 @@ class DriveLoop:
 
     # -- helpers (not real time) ------------------------------------------------------
 
-    def _pre_motion(self, hold: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
-        """Read frames with the actuators held; refuse to move on a fault."""
-        rig, driver = self.rig, self.driver
-        n = max(1, round(PRE_MOTION_S * rig.sample_rate_hz))
-        values = np.zeros((n, len(driver.channels)))
-        timestamp = 0.0
-        for i in range(n):
-            self.clock.wait()
-            frame = driver.exchange(hold)
-            if frame.status.is_fault:
-                bits = (frame.status & ~Status.HELD).describe()  # HELD is normal at rest
-                why = f" ({driver.fault_reason})" if driver.fault_reason else ""
-                raise SafetyError(
-                    f"driver {driver.driver_name!r} reports {bits}{why} before motion; "
-                    f"nothing moved"
-                )
-            values[i] = frame.values
-            timestamp = frame.timestamp
-        sup = self.supervisor
-        bad = sup.sensor_fault(values[-1])
-        if bad is not None:
-            raise SafetyError(f"{bad} before motion; nothing moved")
-        position = values[:, sup._pos_idx].mean(axis=0)
-        for j, act in enumerate(rig.actuators):
-            if not np.isfinite(position[j]):
-                raise SafetyError(
-                    f"actuator {act.name!r}: no valid position reading on "
-                    f"{act.position_channel!r} before motion; nothing moved"
-                )
-            if abs(position[j] - act.home_m) > act.stroke_m:
-                raise SafetyError(
-                    f"actuator {act.name!r} is at {position[j]:.6g} m, outside home "
-                    f"{act.home_m:g} +/- {act.stroke_m:g} m, before motion; nothing moved"
-                )
-        static = values[:, sup._force_idx].mean(axis=0)
-        return values[-1].copy(), timestamp, position, static
-
-    def _flush(self, blk: SampleBlock) -> None:
-        if blk.n:
-            for c in self.consumers:
-                c.offer(blk)
-            blk.seq += 1
-        blk.n = 0
-        blk.status = 0
-
-    def _fill(
-        self,
-        blk: SampleBlock,
-        values: np.ndarray,
-        setpoints: np.ndarray,
-        statuses: np.ndarray,
-        cycle: int,
-    ) -> None:
-        """Append a speculative block's cycles (from ``cycle`` on) to ``blk``,
-        handing full blocks to the consumers where the per-cycle path would."""
-        rows, m, i = self.block_rows, values.shape[0], 0
-        period = 1.0 / blk.sample_rate  # the loop's period, the same float
-        while i < m:
-            n0 = blk.n
-            r = min(rows - n0, m - i)
-            blk._values[n0 : n0 + r] = values[i : i + r]
-            blk._setpoints[n0 : n0 + r] = setpoints[i : i + r]
-            blk.status |= Status(int(np.bitwise_or.reduce(statuses[i : i + r])))
-            blk.n = n0 + r
-            i += r
-            if blk.n == rows:
-                self._flush(blk)
-                blk.start_time = (cycle + i) * period
-
     def _event(self, event: dict[str, Any]) -> None:
         for c in self.consumers:
             c.offer_event(event)
@@ -329,7 +252,7 @@ class DriveLoop:
             # deadline is at stake. Nothing is collected during the run (below).
             gc.collect()
         clock.start(period)  # the pre-motion reads' schedule
-        last_values, last_ts, start_pos, static = self._pre_motion(home)
+        last_values, last_ts, start_pos, static = read_at_rest(rig, driver, clock, sup, home)
         sup.static_load_n[:] = static
 
         # The whole commanded sequence from where the actuators are, checked
@@ -438,11 +361,11 @@ class DriveLoop:
                             vclock.advance(m)
                             if phase_i == 1:
                                 response[k - drive_start : k - drive_start + m] = vals
-                            self._fill(blk, vals, sp_blk, spec_status[:m], cycle)
+                            blk.append_rows(vals, sp_blk, spec_status[:m], cycle, self.consumers)
                             k += m
                             cycle += m
                             if phase_i < 2 and k == bounds[phase_i]:
-                                self._flush(blk)
+                                blk.hand_over(self.consumers)
                                 blk.start_time = cycle * period
                                 phase_i += 1
                                 blk.phase = _PHASES[phase_i]
@@ -489,7 +412,7 @@ class DriveLoop:
                             lateness = np.resize(lateness, n_max)
                             compute = np.resize(compute, n_max)
                         k = -1
-                        self._flush(blk)
+                        blk.hand_over(self.consumers)
                         phase_i = 3
                         blk.phase = _PHASES[3]
                         blk.start_time = (cycle + 1) * period
@@ -498,10 +421,10 @@ class DriveLoop:
                 k += 1
                 cycle += 1
                 if blk.n == self.block_rows:
-                    self._flush(blk)
+                    blk.hand_over(self.consumers)
                     blk.start_time = cycle * period
                 if trip is None and phase_i < 2 and k == bounds[phase_i]:
-                    self._flush(blk)
+                    blk.hand_over(self.consumers)
                     blk.start_time = cycle * period
                     phase_i += 1
                     blk.phase = _PHASES[phase_i]
@@ -510,7 +433,7 @@ class DriveLoop:
                     )
                 lateness[cycle - 1] = late
                 compute[cycle - 1] = perf() - t_start
-            self._flush(blk)
+            blk.hand_over(self.consumers)
         except BaseException as exc:
             # A bug, not a trip: hold where we are (deactivate below) and
             # still close the consumers so the recording is finished.
