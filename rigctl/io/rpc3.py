@@ -28,6 +28,9 @@ Mapping to :class:`~rigctl.signals.TimeHistory`:
 ``SCALE.CHAN_n`` multiplies float32 data too when present; the writer stores
 1.0 for float32 files, so either reading of the standard gives the same
 numbers.
+
+The header's records are parsed and built in :mod:`rigctl.io._rpc3_header`;
+this module reads and writes the data and maps them to channels.
 """
 
 from __future__ import annotations
@@ -41,7 +44,8 @@ from typing import Any, Literal
 import numpy as np
 
 from rigctl.errors import FormatError, SignalError
-from rigctl.io._rates import interval_text, snap_rate
+from rigctl.io._rates import snap_rate
+from rigctl.io._rpc3_header import BLOCK_BYTES, as_float, as_int, header_for, parse_header
 from rigctl.signals import CHANNEL_KINDS, MAX_TIME_S, Channel, TimeHistory
 
 __all__ = [
@@ -51,10 +55,6 @@ __all__ = [
     "write_rpc3",
 ]
 
-BLOCK_BYTES = 512
-RECORD_BYTES = 128
-KEY_BYTES = 32
-VALUE_BYTES = RECORD_BYTES - KEY_BYTES
 #: Full-scale int16 count when ``INT_FULL_SCALE`` is absent (the RPC III default).
 DEFAULT_INT_FULL_SCALE = 32752
 
@@ -64,125 +64,14 @@ _BYTE_ORDER: dict[str, Literal["<", ">"]] = {
     "BINARY": "<",
 }
 _DTYPE = {"SHORT_INTEGER": "i2", "FLOATING_POINT": "f4"}
-# Keys this module computes on write; a passed-through header must not repeat them.
-_STRUCTURAL = {
-    "FORMAT",
-    "NUM_HEADER_BLOCKS",
-    "NUM_PARAMS",
-    "FILE_TYPE",
-    "DATA_TYPE",
-    "CHANNELS",
-    "DELTA_T",
-    "PTS_PER_FRAME",
-    "PTS_PER_GROUP",
-    "FRAMES",
-    "INT_FULL_SCALE",
-    "PARTITIONS",
-    "HALF_FRAMES",
-    "RIGCTL_POINTS",
-    "RIGCTL_START_TIME",
-    "RIGCTL_SAMPLE_RATE",
-    "RIGCTL_AXIS",
-}
-_PER_CHANNEL = (
-    "DESC",
-    "UNITS",
-    "SCALE",
-    "UPPER_LIMIT",
-    "LOWER_LIMIT",
-    "MAP",
-    "RIGCTL_KIND",
-    "RIGCTL_DESC",
-    "PART",
-    "PART.NCHAN_",
-)
-
-
 # --------------------------------------------------------------------------- header
-
-
-def _parse_header(raw: bytes, path: Path) -> dict[str, str]:
-    """The header records as ``{key: value}`` in file order."""
-    if len(raw) < BLOCK_BYTES:
-        raise FormatError(
-            path, f"truncated: {len(raw)} bytes, an RPC III header needs at least {BLOCK_BYTES}"
-        )
-    expected = ("FORMAT", "NUM_HEADER_BLOCKS", "NUM_PARAMS")
-    for i, want in enumerate(expected):
-        # The magic check comes first: a PNG or a zip must be called "not RPC III".
-        field = raw[i * RECORD_BYTES : i * RECORD_BYTES + KEY_BYTES].split(b"\0", 1)[0]
-        key = field.decode("latin-1").strip()
-        if key != want:
-            raise FormatError(
-                path,
-                f"not an RPC III file: header record {i + 1} is {key[:32]!r}, expected {want!r}",
-            )
-    first = [_record(raw, i, path) for i in range(3)]
-    n_blocks = _as_int(first[1][1], "NUM_HEADER_BLOCKS", path, minimum=1)
-    n_params = _as_int(first[2][1], "NUM_PARAMS", path, minimum=3)
-    capacity = n_blocks * BLOCK_BYTES // RECORD_BYTES
-    if n_params > capacity:
-        raise FormatError(
-            path,
-            f"NUM_PARAMS = {n_params} does not fit in NUM_HEADER_BLOCKS = {n_blocks} "
-            f"(at most {capacity} records)",
-        )
-    if len(raw) < n_blocks * BLOCK_BYTES:
-        raise FormatError(
-            path,
-            f"truncated inside the header: {len(raw)} bytes, NUM_HEADER_BLOCKS = {n_blocks} "
-            f"needs {n_blocks * BLOCK_BYTES}",
-        )
-    header: dict[str, str] = {}
-    for i in range(n_params):
-        key, value = first[i] if i < 3 else _record(raw, i, path)
-        if not key:
-            raise FormatError(path, f"header record {i + 1} of {n_params} has an empty key")
-        if key in header:
-            raise FormatError(path, f"header key {key!r} appears twice (record {i + 1})")
-        header[key] = value
-    return header
-
-
-def _record(raw: bytes, i: int, path: Path) -> tuple[str, str]:
-    rec = raw[i * RECORD_BYTES : (i + 1) * RECORD_BYTES]
-    key_bytes = rec[:KEY_BYTES].split(b"\0", 1)[0]
-    try:
-        key = key_bytes.decode("ascii").strip()
-    except UnicodeDecodeError:
-        raise FormatError(path, f"header record {i + 1} has a key that is not ASCII text") from None
-    if not key.isprintable():
-        raise FormatError(path, f"header record {i + 1} has a key with control characters")
-    # Values are free text (descriptions, units): latin-1 accepts any byte.
-    value = rec[KEY_BYTES:].split(b"\0", 1)[0].decode("latin-1").strip()
-    return key, value
-
-
-def _as_int(text: str, key: str, path: Path, *, minimum: int = 0) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise FormatError(path, f"{key} = {text!r} is not an integer") from None
-    if value < minimum:
-        raise FormatError(path, f"{key} = {value} must be >= {minimum}")
-    return value
-
-
-def _as_float(text: str, key: str, path: Path) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise FormatError(path, f"{key} = {text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise FormatError(path, f"{key} = {text!r} is not finite")
-    return value
 
 
 def read_rpc3_header(path: str | os.PathLike[str]) -> dict[str, str]:
     """The header of an RPC III file as ``{key: value}`` text, in file order;
     raises :class:`FormatError` when it is not a readable RPC III file."""
     p = Path(path)
-    return _parse_header(_read_bytes(p), p)
+    return parse_header(_read_bytes(p), p)
 
 
 def _read_bytes(path: Path) -> bytes:
@@ -221,7 +110,7 @@ def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
     """
     p = Path(path)
     raw = _read_bytes(p)
-    header = _parse_header(raw, p)
+    header = parse_header(raw, p)
 
     fmt = header["FORMAT"]
     if fmt == "ASCII":
@@ -237,20 +126,20 @@ def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
     for key in ("CHANNELS", "DELTA_T", "PTS_PER_FRAME", "PTS_PER_GROUP", "FRAMES"):
         if key not in header:
             raise FormatError(p, f"the header has no {key} key")
-    n_channels = _as_int(header["CHANNELS"], "CHANNELS", p, minimum=1)
+    n_channels = as_int(header["CHANNELS"], "CHANNELS", p, minimum=1)
     if n_channels > len(header):
         raise FormatError(p, f"CHANNELS = {n_channels} but the header has only {len(header)} keys")
-    delta_t = _as_float(header["DELTA_T"], "DELTA_T", p)
+    delta_t = as_float(header["DELTA_T"], "DELTA_T", p)
     if delta_t <= 0 or not math.isfinite(1.0 / delta_t):
         raise FormatError(p, f"DELTA_T = {header['DELTA_T']!r} must be a positive time step (s)")
-    pts_per_frame = _as_int(header["PTS_PER_FRAME"], "PTS_PER_FRAME", p, minimum=1)
-    pts_per_group = _as_int(header["PTS_PER_GROUP"], "PTS_PER_GROUP", p, minimum=1)
-    frames = _as_int(header["FRAMES"], "FRAMES", p, minimum=0)
+    pts_per_frame = as_int(header["PTS_PER_FRAME"], "PTS_PER_FRAME", p, minimum=1)
+    pts_per_group = as_int(header["PTS_PER_GROUP"], "PTS_PER_GROUP", p, minimum=1)
+    frames = as_int(header["FRAMES"], "FRAMES", p, minimum=0)
     if "INT_FULL_SCALE" in header:
-        _as_int(header["INT_FULL_SCALE"], "INT_FULL_SCALE", p, minimum=1)
+        as_int(header["INT_FULL_SCALE"], "INT_FULL_SCALE", p, minimum=1)
     n_samples = frames * pts_per_frame
     if "RIGCTL_POINTS" in header:
-        points = _as_int(header["RIGCTL_POINTS"], "RIGCTL_POINTS", p, minimum=0)
+        points = as_int(header["RIGCTL_POINTS"], "RIGCTL_POINTS", p, minimum=0)
         if points > n_samples or points <= n_samples - pts_per_frame:
             raise FormatError(
                 p, f"RIGCTL_POINTS = {points} is not within the last frame of {n_samples} samples"
@@ -258,7 +147,7 @@ def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
         n_samples = points
     rate = snap_rate(1.0 / delta_t)
     if "RIGCTL_SAMPLE_RATE" in header:
-        noted = _as_float(header["RIGCTL_SAMPLE_RATE"], "RIGCTL_SAMPLE_RATE", p)
+        noted = as_float(header["RIGCTL_SAMPLE_RATE"], "RIGCTL_SAMPLE_RATE", p)
         if not abs(noted - rate) <= 1e-9 * rate:
             raise FormatError(
                 p, f"RIGCTL_SAMPLE_RATE = {noted!r} contradicts DELTA_T = {header['DELTA_T']}"
@@ -266,7 +155,7 @@ def read_rpc3(path: str | os.PathLike[str]) -> TimeHistory:
         rate = noted
     start_time = 0.0
     if "RIGCTL_START_TIME" in header:
-        start_time = _as_float(header["RIGCTL_START_TIME"], "RIGCTL_START_TIME", p)
+        start_time = as_float(header["RIGCTL_START_TIME"], "RIGCTL_START_TIME", p)
     reach = abs(start_time) + n_samples * delta_t
     if not reach <= MAX_TIME_S:
         start = f" from RIGCTL_START_TIME = {header['RIGCTL_START_TIME']}" if start_time else ""
@@ -344,7 +233,7 @@ def _channels(
     for i in range(1, n_channels + 1):
         key = f"SCALE.CHAN_{i}"
         if key in header:
-            scales[i - 1] = _as_float(header[key], key, path)
+            scales[i - 1] = as_float(header[key], key, path)
         elif data_type == "SHORT_INTEGER":
             raise FormatError(path, f"the header has no {key} for integer data")
         desc = header.get(f"DESC.CHAN_{i}", "")
@@ -445,7 +334,7 @@ def write_rpc3(
     groups = data.reshape(n_groups, pts_per_group, n_ch).transpose(0, 2, 1)
     body = np.ascontiguousarray(groups).astype(data.dtype.newbyteorder(bo)).tobytes()
 
-    header = _header_for(
+    header = header_for(
         th,
         p,
         data_type=data_type,
@@ -466,104 +355,3 @@ def write_rpc3(
                 fh.write(b"\0" * (BLOCK_BYTES - tail))
     except OSError as exc:
         raise FormatError(p, f"cannot write: {exc.strerror or exc}") from None
-
-
-def _header_for(
-    th: TimeHistory,
-    path: Path,
-    *,
-    data_type: str,
-    byteorder: str,
-    pts_per_frame: int,
-    pts_per_group: int,
-    frames: int,
-    int_full_scale: int,
-    scales: np.ndarray,
-    time_type: str | None,
-) -> bytes:
-    stored = th.metadata.get("rpc3")
-    passthrough = stored if isinstance(stored, dict) else {}
-    if time_type is None:
-        time_type = str(
-            passthrough.get("TIME_TYPE")
-            or ("DRIVE" if path.suffix.lower() == ".drv" else "RESPONSE")
-        )
-    records: list[tuple[str, str]] = [
-        ("FORMAT", "BINARY_IEEE_LITTLE_END" if byteorder == "little" else "BINARY_IEEE_BIG_END"),
-        ("NUM_HEADER_BLOCKS", ""),  # filled in below
-        ("NUM_PARAMS", ""),
-        ("FILE_TYPE", "TIME_HISTORY"),
-        ("TIME_TYPE", time_type),
-        ("DATA_TYPE", "SHORT_INTEGER" if data_type == "int16" else "FLOATING_POINT"),
-        ("DELTA_T", interval_text(th.sample_rate)),
-        ("CHANNELS", str(th.n_channels)),
-        ("PTS_PER_FRAME", str(pts_per_frame)),
-        ("PTS_PER_GROUP", str(pts_per_group)),
-        ("FRAMES", str(frames)),
-        ("INT_FULL_SCALE", str(int_full_scale)),
-        ("PARTITIONS", "1"),
-        ("PART.CHAN_1", "1"),
-        ("PART.NCHAN_1", str(th.n_channels)),
-        ("HALF_FRAMES", "0"),
-    ]
-    if 1.0 / float(records[6][1]) != th.sample_rate:
-        # No float64 interval has exactly this reciprocal: keep the rate itself.
-        records.append(("RIGCTL_SAMPLE_RATE", repr(th.sample_rate)))
-    if th.n_samples != frames * pts_per_frame:
-        records.append(("RIGCTL_POINTS", str(th.n_samples)))
-    if th.start_time != 0.0:
-        records.append(("RIGCTL_START_TIME", repr(th.start_time)))
-    if th.metadata.get("axis") == "distance":
-        records.append(("RIGCTL_AXIS", "distance"))  # a road profile: DELTA_T is in m
-    for i, (c, scale) in enumerate(zip(th.channels, scales, strict=True), start=1):
-        records += [
-            (f"DESC.CHAN_{i}", c.name),
-            (f"UNITS.CHAN_{i}", c.unit),
-            (f"SCALE.CHAN_{i}", repr(float(scale))),
-            (f"UPPER_LIMIT.CHAN_{i}", "1.0"),
-            (f"LOWER_LIMIT.CHAN_{i}", "-1.0"),
-            (f"MAP.CHAN_{i}", str(i)),
-            (f"RIGCTL_KIND.CHAN_{i}", c.kind),
-            (f"RIGCTL_DESC.CHAN_{i}", c.description),
-        ]
-    written = {k for k, _ in records}
-    for key, value in passthrough.items():
-        key = str(key)
-        base = key.split(".CHAN_", 1)[0].rstrip("0123456789")
-        # Statistics and per-channel keys describe the old data, not this.
-        if (
-            key in written
-            or key in _STRUCTURAL
-            or base in _PER_CHANNEL
-            or key.startswith("NCODE_STAT")
-        ):
-            continue
-        records.append((key, str(value)))
-    n_blocks = -(-len(records) // (BLOCK_BYTES // RECORD_BYTES))
-    records[1] = ("NUM_HEADER_BLOCKS", str(n_blocks))
-    records[2] = ("NUM_PARAMS", str(len(records)))
-    out = bytearray(n_blocks * BLOCK_BYTES)
-    for i, (key, value) in enumerate(records):
-        kb = _encode(key, KEY_BYTES, "key", key, path)
-        vb = _encode(value, VALUE_BYTES, "value of", key, path)
-        out[i * RECORD_BYTES : i * RECORD_BYTES + len(kb)] = kb
-        start = i * RECORD_BYTES + KEY_BYTES
-        out[start : start + len(vb)] = vb
-    return bytes(out)
-
-
-def _encode(text: str, size: int, what: str, key: str, path: Path) -> bytes:
-    # Keys are ASCII by the standard; values are read as latin-1, so write them so.
-    try:
-        raw = text.encode("ascii" if what == "key" else "latin-1")
-    except UnicodeEncodeError:
-        raise FormatError(
-            path, f"{what} {key!r} has characters RPC III cannot hold: {text!r}"
-        ) from None
-    if "\0" in text:
-        raise FormatError(path, f"{what} {key!r} contains a NUL character")
-    if len(raw) > size:
-        raise FormatError(
-            path, f"{what} {key!r} is {len(raw)} characters, RPC III allows {size}: {text!r}"
-        )
-    return raw
