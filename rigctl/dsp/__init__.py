@@ -8,6 +8,8 @@ need:
   without circular wrap-around (padded FFT with tapered extension, or
   overlap-add of a windowed FIR); the fix for the end error of the paper's
   figures 12-13.
+- :mod:`rigctl.dsp.impulse`: the effective impulse span of a frequency
+  response, and a response evaluated on any frequency grid.
 - :mod:`rigctl.dsp.frf`: frequency-response estimation (H1, H2, Hv) with
   coherence, the system identification of drive-file iteration.
 - :mod:`rigctl.dsp.inverse`: regularised inversion of a MIMO frequency response.

@@ -13,7 +13,7 @@ figures 12 and 13.
 Two methods here avoid it, both built on the response's *effective impulse
 span* (the causal and anti-causal lags that hold all but a fraction ``tol``
 of the impulse response's energy, found by probing the response on doubling
-frequency grids):
+frequency grids, :mod:`rigctl.dsp.impulse`):
 
 ``"padded"``
     One FFT of the record, extended at both ends by a tapered continuation
@@ -44,18 +44,25 @@ in its real and imaginary parts onto the FFT grid) or a callable
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 from scipy import fft as sp_fft
 
 from rigctl.dsp.frf import apply_lines
-from rigctl.errors import InputError, ModelError, SignalError
+from rigctl.dsp.impulse import (
+    ImpulseSpan,
+    Response,
+    ResponseLike,
+    check_fs,
+    impulse_span,
+    probe_span,
+)
+from rigctl.errors import InputError, SignalError
 
 __all__ = [
     "ImpulseSpan",
+    "ResponseLike",
     "apply_frequency_response",
     "apply_frequency_response_circular",
     "fade_ends",
@@ -63,62 +70,15 @@ __all__ = [
     "raised_cosine",
 ]
 
-ResponseLike = np.ndarray | Callable[[np.ndarray], Any]
-
 #: Frequencies evaluated per call of the response (bounds the memory of a
 #: callable's temporaries on million-line grids).
 _CHUNK_FREQUENCIES = 1 << 16
-#: First probe length (samples) of the impulse-span search.
-_FIRST_PROBE = 1 << 12
 #: Records above this many values (samples x channels) go through the
 #: overlap-add path when ``method="auto"``.
 _AUTO_LIMIT = 1 << 24
 
 
-@dataclass(frozen=True)
-class ImpulseSpan:
-    """Where the impulse response of a frequency response lives.
-
-    Attributes
-    ----------
-    causal : int
-        Causal lags used, ``0..causal`` (samples).
-    anticausal : int
-        Anti-causal lags used, ``-anticausal..-1`` (samples).
-    converged : bool
-        False when the impulse response had not decayed below ``tol`` within
-        the longest probe (a pure fractional-sample delay never does): the
-        span is then the probe's half length.
-    probe_samples : int
-        Length of the probe grid that settled the span.
-    impulse : numpy.ndarray
-        The probe's impulse response, shape ``(n_outputs, n_inputs,
-        probe_samples)``, lag ``k`` at index ``k mod probe_samples``.
-    """
-
-    causal: int
-    anticausal: int
-    converged: bool
-    probe_samples: int
-    impulse: np.ndarray
-
-    @property
-    def length(self) -> int:
-        """Number of lags in the span, ``anticausal + causal + 1``."""
-        return self.anticausal + self.causal + 1
-
-
 # --------------------------------------------------------------------------- checks
-
-
-def _check_fs(fs_hz: float) -> float:
-    try:
-        fs = float(fs_hz)
-    except (TypeError, ValueError):
-        raise SignalError(f"fs_hz must be a number (Hz), got {fs_hz!r}") from None
-    if not np.isfinite(fs) or fs <= 0:
-        raise SignalError(f"fs_hz must be finite and > 0 Hz, got {fs_hz!r}")
-    return fs
 
 
 def _check_input(x: Any) -> np.ndarray:
@@ -136,152 +96,6 @@ def _check_input(x: Any) -> np.ndarray:
         row, col = np.argwhere(~np.isfinite(a))[0]
         raise SignalError(f"x has a non-finite sample ({a[row, col]}) at sample {row}, input {col}")
     return a
-
-
-class _Response:
-    """A response evaluated on any frequency grid, with its shape checked."""
-
-    def __init__(self, response: ResponseLike, freq_hz: Any, outside: str) -> None:
-        if outside not in ("zero", "hold"):
-            raise InputError(f"outside must be 'zero' or 'hold', got {outside!r}")
-        self._outside = outside
-        if callable(response):
-            if freq_hz is not None:
-                raise ModelError("freq_hz is only for a sampled response, not for a callable")
-            self._func: Callable[[np.ndarray], Any] | None = response
-            probe = self._call(np.array([0.0, 1.0]))
-            self.n_out, self.n_in = probe.shape[:2]
-            return
-        self._func = None
-        h = np.asarray(response)
-        if h.ndim == 1:
-            h = h[None, None, :]
-        if h.ndim != 3:
-            raise ModelError(
-                f"response must have shape (n_outputs, n_inputs, n_frequencies), got {h.shape}"
-            )
-        if not np.isfinite(h).all():
-            raise ModelError("response has non-finite values")
-        if freq_hz is None:
-            raise ModelError("a sampled response needs freq_hz (Hz), one per frequency line")
-        f = np.asarray(freq_hz, dtype=np.float64)
-        if f.ndim != 1 or f.size != h.shape[2]:
-            raise ModelError(
-                f"freq_hz has shape {f.shape} but the response has {h.shape[2]} frequency lines"
-            )
-        if f.size < 2 or not np.isfinite(f).all() or f[0] < 0 or (np.diff(f) <= 0).any():
-            raise ModelError("freq_hz must hold >= 2 finite, non-negative, increasing values (Hz)")
-        self._freq = f
-        self._h = h.astype(np.complex128, copy=False)
-        self.n_out, self.n_in = h.shape[:2]
-
-    def _call(self, f: np.ndarray) -> np.ndarray:
-        if self._func is None:
-            raise ModelError("this response is sampled, not a callable")
-        h = np.asarray(self._func(f))
-        if h.ndim == 1 and h.shape[0] == f.size:
-            h = h[None, None, :]
-        if h.ndim != 3 or h.shape[2] != f.size:
-            raise ModelError(
-                f"the response callable must return shape (n_outputs, n_inputs, {f.size}) "
-                f"for {f.size} frequencies, got {h.shape}"
-            )
-        if not np.isfinite(h).all():
-            bad = f[np.argwhere(~np.isfinite(h))[0][2]]
-            raise ModelError(f"the response callable returned a non-finite value at {bad:g} Hz")
-        return h.astype(np.complex128, copy=False)
-
-    def at(self, f: np.ndarray) -> np.ndarray:
-        """The response at frequencies ``f`` (Hz), shape (n_out, n_in, len(f))."""
-        if self._func is not None:
-            return self._call(f)
-        out = np.empty((self.n_out, self.n_in, f.size), dtype=np.complex128)
-        fill = None if self._outside == "hold" else 0.0
-        for o in range(self.n_out):
-            for i in range(self.n_in):
-                h = self._h[o, i]
-                out[o, i].real = np.interp(f, self._freq, h.real, left=fill, right=fill)
-                out[o, i].imag = np.interp(f, self._freq, h.imag, left=fill, right=fill)
-        return out
-
-
-# --------------------------------------------------------------------------- impulse span
-
-
-def _span_of(h: np.ndarray, tol: float) -> tuple[int, int, bool]:
-    """Causal and anti-causal lags holding all but ``tol`` of each pair's energy."""
-    m = h.shape[-1]
-    half = m // 2
-    e = h.reshape(-1, m) ** 2
-    total = e.sum(axis=1)
-    e = e[total > 0] / total[total > 0, None]
-    if e.size == 0:  # an all-zero response: a single tap is enough
-        return 0, 0, True
-    far = e[:, m // 4 : 3 * m // 4].sum(axis=1).max()
-    # energy beyond causal lag k: reverse cumulative sum over lags k+1..half-1
-    causal_tail = np.cumsum(e[:, half - 1 :: -1], axis=1)[:, ::-1].max(axis=0)
-    anti_tail = np.cumsum(e[:, half:], axis=1).max(axis=0)  # lags -half..-1, from the far end
-    causal = int(np.argmax(np.append(causal_tail, 0.0) <= tol / 2))
-    causal = max(causal - 1, 0)
-    # anti_tail[j] = energy of lags -half..(-half+j); keep lags beyond the last small one
-    small = np.nonzero(anti_tail <= tol / 2)[0]
-    anticausal = half - (int(small[-1]) + 1) if small.size else half
-    return min(causal, half - 1), anticausal, bool(far <= tol)
-
-
-def impulse_span(
-    response: ResponseLike,
-    fs_hz: float,
-    *,
-    freq_hz: Any = None,
-    tol: float = 1e-12,
-    max_samples: int = 1 << 16,
-    outside: Literal["zero", "hold"] = "zero",
-) -> ImpulseSpan:
-    """Find the effective impulse span of a frequency response.
-
-    The response is sampled on ``rfft`` grids of ``4096, 8192, ...`` samples
-    at ``fs_hz`` until the impulse response (its inverse FFT) holds less than
-    ``tol`` of its energy in the middle half of the probe, i.e. it has
-    decayed well inside the probe, or ``max_samples`` is reached.
-
-    Parameters
-    ----------
-    response : array or callable
-        See :func:`apply_frequency_response`.
-    fs_hz : float
-        Sample rate (Hz).
-    freq_hz : array_like, optional
-        Frequencies (Hz) of a sampled ``response``.
-    tol : float
-        Fraction of each input-output pair's impulse energy allowed outside
-        the span.
-    max_samples : int
-        Longest probe (samples); bounds the work for responses that never
-        decay.
-    outside : {"zero", "hold"}
-        A sampled response beyond its frequency range: zero, or its end values.
-
-    Returns
-    -------
-    ImpulseSpan
-    """
-    fs = _check_fs(fs_hz)
-    return _impulse_span(_Response(response, freq_hz, outside), fs, tol, max_samples)
-
-
-def _impulse_span(resp: _Response, fs: float, tol: float, max_samples: int) -> ImpulseSpan:
-    if not 0 < tol < 1:
-        raise InputError(f"tol must be between 0 and 1, got {tol!r}")
-    if max_samples < 16:
-        raise InputError(f"max_samples must be >= 16, got {max_samples!r}")
-    m = min(_FIRST_PROBE, int(max_samples))
-    while True:
-        h = sp_fft.irfft(resp.at(np.fft.rfftfreq(m, 1.0 / fs)), n=m, axis=-1)
-        causal, anticausal, converged = _span_of(h, tol)
-        if converged or 2 * m > max_samples:
-            return ImpulseSpan(causal, anticausal, converged, m, h)
-        m *= 2
 
 
 # --------------------------------------------------------------------------- extension
@@ -320,7 +134,7 @@ def _extended_block(
 # --------------------------------------------------------------------------- methods
 
 
-def _padded(x: np.ndarray, fs: float, resp: _Response, span: ImpulseSpan, n_ext: int) -> np.ndarray:
+def _padded(x: np.ndarray, fs: float, resp: Response, span: ImpulseSpan, n_ext: int) -> np.ndarray:
     n = x.shape[0]
     pre, post = _extensions(x, n_ext)
     n_total = n + 2 * n_ext
@@ -450,9 +264,9 @@ def apply_frequency_response(
     ModelError
         A response of the wrong shape, non-finite, or without ``freq_hz``.
     """
-    fs = _check_fs(fs_hz)
+    fs = check_fs(fs_hz)
     a = _check_input(x)
-    resp = _Response(response, freq_hz, outside)
+    resp = Response(response, freq_hz, outside)
     if a.shape[1] != resp.n_in:
         raise SignalError(
             f"x has {a.shape[1]} input channel(s) but the response has {resp.n_in} input(s) "
@@ -464,7 +278,7 @@ def apply_frequency_response(
         raise InputError(f"extension must be 'taper' or 'zero', got {extension!r}")
     if block_samples is not None and block_samples < 1:
         raise InputError(f"block_samples must be >= 1, got {block_samples!r}")
-    span = _impulse_span(resp, fs, tol, max_impulse_samples)
+    span = probe_span(resp, fs, tol, max_impulse_samples)
     n = a.shape[0]
     n_ext = min(n - 1, max(span.causal, span.anticausal)) if extension == "taper" else 0
     if method == "auto":
@@ -485,9 +299,9 @@ def apply_frequency_response_circular(
     ends (the paper's figures 12-13). For comparison and tests only; use
     :func:`apply_frequency_response`. Arguments as there.
     """
-    fs = _check_fs(fs_hz)
+    fs = check_fs(fs_hz)
     a = _check_input(x)
-    resp = _Response(response, freq_hz, "zero")
+    resp = Response(response, freq_hz, "zero")
     if a.shape[1] != resp.n_in:
         raise SignalError(
             f"x has {a.shape[1]} input channel(s) but the response has {resp.n_in} input(s)"
