@@ -134,7 +134,7 @@ def test_bulk_decoder_matches_message_by_message(tmp_path, monkeypatch):
     fast_blocks = [(b.first_sample, b.start_time, b.samples) for b in M.iter_blocks(path, "/fast")]
     slow = M.read_time_history(path, "/slow")
     # Every message alone, by the field-by-field decoder.
-    monkeypatch.setattr(blocks_module, "_learn", lambda *a: None)
+    monkeypatch.setattr(blocks_module, "learn_layout", lambda *a: None)
     assert M.read_time_history(path, "/fast").samples.tobytes() == fast.samples.tobytes()
     alone = [(b.first_sample, b.start_time, b.samples) for b in M.iter_blocks(path, "/fast")]
     assert [b[:2] for b in alone] == [b[:2] for b in fast_blocks]
