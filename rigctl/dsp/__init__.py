@@ -12,6 +12,8 @@ need:
   response, and a response evaluated on any frequency grid.
 - :mod:`rigctl.dsp.frf`: frequency-response estimation (H1, H2, Hv) with
   coherence, the system identification of drive-file iteration.
+- :mod:`rigctl.dsp.lines`: MIMO responses line by line (series connection,
+  applied to spectra).
 - :mod:`rigctl.dsp.inverse`: regularised inversion of a MIMO frequency response.
 - :mod:`rigctl.dsp.excitation`: identification signals (band-limited random,
   periodic random).

@@ -49,7 +49,6 @@ from typing import Any, Literal
 import numpy as np
 from scipy import fft as sp_fft
 
-from rigctl.dsp.frf import apply_lines
 from rigctl.dsp.impulse import (
     ImpulseSpan,
     Response,
@@ -58,6 +57,7 @@ from rigctl.dsp.impulse import (
     impulse_span,
     probe_span,
 )
+from rigctl.dsp.lines import apply_lines
 from rigctl.errors import InputError, SignalError
 
 __all__ = [

@@ -37,6 +37,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy.signal import get_window
 
+from rigctl.dsp.lines import apply_lines, compose
 from rigctl.dsp.spectra import (
     cross_spectra,
     hv_from_cross_spectra,
@@ -52,40 +53,6 @@ ESTIMATORS = ("H1", "H2", "Hv")
 #: Input power (relative to the strongest line) below which a line counts as
 #: not excited.
 _DEAD_LINE = 1e-14
-
-
-def compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
-    """The series connection of two MIMO responses, line by line.
-
-    Parameters
-    ----------
-    outer : numpy.ndarray, shape (n_out, n_mid, n_f)
-        The second system (its inputs are the first one's outputs).
-    inner : numpy.ndarray, shape (n_mid, n_in, n_f)
-        The first system.
-
-    Returns
-    -------
-    numpy.ndarray, shape (n_out, n_in, n_f)
-        ``outer[:, :, k] @ inner[:, :, k]`` at every line ``k``.
-    """
-    return np.einsum("oaf,aif->oif", outer, inner)
-
-
-def apply_lines(h: np.ndarray, spectrum: np.ndarray) -> np.ndarray:
-    """A MIMO response applied to input spectra, line by line.
-
-    Parameters
-    ----------
-    h : numpy.ndarray, shape (n_out, n_in, n_f)
-    spectrum : numpy.ndarray, shape (n_f, n_in)
-        One column per input (the layout of ``rfft(x, axis=0)``).
-
-    Returns
-    -------
-    numpy.ndarray, shape (n_f, n_out)
-    """
-    return np.einsum("oif,fi->fo", h, spectrum)
 
 
 def _complex_to_lists(a: np.ndarray) -> list:
