@@ -38,6 +38,7 @@ import numpy as np
 
 from drivers.base import Capabilities, Frame, RigDriver, State, Status
 from drivers.can.codec import RIG_STATE_FAULT, RigCanCodec
+from drivers.can.counters import RollingCounter
 from drivers.can.settings import open_bus, parse_can_settings
 from rigctl.errors import DriverError, DriverStateError
 
@@ -50,27 +51,6 @@ CONTROLLER_STATE_CODES = {
     State.ACTIVE: 2,
     State.FAULT: 3,
 }
-
-
-class _Counter:
-    """Rolling 8-bit counter check of one frame stream."""
-
-    __slots__ = ("last", "name")
-
-    def __init__(self, name: str) -> None:
-        self.name = name
-        self.last = -1
-
-    def check(self, counter: int) -> int:
-        """Frames lost since the previous one (0 in order; -1 duplicate or reordered)."""
-        last, self.last = self.last, counter
-        if last < 0:
-            return 0
-        gap = (counter - last - 1) & 0xFF
-        if gap == 0:
-            return 0
-        # A step back of up to half the counter range is a repeat or a reorder.
-        return -1 if gap >= 128 else gap
 
 
 class CanDriver(RigDriver):
@@ -132,9 +112,9 @@ class CanDriver(RigDriver):
         self._pending = np.full(len(self.channels), np.nan)
         self._latest = np.full(len(self.channels), np.nan)
         self._fb_counter_seen = [-1] * n_fb
-        self._fb_checks = [_Counter(f.name) for f in self.codec.feedback]
-        self._state_check = _Counter(self.codec.state_msg.name)
-        self._heartbeat_check = _Counter(self.codec.rig_heartbeat_msg.name)
+        self._fb_checks = [RollingCounter(f.name) for f in self.codec.feedback]
+        self._state_check = RollingCounter(self.codec.state_msg.name)
+        self._heartbeat_check = RollingCounter(self.codec.rig_heartbeat_msg.name)
         self._pending_bad = 0
         self._pending_invalid = 0
         self._flags = Status.OK
@@ -370,7 +350,7 @@ class CanDriver(RigDriver):
             self._count(self._heartbeat_check, counter)
             self._last_heartbeat = time.monotonic()
 
-    def _count(self, check: _Counter, counter: int) -> None:
+    def _count(self, check: RollingCounter, counter: int) -> None:
         lost = check.check(counter)
         if lost:
             self.link_stats["sequence_errors"] += 1

@@ -370,8 +370,8 @@ def test_rig_sees_a_controller_heartbeat_gap(rig, channel):
     [(254, 255, 0), (255, 0, 0), (10, 12, 1), (250, 3, 8), (10, 10, -1), (10, 5, -1)],
 )
 def test_rolling_counter_check(previous, counter, lost):
-    from drivers.can.driver import _Counter
+    from drivers.can.counters import RollingCounter
 
-    check = _Counter("RigState")
+    check = RollingCounter("RigState")
     assert check.check(previous) == 0  # the first frame of a stream is always in order
     assert check.check(counter) == lost
