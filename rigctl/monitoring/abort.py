@@ -30,6 +30,7 @@ __all__ = [
     "MAX_NUMBER_CHARS",
     "MAX_PARSED_BYTES",
     "AbortClaim",
+    "describe_abort_request",
     "identity_text",
     "json_bounds_problem",
     "parse_abort_request",
@@ -250,3 +251,47 @@ def session_identity(session: Any, *, usrpwd: bool) -> tuple[str, list[dict[str,
     except Exception as exc:
         return f"unknown ({type(exc).__name__}: {exc})"[:MAX_REASON], []
     return identity_text(conns, usrpwd=usrpwd), conns
+
+
+def describe_abort_request(
+    sample: Any, session: Any, *, usrpwd: bool
+) -> tuple[AbortClaim, dict[str, Any]]:
+    """What one abort message claims and what ``session`` can prove, for the
+    abort's record; never raises.
+
+    Parameters
+    ----------
+    sample : zenoh.Sample
+        The message on ``cmd/abort`` (its payload is read here, once).
+    session : zenoh.Session
+        The rig's session, asked for its connections' identities.
+    usrpwd : bool
+        Whether user/password authentication is configured.
+
+    Returns
+    -------
+    claim : AbortClaim
+    details : dict
+        ``status`` (``"complete"``), ``sender_claim``, ``reason_claim``,
+        ``authenticated_identity``, ``connections``, ``parse_error`` (an
+        unreadable payload or a request that does not parse; None when it
+        does) and ``payload_bytes``.
+    """
+    read_error: str | None
+    try:
+        payload = sample.payload.to_bytes()
+    except Exception as exc:
+        payload, read_error = b"", f"payload unreadable: {type(exc).__name__}: {exc}"
+    else:
+        read_error = None
+    claim = parse_abort_request(payload)
+    identity, connections = session_identity(session, usrpwd=usrpwd)
+    return claim, {
+        "status": "complete",
+        "sender_claim": claim.sender,
+        "reason_claim": claim.reason,
+        "authenticated_identity": identity,
+        "connections": connections,
+        "parse_error": read_error or claim.parse_error,
+        "payload_bytes": claim.n_bytes,
+    }

@@ -33,7 +33,7 @@ import numpy as np
 import zenoh
 
 from rigctl import __version__
-from rigctl.monitoring.abort import parse_abort_request, session_identity
+from rigctl.monitoring.abort import describe_abort_request
 from rigctl.monitoring.payload import (
     EVENT_FORMAT,
     ITERATION_FORMAT,
@@ -458,27 +458,9 @@ class Monitor:
         sup: Supervisor | None,
         abort_error: str | None,
     ) -> None:
-        read_error: str | None
-        try:
-            payload = sample.payload.to_bytes()
-        except Exception as exc:
-            payload, read_error = b"", f"payload unreadable: {type(exc).__name__}: {exc}"
-        else:
-            read_error = None
-        claim = parse_abort_request(payload)
-        mon = self.rig.monitoring
-        identity, connections = session_identity(
-            self._session, usrpwd=mon.auth_dictionary_file is not None
+        claim, full = describe_abort_request(
+            sample, self._session, usrpwd=self.rig.monitoring.auth_dictionary_file is not None
         )
-        full = {
-            "status": "complete",
-            "sender_claim": claim.sender,
-            "reason_claim": claim.reason,
-            "authenticated_identity": identity,
-            "connections": connections,
-            "parse_error": read_error or claim.parse_error,
-            "payload_bytes": claim.n_bytes,
-        }
         details.update(full)  # one call: a copy taken meanwhile is old or new, never half
         record = {
             "type": "warning",

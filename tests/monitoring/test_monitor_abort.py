@@ -286,10 +286,10 @@ def test_an_abort_is_requested_before_the_payload_is_read(monitor, sender, monke
     """The parse is made to blow up: the abort has already been requested."""
     from rigctl.monitoring import publisher
 
-    def boom(payload):
+    def boom(*args, **kwargs):
         raise MemoryError("parser blew up")
 
-    monkeypatch.setattr(publisher, "parse_abort_request", boom)
+    monkeypatch.setattr(publisher, "describe_abort_request", boom)
     sup = Supervisor(monitor.rig)
     monitor.attach(sup)
     sender.put(monitor.keys.abort, b"{}")
