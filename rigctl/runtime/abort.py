@@ -25,7 +25,10 @@ class AbortFlag:
     supervisor's per-cycle check turns it into the abort's trip record.
     """
 
-    _abort: tuple[str, str, dict[str, Any] | None] | None = None
+    def __init__(self) -> None:
+        # an instance attribute only (no class default): the per-cycle check
+        # reads it on the interpreter's fast instance-attribute path
+        self._abort: tuple[str, str, dict[str, Any] | None] | None = None
 
     def request_abort(
         self,

@@ -223,7 +223,7 @@ class Supervisor(AbortFlag, BlockCheck):
         self._last_fresh_s = 0.0
         self.static_load_n = np.zeros(n_act)
         self.expect_active = False
-        self._abort = None
+        super().__init__()  # the abort flag (AbortFlag), none requested
 
     # -- real time ---------------------------------------------------------------------
 
