@@ -184,7 +184,9 @@ def main(argv: list[str] | None = None) -> int:
     fs = float(rig.sample_rate_hz)
     n = round(args.seconds * fs)
     drive = TimeHistory(fs, rig.drive_channels, _drive(n, fs), {"source": "play_speed"})
-    short = TimeHistory(fs, rig.drive_channels, drive.samples[: min(n, 2000)])
+    # The warm-up drive is eased in and out as the measured one is: a cut of
+    # the long drive would end moving, and the pre-flight refuses that join.
+    short = TimeHistory(fs, rig.drive_channels, _drive(min(n, 2000), fs))
     reps = args.repeats
 
     def play(output=None):
