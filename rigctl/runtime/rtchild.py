@@ -20,7 +20,6 @@ writes its journal (if asked) and exits.
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import ctypes
 import gc
@@ -29,17 +28,18 @@ import pickle
 import signal
 import threading
 import time
-import traceback
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-import numpy as np
-
 from drivers.base import State, create_driver
-from rigctl.errors import CapabilityError, DriverStateError, RigctlError
-from rigctl.runtime.blocks import BlockConsumer, RunInfo, SampleBlock
+from rigctl.errors import CapabilityError, DriverStateError
+from rigctl.runtime.blocks import SampleBlock
 from rigctl.runtime.clock import clock_for
 from rigctl.runtime.loop import DriveLoop
+from rigctl.runtime.resthold import RestHold
+from rigctl.runtime.rtbeat import ParentBeat
+from rigctl.runtime.rterrors import exception_payload, rebuild_exception
+from rigctl.runtime.rtsink import RingSink
 from rigctl.runtime.safety import Supervisor
 from rigctl.runtime.shm_ring import ShmRing
 
@@ -49,162 +49,14 @@ if TYPE_CHECKING:
     from drivers.base import RigDriver
     from rigctl.config import RigConfig
 
-__all__ = ["RingSink", "child_main", "exception_payload", "rebuild_exception"]
+__all__ = ["RingSink", "child_main", "exception_payload", "rebuild_exception"]  # re-exported
 
 #: Signal that announces a command in the command ring.
 COMMAND_SIGNAL = signal.SIGUSR1
 #: Signal the kernel sends when the parent dies (PR_SET_PDEATHSIG).
 PARENT_DEATH_SIGNAL = signal.SIGUSR2
-#: How long the end of a run waits for room in a full ring (s): the parent
-#: drains it within milliseconds unless it is gone.
-FINISH_WAIT_S = 10.0
 _PR_SET_PDEATHSIG = 1
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
-
-
-def exception_payload(exc: BaseException) -> tuple[str, str, tuple, dict, str]:
-    """What it takes to raise ``exc`` again in another process: class, args,
-    attributes and the traceback text (any exception class, whatever its
-    ``__init__`` takes)."""
-    state: dict[str, Any] = {}
-    for k, v in getattr(exc, "__dict__", {}).items():
-        try:
-            pickle.dumps(v)
-        except Exception:
-            continue
-        state[k] = v
-    args = exc.args
-    try:
-        pickle.dumps(args)
-    except Exception:
-        args = tuple(str(a) for a in args)
-    tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
-    return type(exc).__module__, type(exc).__qualname__, args, state, tb
-
-
-def rebuild_exception(payload: tuple[str, str, tuple, dict, str]) -> BaseException:
-    """The exception of :func:`exception_payload`, of the same class where it
-    can be imported (else a :class:`RigctlError` naming it), with the child's
-    traceback as a note."""
-    import importlib
-
-    module, qualname, args, state, tb = payload
-    cls: Any = None
-    with contextlib.suppress(Exception):
-        cls = importlib.import_module(module)
-        for part in qualname.split("."):
-            cls = getattr(cls, part)
-    if isinstance(cls, type) and issubclass(cls, BaseException):
-        exc = cls.__new__(cls)
-        exc.args = args
-        with contextlib.suppress(Exception):
-            exc.__dict__.update(state)
-    else:
-        exc = RigctlError(f"{module}.{qualname}: {args[0] if args else ''}")
-    exc.add_note(f"raised in the real-time process:\n{tb}")
-    return exc
-
-
-class RingSink(BlockConsumer):
-    """The child's one consumer: copies blocks and events into the ring.
-
-    No worker thread: :meth:`offer` copies a block straight into a ring slot
-    (or drops and counts it when the parent has not freed one) and never
-    waits. Events are never dropped: one that finds the ring full waits in
-    a short list and goes before the next block (which is dropped while an
-    event still waits, to keep the order). At every block it also checks that
-    the parent is alive (see the module notes).
-
-    Parameters
-    ----------
-    ring : ShmRing
-        The producer side of the block ring.
-    conn : Connection
-        The control pipe: :meth:`start` sends the run's :class:`RunInfo` and
-        waits for the parent to have started its consumers (before the
-        motion schedule starts, as the loop starts its own consumers).
-    on_parent_gone : callable
-        Called once, from :meth:`offer`, when the parent is gone.
-    """
-
-    name = "rt-ring"
-
-    def __init__(
-        self, ring: ShmRing, conn: Connection, parent_pid: int, on_parent_gone: Any
-    ) -> None:
-        super().__init__(capacity=1)
-        self.ring = ring
-        self.conn = conn
-        self.parent_pid = parent_pid
-        self.on_parent_gone = on_parent_gone
-        self._events: collections.deque[bytes] = collections.deque()
-        self._dropped0 = 0
-        self.blocks = 0
-        self.last_setpoint = np.full(ring.n_actuators, np.nan)
-        self.last_values = np.full(ring.n_channels, np.nan)
-        #: The run's summary, as the loop gave it to :meth:`finish`.
-        self.summary: dict[str, Any] | None = None
-
-    def parent_alive(self) -> bool:
-        return os.getppid() == self.parent_pid
-
-    def start(self, info: RunInfo) -> None:
-        self._events.clear()
-        self.summary = None
-        self._dropped0 = self.ring.dropped
-        self.dropped = self.blocks = 0
-        self.last_setpoint[:] = np.nan
-        self.last_values[:] = np.nan
-        self.conn.send(("start", info))
-        try:
-            reply = self.conn.recv()
-        except (EOFError, OSError) as exc:
-            raise RigctlError("the parent process went away before the run started") from exc
-        if reply[0] != "started":
-            raise RigctlError(f"the parent's consumers did not start: {reply[1]}")
-
-    def _push_events(self) -> bool:
-        events, push = self._events, self.ring.push_message
-        while events:
-            if not push(events[0]):
-                return False
-            events.popleft()
-        return True
-
-    def offer(self, block: SampleBlock) -> bool:
-        if os.getppid() != self.parent_pid:
-            self.on_parent_gone()
-        n = block.n
-        if n:
-            self.last_setpoint[:] = block._setpoints[n - 1]
-            self.last_values[:] = block._values[n - 1]
-        if self._events and not self._push_events():
-            self.ring._hdr[9] += 1  # counted with the ring's own drops
-            ok = False
-        else:
-            ok = self.ring.push_block(block)
-        self.blocks += ok
-        self.dropped = self.ring.dropped - self._dropped0
-        return ok
-
-    def offer_event(self, event: dict[str, Any]) -> None:
-        data = pickle.dumps(event, protocol=pickle.HIGHEST_PROTOCOL)
-        if len(data) > self.ring.payload_bytes:
-            short = {k: event.get(k) for k in ("type", "time_s", "reason", "message", "source")}
-            short["truncated"] = True
-            data = pickle.dumps(short, protocol=pickle.HIGHEST_PROTOCOL)
-        self._events.append(data)
-        self._push_events()
-
-    def finish(self, summary: dict[str, Any]) -> None:
-        self.summary = summary
-        # Not real time any more: wait (briefly) for room for what is left.
-        deadline = time.monotonic() + FINISH_WAIT_S
-        while not (self._push_events() and self.ring.push_finish()):
-            if time.monotonic() > deadline or not self.parent_alive():
-                break
-            time.sleep(0.001)
-        self.dropped = self.ring.dropped - self._dropped0
 
 
 class _Child:
@@ -221,8 +73,17 @@ class _Child:
         self.commands = ShmRing.attach(names["commands"])
         self.replies = ShmRing.attach(names["replies"])
         self.supervisor = Supervisor(rig)
-        self.sink = RingSink(self.ring, conn, self.parent_pid, self._parent_gone)
+        self.beat = ParentBeat.attach(names["beat"]) if names.get("beat") else None
+        self.parent_timeout_s = options.get("parent_timeout_s")
+        self.parent_hung = False
+        self.sink = RingSink(
+            self.ring, conn, self.parent_pid, self._parent_gone, watch=self._watch_parent
+        )
         self.driver: RigDriver | None = None
+        #: The supervised hold at rest between jobs (``options["hold_period_s"]``).
+        self.hold: RestHold | None = None
+        self.hold_trips = 0
+        self.hold_trip: dict[str, Any] | None = None
         self.clock_kind = ""
         self.running = False
         self._in_handler = False
@@ -234,6 +95,21 @@ class _Child:
 
     def _parent_gone(self) -> None:
         self.supervisor.request_abort("the parent process is gone", "parent")
+
+    def _watch_parent(self) -> None:
+        """A parent that has not beaten for ``parent_timeout_s`` is hung: a run
+        is aborted (the ramp home, source ``"parent"``), once per hang."""
+        if self.beat is None or not self.parent_timeout_s:
+            return
+        age = self.beat.age()
+        hung = age > self.parent_timeout_s
+        if hung and not self.parent_hung and self.running:
+            self.supervisor.request_abort(
+                f"the parent process has not beaten for {age:.2f} s (hung: it neither reads "
+                f"the samples nor answers)",
+                "parent",
+            )
+        self.parent_hung = hung
 
     def on_parent_signal(self, _signum: int, _frame: object) -> None:
         # PR_SET_PDEATHSIG fires when the parent *thread* that started us ends:
@@ -286,6 +162,22 @@ class _Child:
             "dropped_blocks": self.ring.dropped,
             "gc_frozen": gc.get_freeze_count(),
             "memory": self.memory,
+            "fault_reason": None if drv is None else drv.fault_reason or None,
+            "parent_hung": self.parent_hung,
+            "parent_beat_age_s": None if self.beat is None else self.beat.age(),
+            "hold": self.hold_status(),
+        }
+
+    def hold_status(self) -> dict[str, Any] | None:
+        hold = self.hold
+        if hold is None:
+            return None
+        return {
+            "armed": hold.armed,
+            "cycles": hold.cycles,
+            "positions_m": hold.positions(),
+            "trips": self.hold_trips,
+            "last_trip": self.hold_trip,
         }
 
     # -- set-up -------------------------------------------------------------------
@@ -329,12 +221,17 @@ class _Child:
             driver.close()
             raise
         self.driver = driver
+        if self.options.get("hold_period_s"):
+            self.hold = RestHold(self.rig, driver)
+            self.hold.rearm()
 
     # -- jobs ---------------------------------------------------------------------
 
     def run(self, job: dict[str, Any]) -> None:
         driver = self.driver
         assert driver is not None
+        if self.hold is not None:
+            self.hold.armed = False
         if job.get("abort") is not None:
             reason, source, details = job["abort"]
             self.supervisor.request_abort(reason, source, details)
@@ -362,6 +259,8 @@ class _Child:
                 # that arrives between jobs still stops the next one).
                 self.supervisor.clear_abort()
             gc.collect()  # between jobs, not during one
+            if self.hold is not None:
+                self.hold.rearm()
         self._journal(self.sink.summary)
         self._send(("result", result, self.sink.summary))
 
@@ -392,24 +291,54 @@ class _Child:
             tmp.write_text(dumps_strict(record) + "\n")
             os.replace(tmp, target)
 
+    def _next_message(self) -> tuple:
+        """The next control message; with a hold, one supervised hold cycle
+        every ``hold_period_s`` while none comes."""
+        conn, hold = self.conn, self.hold
+        if hold is None:
+            return conn.recv()
+        period = float(self.options["hold_period_s"])
+        next_t = time.monotonic()
+        while True:
+            if conn.poll(max(0.0, next_t - time.monotonic())):
+                return conn.recv()
+            trip = hold.step()
+            if trip is not None:
+                self.hold_trips += 1
+                self.hold_trip = trip.to_event()
+            self._watch_parent()  # at rest: reported in status, nothing to stop
+            next_t = max(next_t + period, time.monotonic() - period)
+
+    def _reply(self, op: str, arg: Any) -> None:
+        """A request between jobs that is answered with ``("ok", value)``."""
+        try:
+            drv = self.driver
+            assert drv is not None
+            if op == "reset":
+                if drv.state is not State.INACTIVE:
+                    drv.reset()
+                if self.hold is not None:
+                    self.hold.rearm()
+                value: Any = drv.state.name
+            else:  # rest_rows
+                if self.hold is None:
+                    raise DriverStateError("this real-time process holds no rig at rest")
+                value = self.hold.read(int(arg), float(self.options["hold_period_s"]))
+            self._send(("ok", value))
+        except Exception as exc:
+            self._send(("error", exception_payload(exc), None))
+
     def serve(self) -> None:
-        conn = self.conn
         while True:
             try:
-                msg = conn.recv()
+                msg = self._next_message()
             except (EOFError, OSError):
                 return  # the parent is gone between jobs: nothing moves
             op = msg[0]
             if op == "run":
                 self.run(msg[1])
-            elif op == "reset":
-                try:
-                    assert self.driver is not None
-                    if self.driver.state is not State.INACTIVE:
-                        self.driver.reset()
-                    self._send(("ok", self.driver.state.name))
-                except Exception as exc:
-                    self._send(("error", exception_payload(exc), None))
+            elif op in ("reset", "rest_rows"):
+                self._reply(op, msg[1] if len(msg) > 1 else None)
             elif op == "close":
                 return
             else:
@@ -429,6 +358,8 @@ class _Child:
                 self.driver.close()
         for ring in (self.ring, self.commands, self.replies):
             ring.close()
+        if self.beat is not None:
+            self.beat.close()
 
 
 def child_main(

@@ -3,42 +3,35 @@
 In one process the loop shares the interpreter's GIL with the recorder, the
 Zenoh publisher and the displays, and any of them can hold it for tens of
 ms past a deadline. The runner moves the real-time part (driver exchange,
-supervisor, setpoint stream) to a child process that does nothing else
-(:mod:`rigctl.runtime.rtchild`: no other Python thread, garbage collection
-frozen after start-up, memory locked, pinned and SCHED_FIFO where
-permitted), and keeps the consumers in the calling process::
+supervisor, setpoint stream, and optionally the supervised hold at rest
+between runs) to a child process that does nothing else
+(:mod:`rigctl.runtime.rtchild`) and keeps the consumers in the calling
+process (:mod:`rigctl.runtime.rtrelay`)::
 
     child (real time)                         parent (this object)
     DriveLoop -> RingSink --block ring-->  relay thread -> BlockConsumers
     Supervisor <- SIGUSR1 <--command ring-- abort(), status()
                --reply ring-->               status()
                --control pipe (not RT)-->    run info, LoopResult, errors
+               <--beat (shm)--               relay / beater thread
 
 The rings are :class:`rigctl.runtime.shm_ring.ShmRing` segments (one
 producer, one consumer, lock-free); a full block ring drops blocks on the
 child's side and counts them, it never makes the loop wait. The child is
-started with the ``spawn`` (or ``forkserver``) method, never ``fork``: a
-forked copy of a process with a Zenoh session or recorder threads inherits
-their locks in whatever state they were, without the threads that would
-release them.
+started with ``spawn`` (or ``forkserver``), never ``fork``: a forked copy
+of a process with a Zenoh session or recorder threads inherits their locks
+in whatever state they were, without the threads that would release them.
 
-Usage (a long-running service keeps one runner, and so one open rig)::
+A long-running service keeps one runner, and so one open rig
+(``docs/architecture.md``, "The process split", shows its use).
 
-    with RealtimeRunner(rig, clock="realtime") as runner:
-        result = runner.run(setpoints, consumers=[recorder, monitor])
-        # from another thread, at any time: runner.abort("remote abort", "zenoh")
-
-Failure handling:
-
-* the child dies (killed, crashed): :meth:`RealtimeRunner.run` drains what
-  the ring still holds, gives the consumers an ``"error"`` event and a
-  summary with ``"error"`` (a recording is closed and readable), and raises
-  :class:`~rigctl.errors.RealtimeProcessError`; the rig is no longer
-  commanded (a CAN rig's own heartbeat timeout holds it);
-* the parent dies: the child aborts the run (a ramp home by the same
-  supervisor, source ``"parent"``), writes its journal and exits;
-* an error in the child (a refused drive, a fault before motion) is raised
-  again in the parent with its class and message.
+Failures: a child that dies makes :meth:`RealtimeRunner.run` finish the
+consumers with an error (a recording is closed and readable) and raise
+:class:`~rigctl.errors.RealtimeProcessError` (a CAN rig's own heartbeat
+timeout holds it); a parent that dies, or hangs (no beat for
+``parent_timeout_s``, :mod:`rigctl.runtime.rtbeat`), makes the child abort
+the run with the ramp home (source ``"parent"``); an error in the child is
+raised again here with its class and message.
 """
 
 from __future__ import annotations
@@ -60,12 +53,11 @@ import numpy as np
 
 from rigctl.errors import InputError, RealtimeProcessError
 from rigctl.runtime.blocks import SampleBlock
-from rigctl.runtime.rtchild import (
-    COMMAND_SIGNAL,
-    child_main,
-    rebuild_exception,
-)
-from rigctl.runtime.shm_ring import BLOCK, FINISH, MESSAGE, ShmRing
+from rigctl.runtime.rtbeat import DEFAULT_PARENT_TIMEOUT_S, ParentBeat
+from rigctl.runtime.rtchild import COMMAND_SIGNAL, child_main
+from rigctl.runtime.rterrors import rebuild_exception
+from rigctl.runtime.rtrelay import Relay, requester_details
+from rigctl.runtime.shm_ring import MESSAGE, ShmRing
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -75,7 +67,6 @@ if TYPE_CHECKING:
     from rigctl.runtime.clock import Clock
     from rigctl.runtime.results import LoopResult
     from rigctl.runtime.safety import Supervisor
-    from rigctl.runtime.trips import TripRecord
 
 __all__ = ["PROCESS_MODES", "RealtimeRunner"]
 
@@ -113,6 +104,15 @@ class RealtimeRunner:
         there (JSON): the record of a run whose parent is gone.
     poll_s : float
         Sleep of the parent's relay thread when the ring is empty (s).
+    hold_period_s : float, optional
+        Between runs, hold the rig supervised at rest in the child, one
+        frame every ``hold_period_s`` (:class:`~rigctl.runtime.resthold.RestHold`;
+        :meth:`status` reports it, :meth:`rest_rows` reads it). None: the
+        driver only waits between runs (one-shot plays).
+    parent_timeout_s : float or None
+        A parent that has not beaten (:mod:`rigctl.runtime.rtbeat`) for this
+        long is hung: the child aborts a running drive with the ramp home
+        (source ``"parent"``) and, with a hold, holds. None: not watched.
     """
 
     def __init__(
@@ -126,6 +126,8 @@ class RealtimeRunner:
         lock_memory: bool = True,
         journal: str | Path | None = None,
         poll_s: float = 0.001,
+        hold_period_s: float | None = None,
+        parent_timeout_s: float | None = DEFAULT_PARENT_TIMEOUT_S,
     ) -> None:
         if start_method not in START_METHODS:
             raise InputError(
@@ -140,6 +142,9 @@ class RealtimeRunner:
         self.lock_memory = lock_memory
         self.journal = None if journal is None else str(journal)
         self.poll_s = float(poll_s)
+        self.hold_period_s = hold_period_s
+        self.parent_timeout_s = parent_timeout_s
+        self.beat: ParentBeat | None = None
         self._process: Any = None
         self._conn: Any = None
         self._rings: dict[str, ShmRing] = {}
@@ -190,6 +195,7 @@ class RealtimeRunner:
                 "commands": ShmRing.create(16, 0, 0, 0, message_bytes=4096),
                 "replies": ShmRing.create(16, 0, 0, 0, message_bytes=4096),
             }
+            self.beat = ParentBeat.create()
             # typeshed's BaseContext lacks Process; every concrete context has it
             ctx: Any = mp.get_context(self.start_method)
             parent_conn, child_conn = ctx.Pipe(duplex=True)
@@ -199,8 +205,11 @@ class RealtimeRunner:
                 "realtime_priority": self.realtime_priority,
                 "lock_memory": self.lock_memory,
                 "journal": self.journal,
+                "hold_period_s": self.hold_period_s,
+                "parent_timeout_s": self.parent_timeout_s,
             }
             names = {k: r.name for k, r in self._rings.items()}
+            names["beat"] = self.beat.name
             proc = ctx.Process(
                 target=child_main,
                 args=(rig, child_conn, names, options),
@@ -218,6 +227,9 @@ class RealtimeRunner:
             self._teardown()
             raise rebuild_exception(msg[1])
         self.child_info = dict(msg[1])
+        if self.parent_timeout_s:
+            # five beats a timeout: one late beat is never a hang
+            self.beat.start_beating(max(0.005, self.parent_timeout_s / 5))
         log.info("real-time process %d ready (%s)", proc.pid, self.child_info.get("memory"))
 
     def close(self) -> None:
@@ -243,6 +255,9 @@ class RealtimeRunner:
         for ring in self._rings.values():
             ring.close()
         self._rings = {}
+        if self.beat is not None:
+            self.beat.close()
+            self.beat = None
 
     def __enter__(self) -> RealtimeRunner:
         self.start()
@@ -358,6 +373,17 @@ class RealtimeRunner:
             raise rebuild_exception(msg[1])
         return str(msg[1])
 
+    def rest_rows(self, frames: int, timeout_s: float = 600.0) -> np.ndarray:
+        """``frames`` supervised hold cycles at rest in the child (with
+        ``hold_period_s``): every channel's readings, shape (frames,
+        n_channels); :class:`~rigctl.errors.SafetyError` if the hold trips."""
+        self.start()
+        self._conn.send(("rest_rows", int(frames)))
+        msg = self._recv(timeout_s, "reading at rest")
+        if msg[0] == "error":
+            raise rebuild_exception(msg[1])
+        return np.asarray(msg[1])
+
     # -- a run ----------------------------------------------------------------------
 
     def run(
@@ -447,41 +473,17 @@ class RealtimeRunner:
             with contextlib.suppress(RealtimeProcessError):
                 self._recv(30.0, "refusing the run")  # the child's error, expected
             raise
-        relay = _Relay(self, info, consumers, abort_source)
+        relay = Relay(self, info, consumers, abort_source)
         relay.start()
         self._conn.send(("started", None))
         try:
             msg = self._recv(None, "playing a drive")
         except RealtimeProcessError as exc:
-            relay.stop(wait_for_finish=False)
-            event = {
-                "type": "error",
-                "time_s": relay.last_time_s,
-                "reason": "rt_process_died",
-                "message": str(exc),
-                "source": "runner",
-            }
-            for c in consumers:
-                c.offer_event(event)
-            summary = {
-                "error": str(exc),
-                "tripped": True,
-                "trip": event,
-                "dropped_blocks": relay.dropped + sum(c.dropped for c in consumers),
-            }
-            for c in consumers:
-                c.finish(summary)
+            relay.child_died(exc)  # the consumers are finished with the error
             self._teardown()  # the next run starts a new child
             raise
-        relay.stop(wait_for_finish=True)
         kind, payload, summary = msg
-        dropped = relay.dropped + sum(c.dropped for c in consumers)
-        summary = {**(summary or {"error": "loop failed"}), "dropped_blocks": dropped}
-        if kind == "result" and summary.get("trip") is not None:
-            trip = _requester_details(payload.trip, abort_source)
-            summary["trip"] = None if trip is None else trip.to_event()
-        for c in consumers:
-            c.finish(summary)
+        dropped = relay.finish(kind, payload, summary)
         if kind == "error":
             raise rebuild_exception(payload)
         result: LoopResult = payload
@@ -490,109 +492,5 @@ class RealtimeRunner:
             result,
             dropped_blocks=dropped,
             consumer_errors=errors,
-            trip=_requester_details(result.trip, abort_source),
+            trip=requester_details(result.trip, abort_source),
         )
-
-
-def _requester_details(
-    trip: TripRecord | None, abort_source: Supervisor | None
-) -> TripRecord | None:
-    """The trip with the requester's own ``details`` dict when the abort
-    came from ``abort_source``: the requester may complete that dict after
-    its request (see :meth:`Supervisor.request_abort
-    <rigctl.runtime.safety.Supervisor.request_abort>`), which the copy the
-    child got cannot show; in process the trip holds the same dict."""
-    pending = None if abort_source is None else abort_source._abort
-    if (
-        trip is None
-        or trip.kind != "abort"
-        or pending is None
-        or pending[2] is None
-        or (trip.message, trip.source) != (f"{pending[0]} (from {pending[1]})", pending[1])
-    ):
-        return trip
-    return dataclasses.replace(trip, details=pending[2])
-
-
-class _Relay(threading.Thread):
-    """The parent's side of the block ring: hands blocks and events to the
-    consumers (whose own queues and threads do the work), and passes an
-    abort requested on ``abort_source`` to the child."""
-
-    def __init__(
-        self,
-        runner: RealtimeRunner,
-        info: RunInfo,
-        consumers: tuple[BlockConsumer, ...],
-        abort_source: Supervisor | None,
-    ) -> None:
-        super().__init__(name="rigctl-rt-relay", daemon=True)
-        self.ring = ring = runner._rings["blocks"]
-        self.consumers = consumers
-        self.poll_s = runner.poll_s
-        self.block = SampleBlock(
-            info.block_rows, len(info.channels), len(info.setpoint_channels), info.sample_rate
-        )
-        self.runner = runner
-        self.abort_source = abort_source
-        self._abort_sent = abort_source is not None and abort_source.abort_requested
-        self._halt = threading.Event()
-        self.finished = threading.Event()
-        self.last_time_s = 0.0
-        self.dropped0 = ring.dropped
-        self.blocks = 0
-
-    @property
-    def dropped(self) -> int:
-        """Blocks the child dropped in this run (the ring was full)."""
-        return self.ring.dropped - self.dropped0
-
-    def _drain(self) -> bool:
-        """Hand over everything published; True once the run's end was seen."""
-        ring, block, consumers = self.ring, self.block, self.consumers
-        while True:
-            kind, data = ring.pop(block)
-            if kind == 0:
-                return False
-            if kind == BLOCK:
-                self.last_time_s = block.start_time + block.n / block.sample_rate
-                self.blocks += 1
-                for c in consumers:
-                    c.offer(block)
-            elif kind == MESSAGE:
-                event = pickle.loads(cast(bytes, data))  # a MESSAGE carries a payload
-                for c in consumers:
-                    c.offer_event(event)
-            elif kind == FINISH:
-                return True
-
-    def _forward_abort(self) -> None:
-        src = self.abort_source
-        if self._abort_sent or src is None or src._abort is None:
-            return
-        self._abort_sent = True
-        reason, source, details = src._abort
-        try:
-            self.runner.abort(reason, source, details)
-        except RealtimeProcessError:
-            log.warning("abort %r could not reach the real-time process", reason)
-
-    def run(self) -> None:
-        try:
-            while not self._halt.is_set():
-                self._forward_abort()
-                if self._drain():
-                    self.finished.set()
-                    return
-                time.sleep(self.poll_s)
-            self._drain()  # what a dead child left
-        except Exception:  # pragma: no cover - a bug here must not hang run()
-            log.exception("real-time relay failed")
-            self.finished.set()
-
-    def stop(self, wait_for_finish: bool) -> None:
-        if wait_for_finish:
-            # The child sent its result after the finish mark: it is there or coming.
-            self.finished.wait(5.0)
-        self._halt.set()
-        self.join()
