@@ -57,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         assert service.runner is not None
         print(
-            f"rigctl serve: rig {rig.name} held at rest [{service.runner.clock.kind} clock]; "
+            f"rigctl serve: rig {rig.name} held at rest [{service.runner.clock_kind} clock, "
+            f"{service.runner.process} process]; "
             f"API under {service.keys.prefix}/api on {', '.join(rig.monitoring.listen)}",
             flush=True,
         )

@@ -238,6 +238,7 @@ def identify_rig(
     handle_signals: bool = True,
     supervisor: Any = None,
     clock: Any = None,
+    runner: Any = None,
 ) -> Identification:
     """Play an identification excitation and estimate the FRF.
 
@@ -250,7 +251,7 @@ def identify_rig(
         A configured driver to reuse (left INACTIVE), else one is made.
     outputs : list of str, optional
         Response channels (default every measured channel).
-    progress, consumers, handle_signals, supervisor, clock
+    progress, consumers, handle_signals, supervisor, clock, runner
         Passed to :func:`rigctl.runtime.play.play_drive` (``clock``: see
         :func:`rigctl.runtime.loop.clock_for`).
 
@@ -269,7 +270,7 @@ def identify_rig(
     ex, notices = plan_excitation(rig, s)
     result = play_drive(
         rig, ex.drive, driver=driver, progress=progress, consumers=consumers,
-        handle_signals=handle_signals, supervisor=supervisor, clock=clock,
+        handle_signals=handle_signals, supervisor=supervisor, clock=clock, runner=runner,
         metadata={"command": "rigctl identify"},
     )  # fmt: skip
     if result.tripped:

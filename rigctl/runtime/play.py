@@ -186,6 +186,7 @@ def play_drive(
     metadata: dict[str, Any] | None = None,
     join: str | None = None,
     process: str | None = None,
+    runner: RealtimeRunner | None = None,
 ) -> PlayResult:
     """Validate, ramp in, play, ramp out; record; return the response.
 
@@ -224,6 +225,10 @@ def play_drive(
         separate for a real-time (or hardware) clock when no driver is given
         and the driver is not ``process_bound``, inline otherwise.
         ``supervisor`` then only passes aborts on.
+    runner : RealtimeRunner, optional
+        A started runner whose real-time process holds the rig (a service):
+        the loop runs there (``process="separate"``); not with ``driver=``;
+        no rig lock is taken (the runner's owner holds it).
 
     Raises
     ------
@@ -253,6 +258,11 @@ def play_drive(
             "process='separate' creates the driver in the real-time process (a rig is opened "
             "by one process only): pass no driver, or use process='inline'"
         )
+    if runner is not None and (driver is not None or process == "inline"):
+        raise InputError(
+            "runner= plays in the runner's real-time process: pass no driver and no "
+            "process='inline'"
+        )
     setpoints, _ = preflight(rig, drive, join=join)
     log = contextlib.nullcontext() if output is None else run_log(log_path_for(output), mode="w")
     with log:
@@ -270,6 +280,7 @@ def play_drive(
             metadata=metadata,
             join=join,
             process=process,
+            runner=runner,
         )
 
 
@@ -305,6 +316,7 @@ def _play(
     metadata: dict[str, Any] | None,
     join: str,
     process: str | None,
+    runner: RealtimeRunner | None,
 ) -> PlayResult:
     own = driver is None
     if driver is not None and driver.state in (State.FAULT, State.ACTIVE):
@@ -318,16 +330,21 @@ def _play(
         # A driver made here holds the rig lock while it is open: a rig is never
         # opened by two processes (rigctl.runtime.riglock; a service passes its own).
         # No I/O until configured; a separate run closes this copy unconfigured.
-        lock = RigLock(rig, str((metadata or {}).get("command", "rigctl play"))).acquire()
+        # A given runner's owner holds the lock, and its process the rig.
+        command = str((metadata or {}).get("command", "rigctl play"))
+        lock = None if runner is not None else RigLock(rig, command).acquire()
         try:
             driver = create_driver(rig)
         except BaseException:
-            lock.release()
+            if lock is not None:
+                lock.release()
             raise
     try:
         clock_obj = clock_for(driver, clock)
         bound = driver.check_capabilities().process_bound
-        if process is None:
+        if runner is not None:
+            process = "separate"
+        elif process is None:
             process = "separate" if own and clock_obj.realtime and not bound else "inline"
         logger.info(
             "play: drive %s, %d samples at %g Hz (%.3f s), on rig %r, driver %s, clock %s, "
@@ -386,11 +403,11 @@ def _play(
         if process == "separate":
             sup = supervisor or Supervisor(rig)
             with contextlib.ExitStack() as stack:
-                runner = stack.enter_context(RealtimeRunner(rig, clock=clock_obj))
-                clock_kind = runner.child_info["clock"]
+                rt = runner or stack.enter_context(RealtimeRunner(rig, clock=clock_obj))
+                clock_kind = rt.child_info["clock"]
                 if handle_signals:
                     stack.enter_context(abort_on_signals(sup))
-                result = runner.run(setpoints, sinks, join=join, metadata=meta, abort_source=sup)
+                result = rt.run(setpoints, sinks, join=join, metadata=meta, abort_source=sup)
         else:
             loop = DriveLoop(
                 rig, driver, supervisor=supervisor, clock=clock_obj, consumers=sinks, metadata=meta

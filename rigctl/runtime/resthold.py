@@ -69,9 +69,10 @@ class RestHold:
         for i in range(n):
             frame = drv.exchange(self._hold_sp)
             if frame.status.is_fault:
+                why = drv.fault_reason or getattr(drv, "status_reason", "")
                 raise SafetyError(
-                    f"driver reports {frame.status.describe()} at rest"
-                    + (f" ({drv.fault_reason})" if drv.fault_reason else "")
+                    f"driver reports {frame.status.describe()} at rest (frame {i} of the arming)"
+                    + (f" ({why})" if why else "")
                 )
             rows[i] = frame.values
             ts = frame.timestamp

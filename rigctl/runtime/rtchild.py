@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any, cast
 from drivers.base import State, create_driver
 from rigctl.errors import CapabilityError, DriverStateError
 from rigctl.runtime.blocks import SampleBlock
-from rigctl.runtime.clock import clock_for
+from rigctl.runtime.clock import clock_for, enter_realtime
 from rigctl.runtime.loop import DriveLoop
 from rigctl.runtime.resthold import RestHold
 from rigctl.runtime.rtbeat import ParentBeat
@@ -90,6 +90,7 @@ class _Child:
         self._again = False
         self._no_block = SampleBlock(0, 0, 0, 1.0)  # commands carry no block
         self.memory = "memory not locked"
+        self.scheduling = "normal scheduling"
 
     # -- signals (run in the main thread, between bytecodes) ----------------------
 
@@ -221,9 +222,6 @@ class _Child:
             driver.close()
             raise
         self.driver = driver
-        if self.options.get("hold_period_s"):
-            self.hold = RestHold(self.rig, driver)
-            self.hold.rearm()
 
     # -- jobs ---------------------------------------------------------------------
 
@@ -258,8 +256,10 @@ class _Child:
                 # The abort was this run's: a later job starts clean (an abort
                 # that arrives between jobs still stops the next one).
                 self.supervisor.clear_abort()
-            gc.collect()  # between jobs, not during one
-            if self.hold is not None:
+            if self.hold is None:
+                gc.collect()  # between jobs, not during one
+            else:
+                gc.collect(1)  # the young generations only: the held rig waits for no sweep
                 self.hold.rearm()
         self._journal(self.sink.summary)
         self._send(("result", result, self.sink.summary))
@@ -369,19 +369,49 @@ def child_main(
     :class:`~rigctl.runtime.rtprocess.RealtimeRunner`)."""
     child = _Child(rig, conn, names, options)
     child.install()
+    holding = bool(options.get("hold_period_s"))
     try:
+        if holding:
+            # A held rig is exchanged with from its configuration on: the
+            # start-up's pauses (collection, mlockall) come before it, since a
+            # rig with a heartbeat would count the frames lost in them.
+            gc.collect()
+            gc.freeze()
+            child.lock_memory()
         try:
             child.open_driver()
         except BaseException as exc:
             child._send(("error", exception_payload(exc), None))
             return
-        # Start-up done (imports, driver, plant): collect once, then freeze
-        # what is left so no later collection walks it.
-        gc.collect()
-        gc.freeze()
-        child.lock_memory()
+        if holding:
+            assert child.driver is not None
+            prio = options.get("realtime_priority", 10)
+            if prio is not None and child.clock_kind != "virtual":
+                # The hold keeps a rig with a heartbeat and frame counters (CAN)
+                # read for the service's whole life: pinned and SCHED_FIFO like
+                # the loop (where permitted), or a loaded machine's scheduling
+                # gaps lose its frames (a socket buffer holds some 50 ms).
+                child.scheduling = enter_realtime(int(prio))[2]
+            hold = child.hold = RestHold(rig, child.driver)
+            hold.rearm()
+            child.sink.keep_alive = lambda: hold.driver.exchange(hold._hold_sp)
+            child.sink.keep_alive_period_s = float(options["hold_period_s"])
+        else:
+            # Start-up done (imports, driver, plant): collect once, then freeze
+            # what is left so no later collection walks it.
+            gc.collect()
+            gc.freeze()
+            child.lock_memory()
         child._send(
-            ("ready", {"pid": os.getpid(), "memory": child.memory, "clock": child.clock_kind})
+            (
+                "ready",
+                {
+                    "pid": os.getpid(),
+                    "memory": child.memory,
+                    "clock": child.clock_kind,
+                    "scheduling": child.scheduling,
+                },
+            )
         )
         child.serve()
     finally:

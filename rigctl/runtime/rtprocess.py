@@ -56,7 +56,7 @@ from rigctl.runtime.blocks import SampleBlock
 from rigctl.runtime.rtbeat import DEFAULT_PARENT_TIMEOUT_S, ParentBeat
 from rigctl.runtime.rtchild import COMMAND_SIGNAL, child_main
 from rigctl.runtime.rterrors import rebuild_exception
-from rigctl.runtime.rtrelay import Relay, requester_details
+from rigctl.runtime.rtrelay import Relay, requester_details, start_consumers
 from rigctl.runtime.shm_ring import MESSAGE, ShmRing
 
 if TYPE_CHECKING:
@@ -105,10 +105,9 @@ class RealtimeRunner:
     poll_s : float
         Sleep of the parent's relay thread when the ring is empty (s).
     hold_period_s : float, optional
-        Between runs, hold the rig supervised at rest in the child, one
-        frame every ``hold_period_s`` (:class:`~rigctl.runtime.resthold.RestHold`;
-        :meth:`status` reports it, :meth:`rest_rows` reads it). None: the
-        driver only waits between runs (one-shot plays).
+        Between runs the child holds the rig supervised at rest, a frame every
+        ``hold_period_s`` (:class:`~rigctl.runtime.resthold.RestHold`; see
+        :meth:`status`, :meth:`rest_rows`). None: the driver just waits.
     parent_timeout_s : float or None
         A parent that has not beaten (:mod:`rigctl.runtime.rtbeat`) for this
         long is hung: the child aborts a running drive with the ramp home
@@ -149,6 +148,7 @@ class RealtimeRunner:
         self._conn: Any = None
         self._rings: dict[str, ShmRing] = {}
         self._cmd_lock = threading.Lock()
+        self._status_lock = threading.Lock()
         self._ids = itertools.count(1)
         self._running = False
         #: What the child reported when it was ready (pid, memory locking).
@@ -345,6 +345,10 @@ class RealtimeRunner:
             ``driver_state``, ``abort_requested``, ``blocks_published``,
             ``dropped_blocks``, ``gc_frozen`` (objects frozen), ``memory``.
         """
+        with self._status_lock:  # one consumer of the reply ring at a time
+            return self._status(timeout_s)
+
+    def _status(self, timeout_s: float) -> dict[str, Any]:
         ident = next(self._ids)
         replies = self._rings["replies"]
         self._command({"op": "status", "id": ident})
@@ -460,20 +464,17 @@ class RealtimeRunner:
                 raise rebuild_exception(msg[1])
             raise RealtimeProcessError(f"unexpected message {msg[0]!r} from the real-time process")
         info: RunInfo = dataclasses.replace(msg[1], worker_priority=None)
-        started: list[BlockConsumer] = []
         try:
-            for c in consumers:
-                c.start(info)
-                started.append(c)
+            start_consumers(consumers, info)
         except BaseException as exc:
-            for c in started:
-                c.finish({"error": "run not started: a consumer failed to start"})
             with contextlib.suppress(OSError):
                 self._conn.send(("start_failed", f"{type(exc).__name__}: {exc}"))
             with contextlib.suppress(RealtimeProcessError):
                 self._recv(30.0, "refusing the run")  # the child's error, expected
             raise
-        relay = Relay(self, info, consumers, abort_source)
+        ring, beat = self._rings["blocks"], self.beat
+        relay = Relay(ring, poll_s=self.poll_s, beat=beat, abort=self.abort, info=info,
+                      consumers=consumers, abort_source=abort_source)  # fmt: skip
         relay.start()
         self._conn.send(("started", None))
         try:

@@ -18,12 +18,15 @@ from rigctl.runtime.blocks import SampleBlock
 from rigctl.runtime.shm_ring import BLOCK, FINISH, MESSAGE
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from rigctl.runtime.blocks import BlockConsumer, RunInfo
-    from rigctl.runtime.rtprocess import RealtimeRunner
+    from rigctl.runtime.rtbeat import ParentBeat
     from rigctl.runtime.safety import Supervisor
+    from rigctl.runtime.shm_ring import ShmRing
     from rigctl.runtime.trips import TripRecord
 
-__all__ = ["Relay", "requester_details"]
+__all__ = ["Relay", "requester_details", "start_consumers"]
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +51,19 @@ def requester_details(
     return dataclasses.replace(trip, details=pending[2])
 
 
+def start_consumers(consumers: tuple[BlockConsumer, ...], info: RunInfo) -> None:
+    """Start every consumer; if one fails, finish those started and raise."""
+    started: list[BlockConsumer] = []
+    try:
+        for c in consumers:
+            c.start(info)
+            started.append(c)
+    except BaseException:
+        for c in started:
+            c.finish({"error": "run not started: a consumer failed to start"})
+        raise
+
+
 class Relay(threading.Thread):
     """The parent's side of the block ring: hands blocks and events to the
     consumers (whose own queues and threads do the work), and passes an
@@ -55,20 +71,24 @@ class Relay(threading.Thread):
 
     def __init__(
         self,
-        runner: RealtimeRunner,
+        ring: ShmRing,
+        *,
+        poll_s: float,
+        beat: ParentBeat | None,
+        abort: Callable[[str, str, dict[str, Any] | None], None],
         info: RunInfo,
         consumers: tuple[BlockConsumer, ...],
         abort_source: Supervisor | None,
     ) -> None:
         super().__init__(name="rigctl-rt-relay", daemon=True)
-        self.ring = ring = runner._rings["blocks"]
+        self.ring = ring
         self.consumers = consumers
-        self.poll_s = runner.poll_s
+        self.poll_s = poll_s
         self.block = SampleBlock(
             info.block_rows, len(info.channels), len(info.setpoint_channels), info.sample_rate
         )
-        self.runner = runner
-        self.beat = runner.beat
+        self.abort = abort
+        self.beat = beat
         self.abort_source = abort_source
         self._abort_sent = abort_source is not None and abort_source.abort_requested
         self._halt = threading.Event()
@@ -108,7 +128,7 @@ class Relay(threading.Thread):
         self._abort_sent = True
         reason, source, details = src._abort
         try:
-            self.runner.abort(reason, source, details)
+            self.abort(reason, source, details)
         except RealtimeProcessError:
             log.warning("abort %r could not reach the real-time process", reason)
 

@@ -50,6 +50,14 @@ class RingSink(BlockConsumer):
         Called from :meth:`offer` when the parent is gone.
     watch : callable, optional
         Called at every block (the parent's heartbeat check).
+
+    Attributes
+    ----------
+    keep_alive : callable or None
+        Called every ``keep_alive_period_s`` while :meth:`start` waits for
+        the parent (one exchange with the driver, still INACTIVE): a rig with
+        a heartbeat and frame counters (CAN) must not go unread while the
+        parent opens its recording, or cycle 0 finds frames lost.
     """
 
     name = "rt-ring"
@@ -68,6 +76,8 @@ class RingSink(BlockConsumer):
         self.parent_pid = parent_pid
         self.on_parent_gone = on_parent_gone
         self.watch = watch
+        self.keep_alive: Any = None
+        self.keep_alive_period_s = 0.01
         self._events: collections.deque[bytes] = collections.deque()
         self._dropped0 = 0
         self.blocks = 0
@@ -88,6 +98,9 @@ class RingSink(BlockConsumer):
         self.last_values[:] = np.nan
         self.conn.send(("start", info))
         try:
+            if self.keep_alive is not None:
+                while not self.conn.poll(self.keep_alive_period_s):
+                    self.keep_alive()
             reply = self.conn.recv()
         except (EOFError, OSError) as exc:
             raise RigctlError("the parent process went away before the run started") from exc

@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from drivers.base import State
-from rigctl.errors import DriveLimitError, InputError
+from rigctl.errors import CapabilityError, DriveLimitError, InputError
 from rigctl.iteration.identify import IdentifySettings, identify_rig, save_identification
 from rigctl.iteration.run import run_session
 from rigctl.iteration.update import IterationSettings
@@ -67,20 +67,22 @@ class CommandHandlers:
         svc = self.service
         runner = svc.runner
         job_id = optional_str(req.body, "job", 64)
+        hold = {} if runner is None else runner.hold_info()
         with svc.lock:
             jobs = [j.to_dict() for j in svc.jobs.values()]
             current = None if svc.job is None else svc.job.to_dict()
         result: dict[str, Any] = {
             "rig": self.rig.name,
             "state": svc.state,
-            "lifecycle": None if runner is None else runner.driver.state.name,
-            "fault_reason": None if runner is None else runner.driver.fault_reason or None,
-            "clock": None if runner is None else runner.clock.kind,
+            "lifecycle": None if runner is None else runner.state().name,
+            "fault_reason": None if runner is None else runner.fault_reason() or None,
+            "clock": None if runner is None else runner.clock_kind,
+            "process": None if runner is None else runner.process,
             "lease": self.lease.describe(),
             "job": current,
             "zero": svc.zero,
-            "positions_m": None if runner is None else runner.hold.positions(),
-            "hold_cycles": None if runner is None else runner.hold.cycles,
+            "positions_m": None if runner is None else hold["positions_m"],
+            "hold_cycles": None if runner is None else hold["cycles"],
             "authentication": authentication(self.rig),
             "started_s": svc.started_s,
         }
@@ -173,11 +175,11 @@ class CommandHandlers:
         busy = svc.busy_reason()
         if busy:
             return busy
-        drv = None if svc.runner is None else svc.runner.driver
-        if drv is None:
+        runner = svc.runner
+        if runner is None:
             return "the service has no driver"
-        if drv.state is State.FAULT and not allow_fault:
-            return f"the rig is in FAULT ({drv.fault_reason}); send 'reset' when it is safe"
+        if runner.state() is State.FAULT and not allow_fault:
+            return f"the rig is in FAULT ({runner.fault_reason()}); send 'reset' when it is safe"
         return None
 
     def _queue(self, req: Request, kind: str, args: dict[str, Any], work) -> tuple:
@@ -266,7 +268,7 @@ class CommandHandlers:
 
         def work(job: Job) -> dict[str, Any]:
             assert svc.runner is not None
-            svc.zero = measure_rest(svc.runner.hold, int(frames), self.rig.service.hold_period_s)
+            svc.zero = measure_rest(self.rig, svc.runner, int(frames))
             return svc.zero
 
         return self._queue(req, "zero", {"frames": int(frames)}, work)
@@ -276,12 +278,11 @@ class CommandHandlers:
 
         def work(job: Job) -> dict[str, Any]:
             assert svc.runner is not None
-            drv = svc.runner.driver
-            if drv.state is not State.FAULT:
-                return {"reset": False, "lifecycle": drv.state.name}
-            drv.reset()  # DriverStateError when the backend refuses: the job fails
-            svc.runner.rearm()
-            return {"reset": True, "lifecycle": drv.state.name}
+            runner = svc.runner
+            if runner.state() is not State.FAULT:
+                return {"reset": False, "lifecycle": runner.state().name}
+            # DriverStateError when the backend refuses: the job fails
+            return {"reset": True, "lifecycle": runner.reset()}
 
         return self._queue(req, "reset", {}, work)
 
@@ -298,9 +299,8 @@ class CommandHandlers:
             ident = identify_rig(
                 self.rig,
                 settings,
-                driver=svc.runner.driver,
                 consumers=svc.monitor.consumers,
-                **svc.runner.play_options(),
+                **svc.runner.identify_options(),
             )
             path = save_identification(svc.store.identify / f"{job.id}.mcap", ident)
             return {
@@ -327,6 +327,11 @@ class CommandHandlers:
             if not frf_path.is_file():
                 raise RequestError(f"no FRF of an identify job {frf_job!r}")
         n = optional_number(req.body, "max_iterations", 1, 100)
+        assert svc.runner is not None
+        try:
+            options = svc.runner.session_options()
+        except CapabilityError as exc:
+            return False, str(exc), None
         settings = IterationSettings.from_config(
             self.rig.iteration, max_iterations=None if n is None else int(n)
         )
@@ -355,9 +360,9 @@ class CommandHandlers:
                 svc.store.sessions / job.id,
                 settings=settings,
                 frf_path=frf_path,
-                driver=svc.runner.driver,
+                driver=options["driver"],
                 on_event=on_event,
-                play_options={**svc.runner.play_options(), "consumers": monitor.consumers},
+                play_options={**options["play_options"], "consumers": monitor.consumers},
             )
             return res.to_dict()
 

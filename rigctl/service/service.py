@@ -5,9 +5,18 @@ the rest readings (``zero``), arms the supervised hold at rest and serves
 the command API (:mod:`rigctl.service.protocol`) on the rig's monitoring
 session, next to the state, samples and events of :mod:`rigctl.monitoring`.
 
+Runner. A driver the service makes from the configuration on a real-time
+clock lives in a real-time process of its own for the service's whole life
+(:class:`~rigctl.service.rtrunner.RealtimeServiceRunner`), which also holds
+the rig at rest between jobs; a driver handed in as an object, a
+``process_bound`` one, or virtual time run in this process
+(:class:`~rigctl.service.runner.InProcessRunner`).
+
 Threads. The *rig thread* (the main thread, :meth:`RigService.serve_forever`)
-is the only one that touches the driver: it runs one job at a time and,
-between jobs, one supervised hold cycle every ``service.hold_period_s``.
+is the only one that drives the runner: it runs one job at a time and,
+between jobs, calls the runner's hold every ``service.hold_period_s`` (a
+supervised hold cycle in process; a look at the real-time process's own
+hold otherwise).
 Zenoh's threads run the command handlers: they parse, check the lease,
 read and pre-flight drives and queue a job, or ask for an abort, and reply
 at once. A watchdog thread expires leases: a lease that is not renewed
@@ -30,15 +39,17 @@ from collections import OrderedDict
 from typing import TYPE_CHECKING, Any
 
 from drivers.base import State, create_driver
-from rigctl.errors import RigctlError, SafetyError
+from rigctl.errors import CapabilityError, InputError, RigctlError
 from rigctl.jsonsafe import to_jsonable
 from rigctl.monitoring.payload import encode_json
 from rigctl.monitoring.publisher import Monitor
 from rigctl.monitoring.session import rig_keys
+from rigctl.runtime.clock import clock_for
 from rigctl.runtime.riglock import RigLock
 from rigctl.service.access import authentication, check_endpoints
 from rigctl.service.commands import CommandHandlers
 from rigctl.service.protocol import COMMANDS, REPLY_FORMAT, api_key, parse_request
+from rigctl.service.rtrunner import RealtimeServiceRunner
 from rigctl.service.runner import InProcessRunner
 from rigctl.service.store import ServiceStore
 from rigctl.service.zero import measure_rest
@@ -46,8 +57,10 @@ from rigctl.service.zero import measure_rest
 if TYPE_CHECKING:
     import zenoh
 
+    from drivers.base import RigDriver
     from rigctl.config import RigConfig
     from rigctl.service.jobs import Job, ServiceRecorder
+    from rigctl.service.runner import Runner
 
 __all__ = ["RigService"]
 
@@ -66,6 +79,13 @@ class RigService:
     rig : RigConfig
     clock : {"virtual", "realtime"}, optional
         The drive loop's clock (see :func:`rigctl.runtime.loop.clock_for`).
+    driver : RigDriver, optional
+        A driver object to serve (in this process); default: one made from
+        ``rig.driver``.
+    process : {"separate", "inline"}, optional
+        Where a driver made from the configuration lives: ``"separate"`` (a
+        real-time process) by default on a real-time clock, ``"inline"`` in
+        virtual time or for a ``process_bound`` driver.
 
     Raises
     ------
@@ -75,8 +95,19 @@ class RigService:
         From :meth:`start`: the rig is open in another process.
     """
 
-    def __init__(self, rig: RigConfig, *, clock: str | None = None) -> None:
+    def __init__(
+        self,
+        rig: RigConfig,
+        *,
+        clock: str | None = None,
+        driver: RigDriver | None = None,
+        process: str | None = None,
+    ) -> None:
+        if process not in (None, "separate", "inline"):
+            raise InputError(f"process must be 'separate' or 'inline', got {process!r}")
         self.rig = rig
+        self.driver = driver
+        self.process = process
         self.keys = rig_keys(rig)
         self.clock_request = clock
         self.store = ServiceStore(rig.service.state_dir)
@@ -88,7 +119,7 @@ class RigService:
         self.jobs: OrderedDict[str, Job] = OrderedDict()
         self.recorder: ServiceRecorder | None = None
         self.shutdown_requested = threading.Event()
-        self.runner: InProcessRunner | None = None
+        self.runner: Runner | None = None
         self.monitor: Monitor | None = None
         self._riglock: RigLock | None = None
         self._queryables: list[Any] = []
@@ -117,19 +148,16 @@ class RigService:
             # a configured driver's heartbeat thread (CAN) must not wait out.
             self.monitor = Monitor(rig, activity="serve")
             self.monitor.add_abort_handler(self._on_remote_abort)
-            driver = create_driver(rig)
-            self.runner = InProcessRunner(rig, driver, self.clock_request)
+            self.runner = self._make_runner()
             self.monitor.attach(self.runner.supervisor)
-            self.runner.rearm()
+            self.runner.settle()
             session = self.monitor.session
             for command in COMMANDS:
                 key = api_key(self.keys.prefix, command)
                 self._queryables.append(
                     session.declare_queryable(key, functools.partial(self._on_query, command))
                 )
-            self.zero = measure_rest(
-                self.runner.hold, rig.service.zero_frames, rig.service.hold_period_s
-            )
+            self.zero = measure_rest(rig, self.runner, rig.service.zero_frames)
             self._set_state("holding", "rig zeroed and held at rest")
         except BaseException:
             self.close()
@@ -144,10 +172,40 @@ class RigService:
                 "client": "service",
                 "accepted": True,
                 "reason": f"serving on {', '.join(rig.monitoring.listen)}",
-                "clock": self.runner.clock.kind,
+                "clock": self.runner.clock_kind,
+                "process": self.runner.process,
+                "rt_pid": getattr(self.runner, "pid", None),
                 "authentication": authentication(rig),
                 "zero": self.zero,
             }
+        )
+
+    def _make_runner(self) -> Runner:
+        """See the class notes: the real-time process unless in process is asked
+        for, the clock is virtual, the driver was handed in or is process bound."""
+        rig = self.rig
+        if self.driver is not None:
+            if self.process == "separate":
+                raise InputError("a driver handed in as an object runs in this process")
+            return InProcessRunner(rig, self.driver, self.clock_request)
+        driver = create_driver(rig)  # no I/O until configured
+        try:
+            clock = clock_for(driver, self.clock_request)
+            bound = driver.check_capabilities().process_bound
+            process = self.process or ("separate" if clock.realtime and not bound else "inline")
+            if process == "inline":
+                return InProcessRunner(rig, driver, self.clock_request)
+        except BaseException:
+            driver.close()
+            raise
+        driver.close()  # this copy only told the clock; the real-time process opens the rig
+        if bound:
+            raise CapabilityError(
+                f"driver {driver.driver_name!r} declares process_bound: it cannot run in a "
+                f"real-time process of its own (serve it in process)"
+            )
+        return RealtimeServiceRunner(
+            rig, self.clock_request, journal=self.store.root / "rt-journal.json"
         )
 
     def install_signal_handlers(self) -> None:
@@ -188,15 +246,16 @@ class RigService:
                 next_t = time.monotonic()
                 continue
             trip = self.runner.hold_step()
-            drv = self.runner.driver
-            if trip is None and drv.state is State.FAULT and self.state != "fault":
+            runner = self.runner
+            if trip is None and runner.state() is State.FAULT and self.state != "fault":
                 # The driver faulted by itself (a lost link): no supervisor trip to report.
-                self._set_state("fault", f"driver fault at rest: {drv.fault_reason}")
+                why = runner.fault_reason()
+                self._set_state("fault", f"driver fault at rest: {why}")
                 self.publish_event(
                     {
                         "type": "warning",
                         "reason": "driver_fault",
-                        "message": drv.fault_reason,
+                        "message": why,
                         "time_s": None,
                         "at_rest": True,
                     }
@@ -206,7 +265,7 @@ class RigService:
                         "command": "hold",
                         "client": "service",
                         "accepted": False,
-                        "reason": f"driver fault at rest: {drv.fault_reason}",
+                        "reason": f"driver fault at rest: {why}",
                     }
                 )
             if trip is not None:
@@ -240,7 +299,7 @@ class RigService:
                 self.monitor.close()
         if self.runner is not None:
             with contextlib.suppress(Exception):
-                self.runner.driver.close()
+                self.runner.close()
         if self._riglock is not None:
             self._riglock.release()
         if self.state != "stopped":
@@ -314,14 +373,9 @@ class RigService:
         finally:
             self.recorder = None
             job.finished_s = time.time()
-        try:
-            if self.runner.driver.state is State.INACTIVE and not self.runner.hold.armed:
-                self.runner.rearm()
-        except SafetyError as exc:
-            self.runner.driver.fault(str(exc))
-        drv = self.runner.driver
-        if drv.state is State.FAULT:
-            self._set_state("fault", drv.fault_reason)
+        self.runner.settle()  # the hold armed again (a failed arm faults the driver)
+        if self.runner.state() is State.FAULT:
+            self._set_state("fault", self.runner.fault_reason())
         else:
             self._set_state("holding", f"job {job.id} {job.status}")
         record = {

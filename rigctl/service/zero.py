@@ -11,8 +11,6 @@ module, with which this will be unified.
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -20,7 +18,8 @@ import numpy as np
 from rigctl.errors import SafetyError
 
 if TYPE_CHECKING:
-    from rigctl.service.runner import RestHold
+    from rigctl.config import RigConfig
+    from rigctl.service.runner import Runner
 
 __all__ = ["ZERO_KINDS", "measure_rest"]
 
@@ -28,19 +27,17 @@ __all__ = ["ZERO_KINDS", "measure_rest"]
 ZERO_KINDS = ("lvdt", "load")
 
 
-def measure_rest(
-    hold: RestHold, frames: int, period_s: float, sleep: Callable[[float], None] = time.sleep
-) -> dict[str, Any]:
-    """Step the supervised hold ``frames`` times and summarise the zeroed channels.
+def measure_rest(rig: RigConfig, runner: Runner, frames: int) -> dict[str, Any]:
+    """Read ``frames`` supervised hold cycles (``service.hold_period_s`` apart,
+    wherever the runner holds the rig) and summarise the zeroed channels.
 
     Parameters
     ----------
-    hold : RestHold
-        Armed; every frame is checked by its supervisor.
+    rig : RigConfig
+    runner : Runner
+        Its hold armed; every frame is checked by the hold's supervisor.
     frames : int
         Frames to average (>= 2).
-    period_s : float
-        Time between frames (s).
 
     Returns
     -------
@@ -53,15 +50,11 @@ def measure_rest(
     SafetyError
         The hold tripped while measuring (the rig is not at rest).
     """
-    rig = hold.rig
     idx = [i for i, c in enumerate(rig.channels) if c.kind in ZERO_KINDS]
-    rows = np.full((int(frames), len(idx)), np.nan)
-    for k in range(int(frames)):
-        trip = hold.step()
-        if trip is not None:
-            raise SafetyError(f"zero stopped: the rig tripped at rest ({trip.message})")
-        rows[k] = hold.values[idx]
-        sleep(period_s)
+    try:
+        rows = np.asarray(runner.rest_rows(int(frames)))[:, idx]
+    except SafetyError as exc:
+        raise SafetyError(f"zero stopped: {exc}") from None
     out: dict[str, Any] = {}
     for j, i in enumerate(idx):
         ch = rig.channels[i]

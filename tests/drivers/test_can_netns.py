@@ -1,18 +1,15 @@
 """The CAN driver and the emulator in two processes over python-can's
 ``udp_multicast`` interface, inside a private network namespace.
 
-The outer test re-executes this file under ``unshare -n`` with loopback up
-(and a multicast route on it); only there does the inner test run, and it
-first checks that loopback is the only interface, so no multicast packet
-can ever leave the machine. Where namespaces are not permitted, or msgpack
-(needed by python-can's udp_multicast) is missing, the test is skipped.
+The outer test re-executes this file under ``unshare -n``
+(tests/netns_support.py): only there does the inner test run, and it first
+checks that loopback is the only interface. Skipped where namespaces are not
+permitted or msgpack is missing.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import shutil
 import socket
 import subprocess
 import sys
@@ -23,62 +20,17 @@ import numpy as np
 import pytest
 
 from drivers.base import Status
+from tests.netns_support import GROUP, run_inside_netns
 
 ROOT = Path(__file__).resolve().parents[2]
 # Not RIGCTL_*: those are configuration overrides.
 INNER = "CAN_NETNS_INNER_TEST"
-GROUP = "239.74.163.2"
-NS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
-
-
-def _why_no_netns() -> str | None:
-    if importlib.util.find_spec("msgpack") is None:
-        return "python-can's udp_multicast interface needs the 'msgpack' package"
-    for tool in ("unshare", "ip"):
-        if shutil.which(tool) is None:
-            return f"{tool!r} not found: cannot make a private network namespace"
-    try:
-        r = subprocess.run(
-            ["unshare", "-n", "sh", "-c", NS_SETUP],
-            check=False,
-            capture_output=True,
-            text=True,
-            timeout=20,
-        )
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return f"unshare -n failed: {exc}"
-    if r.returncode != 0:
-        return f"private network namespaces not permitted here: {r.stderr.strip()}"
-    return None
 
 
 @pytest.mark.netns
 @pytest.mark.slow
 def test_driver_and_emulator_in_two_processes_over_udp_multicast():
-    if os.environ.get(INNER):
-        pytest.skip("already inside the namespace")
-    reason = _why_no_netns()
-    if reason:
-        pytest.skip(reason)
-    inner = f"{Path(__file__).resolve()}::test_inside_the_namespace"
-    cmd = [
-        "unshare",
-        "-n",
-        "sh",
-        "-c",
-        f"{NS_SETUP} && exec {sys.executable} -m pytest {inner} -q -x -p no:cacheprovider",
-    ]
-    r = subprocess.run(
-        cmd,
-        check=False,
-        env={**os.environ, INNER: "1"},
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert "1 passed" in r.stdout
+    run_inside_netns(__file__, "test_inside_the_namespace", INNER, timeout_s=180)
 
 
 def test_inside_the_namespace():

@@ -1,11 +1,18 @@
-"""The service SIGKILLed mid-drive on a CAN rig: the emulator's own heartbeat
-watch brings its rig to rest, and the service's recording is recoverable.
+"""The service SIGKILLed mid-drive on a CAN rig: the rig comes to rest at home
+and stays there, and the service's recording is recoverable.
+
+The service runs its CAN driver in a real-time process of its own, which
+also holds the rig at rest between drives: uploads and commands in the
+service's process no longer cost the rig its heartbeat (the rig stays
+``holding``). Killed, the service leaves that process to notice (its parent
+gone), ramp the rig home (source ``"parent"``, in its journal) and exit; the
+emulator's own heartbeat watch then holds its rig.
 
 Three processes (the CAN emulator, `RigService` on the CAN driver, this test
 with `RigClient`) over python-can's ``udp_multicast`` inside a private
-network namespace, as in tests/drivers/test_can_netns.py: the outer test
-re-executes this file under ``unshare -n`` with loopback up; the inner test
-first checks that loopback is the only interface. Skipped where namespaces
+network namespace (tests/netns_support.py): the outer test re-executes this
+file under ``unshare -n`` with loopback up; the inner test first checks that
+loopback is the only interface. Skipped where namespaces
 are not permitted or msgpack is missing."""
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.drivers.test_can_netns import GROUP, NS_SETUP, _why_no_netns
+from tests.netns_support import GROUP, run_inside_netns
 
 ROOT = Path(__file__).resolve().parents[2]
 INNER = "SERVE_CAN_NETNS_INNER_TEST"  # not RIGCTL_*: those are configuration overrides
@@ -46,39 +53,8 @@ finally:
 @pytest.mark.netns
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@pytest.mark.xfail(
-    strict=False,
-    reason=(
-        "not reached yet: the in-process service misses the CAN heartbeat (16 RigHeartbeat frames "
-        "lost, 'controller_heartbeat_lost') around drives/put and play on this 2-core machine, so "
-        "the drive never starts; the real-time loop in its own process is meant to fix that"
-    ),
-)
 def test_service_killed_mid_drive_on_a_can_rig():
-    if os.environ.get(INNER):
-        pytest.skip("already inside the namespace")
-    reason = _why_no_netns()
-    if reason:
-        pytest.skip(reason)
-    inner = f"{Path(__file__).resolve()}::test_inside_the_namespace"
-    cmd = [
-        "unshare",
-        "-n",
-        "sh",
-        "-c",
-        f"{NS_SETUP} && exec {sys.executable} -m pytest {inner} -q -x -p no:cacheprovider",
-    ]
-    r = subprocess.run(
-        cmd,
-        check=False,
-        env={**os.environ, INNER: "1"},
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=280,
-    )
-    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-3000:]
-    assert "1 passed" in r.stdout
+    run_inside_netns(__file__, "test_inside_the_namespace", INNER, timeout_s=280)
 
 
 def test_inside_the_namespace(tmp_path):
@@ -162,18 +138,22 @@ def test_inside_the_namespace(tmp_path):
         ) as c:
             c.acquire()
             c.upload(tmp_path / "long.mcap")
-            if c.status()["state"] == "fault":
-                # Seen here: the in-process hold missed the CAN feedback timeout
-                # while drives/put was handled (a stall of the service process,
-                # which the separate real-time process is meant to remove). Not
-                # what this test is about: reset and go on, as an operator would.
-                c.wait(c.reset(), timeout_s=30)
+            st = c.status()
+            # the hold at rest in the real-time process kept the heartbeat through the upload
+            assert (st["state"], st["process"], st["lifecycle"]) == (
+                "holding",
+                "separate",
+                "INACTIVE",
+            ), st
+            assert st["hold_cycles"] > 50, st
             job = c.play("long.mcap")
-            running = wait_running(c, job, after_s=2.0)
-            assert running["status"] == "running", running["error"]
+            # the ramp in (1 s) and 3 s of the drive, so the recording holds > 1.5 s of it
+            # even on a loaded machine (consumers slow to start, a chunk still open)
+            running = wait_running(c, job, after_s=3.0)
+            assert running["status"] == "running", json.dumps(running)[:3000]
             serve.send_signal(signal.SIGKILL)
             serve.wait(timeout=10)
-        time.sleep(1.5)  # the emulator's heartbeat timeout (0.25 s) and its ramp home
+        time.sleep(2.5)  # the real-time process's ramp home, or the emulator's own
         cfg = RigConfig.model_validate(
             {"driver": {"name": "can", "settings": settings}, "safety": safety}
         )
@@ -194,6 +174,11 @@ def test_inside_the_namespace(tmp_path):
         # up to the kill, less at most the open chunk: > 1 s of the drive
         assert th.duration > 1.5
         assert np.abs(th["middle_drive"]).max() > 0.005  # it was moving
+        # the real-time process saw its parent go and ramped the rig home itself
+        journal = json.loads((tmp_path / "state" / "rt-journal.json").read_text())
+        assert journal["parent_alive"] is False, journal
+        assert journal["summary"]["trip"]["source"] == "parent", journal["summary"]
+        assert journal["summary"]["trip"]["type"] == "abort", journal["summary"]
     finally:
         for p in (serve, emu):
             if p is not None and p.poll() is None:
