@@ -8,6 +8,9 @@ records the whole run to MCAP with ``-o`` and prints a summary. The clock
 follows the driver's declared capabilities; ``--virtual`` on a driver that
 cannot run in virtual time exits 2 before anything moves. Exit 0 after a clean run,
 1 after a trip or an abort, 2 on bad input or configuration.
+
+``--service`` plays the drive through a running ``rigctl serve`` instead
+(:mod:`rigctl.cli.play_service`), with the same checks, output and exit codes.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from rigctl.cli._common import (
     emit_json,
     load_config,
 )
+from rigctl.errors import InputError
 from rigctl.io.drives import DRIVE_TOPIC, read_drive
 
 __all__ = ["DRIVE_TOPIC", "read_drive", "register", "run"]
@@ -54,6 +58,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="a drive that starts or ends moving: refuse it, or join it to rest "
         "with a ramp within the limits (default: config safety.join, 'refuse')",
+    )
+    p.add_argument(
+        "--service",
+        action="store_true",
+        help="play through a running 'rigctl serve' (upload, lease, play, follow the job) "
+        "instead of opening the rig here",
+    )
+    p.add_argument(
+        "--rig",
+        metavar="NAME",
+        help="with --service: rig name in the key prefix (default: the configuration's rig name)",
+    )
+    p.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="with --service: the service's Zenoh endpoint, e.g. tcp/127.0.0.1:7447 "
+        "(repeatable; default: the configuration's monitoring.listen)",
     )
     add_config_option(p)
     add_json_option(p)
@@ -112,6 +135,30 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
     return lines
 
 
+def _run_service(rig, args: argparse.Namespace) -> int:
+    from rigctl.cli.play_service import play_through_service, summary_view
+
+    if not args.service:
+        raise InputError("--rig and --connect choose a service: add --service")
+    for flag, value in (("--output", args.output), ("--virtual/--realtime", args.clock)):
+        if value is not None:
+            raise InputError(
+                f"{flag} is the service's business with --service (its clock; its "
+                f"recording, whose path the result gives)"
+            )
+    rec, result = play_through_service(rig, args)
+    if args.json:
+        emit_json(result)
+    else:
+        print(
+            "\n".join(
+                _summary_lines(summary_view(result, rig.sample_rate_hz), str(args.drive), rig.name)
+            )
+        )
+        print(f"job {rec['id']} on the service: {rec['status']}")
+    return 0 if rec["status"] == "done" and not result.get("tripped") else 1
+
+
 def run(args: argparse.Namespace) -> int:
     from rigctl.cli.progress import ProgressDisplay
     from rigctl.monitoring.attach import open_monitor
@@ -123,6 +170,8 @@ def run(args: argparse.Namespace) -> int:
     # Refuse a bad drive (or join) before the monitoring session opens or a
     # driver is made: exit 2, nothing touched.
     preflight(rig, drive, join=args.join)
+    if args.service or args.rig or args.connect:
+        return _run_service(rig, args)
     progress = None
     if not args.json and sys.stdout.isatty():
         progress = ProgressDisplay(sys.stdout)
