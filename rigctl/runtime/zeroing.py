@@ -57,6 +57,7 @@ __all__ = [
     "ChannelRest",
     "RestReading",
     "ZeroingError",
+    "channel_rest",
     "read_at_rest",
     "rest_statistics",
 ]
@@ -194,6 +195,34 @@ class RestReading:
         return f"zeroed at rest over {self.duration_s:g} s: " + ", ".join(parts)
 
 
+def channel_rest(channel: Any, values: np.ndarray, sample_rate_hz: float) -> ChannelRest:
+    """One channel's mean, noise and drift at rest (no judgement).
+
+    Parameters
+    ----------
+    channel : Channel
+        With ``name``, ``kind`` and ``unit``.
+    values : numpy.ndarray, shape (n,)
+        Finite readings (channel unit), ``n >= 3``, evenly spaced.
+    sample_rate_hz : float
+        Their rate (Hz).
+
+    Returns
+    -------
+    ChannelRest
+        The noise about a straight-line fit (so a drift does not pass for
+        noise); the drift as the mean of the last third minus the first's.
+    """
+    y = np.asarray(values, dtype=float)
+    n = len(y)
+    t = np.arange(n) / sample_rate_hz
+    third = max(1, n // 3)
+    slope, icept = np.polyfit(t, y, 1)
+    noise = float(np.std(y - (slope * t + icept)))
+    drift = float(y[-third:].mean() - y[:third].mean())
+    return ChannelRest(channel.name, channel.kind, channel.unit, float(y.mean()), noise, drift)
+
+
 def rest_statistics(
     values: np.ndarray,
     channels: Sequence[Any],
@@ -244,15 +273,7 @@ def rest_statistics(
                 f"readings, the first at {np.argmax(bad) / sample_rate_hz:.3f} s): check the "
                 f"sensor and its wiring; nothing moved"
             )
-    t = np.arange(n) / sample_rate_hz
-    third = n // 3
-    out: dict[str, ChannelRest] = {}
-    for j, c in enumerate(channels):
-        y = x[:, j]
-        slope, icept = np.polyfit(t, y, 1)
-        noise = float(np.std(y - (slope * t + icept)))
-        drift = float(y[-third:].mean() - y[:third].mean())
-        out[c.name] = ChannelRest(c.name, c.kind, c.unit, float(y.mean()), noise, drift)
+    out = {c.name: channel_rest(c, x[:, j], sample_rate_hz) for j, c in enumerate(channels)}
     reading = RestReading(n / sample_rate_hz, n, float(drift_limit), out)
     for c in out.values():
         if c.drift_ratio > drift_limit:

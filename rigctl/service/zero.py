@@ -1,11 +1,13 @@
 """``zero``: what the suspension and load channels read at rest.
 
 The service's zero measures, with the rig held at rest and supervised, the
-mean and the noise (standard deviation) of every LVDT and load-cell channel
-over ``frames`` frames. The means are the rest readings (the static
-deflections and the static axle loads); nothing is subtracted from later
-readings here: a zeroing that changes the readings belongs to the zeroing
-module, with which this will be unified.
+mean and the noise of every LVDT and load-cell channel over ``frames``
+frames, with the statistics of :mod:`rigctl.runtime.zeroing` (the noise
+about a straight-line fit, the drift between the first and last thirds and
+its ratio to the noise), plus the plain standard deviation and the range.
+The means are the rest readings (the static deflections and the static
+axle loads); nothing is subtracted from later readings, and a drift is
+reported, not refused (the iteration session's own zeroing refuses it).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rigctl.errors import SafetyError
+from rigctl.runtime.zeroing import ZEROED_KINDS, channel_rest
 
 if TYPE_CHECKING:
     from rigctl.config import RigConfig
@@ -23,8 +26,8 @@ if TYPE_CHECKING:
 
 __all__ = ["ZERO_KINDS", "measure_rest"]
 
-#: The channel kinds that are zeroed.
-ZERO_KINDS = ("lvdt", "load")
+#: The channel kinds that are zeroed (those of rigctl.runtime.zeroing).
+ZERO_KINDS = ZEROED_KINDS
 
 
 def measure_rest(rig: RigConfig, runner: Runner, frames: int) -> dict[str, Any]:
@@ -55,21 +58,28 @@ def measure_rest(rig: RigConfig, runner: Runner, frames: int) -> dict[str, Any]:
         rows = np.asarray(runner.rest_rows(int(frames)))[:, idx]
     except SafetyError as exc:
         raise SafetyError(f"zero stopped: {exc}") from None
+    fs = 1.0 / rig.service.hold_period_s
     out: dict[str, Any] = {}
     for j, i in enumerate(idx):
         ch = rig.channels[i]
         col = rows[:, j]
         good = col[np.isfinite(col)]
-        stats = (
-            {
-                "mean": float(good.mean()),
-                "std": float(good.std(ddof=1)) if len(good) > 1 else 0.0,
-                "min": float(good.min()),
-                "max": float(good.max()),
-            }
-            if len(good)
-            else {"mean": None, "std": None, "min": None, "max": None}
+        stats: dict[str, Any] = dict.fromkeys(
+            ("mean", "std", "noise_std", "drift", "drift_ratio", "min", "max")
         )
+        if len(good) >= 3:
+            # the judgement of rigctl.runtime.zeroing (noise about a line, drift
+            # between the thirds); gaps of unread frames are closed up
+            rest = channel_rest(ch, good, fs)
+            stats.update(
+                mean=rest.mean,
+                std=float(good.std(ddof=1)),
+                noise_std=rest.noise_std,
+                drift=rest.drift,
+                drift_ratio=rest.drift_ratio,
+                min=float(good.min()),
+                max=float(good.max()),
+            )
         out[ch.name] = {
             "kind": ch.kind,
             "unit": ch.unit,

@@ -57,6 +57,25 @@ def test_service_killed_mid_drive_on_a_can_rig():
     run_inside_netns(__file__, "test_inside_the_namespace", INNER, timeout_s=280)
 
 
+def _recorded_s(tmp_path, job, *, deadline_s, want_s):
+    """Seconds of samples recoverable from the job's recording while it is written."""
+    import shutil
+
+    from rigctl.io.mcap import read_time_history, recover
+
+    rec = tmp_path / "state" / "recordings" / f"{job}.mcap"
+    end, seen = time.monotonic() + deadline_s, 0.0
+    while seen <= want_s and time.monotonic() < end:
+        time.sleep(0.25)
+        try:
+            shutil.copyfile(rec, tmp_path / "copy.mcap")
+            recover(tmp_path / "copy.mcap", tmp_path / "copy-fixed.mcap")
+            seen = read_time_history(tmp_path / "copy-fixed.mcap", "/samples").duration
+        except Exception:  # not written yet, or no complete chunk yet
+            continue
+    return seen
+
+
 def test_inside_the_namespace(tmp_path):
     if not os.environ.get(INNER):
         pytest.skip("runs only inside the private network namespace the outer test makes")
@@ -149,8 +168,12 @@ def test_inside_the_namespace(tmp_path):
             job = c.play("long.mcap")
             # the ramp in (1 s) and 3 s of the drive, so the recording holds > 1.5 s of it
             # even on a loaded machine (consumers slow to start, a chunk still open)
-            running = wait_running(c, job, after_s=3.0)
+            running = wait_running(c, job, after_s=1.0)
             assert running["status"] == "running", json.dumps(running)[:3000]
+            # On a loaded machine the service's recorder may run seconds behind the
+            # loop: kill once > 1.5 s of the drive is on disk, read as a copy would be
+            seen = _recorded_s(tmp_path, job, deadline_s=60.0, want_s=1.5)
+            assert seen > 1.5, f"the recording never held 1.5 s (last {seen} s)"
             serve.send_signal(signal.SIGKILL)
             serve.wait(timeout=10)
         time.sleep(2.5)  # the real-time process's ramp home, or the emulator's own
@@ -171,8 +194,8 @@ def test_inside_the_namespace(tmp_path):
         fixed = tmp_path / "fixed.mcap"
         recover(rec, fixed)
         th = read_time_history(fixed, "/samples")
-        # up to the kill, less at most the open chunk: > 1 s of the drive
-        assert th.duration > 1.5
+        # at least what was on disk before the kill
+        assert th.duration >= seen
         assert np.abs(th["middle_drive"]).max() > 0.005  # it was moving
         # the real-time process saw its parent go and ramped the rig home itself
         journal = json.loads((tmp_path / "state" / "rt-journal.json").read_text())

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from rigctl.config import RigConfig
-from rigctl.errors import ConfigError, InputError
+from rigctl.errors import ConfigError, InputError, SafetyError
 from rigctl.runtime.play import preflight
 from rigctl.runtime.riglock import RigBusyError, RigLock, read_holder
 from rigctl.service.access import check_endpoints, is_loopback_endpoint
@@ -177,3 +177,55 @@ def test_jog_and_home_drives_pass_the_real_pre_flight(offsets):
 def test_bad_jogs_are_refused_with_the_reason(offsets, text):
     with pytest.raises(InputError, match=text):
         jog_drive(RigConfig(), offsets, 0.5)
+
+
+class _Rows:
+    """A runner whose hold at rest reads the given rows (or trips)."""
+
+    def __init__(self, rows=None, trip=None):
+        self.rows, self.trip = rows, trip
+
+    def rest_rows(self, frames):
+        if self.trip:
+            raise SafetyError(self.trip)
+        return self.rows[:frames]
+
+
+def test_service_zero_has_the_statistics_of_the_zeroing_module():
+    from rigctl.config import load_rig_config
+    from rigctl.service.zero import measure_rest
+
+    rig = load_rig_config(env={})
+    names = [c.name for c in rig.channels]
+    n, fs = 90, 1.0 / rig.service.hold_period_s
+    t = np.arange(n) / fs
+    rows = np.zeros((n, len(names)))
+    rows[:, names.index("middle_lvdt")] = 0.002 + 0.001 * t  # a pure drift, 1 mm/s
+    rng = np.random.default_rng(3)
+    load = 69000.0 + 40.0 * rng.standard_normal(n)
+    rows[:, names.index("middle_load")] = load
+    rows[::3, names.index("rear_load")] = np.nan  # a third of the frames unread
+    rows[:, names.index("front_lvdt")] = np.nan  # a dead sensor
+    out = measure_rest(rig, _Rows(rows), n)["channels"]
+    assert set(out) == {c.name for c in rig.channels if c.kind in ("lvdt", "load")}
+    lv = out["middle_lvdt"]
+    assert lv["mean"] == pytest.approx(0.002 + 0.001 * t.mean())
+    assert lv["noise_std"] == pytest.approx(0.0, abs=1e-12)  # a line is no noise
+    assert lv["drift"] == pytest.approx(0.001 * (t[-30:].mean() - t[:30].mean()))
+    assert lv["drift_ratio"] > 1e6
+    ld = out["middle_load"]
+    assert ld["std"] == pytest.approx(load.std(ddof=1))
+    assert ld["noise_std"] == pytest.approx(load.std(), rel=0.05)  # about a line: a bit less
+    assert (ld["min"], ld["max"]) == (load.min(), load.max())
+    assert out["rear_load"]["valid_frames"] == n - 30 and out["rear_load"]["mean"] == 0.0
+    dead = out["front_lvdt"]
+    assert dead["valid_frames"] == 0 and dead["mean"] is None and dead["noise_std"] is None
+
+
+def test_service_zero_stops_when_the_hold_trips():
+    from rigctl.config import load_rig_config
+    from rigctl.service.zero import measure_rest
+
+    rig = load_rig_config(env={})
+    with pytest.raises(SafetyError, match="zero stopped: the rig tripped at rest"):
+        measure_rest(rig, _Rows(trip="the rig tripped at rest (stroke)"), 50)
