@@ -133,24 +133,30 @@ def test_inside_the_namespace(tmp_path):
         ],
         cwd=ROOT,
         stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,  # never read: it must not fill a pipe
         text=True,
         env=env,
     )
     serve = None
     try:
         line = emu.stdout.readline()
-        assert line.startswith("emulator: paced on udp_multicast"), line + emu.stderr.read()
-        serve = subprocess.Popen(
-            [sys.executable, "-c", SERVE, json.dumps(rig)],
-            cwd=tmp_path,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-        line = serve.stdout.readline()
-        assert "held at rest" in line, line + serve.stderr.read()[-3000:]
+        assert line.startswith("emulator: paced on udp_multicast"), line
+        # Output to files: a pipe nobody reads fills up and blocks the writer
+        # (the real-time process inherits it and would stop mid-ramp).
+        out, err = tmp_path / "serve.out", tmp_path / "serve.err"
+        with open(out, "wb") as fo, open(err, "wb") as fe:
+            serve = subprocess.Popen(
+                [sys.executable, "-c", SERVE, json.dumps(rig)],
+                cwd=tmp_path,
+                stdout=fo,
+                stderr=fe,
+                env=env,
+            )
+        deadline = time.monotonic() + 60
+        while "held at rest" not in out.read_text() and time.monotonic() < deadline:
+            assert serve.poll() is None, err.read_text()[-3000:]
+            time.sleep(0.05)
+        assert "held at rest" in out.read_text(), err.read_text()[-3000:]
         write_drive(tmp_path / "long.mcap", 30.0, amp=0.01, f=1.0)
         with RigClient(
             [f"tcp/127.0.0.1:{zport}"], "rigctl/sim-rig", client="lab", timeout_s=10.0
@@ -198,7 +204,9 @@ def test_inside_the_namespace(tmp_path):
         assert th.duration >= seen
         assert np.abs(th["middle_drive"]).max() > 0.005  # it was moving
         # the real-time process saw its parent go and ramped the rig home itself
-        journal = json.loads((tmp_path / "state" / "rt-journal.json").read_text())
+        jpath = tmp_path / "state" / "rt-journal.json"
+        assert jpath.exists(), "no journal of the real-time process: " + err.read_text()[-3000:]
+        journal = json.loads(jpath.read_text())
         assert journal["parent_alive"] is False, journal
         assert journal["summary"]["trip"]["source"] == "parent", journal["summary"]
         assert journal["summary"]["trip"]["type"] == "abort", journal["summary"]

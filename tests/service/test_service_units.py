@@ -229,3 +229,47 @@ def test_service_zero_stops_when_the_hold_trips():
     rig = load_rig_config(env={})
     with pytest.raises(SafetyError, match="zero stopped: the rig tripped at rest"):
         measure_rest(rig, _Rows(trip="the rig tripped at rest (stroke)"), 50)
+
+
+def test_the_service_picks_its_runner(tmp_path):
+    """A driver handed in runs in process; a configured one on the wall clock
+    in the real-time process; asking for the impossible is refused."""
+    from drivers.base import create_driver
+    from rigctl.config import load_rig_config
+    from rigctl.service.service import RigService
+    from tests.service_support import free_port
+
+    def rig():
+        return load_rig_config(
+            env={},
+            overrides={
+                "monitoring.listen": [f"tcp/127.0.0.1:{free_port()}"],
+                "service.state_dir": str(tmp_path / "state"),
+                "service.lock_dir": str(tmp_path / "lock"),
+                "service.zero_frames": 20,
+            },
+        )
+
+    r = rig()
+    drv = create_driver(r)
+    svc = RigService(r, driver=drv)
+    try:
+        svc.start()
+        assert svc.runner is not None and svc.runner.process == "inline"
+        assert svc.runner.clock_kind == "virtual" and svc.zero["frames"] == 20
+    finally:
+        svc.close()
+    svc = RigService(rig(), clock="realtime")
+    try:
+        svc.start()
+        assert svc.runner is not None and svc.runner.process == "separate"
+        pid = svc.runner.pid  # type: ignore[attr-defined]
+        assert pid is not None and pid != __import__("os").getpid()
+        assert svc.runner.hold_info()["armed"] is True
+    finally:
+        svc.close()
+    with pytest.raises(InputError, match="'separate' or 'inline'"):
+        RigService(rig(), process="elsewhere")
+    svc = RigService(rig(), driver=create_driver(r), process="separate")
+    with pytest.raises(InputError, match="handed in as an object"):
+        svc.start()
