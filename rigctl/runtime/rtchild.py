@@ -15,7 +15,15 @@ A parent that dies is noticed in three ways: ``PR_SET_PDEATHSIG`` (Linux)
 sends SIGUSR2, every block checks ``os.getppid()``, and between jobs the
 control pipe reaches its end. During a run either of the first two requests
 an abort (source ``"parent"``): the supervisor ramps the rig home, the child
-writes its journal (if asked) and exits.
+writes its journal (if asked) and exits. A parent that hangs (alive, but its
+heartbeat in shared memory, :mod:`rigctl.runtime.rtbeat`, older than
+``parent_timeout_s``) aborts a run the same way, checked at every block; the
+child then goes on holding.
+
+With ``hold_period_s`` (a service) the child also holds the rig supervised
+at rest between jobs (:class:`~rigctl.runtime.resthold.RestHold`, one frame
+every ``hold_period_s`` while it waits for the next request), pinned and
+SCHED_FIFO where permitted, and answers ``rest_rows`` and ``reset`` requests.
 """
 
 from __future__ import annotations
