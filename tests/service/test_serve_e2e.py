@@ -315,3 +315,37 @@ def test_user_password_authentication_and_the_access_list(service_factory, tmp_p
         assert svc.stop() == 0
     finally:
         svc.kill()
+
+
+def test_a_stopped_service_has_its_drive_ramped_home_by_the_real_time_process(
+    service_factory, tmp_path
+):
+    svc = service_factory("--realtime")
+    write_drive(tmp_path / "long.mcap", 30.0)
+    with svc.client("owner", timeout_s=10.0) as c:
+        c.acquire()
+        c.upload(tmp_path / "long.mcap")
+        job = c.play("long.mcap")
+        wait_running(c, job, after_s=0.5)
+        c.release()  # no lease to expire while the service is stopped
+    journal = svc.folder / "state" / "rt-journal.json"
+    assert not journal.exists()
+    svc.proc.send_signal(signal.SIGSTOP)  # alive, but it neither reads nor beats
+    try:
+        deadline = time.monotonic() + 30
+        while not journal.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert journal.exists(), "the real-time process wrote no journal"
+    finally:
+        svc.proc.send_signal(signal.SIGCONT)
+    rec = json.loads(journal.read_text())
+    trip = rec["summary"]["trip"]
+    assert trip["type"] == "abort" and trip["source"] == "parent", trip
+    assert rec["parent_alive"] is True and rec["driver_state"] == "INACTIVE"
+    assert rec["summary"]["samples"] < 30_000
+    with svc.client("owner") as c:
+        rec = c.wait(job, timeout_s=30)
+        assert rec["status"] == "aborted" and rec["result"]["trip"]["source"] == "parent"
+        st = wait_status(c, lambda s: s["state"] == "holding")
+        assert _at_home(st) and st["lifecycle"] == "INACTIVE"
+    assert svc.stop() == 0
