@@ -252,12 +252,14 @@ class _Child:
         )
         self.running = True
         self.sink.summary = None
+        msg: tuple
         try:
             result = loop.run(job["drive"], join=job.get("join"))
+            self._journal(self.sink.summary)
+            msg = ("result", result, self.sink.summary)
         except BaseException as exc:
             self._journal(self.sink.summary, error=exc)
-            self._send(("error", exception_payload(exc), self.sink.summary))
-            return
+            msg = ("error", exception_payload(exc), self.sink.summary)
         finally:
             self.running = False
             if self.supervisor.abort_requested:
@@ -269,8 +271,25 @@ class _Child:
             else:
                 gc.collect(1)  # the young generations only: the held rig waits for no sweep
                 self.hold.rearm()
-        self._journal(self.sink.summary)
-        self._send(("result", result, self.sink.summary))
+        self._hold_while_parent_hung()
+        self._send(msg)
+
+    def _hold_while_parent_hung(self) -> None:
+        """Before the result goes into the control pipe (which a hung parent
+        does not empty: the send would block), hold the rig until the parent
+        beats again or is gone."""
+        hold = self.hold
+        if hold is None or self.beat is None:
+            return
+        period = float(self.options["hold_period_s"])
+        self._watch_parent()
+        while self.parent_hung and os.getppid() == self.parent_pid:
+            trip = hold.step()
+            if trip is not None:
+                self.hold_trips += 1
+                self.hold_trip = trip.to_event()
+            time.sleep(period)
+            self._watch_parent()
 
     def _send(self, msg: tuple) -> None:
         with contextlib.suppress(BrokenPipeError, OSError, EOFError):

@@ -86,11 +86,13 @@ def test_a_stopped_parent_makes_the_child_ramp_home_and_hold(rig_config, tmp_pat
                 parent_timeout_s=0.5,
             )
             runner.start()
+            before = runner.status()["hold"]["cycles"]
             res = runner.run(validate_drive(rig, sine_drive(20.0)), [Tell()])
             st = runner.status()
             Path({str(result)!r}).write_text(json.dumps({{
                 "trip": res.trip.to_event(), "samples": res.drive_samples_played,
                 "hold": st["hold"], "parent_hung": st["parent_hung"],
+                "cycles_since_run": st["hold"]["cycles"] - before,
                 "driver_state": st["driver_state"],
             }}))
             runner.close()
@@ -109,6 +111,7 @@ def test_a_stopped_parent_makes_the_child_ramp_home_and_hold(rig_config, tmp_pat
             time.sleep(0.05)
         assert journal.exists(), "the child wrote no journal while its parent was stopped"
         waited = time.monotonic() - stopped
+        time.sleep(1.0)  # the child holds the rig meanwhile (its result waits)
         os.kill(parent.pid, signal.SIGCONT)
         assert parent.wait(timeout=60) == 0
     finally:
@@ -130,4 +133,7 @@ def test_a_stopped_parent_makes_the_child_ramp_home_and_hold(rig_config, tmp_pat
     out = json.loads(result.read_text())
     assert out["trip"]["source"] == "parent" and out["samples"] < 20_000
     assert out["hold"]["armed"] is True and out["driver_state"] == "INACTIVE"
+    # held while the parent was stopped: some 100 cycles in that second at 10 ms,
+    # not blocked in sending a result the stopped parent would not read
+    assert out["cycles_since_run"] >= 20, out
     assert out["parent_hung"] is False
