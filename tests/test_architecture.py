@@ -152,7 +152,6 @@ OVER_LONG_FOR_NOW = {
     "rigctl/iteration/run.py",
     "rigctl/iteration/update.py",
     "rigctl/iteration/updates/newton.py",
-    "rigctl/runtime/rtprocess.py",
 }
 
 

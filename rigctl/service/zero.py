@@ -1,46 +1,46 @@
 """``zero``: what the suspension and load channels read at rest.
 
 The service's zero measures, with the rig held at rest and supervised, the
-mean and the noise (standard deviation) of every LVDT and load-cell channel
-over ``frames`` frames. The means are the rest readings (the static
-deflections and the static axle loads); nothing is subtracted from later
-readings here: a zeroing that changes the readings belongs to the zeroing
-module, with which this will be unified.
+mean and the noise of every LVDT and load-cell channel over ``frames``
+frames, with the statistics of :mod:`rigctl.runtime.zeroing` (the noise
+about a straight-line fit, the drift between the first and last thirds and
+its ratio to the noise), plus the plain standard deviation and the range.
+The means are the rest readings (the static deflections and the static
+axle loads); nothing is subtracted from later readings, and a drift is
+reported, not refused (the iteration session's own zeroing refuses it).
 """
 
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rigctl.errors import SafetyError
+from rigctl.runtime.zeroing import ZEROED_KINDS, channel_rest
 
 if TYPE_CHECKING:
-    from rigctl.service.runner import RestHold
+    from rigctl.config import RigConfig
+    from rigctl.service.runner import Runner
 
 __all__ = ["ZERO_KINDS", "measure_rest"]
 
-#: The channel kinds that are zeroed.
-ZERO_KINDS = ("lvdt", "load")
+#: The channel kinds that are zeroed (those of rigctl.runtime.zeroing).
+ZERO_KINDS = ZEROED_KINDS
 
 
-def measure_rest(
-    hold: RestHold, frames: int, period_s: float, sleep: Callable[[float], None] = time.sleep
-) -> dict[str, Any]:
-    """Step the supervised hold ``frames`` times and summarise the zeroed channels.
+def measure_rest(rig: RigConfig, runner: Runner, frames: int) -> dict[str, Any]:
+    """Read ``frames`` supervised hold cycles (``service.hold_period_s`` apart,
+    wherever the runner holds the rig) and summarise the zeroed channels.
 
     Parameters
     ----------
-    hold : RestHold
-        Armed; every frame is checked by its supervisor.
+    rig : RigConfig
+    runner : Runner
+        Its hold armed; every frame is checked by the hold's supervisor.
     frames : int
         Frames to average (>= 2).
-    period_s : float
-        Time between frames (s).
 
     Returns
     -------
@@ -53,30 +53,33 @@ def measure_rest(
     SafetyError
         The hold tripped while measuring (the rig is not at rest).
     """
-    rig = hold.rig
     idx = [i for i, c in enumerate(rig.channels) if c.kind in ZERO_KINDS]
-    rows = np.full((int(frames), len(idx)), np.nan)
-    for k in range(int(frames)):
-        trip = hold.step()
-        if trip is not None:
-            raise SafetyError(f"zero stopped: the rig tripped at rest ({trip.message})")
-        rows[k] = hold.values[idx]
-        sleep(period_s)
+    try:
+        rows = np.asarray(runner.rest_rows(int(frames)))[:, idx]
+    except SafetyError as exc:
+        raise SafetyError(f"zero stopped: {exc}") from None
+    fs = 1.0 / rig.service.hold_period_s
     out: dict[str, Any] = {}
     for j, i in enumerate(idx):
         ch = rig.channels[i]
         col = rows[:, j]
         good = col[np.isfinite(col)]
-        stats = (
-            {
-                "mean": float(good.mean()),
-                "std": float(good.std(ddof=1)) if len(good) > 1 else 0.0,
-                "min": float(good.min()),
-                "max": float(good.max()),
-            }
-            if len(good)
-            else {"mean": None, "std": None, "min": None, "max": None}
+        stats: dict[str, Any] = dict.fromkeys(
+            ("mean", "std", "noise_std", "drift", "drift_ratio", "min", "max")
         )
+        if len(good) >= 3:
+            # the judgement of rigctl.runtime.zeroing (noise about a line, drift
+            # between the thirds); gaps of unread frames are closed up
+            rest = channel_rest(ch, good, fs)
+            stats.update(
+                mean=rest.mean,
+                std=float(good.std(ddof=1)),
+                noise_std=rest.noise_std,
+                drift=rest.drift,
+                drift_ratio=rest.drift_ratio,
+                min=float(good.min()),
+                max=float(good.max()),
+            )
         out[ch.name] = {
             "kind": ch.kind,
             "unit": ch.unit,
