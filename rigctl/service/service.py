@@ -5,12 +5,8 @@ the rest readings (``zero``), arms the supervised hold at rest and serves
 the command API (:mod:`rigctl.service.protocol`) on the rig's monitoring
 session, next to the state, samples and events of :mod:`rigctl.monitoring`.
 
-Runner. A driver the service makes from the configuration on a real-time
-clock lives in a real-time process of its own for the service's whole life
-(:class:`~rigctl.service.rtrunner.RealtimeServiceRunner`), which also holds
-the rig at rest between jobs; a driver handed in as an object, a
-``process_bound`` one, or virtual time run in this process
-(:class:`~rigctl.service.runner.InProcessRunner`).
+Runner. The rig moves in a real-time process of its own, or in this one,
+as :func:`rigctl.service.choice.make_runner` chooses.
 
 Threads. The *rig thread* (the main thread, :meth:`RigService.serve_forever`)
 is the only one that drives the runner: it runs one job at a time and,
@@ -38,19 +34,17 @@ import time
 from collections import OrderedDict
 from typing import TYPE_CHECKING, Any
 
-from drivers.base import State, create_driver
-from rigctl.errors import CapabilityError, InputError, RigctlError
+from drivers.base import State
+from rigctl.errors import InputError, RigctlError
 from rigctl.jsonsafe import to_jsonable
 from rigctl.monitoring.payload import encode_json
 from rigctl.monitoring.publisher import Monitor
 from rigctl.monitoring.session import rig_keys
-from rigctl.runtime.clock import clock_for
 from rigctl.runtime.riglock import RigLock
 from rigctl.service.access import authentication, check_endpoints
+from rigctl.service.choice import make_runner
 from rigctl.service.commands import CommandHandlers
 from rigctl.service.protocol import COMMANDS, REPLY_FORMAT, api_key, parse_request
-from rigctl.service.rtrunner import RealtimeServiceRunner
-from rigctl.service.runner import InProcessRunner
 from rigctl.service.store import ServiceStore
 from rigctl.service.zero import measure_rest
 
@@ -148,7 +142,10 @@ class RigService:
             # a configured driver's heartbeat thread (CAN) must not wait out.
             self.monitor = Monitor(rig, activity="serve")
             self.monitor.add_abort_handler(self._on_remote_abort)
-            self.runner = self._make_runner()
+            self.runner = make_runner(
+                self.rig, self.driver, self.clock_request, self.process,
+                journal=self.store.root / "rt-journal.json",
+            )  # fmt: skip
             self.monitor.attach(self.runner.supervisor)
             self.runner.settle()
             session = self.monitor.session
@@ -178,34 +175,6 @@ class RigService:
                 "authentication": authentication(rig),
                 "zero": self.zero,
             }
-        )
-
-    def _make_runner(self) -> Runner:
-        """See the class notes: the real-time process unless in process is asked
-        for, the clock is virtual, the driver was handed in or is process bound."""
-        rig = self.rig
-        if self.driver is not None:
-            if self.process == "separate":
-                raise InputError("a driver handed in as an object runs in this process")
-            return InProcessRunner(rig, self.driver, self.clock_request)
-        driver = create_driver(rig)  # no I/O until configured
-        try:
-            clock = clock_for(driver, self.clock_request)
-            bound = driver.check_capabilities().process_bound
-            process = self.process or ("separate" if clock.realtime and not bound else "inline")
-            if process == "inline":
-                return InProcessRunner(rig, driver, self.clock_request)
-        except BaseException:
-            driver.close()
-            raise
-        driver.close()  # this copy only told the clock; the real-time process opens the rig
-        if bound:
-            raise CapabilityError(
-                f"driver {driver.driver_name!r} declares process_bound: it cannot run in a "
-                f"real-time process of its own (serve it in process)"
-            )
-        return RealtimeServiceRunner(
-            rig, self.clock_request, journal=self.store.root / "rt-journal.json"
         )
 
     def install_signal_handlers(self) -> None:
