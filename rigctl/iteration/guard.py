@@ -14,12 +14,23 @@ What
     response from a played pair, ``r' = r_k + H (d' - d_k)`` (``H`` the
     identification, the drive as it will be played: faded and clipped);
     :func:`predicted_error_pct` is its RMS error in the error band, the
-    judged figure. An update whose drive is predicted worse than the pair it
-    steps from is not played (:class:`~rigctl.iteration.update.DriveIterator`
-    falls back to the next safer update, then to smaller steps).
-    :func:`disagreement_pct` compares a model step's own predicted response
-    change with the FRF's: beyond a limit the two cannot both be right and
-    the model, fitted to fewer data, is not trusted.
+    judged figure. Every update's drive is judged by its own prediction:
+    the FRF-based updates by the FRF's, a model (``newton``) step by the
+    calibrated model's (:func:`model_predicted_response`: the model's
+    response change where it corrects, the FRF's above). An update whose
+    drive its own prediction says is worse than the pair it steps from is
+    not played (:class:`~rigctl.iteration.update.DriveIterator` falls back
+    to the next safer update, then to smaller steps).
+    :func:`disagreement_pct` is the model step's sanity bound: it compares
+    the model's predicted response change with the FRF's, and beyond a
+    limit the two cannot both be right and the model, fitted to fewer data,
+    is not trusted.
+
+Why the model judges its own step
+    The model step exists because the FRF mispredicts the rig where it is
+    nonlinear (progressive springs): judged by the FRF, the model steps
+    that the rig played better were refused (figures:
+    ``docs/notes/iterate-judged.md``).
 
 The FRF is identified at a low level and the rig is nonlinear, so its
 prediction is not exact (figures: ``docs/notes/iterate-judged.md``); the
@@ -34,9 +45,14 @@ import numpy as np
 
 from rigctl.dsp.filtering import apply_frequency_response
 from rigctl.dsp.frf import FrequencyResponse
-from rigctl.dsp.metrics import band_rms_error_pct, band_split
+from rigctl.dsp.metrics import band_pass, band_rms_error_pct, band_split
 
-__all__ = ["disagreement_pct", "predicted_error_pct", "predicted_response"]
+__all__ = [
+    "disagreement_pct",
+    "model_predicted_response",
+    "predicted_error_pct",
+    "predicted_response",
+]
 
 
 def predicted_response(
@@ -93,6 +109,47 @@ def predicted_error_pct(
     """
     r = predicted_response(frf, base_drive, base_response, drive, fs_hz)
     return band_rms_error_pct(target, r, fs_hz, error_band_hz)
+
+
+def model_predicted_response(
+    base_response: np.ndarray,
+    model_change: np.ndarray,
+    frf_change: np.ndarray,
+    fs_hz: float,
+    model_top_hz: float,
+) -> np.ndarray:
+    """A model step's own prediction of its drive's response.
+
+    ``r_k + lowpass(model change) + highpass(FRF change)``, split at
+    ``model_top_hz`` (zero-phase, :func:`rigctl.dsp.metrics.band_pass`):
+    the model predicts what it corrects, up to the top of its correction;
+    above, where it has no data (its grid ends there), the FRF's linear
+    prediction stands for what the drive as played (its clipping) changes.
+
+    Parameters
+    ----------
+    base_response : numpy.ndarray, shape (n, n_outputs)
+        The response of the pair the step is taken from.
+    model_change, frf_change : numpy.ndarray, shape (n, n_outputs)
+        The model's and the FRF's predicted response change to the drive
+        change as played (channel units).
+    fs_hz : float
+        Sample rate (Hz).
+    model_top_hz : float
+        Top of the model's correction (Hz).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, n_outputs)
+    """
+    m = np.asarray(model_change, dtype=float)
+    f = np.asarray(frf_change, dtype=float)
+    low = (0.0, float(model_top_hz))
+    return (
+        np.asarray(base_response, dtype=float)
+        + band_pass(m, fs_hz, low)
+        + (f - band_pass(f, fs_hz, low))
+    )
 
 
 def disagreement_pct(

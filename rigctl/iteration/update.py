@@ -66,10 +66,14 @@ import numpy as np
 from rigctl.dsp.filtering import apply_frequency_response, fade_ends
 from rigctl.dsp.frf import FrequencyResponse
 from rigctl.dsp.inverse import invert_frf
-from rigctl.dsp.metrics import band_split, tracking_metrics
+from rigctl.dsp.metrics import band_rms_error_pct, band_split, tracking_metrics
 from rigctl.dsp.update import initial_drive, update_drive
 from rigctl.errors import InputError
-from rigctl.iteration.guard import disagreement_pct, predicted_error_pct
+from rigctl.iteration.guard import (
+    disagreement_pct,
+    model_predicted_response,
+    predicted_error_pct,
+)
 from rigctl.iteration.liftoff import liftoff_weight
 from rigctl.iteration.settings import UPDATES, IterationSettings
 from rigctl.iteration.updates.adaptive import secant_model_update
@@ -118,7 +122,8 @@ class StepResult:
         The update that made ``next_drive`` (``"model"``, ``"anderson"``,
         ``"describing"``, ``"adaptive"``, ``"classic"``).
     predicted_rms_error_pct : dict or None
-        The FRF's prediction of ``next_drive``'s judged figure per channel.
+        The next drive's judged figure per channel as its own update predicts
+        it (the FRF's prediction; the calibrated model's for a model step).
     """
 
     iteration: int
@@ -577,20 +582,25 @@ class DriveIterator:
             nxt = b.replace(samples=self._fade(make(gain)))
             played = nxt if self.limit is None else self.limit(nxt)
             x = played.select(names).samples
-            why = self._model_disagrees(d_now, lv, x) if label == "model" else None
-            pred = predicted_error_pct(
-                self.frf,
-                t.samples,
-                b.samples,
-                base_r.samples,
-                x,
-                fs_hz=fs,
-                error_band_hz=s.error_band,
-            )
+            if label == "model":
+                # Judged by its own prediction; the FRF's is the sanity bound.
+                why, pred = self._model_judgement(d_now, lv, r_now, x)
+                judge = "the model"
+            else:
+                why, judge = None, "the FRF"
+                pred = predicted_error_pct(
+                    self.frf,
+                    t.samples,
+                    b.samples,
+                    base_r.samples,
+                    x,
+                    fs_hz=fs,
+                    error_band_hz=s.error_band,
+                )
             what = label if gain == g else f"{label} (gain {gain:.3g})"
             if why is None and pred.max() > base_worst:
                 why = (
-                    f"the FRF predicts {pred.max():.2f}% for its drive as played, above the "
+                    f"{judge} predicts {pred.max():.2f}% for its drive as played, above the "
                     f"{base_worst:.2f}% it steps from"
                 )
             if why is None:
@@ -608,19 +618,27 @@ class DriveIterator:
         notices.append(msg)
         return None, "", None
 
-    def _model_disagrees(
-        self, d_now: np.ndarray, lv: np.ndarray | None, played: np.ndarray
-    ) -> str | None:
-        """Why the model step's predicted response change is not believed, or None."""
+    def _model_judgement(
+        self, d_now: np.ndarray, lv: np.ndarray | None, r_now: np.ndarray, played: np.ndarray
+    ) -> tuple[str | None, np.ndarray]:
+        """The model step's own predicted error (%, per channel) of its drive
+        as played, and why it is not believed (or None): its predicted
+        response change and the FRF's differ beyond the limit."""
         assert self.newton is not None and lv is not None
         s, fs = self.settings, self.target.sample_rate
         delta = played - d_now
-        model_change = self.newton.predict_change(delta, lv)
+        try:
+            model_change = self.newton.predict_change(delta, lv)
+        except InputError as exc:
+            return str(exc), np.full(len(self.target.names), np.inf)
         frf_change = apply_frequency_response(delta, fs, self.frf.H, freq_hz=self.frf.freq_hz)
+        r_model = model_predicted_response(r_now, model_change, frf_change, fs, MODEL_TOP_HZ)
+        pred = band_rms_error_pct(self.target.samples, r_model, fs, s.error_band)
         band = (s.error_band[0], min(s.error_band[1], MODEL_TOP_HZ))
         dis = disagreement_pct(model_change, frf_change, fs, band)
         logger.info(
-            "model step: predicted change vs the FRF's: %s%% of the model's",
+            "model step: predicted %s%%; its change vs the FRF's: %s%% of the model's",
+            "/".join(f"{v:.2f}" for v in pred),
             "/".join(f"{v:.0f}" for v in dis),
         )
         if dis.max() > s.model_disagreement_limit_pct:
@@ -629,8 +647,8 @@ class DriveIterator:
                 f"its predicted change of {self.target.names[j]} and the FRF's differ by "
                 f"{dis[j]:.0f}% of the model's in {band[0]:g}-{band[1]:g} Hz, above the "
                 f"limit {s.model_disagreement_limit_pct:g}%"
-            )
-        return None
+            ), pred
+        return None, pred
 
     def _weighted(self, response: TimeHistory, weight: np.ndarray | None) -> TimeHistory:
         """The response whose error against the target is ``w (t - r)``

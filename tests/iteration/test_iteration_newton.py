@@ -12,7 +12,9 @@ import pytest
 from rigctl.config import load_rig_config
 from rigctl.dsp.filtering import apply_frequency_response, fade_ends
 from rigctl.dsp.frf import FrequencyResponse
+from rigctl.dsp.metrics import band_rms_error_pct
 from rigctl.errors import InputError
+from rigctl.iteration.guard import predicted_error_pct
 from rigctl.iteration.update import DriveIterator, IterationSettings
 from rigctl.iteration.updates.newton import (
     FACTOR_BOUND,
@@ -303,3 +305,95 @@ def test_a_calibration_names_what_makes_it_untrustworthy():
     )
     assert problems[3] == "fit residual 28.4% above the limit 15%"
     assert pinned.factors_at_bound() == ["front stiffness", "middle stiffness", "lambda"]
+
+
+def _first_step(configured, frf, truth, *, target_scale, rig_hardening, model_hardening=None):
+    """Iteration 1 on the synthetic rig: the step, the played pair and the
+    next drive's response on the rig."""
+    target = band_limited_target(FS, seconds=40.0)
+    target = target.replace(samples=target_scale * target.samples)
+    s = IterationSettings(update="newton", tolerance_pct=0.05, model_steps=2)
+    it = DriveIterator(
+        frf,
+        target,
+        s,
+        list(DRIVES),
+        vehicle=configured,
+        lvdt_channels=LVDTS3,
+        actuator_channels=POSTS,
+    )
+    if model_hardening is not None:
+        assert it.newton is not None
+        calibrate = it.newton.calibrate
+
+        def wrong_springs():  # the calibration, then a spring law the rig has not
+            cal = calibrate()
+            it.newton.hardening = np.asarray(model_hardening, dtype=float)
+            return cal
+
+        it.newton.calibrate = wrong_springs
+    d1 = it.frf_initial_drive()
+    r1 = _play(truth, d1.samples, rig_hardening)
+    step = it.step(1, d1, _lvdt_history(r1))
+    played = _play(truth, step.next_drive.samples, rig_hardening)[:, 1:]
+    got = band_rms_error_pct(target.samples, played, FS, s.error_band)
+    frf_pred = predicted_error_pct(
+        it.frf, target.samples, d1.samples, r1[:, 1:], step.next_drive.samples,
+        fs_hz=FS, error_band_hz=s.error_band,
+    )  # fmt: skip
+    return step, got, frf_pred
+
+
+def test_a_model_step_is_judged_by_the_models_prediction_where_the_frf_misjudges_it(
+    configured, frf, truth
+):
+    # 30 mm RMS of target on springs that harden with the cube: the FRF,
+    # linear, predicts the model step's drive an order of magnitude worse
+    # than the rig plays it; the calibrated model predicts what it plays.
+    step, got, frf_pred = _first_step(
+        configured, frf, truth, target_scale=3.0, rig_hardening=TRUE_HARDENING
+    )
+    assert step.next_step == "model"
+    predicted = np.array(list(step.predicted_rms_error_pct.values()))
+    np.testing.assert_allclose(predicted, got, rtol=0.15)
+    assert got.max() < 0.2 * step.worst_rms_error_pct
+    assert np.all(frf_pred > 5 * got), (frf_pred, got)
+
+
+def test_a_model_that_cannot_predict_its_drive_is_not_played_and_the_frf_step_is(
+    configured, frf, truth
+):
+    # The converse: a linear rig, where the FRF is exact, and a model made to
+    # believe in springs five times harder than the default trailer's: its
+    # prediction of its own drive does not converge, so the model step is not
+    # played; the describing step is, and the rig does what the FRF said.
+    step, got, frf_pred = _first_step(
+        configured,
+        frf,
+        truth,
+        target_scale=2.0,
+        rig_hardening=np.zeros(3),
+        model_hardening=5 * TRUE_HARDENING,
+    )
+    assert step.next_step == "describing"
+    msg = next(n for n in step.notices if n.startswith("iteration 1: not played: "))
+    assert "the model step (the model's prediction of the drive did not converge" in msg
+    np.testing.assert_allclose(list(step.predicted_rms_error_pct.values()), got, rtol=0.15)
+    np.testing.assert_allclose(frf_pred, got, rtol=0.15)
+    assert got.max() < step.worst_rms_error_pct
+
+
+def test_the_models_prediction_solves_its_own_spring_law(configured, frf, truth):
+    # The prediction of a drive change deep in the springs' progression is
+    # what the synthetic rig (its own relaxed fixed point, the true vehicle)
+    # does with that drive.
+    model = _model(configured, frf)
+    d1 = _noise_drive(0.012)
+    r1 = _play(truth, d1)
+    model.add_pair(d1, r1)
+    model.calibrate()
+    delta = _noise_drive(0.006, seed=5)
+    change = model.predict_change(delta, r1)
+    true_change = _play(truth, d1 + delta)[:, 1:] - r1[:, 1:]
+    err = np.sqrt(((change - true_change) ** 2).mean(0) / (true_change**2).mean(0))
+    assert np.all(err < 0.05), err

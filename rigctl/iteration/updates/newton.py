@@ -127,6 +127,12 @@ MAX_FIT_LINES = 8192
 GRID_HZ = 0.01
 #: Fixed-point passes for the front deflection the step predicts.
 FRONT_PASSES = 2
+#: Relaxation of the prediction's fixed-point passes (1 is the plain pass).
+PREDICT_RELAXATION = 0.5
+#: Most passes of the prediction, and its tolerance (residual RMS over the
+#: linear change's RMS): on the default sim it converges in 15-25 passes.
+PREDICT_PASSES = 100
+PREDICT_TOLERANCE = 1e-2
 #: Calibration factors stay within 1/FACTOR_BOUND .. FACTOR_BOUND.
 FACTOR_BOUND = 1.5
 #: The calibrated factors, in order.
@@ -456,8 +462,14 @@ class NewtonModel:
     def predict_change(self, delta: np.ndarray, lvdt: np.ndarray) -> np.ndarray:
         """The model's response change to a drive change, from a played pair.
 
-        ``x' = x + H delta + G (n(x') - n(x))`` by :data:`FRONT_PASSES` + 1
-        fixed-point passes from the linear change, for the three deflections.
+        The deflections ``x'`` solve ``x' = x + H delta + G (n(x') - n(x))``
+        for the three suspensions. The plain fixed-point pass diverges where
+        the loop gain ``G dn/dx`` exceeds one (the body modes on stiff
+        progressive springs: on the default sim and the shipped target its
+        third pass predicted 167 % where the rig played 8.7 %), so the passes
+        are relaxed (:data:`PREDICT_RELAXATION`, halved whenever a pass
+        grows the residual) until the residual is below
+        :data:`PREDICT_TOLERANCE` of the linear change.
 
         Parameters
         ----------
@@ -470,17 +482,40 @@ class NewtonModel:
         -------
         numpy.ndarray, shape (n, 2)
             Change of the target's channels (m), in the target's order.
+
+        Raises
+        ------
+        InputError
+            When the passes do not converge (the model cannot say what the
+            drive does: no model step is judged by it).
         """
         fs, f = self.fs, self.grid_hz
         linear = apply_frequency_response(delta, fs, self.h_grid, freq_hz=f)
         n_now = self.tension(lvdt)
-        x = lvdt + linear
-        for _ in range(FRONT_PASSES + 1):
+
+        def passed(x: np.ndarray) -> np.ndarray:
             dn = self.tension(x) - n_now
-            x = (
+            return (
                 lvdt
                 + linear
                 + apply_frequency_response(dn - dn.mean(axis=0), fs, self.g_grid, freq_hz=f)
+            )
+
+        scale = max(float(np.sqrt(np.mean(linear**2))), 1e-12)
+        x, a, last = lvdt + linear, PREDICT_RELAXATION, np.inf
+        for _ in range(PREDICT_PASSES):
+            step = passed(x) - x
+            res = float(np.sqrt(np.mean(step**2))) / scale
+            if res < PREDICT_TOLERANCE:
+                break
+            if res > last:
+                a *= 0.5
+            last = res
+            x = x + a * step
+        else:
+            raise InputError(
+                f"the model's prediction of the drive did not converge in {PREDICT_PASSES} "
+                f"passes (residual {100 * last:.2g}% of the linear change)"
             )
         change = x - lvdt
         out = np.empty((delta.shape[0], 2))
