@@ -71,12 +71,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--gain", type=float, metavar="G", help="update gain (0-2]")
     p.add_argument(
         "--update",
-        choices=("classic", "adaptive", "describing", "anderson", "newton"),
-        help="drive update: constant model, Broyden secant, the "
-        "describing-function model re-fitted each iteration, that step "
-        "from the Anderson-mixed last two iterations, or Newton steps on the "
-        "vehicle model calibrated from the iterations, then Anderson "
-        "(default from the config: iteration.update)",
+        choices=("classic", "anderson", "newton"),
+        help="drive update: the classic step with the identified FRF (the reference), "
+        "the describing-function step from the Anderson-mixed "
+        "last two iterations, or Newton steps on the vehicle model calibrated "
+        "from the iterations, then Anderson (default from the config: "
+        "iteration.update)",
     )
     p.add_argument(
         "--model-steps",

@@ -380,7 +380,7 @@ class IterationConfig(_Model):
     tolerance_pct: float = Field(3.0, gt=0, le=100.0, description="RMS error goal per channel (%)")
     max_iterations: int = Field(8, ge=1, le=100)
     gain: float = Field(1.0, gt=0, le=2.0)
-    update: Literal["classic", "adaptive", "describing", "anderson", "newton"] = "newton"
+    update: Literal["classic", "anderson", "newton"] = "newton"
     inverse: Literal["tikhonov", "tsvd"] = "tikhonov"
     regularisation: float = Field(1e-3, ge=0, le=1e3, description="Tikhonov parameter, relative")
     condition_limit: float = Field(

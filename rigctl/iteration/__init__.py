@@ -5,12 +5,12 @@
 - :mod:`rigctl.iteration.target`: loading and checking targets;
 - :mod:`rigctl.iteration.limits`: drive limits enforced before each play;
 - :mod:`rigctl.iteration.update`: the iteration itself, pure numerics, with
-  the divergence guard; its updates in :mod:`~rigctl.iteration.updates.adaptive`,
-  :mod:`~rigctl.iteration.updates.describing`, :mod:`~rigctl.iteration.updates.anderson`
-  and :mod:`~rigctl.iteration.updates.newton` (the default);
+  the divergence guard; its updates behind one interface in
+  :mod:`rigctl.iteration.updates` (``anderson``, and ``newton``, the default);
 - :mod:`rigctl.iteration.liftoff`: tyre lift-off found on the load cells;
 - :mod:`rigctl.iteration.session`: the crash-safe session directory;
-- :mod:`rigctl.iteration.run`: a whole session on a rig, new or resumed.
+- :mod:`rigctl.iteration.run`: a whole session on a rig, new or resumed
+  (its loop: :mod:`rigctl.iteration.runner`).
 
 The algorithm never touches hardware: it plays drives through
 :func:`rigctl.runtime.play.play_drive`, so it runs unchanged on the simulated rig,

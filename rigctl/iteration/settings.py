@@ -10,14 +10,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from rigctl.errors import InputError
+from rigctl.iteration.updates import UPDATE_STEPS
 from rigctl.iteration.updates.newton import DEFAULT_MODEL_STEPS
 
 __all__ = ["UPDATES", "IterationSettings"]
 
-#: The drive updates: constant model, Broyden secant, describing function,
-#: describing function after Anderson mixing, Newton steps on the calibrated
-#: vehicle model then Anderson.
-UPDATES = ("classic", "adaptive", "describing", "anderson", "newton")
+#: The drive updates: the describing function after Anderson mixing, and
+#: Newton steps on the calibrated vehicle model then Anderson (the default).
+UPDATES = tuple(UPDATE_STEPS)
 
 
 @dataclass(frozen=True)

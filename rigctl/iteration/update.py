@@ -6,34 +6,36 @@ pair to the next drive, with the divergence guard.
 and the response it produced, measures the error (RMS %, peak %, correlation
 per channel), and proposes the next drive with
 
-``classic``
-    ``d_{k+1} = d_k + g H^-1 (target - response_k)``, ``H`` fixed
-    (:func:`rigctl.dsp.update.update_drive`);
-``adaptive``
-    the same step with the model updated from the changes between
-    iterations (Broyden's secant update, the part of the model a road drive
-    can tell; :mod:`rigctl.iteration.updates.adaptive`).
-    :class:`rigctl.dsp.update.AdaptiveUpdater` (full MIMO model update) is not
-    used: with road drives the middle and rear drives are one road delayed,
-    their cross-power matrix has rank one at every line and its estimate
-    diverged on the simulated rig;
-``describing``
-    the step with the identified model re-fitted at the test level from the
-    current pair, one complex factor per response and fine frequency line
-    (:mod:`rigctl.iteration.updates.describing`; worst channel 4.5% at iteration 5
-    on the default sim and the shipped target);
 ``anderson``
-    the describing step taken from the Anderson-mixed pair of the last two
-    iterations (one complex weight per line, :mod:`rigctl.iteration.updates.anderson`;
-    worst channel 3.4% at iteration 5 and 2.6% at iteration 6);
+    the describing step (the identified model re-fitted at the test level
+    from the current pair, one complex factor per response and fine
+    frequency line, :mod:`rigctl.iteration.updates.describing`) taken from
+    the Anderson-mixed pair of the last two iterations (one complex weight
+    per line, :mod:`rigctl.iteration.updates.anderson`);
 ``newton``
     the default: ``model_steps`` (2) Newton steps on the trailer's physical
     model calibrated from the pairs (vehicle factors and hardening springs,
-    :mod:`rigctl.iteration.updates.newton`), then the Anderson step (worst channel
-    2.4% at iteration 5: the 3%-in-5 goal). It needs the middle and rear
-    LVDTs as the target, an LVDT per suspension, the posts' positions in
-    the FRF and a vehicle with tyres; otherwise it takes the Anderson step
-    and says why.
+    :mod:`rigctl.iteration.updates.newton`,
+    :mod:`rigctl.iteration.updates.model_step`), then the Anderson step. It
+    needs the middle and rear LVDTs as the target, an LVDT per suspension,
+    the posts' positions in the FRF and a vehicle with tyres; otherwise it
+    takes the Anderson step and says why;
+``classic``
+    ``d_{k+1} = d_k + g H^-1 (target - response_k)``, ``H`` fixed
+    (:mod:`rigctl.iteration.updates.classic`): the reference, and the last
+    step of every chain.
+
+Each update is a chain of steps behind one interface
+(:class:`rigctl.iteration.updates.base.DriveUpdate`: pairs and a gain in, a
+candidate drive and its own predicted error out), named in
+:data:`rigctl.iteration.updates.UPDATE_STEPS`; every chain ends with the
+describing step (stateless, from the base pair) and the classic step
+``d + g H^-1 e`` (:mod:`rigctl.iteration.updates.classic`), then ever
+smaller classic steps. The first candidate whose own prediction is not
+worse than the pair it steps from is played. The ``adaptive`` (Broyden
+secant) and ``describing`` updates were dropped as choices: on the matrix
+of rig variants (``docs/notes/iterate-matrix.md``) neither reached the
+tolerance in more cases than ``anderson``.
 
 Whatever the update, every drive is faded to rest over its first and last
 ``fade_s`` seconds (the loop would otherwise ramp to the first sample before
@@ -58,28 +60,25 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
 
-from rigctl.dsp.filtering import apply_frequency_response, fade_ends
+from rigctl.dsp.filtering import fade_ends
 from rigctl.dsp.frf import FrequencyResponse
 from rigctl.dsp.inverse import invert_frf
-from rigctl.dsp.metrics import band_rms_error_pct, band_split, tracking_metrics
-from rigctl.dsp.update import initial_drive, update_drive
-from rigctl.errors import InputError
-from rigctl.iteration.guard import (
-    disagreement_pct,
-    model_predicted_response,
-    predicted_error_pct,
-)
+from rigctl.dsp.metrics import band_split, tracking_metrics
+from rigctl.dsp.update import initial_drive
 from rigctl.iteration.liftoff import liftoff_weight
 from rigctl.iteration.settings import UPDATES, IterationSettings
-from rigctl.iteration.updates.adaptive import secant_model_update
-from rigctl.iteration.updates.anderson import anderson_update
-from rigctl.iteration.updates.describing import describing_update
-from rigctl.iteration.updates.newton import MODEL_TOP_HZ, NewtonModel, suspension_lvdts
+from rigctl.iteration.step_result import StepResult
+from rigctl.iteration.updates import UPDATE_STEPS
+from rigctl.iteration.updates.anderson import AndersonStep
+from rigctl.iteration.updates.base import Candidate, DriveUpdate, PairHistory
+from rigctl.iteration.updates.classic import ClassicStep
+from rigctl.iteration.updates.describing import DescribingStep
+from rigctl.iteration.updates.model_step import ModelStep, start_model_step
 from rigctl.signals import Channel, TimeHistory
 from rigctl.vehicle.onrig import RigVehicleModel
 
@@ -89,61 +88,6 @@ logger = logging.getLogger(__name__)
 
 #: Relative growth of the worst error (over the best) that counts as divergence.
 DIVERGENCE_MARGIN = 0.02
-
-
-@dataclass
-class StepResult:
-    """What one iteration measured and decided.
-
-    Attributes
-    ----------
-    iteration : int
-    metrics : dict
-        Per channel: ``rms_error_pct`` (in the error band, the judged
-        figure), ``rms_error_full_pct``, ``below_band_pct``,
-        ``above_band_pct`` (their squares add up to the full figure's),
-        ``peak_error_pct``, ``correlation``, ``target_rms``,
-        ``response_rms``, ``mean_error``.
-    worst_rms_error_pct : float
-        The worst channel's judged figure.
-    converged : bool
-        Every channel within the tolerance.
-    gain : float
-        The gain that made this iteration's drive (nominal x guard factor).
-    next_gain : float
-    best_iteration : int
-    next_drive : TimeHistory or None
-        None when the iteration stops (converged, or the guard gave up).
-    notices : list of str
-    stopped : str or None
-        Why no next drive: ``"converged"``, ``"diverged"``, ``"no_improvement"``
-        (no update's drive was predicted better than the current one).
-    next_step : str or None
-        The update that made ``next_drive`` (``"model"``, ``"anderson"``,
-        ``"describing"``, ``"adaptive"``, ``"classic"``).
-    predicted_rms_error_pct : dict or None
-        The next drive's judged figure per channel as its own update predicts
-        it (the FRF's prediction; the calibrated model's for a model step).
-    """
-
-    iteration: int
-    metrics: dict[str, dict[str, float]]
-    worst_rms_error_pct: float
-    converged: bool
-    gain: float
-    next_gain: float
-    best_iteration: int
-    next_drive: TimeHistory | None
-    notices: list[str] = field(default_factory=list)
-    stopped: str | None = None
-    next_step: str | None = None
-    predicted_rms_error_pct: dict[str, float] | None = None
-
-    def rms_error_pct(self) -> dict[str, float]:
-        return {ch: m["rms_error_pct"] for ch, m in self.metrics.items()}
-
-    def rms_error_full_pct(self) -> dict[str, float]:
-        return {ch: m["rms_error_full_pct"] for ch, m in self.metrics.items()}
 
 
 class DriveIterator:
@@ -214,52 +158,40 @@ class DriveIterator:
             "band_hz": settings.band_hz,
         }
         self.inverse_options = opts
-        self.inverse = self.inverse0 = invert_frf(self.frf, **opts)
-        self.model = self.frf
+        self.inverse = invert_frf(self.frf, **opts)
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
         self.scale = 1.0  # the divergence guard's factor on the gain
         self.best: tuple[int, float, TimeHistory, TimeHistory] | None = None
         self.history: list[StepResult] = []
         self._k = 0
-        self.newton: NewtonModel | None = None
-        self._newton_notices: list[str] = []
-        self._lvdts: dict[int, np.ndarray] = {}
-        self._untrusted: dict[int, str] = {}  # why a pair makes no model step
+        self._notices: list[str] = []
+        self.model_step: ModelStep | None = None
         if settings.update == "newton" and settings.model_steps > 0:
-            self._start_newton(frf, list(drive_channels), vehicle, lvdt_channels, actuator_channels)
-
-    def _start_newton(
-        self,
-        frf: FrequencyResponse,
-        drive_channels: list[str],
-        vehicle: RigVehicleModel | None,
-        lvdt_channels: Sequence[str],
-        actuator_channels: Sequence[str],
-    ) -> None:
-        why = None
-        if vehicle is None:
-            why = (
-                "the newton update needs a model of the vehicle on the rig (unsprung masses "
-                "and tyres); none was given"
+            self.model_step, why = start_model_step(
+                frf,
+                self.frf,
+                target.names,
+                target.sample_rate,
+                drive_channels=list(drive_channels),
+                vehicle=vehicle,
+                lvdt_channels=lvdt_channels,
+                actuator_channels=actuator_channels,
+                inverse_options=opts,
+                residual_limit_pct=settings.model_residual_limit_pct,
+                disagreement_limit_pct=settings.model_disagreement_limit_pct,
             )
-        elif len(actuator_channels) != len(drive_channels):
-            why = "the newton update needs the posts' position channels; none were given"
-        else:
-            try:
-                self.newton = NewtonModel(
-                    vehicle,
-                    frf,
-                    drive_channels=drive_channels,
-                    actuator_channels=actuator_channels,
-                    lvdts=suspension_lvdts(lvdt_channels),
-                    target_channels=self.target.names,
-                    fs_hz=self.target.sample_rate,
-                    inverse_options=self.inverse_options,
-                )
-            except InputError as exc:
-                why = str(exc)
-        if why is not None:
-            self._newton_notices.append(f"{why}: taking the Anderson step from the start")
+            if why is not None:
+                self._notices.append(f"{why}: taking the Anderson step from the start")
+        # The update's chain of steps (the registry), then smaller classic steps.
+        steps: dict[str, Callable[[], DriveUpdate | None]] = {
+            "model": lambda: self.model_step,
+            "anderson": lambda: AndersonStep(self.frf, opts),
+            "describing": lambda: DescribingStep(self.frf, opts),
+            "classic": lambda: ClassicStep(self.frf, self.inverse),
+        }
+        chain = (steps[name]() for name in UPDATE_STEPS[settings.update])
+        self.steps: list[DriveUpdate] = [st for st in chain if st is not None]
+        self.classic = ClassicStep(self.frf, self.inverse)
 
     # -- drives -------------------------------------------------------------------
 
@@ -340,13 +272,16 @@ class DriveIterator:
             response, self.load_channels, fraction=s.liftoff_fraction, reference=self.static_loads
         )
         self._weights[k] = weight
-        notices: list[str] = [*self._newton_notices, *(ev.message(k) for ev in lifted)]
-        self._newton_notices = []
+        notices: list[str] = [*self._notices, *(ev.message(k) for ev in lifted)]
+        self._notices = []
         self._k = k
         converged = worst <= s.tolerance_pct
         diverged = self.best is not None and worst > self.best[1] * (1 + DIVERGENCE_MARGIN)
-        if self.newton is not None and k <= s.model_steps and not (converged or diverged):
-            self._calibrate(k, drive, response, notices)
+        ms = self.model_step
+        if ms is not None and k <= s.model_steps and not (converged or diverged):
+            lv = response.select(list(ms.lvdts)).samples
+            d = drive.select(list(ms.drives)).samples
+            notices.append(ms.calibrate(k, d, lv, self.target.samples))
         if self.best is None or worst < self.best[1]:
             self.best = (k, worst, drive, resp)
         # A step is taken from this pair or the best one: the other weights
@@ -361,12 +296,13 @@ class DriveIterator:
         if diverged:
             self.scale *= 0.5
             b = self.best
-            if self.newton is not None and s.update == "newton":
+            if self.model_step is not None:
                 notices.append(
                     f"iteration {k}: no more model steps (the error grew); "
                     f"continuing with the Anderson step"
                 )
-                self.newton = None
+                self.steps = [st for st in self.steps if st is not self.model_step]
+                self.model_step = None
             notices.append(
                 f"iteration {k}: the worst RMS error grew to {worst:.2f}% (best {b[1]:.2f}% at "
                 f"iteration {b[0]}): gain reduced to {s.gain * self.scale:.3g}, going back to "
@@ -446,29 +382,6 @@ class DriveIterator:
         self.history.append(result)
         return result
 
-    def _calibrate(
-        self, k: int, drive: TimeHistory, response: TimeHistory, notices: list[str]
-    ) -> None:
-        """Calibrate the vehicle model on this pair and every earlier one; keep
-        the pair for a model step only when the calibration earns it."""
-        assert self.newton is not None
-        lv = response.select(list(self.newton.lvdts)).samples
-        self.newton.add_pair(drive.select(list(self.newton.drives)).samples, lv)
-        cal = self.newton.calibrate()
-        notices.append(cal.message(k))
-        # The spring law is judged where the test takes it: the largest
-        # deflection measured, or asked for by the target.
-        peak = np.abs(lv).max(axis=0)
-        t = self.target
-        for i, name in enumerate(self.newton.lvdts):
-            if name in t.names:
-                peak[i] = max(peak[i], float(np.abs(t[name]).max()))
-        problems = cal.problems(peak, residual_limit_pct=self.settings.model_residual_limit_pct)
-        if problems:
-            self._untrusted[k] = "its calibration is not trusted: " + "; ".join(problems)
-        else:
-            self._lvdts[k] = lv
-
     # -- the next drive -------------------------------------------------------------
 
     def _propose(
@@ -485,119 +398,46 @@ class DriveIterator:
         notices: list[str],
     ) -> tuple[TimeHistory | None, str, dict[str, float] | None]:
         """The first of the update's steps, then the safer ones, then smaller
-        classic steps, whose drive (faded, limited) the FRF predicts better
-        than the pair it steps from (:mod:`rigctl.iteration.guard`)."""
+        classic steps, whose drive (faded, limited) its own prediction says is
+        better than the pair it steps from (:mod:`rigctl.iteration.guard`)."""
         s, t = self.settings, self.target
-        fs = t.sample_rate
         names = list(self.inverse.input_names)
         b = base_d.select(names)
         d_now, r_now = drive.select(names).samples, resp.samples
-        prev = self._previous
-        if s.update in ("anderson", "newton", "adaptive"):
-            # The pair the next step's mixing (or secant) pairs with; every
-            # played pair counts, the diverged one too.
-            self._previous = (d_now, r_now)
-        if s.update == "adaptive" and prev is not None:
-            # Broyden: the change between two plays tells the derivative along it.
-            self.model = secant_model_update(
-                self.model, d_now - prev[0], r_now - prev[1], fs, s.band_hz
-            )
-            self.inverse = invert_frf(self.model, **self.inverse_options)
-        lv = self._lvdts.pop(k, None) if s.update == "newton" else None
-        opts = self.inverse_options
-        chain: list[tuple[str, Callable[[float], np.ndarray]]] = []
-        if lv is not None and self.newton is not None:
-            model = self.newton
-            chain.append(
-                (
-                    "model",
-                    lambda g: model.step(d_now, lv, t.samples, r_now, gain=g, error_weight=weight),
-                )
-            )
-        if s.update in ("anderson", "newton") and prev is not None and not diverged:
-            chain.append(
-                (
-                    "anderson",
-                    lambda g: anderson_update(
-                        self.frf,
-                        d_now,
-                        t.samples,
-                        r_now,
-                        fs,
-                        previous=prev,
-                        gain=g,
-                        inverse_options=opts,
-                        error_weight=weight,
-                    ),
-                )
-            )
-        if s.update in ("anderson", "newton", "describing"):
-            # Stateless: the model is re-fitted from the base pair alone.
-            chain.append(
-                (
-                    "describing",
-                    lambda g: describing_update(
-                        self.frf,
-                        b.samples,
-                        t.samples,
-                        base_r.samples,
-                        fs,
-                        gain=g,
-                        inverse_options=opts,
-                        error_weight=weight,
-                    ),
-                )
-            )
-        if s.update == "adaptive":
-            inv = self.inverse
-            chain.append(
-                (
-                    "adaptive",
-                    lambda g: (
-                        update_drive(b, t, self._weighted(base_r, weight), inv, gain=g).samples
-                    ),
-                )
-            )
-        chain.append(
-            (
-                "classic",
-                lambda g: (
-                    update_drive(
-                        b, t, self._weighted(base_r, weight), self.inverse0, gain=g
-                    ).samples
-                ),
-            )
+        history = PairHistory(
+            iteration=k,
+            target=t.samples,
+            drive=d_now,
+            response=r_now,
+            base_drive=b.samples,
+            base_response=base_r.samples,
+            previous=self._previous,
+            diverged=diverged,
+            weight=weight,
+            fs_hz=t.sample_rate,
+            error_band_hz=s.error_band,
+            as_played=partial(self._as_played, b),
         )
+        # The pair the next step's mixing pairs with: every played pair
+        # counts, the diverged one too.
+        self._previous = (d_now, r_now)
         g = s.gain * self.scale
-        steps = [(label, make, g) for label, make in chain]
+        tries: list[tuple[DriveUpdate, float]] = [(st, g) for st in self.steps]
         h = g / 2
         while h >= s.min_gain:  # then ever smaller classic steps
-            steps.append(("classic", chain[-1][1], h))
+            tries.append((self.classic, h))
             h /= 2
         refused: list[str] = []
-        why_not = self._untrusted.pop(k, None)
-        if why_not is not None:
-            refused.append(f"the model step ({why_not})")
-        for label, make, gain in steps:
-            nxt = b.replace(samples=self._fade(make(gain)))
-            played = nxt if self.limit is None else self.limit(nxt)
-            x = played.select(names).samples
-            if label == "model":
-                # Judged by its own prediction; the FRF's is the sanity bound.
-                why, pred = self._model_judgement(d_now, lv, r_now, x)
-                judge = "the model"
-            else:
-                why, judge = None, "the FRF"
-                pred = predicted_error_pct(
-                    self.frf,
-                    t.samples,
-                    b.samples,
-                    base_r.samples,
-                    x,
-                    fs_hz=fs,
-                    error_band_hz=s.error_band,
-                )
-            what = label if gain == g else f"{label} (gain {gain:.3g})"
+        for update, gain in tries:
+            what = update.name if gain == g else f"{update.name} (gain {gain:.3g})"
+            cand: Candidate | str | None = update.propose(history, gain)
+            if cand is None:
+                continue
+            if isinstance(cand, str):
+                refused.append(f"the {what} step ({cand})")
+                continue
+            pred, why = cand.predicted_pct, cand.refused
+            judge = "the model" if update is self.model_step else "the FRF"
             if why is None and pred.max() > base_worst:
                 why = (
                     f"{judge} predicts {pred.max():.2f}% for its drive as played, above the "
@@ -611,6 +451,7 @@ class DriveIterator:
                     )
                     logger.warning("%s", msg)
                     notices.append(msg)
+                nxt = b.replace(samples=cand.drive)
                 return nxt, what, dict(zip(t.names, pred.tolist(), strict=True))
             refused.append(f"the {what} step ({why})")
         msg = f"iteration {k}: not played: {'; '.join(refused)}"
@@ -618,46 +459,13 @@ class DriveIterator:
         notices.append(msg)
         return None, "", None
 
-    def _model_judgement(
-        self, d_now: np.ndarray, lv: np.ndarray | None, r_now: np.ndarray, played: np.ndarray
-    ) -> tuple[str | None, np.ndarray]:
-        """The model step's own predicted error (%, per channel) of its drive
-        as played, and why it is not believed (or None): its predicted
-        response change and the FRF's differ beyond the limit."""
-        assert self.newton is not None and lv is not None
-        s, fs = self.settings, self.target.sample_rate
-        delta = played - d_now
-        try:
-            model_change = self.newton.predict_change(delta, lv)
-        except InputError as exc:
-            return str(exc), np.full(len(self.target.names), np.inf)
-        frf_change = apply_frequency_response(delta, fs, self.frf.H, freq_hz=self.frf.freq_hz)
-        r_model = model_predicted_response(r_now, model_change, frf_change, fs, MODEL_TOP_HZ)
-        pred = band_rms_error_pct(self.target.samples, r_model, fs, s.error_band)
-        band = (s.error_band[0], min(s.error_band[1], MODEL_TOP_HZ))
-        dis = disagreement_pct(model_change, frf_change, fs, band)
-        logger.info(
-            "model step: predicted %s%%; its change vs the FRF's: %s%% of the model's",
-            "/".join(f"{v:.2f}" for v in pred),
-            "/".join(f"{v:.0f}" for v in dis),
-        )
-        if dis.max() > s.model_disagreement_limit_pct:
-            j = int(np.argmax(dis))
-            return (
-                f"its predicted change of {self.target.names[j]} and the FRF's differ by "
-                f"{dis[j]:.0f}% of the model's in {band[0]:g}-{band[1]:g} Hz, above the "
-                f"limit {s.model_disagreement_limit_pct:g}%"
-            ), pred
-        return None, pred
-
-    def _weighted(self, response: TimeHistory, weight: np.ndarray | None) -> TimeHistory:
-        """The response whose error against the target is ``w (t - r)``
-        (both about their means), for the updates that take a response."""
-        if weight is None:
-            return response
-        t, r = self.target.samples, response.samples
-        e = (t - t.mean(axis=0)) - (r - r.mean(axis=0))
-        return response.replace(samples=t - weight[:, None] * e)
+    def _as_played(self, base: TimeHistory, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A step's raw drive faded at its ends, and the same as it will be
+        played (within the limits), in ``base``'s channels and order."""
+        faded = self._fade(raw)
+        if self.limit is None:
+            return faded, faded
+        return faded, self.limit(base.replace(samples=faded)).select(base.names).samples
 
     def worst_channel_errors(self) -> np.ndarray:
         return np.array([r.worst_rms_error_pct for r in self.history])

@@ -268,7 +268,7 @@ def test_the_shipped_example_converges_within_the_default_iterations(tmp_path, c
     assert len(out["history"]) == out["iterations"]
 
 
-def test_update_describing_is_taken_from_the_command_line(tmp_path, capsys, short_target):
+def test_update_anderson_is_taken_from_the_command_line(tmp_path, capsys, short_target):
     session = tmp_path / "s"
     code = main(
         [
@@ -279,7 +279,7 @@ def test_update_describing_is_taken_from_the_command_line(tmp_path, capsys, shor
             "--max-iterations",
             "2",
             "--update",
-            "describing",
+            "anderson",
             "--initial-drive",
             "frf",
             "--config",
@@ -290,7 +290,7 @@ def test_update_describing_is_taken_from_the_command_line(tmp_path, capsys, shor
     )
     out = json.loads(capsys.readouterr().out)
     assert code == (0 if out["converged"] else 1)
-    assert json.loads((session / "session.json").read_text())["settings"]["update"] == "describing"
+    assert json.loads((session / "session.json").read_text())["settings"]["update"] == "anderson"
     errors = [max(h["rms_error_pct"].values()) for h in out["history"]]
     assert len(errors) == 2 and errors[1] < errors[0]
 

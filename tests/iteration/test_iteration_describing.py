@@ -73,10 +73,12 @@ def test_one_describing_step_converges_where_the_classic_step_does_not():
     assert err(d2).max() < 0.1 * first.min()  # one step of the re-fitted model
 
 
-def test_the_iterator_takes_the_describing_update_and_resumes_identically():
+def test_the_iterator_takes_the_describing_step_first_and_resumes_identically():
+    # The anderson update's first step (no previous pair to mix with) is the
+    # describing step.
     frf = second_order_frf(FS)
     target = band_limited_target(FS)
-    s = IterationSettings(update="describing", band_hz=(0.3, 12.0))
+    s = IterationSettings(update="anderson", band_hz=(0.3, 12.0))
 
     def run():
         it = DriveIterator(frf, target, s, list(DRIVES))
@@ -88,6 +90,8 @@ def test_the_iterator_takes_the_describing_update_and_resumes_identically():
             )
             step = it.step(k, d, r)
             errs.append(step.worst_rms_error_pct)
+            if k == 1:
+                assert step.next_step == "describing"
             if step.next_drive is None:
                 break
             d = step.next_drive
@@ -96,7 +100,7 @@ def test_the_iterator_takes_the_describing_update_and_resumes_identically():
     errs, last = run()
     assert errs[1] < 0.2 * errs[0]
     errs2, last2 = run()
-    assert errs2 == errs and np.array_equal(last, last2)  # stateless, deterministic
+    assert errs2 == errs and np.array_equal(last, last2)  # deterministic
 
 
 def test_bad_inputs_are_refused():
@@ -106,19 +110,17 @@ def test_bad_inputs_are_refused():
         describing_factors(frf, d, d[:-1], FS, (0.5, 8.0))
     with pytest.raises(
         InputError,
-        match="update must be one of 'classic', 'adaptive', "
-        "'describing', 'anderson', 'newton', got 'secant'",
+        match="update must be one of 'classic', 'anderson', 'newton', got 'describing'",
     ):
-        IterationSettings(update="secant")
+        IterationSettings(update="describing")
 
 
-def test_the_rig_configuration_selects_the_describing_update():
+def test_the_rig_configuration_selects_the_update_and_refuses_a_dropped_one():
     from rigctl.config import load_rig_config
     from rigctl.errors import ConfigError
 
-    rig = load_rig_config(env={}, overrides={"iteration.update": "describing"})
-    assert IterationSettings.from_config(rig.iteration).update == "describing"
-    with pytest.raises(
-        ConfigError, match="'classic', 'adaptive', 'describing', 'anderson' or 'newton'"
-    ):
-        load_rig_config(env={}, overrides={"iteration.update": "secant"})
+    rig = load_rig_config(env={}, overrides={"iteration.update": "anderson"})
+    assert IterationSettings.from_config(rig.iteration).update == "anderson"
+    for dropped in ("adaptive", "describing"):
+        with pytest.raises(ConfigError, match="'classic', 'anderson' or 'newton'"):
+            load_rig_config(env={}, overrides={"iteration.update": dropped})

@@ -4,10 +4,9 @@ shipped example target: what it reaches, measured, not timed.
 The default update (``newton``) meets the issue's goal on the shipped target
 (tests/cli/test_iterate.py runs it through the command line); these tests
 pin the rest: the same road at half the amplitude converges within 5
-iterations; on the full target the adaptive and describing-function updates
-are well ahead of the classic one, the Anderson-mixed describing update
-ahead of both, and the Newton steps on the calibrated vehicle model ahead of
-all of them, also when the configured vehicle data are 15-20% off; with data
+iterations; on the full target the Anderson-mixed describing update is
+well ahead of the classic one, and the Newton steps on the calibrated
+vehicle model ahead of both, also when the configured vehicle data are 15-20% off; with data
 far off (stiffnesses x0.5, x1.8) the model steps are not played and no
 iteration is worse than the one before; LVDT offsets at ride height are
 zeroed away.
@@ -92,7 +91,7 @@ def test_half_amplitude_road_meets_3_percent_within_5_iterations(default_rig, fr
 def test_the_improved_updates_beat_the_classic_one_and_newton_beats_them_all(
     default_rig, frf_file, tmp_path
 ):
-    updates = ("classic", "adaptive", "describing", "anderson", "newton")
+    updates = ("classic", "anderson", "newton")
     runs = {
         u: _run(default_rig, EXAMPLE_TARGET, frf_file, tmp_path / u, update=u, initial_drive="frf")
         for u in updates
@@ -101,15 +100,9 @@ def test_the_improved_updates_beat_the_classic_one_and_newton_beats_them_all(
     firsts = [r.history[0]["rms_error_pct"] for r in runs.values()]
     assert all(f == firsts[0] for f in firsts)
     worst = {u: max(r.rms_error_pct.values()) for u, r in runs.items()}
-    for u in ("adaptive", "describing"):
-        assert worst[u] < 0.75 * worst["classic"] and worst[u] < 6.0, worst
-    # The describing re-fit acts from iteration 1's pair on (the secant needs two).
-    second = {
-        u: max(runs[u].history[1]["rms_error_pct"].values()) for u in ("adaptive", "describing")
-    }
-    assert second["describing"] < 0.85 * second["adaptive"], second
-    # Mixing the last two iterations is ahead of both after five.
-    assert worst["anderson"] < min(worst["adaptive"], worst["describing"]), worst
+    # Re-fitting the model at the test level and mixing the last two
+    # iterations is well ahead of the fixed FRF after five.
+    assert worst["anderson"] < 0.75 * worst["classic"], worst
     assert worst["anderson"] < 4.0, worst
     # The model steps: the goal (3% on both LVDTs within 5 iterations).
     assert worst["newton"] < worst["anderson"], worst

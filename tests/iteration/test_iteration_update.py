@@ -8,7 +8,6 @@ import pytest
 
 from rigctl.errors import InputError
 from rigctl.iteration.update import DriveIterator, IterationSettings
-from rigctl.signals import TimeHistory
 from tests.iteration_support import DRIVES, band_limited_target, plant, second_order_frf
 
 
@@ -28,7 +27,7 @@ def _run(settings: IterationSettings, plant_gain: float, n: int):
     return it, steps
 
 
-@pytest.mark.parametrize("update", ["classic", "adaptive"])
+@pytest.mark.parametrize("update", ["classic"])
 def test_an_exact_model_converges_at_once_and_a_wrong_gain_geometrically(update):
     # Exact model: the first drive H^-1 target reproduces the target up to the
     # band edges and the regularisation.
@@ -78,7 +77,7 @@ def test_guard_stops_below_the_minimum_gain_with_the_best_drive():
 
 
 def test_the_procedure_is_deterministic():
-    s = IterationSettings(tolerance_pct=0.1, max_iterations=3, update="adaptive")
+    s = IterationSettings(tolerance_pct=0.1, max_iterations=3, update="anderson")
     _, a = _run(s, 0.8, 3)
     _, b = _run(s, 0.8, 3)
     for x, y in zip(a, b, strict=True):
@@ -99,48 +98,17 @@ def test_a_mean_offset_is_reported_apart_from_the_rms_error():
         assert m[ch]["mean_error"] == pytest.approx(0.002)
 
 
-def test_secant_update_learns_a_gain_error_along_the_step_only():
-    from rigctl.iteration.updates.adaptive import secant_model_update
-
-    frf = second_order_frf()
-    rng = np.random.default_rng(3)
-    n = frf.settings["segment_length"] * 4
-    # A road-like step: the rear drive is the middle one delayed (rank one).
-    u = np.convolve(rng.standard_normal(n + 50), np.ones(20) / 20, mode="same")[: n + 50]
-    dd = np.stack([u[50:], u[:-50]], axis=1)
-    true = frf.H * 1.3  # the plant is 30% stiffer than the model
-    dr = plant(frf, 1.3)(TimeHistory(200.0, list(DRIVES), dd)).samples
-    upd = secant_model_update(frf, dd, dr, 200.0, (0.3, 40.0))
-    f = frf.freq_hz
-    i = int(np.argmin(abs(f - 3.0)))
-    # Along the step's direction the updated model predicts the response change.
-    v = np.array([1.0, np.exp(-2j * np.pi * f[i] * 50 / 200.0)]) / np.sqrt(2)
-    # (eps = 0.1 keeps 1/1.1 of the secant correction: 91% of the 30%.)
-    before = np.linalg.norm(frf.H[:, :, i] @ v - true[:, :, i] @ v)
-    after = np.linalg.norm(upd.H[:, :, i] @ v - true[:, :, i] @ v)
-    assert after < 0.15 * before
-    # Orthogonal to it the model keeps (nearly all of) its error: nothing was
-    # learnt there, where a plain MIMO estimate would divide noise by ~0.
-    w = np.array([-v[1].conj(), v[0].conj()])
-    learnt = np.linalg.norm(upd.H[:, :, i] @ w - frf.H[:, :, i] @ w)
-    assert learnt < 0.2 * np.linalg.norm(true[:, :, i] @ w - frf.H[:, :, i] @ w)
-
-
 @pytest.mark.parametrize(
     ("field", "value", "match"),
     [
         ("tolerance_pct", 0.0, "tolerance must be > 0"),
         ("gain", 3.0, r"gain must be in \(0, 2\]"),
-        (
-            "update",
-            "secant",
-            "update must be one of 'classic', 'adaptive', 'describing', 'anderson', 'newton', "
-            "got 'secant'",
-        ),
+        ("update", "adaptive", "update must be one of 'classic', 'anderson', 'newton', "
+         "got 'adaptive'"),
         ("initial_drive", "zero", "initial drive must be"),
         ("drive_limit_action", "ignore", "drive_limit_action must be 'clip' or 'stop'"),
     ],
-)
+)  # fmt: skip
 def test_bad_settings_are_refused(field, value, match):
     with pytest.raises(InputError, match=match):
         IterationSettings(**{field: value})

@@ -52,9 +52,10 @@ from scipy.fft import next_fast_len
 from rigctl.dsp.filtering import apply_frequency_response
 from rigctl.dsp.frf import FrequencyResponse
 from rigctl.errors import SignalError
+from rigctl.iteration.updates.base import Candidate, PairHistory, frf_candidate
 from rigctl.iteration.updates.describing import SMOOTH_HZ, _smooth, describing_update
 
-__all__ = ["MAX_THETA", "SHRINK", "anderson_update", "mixing_weights"]
+__all__ = ["MAX_THETA", "SHRINK", "AndersonStep", "anderson_update", "mixing_weights"]
 
 #: Shrinkage of the weight toward 0 (the plain step), relative to the band
 #: median of the smoothed error-change power.
@@ -190,3 +191,39 @@ def anderson_update(
         base=(d_mix, r_mix),
         error_weight=error_weight,
     )
+
+
+class AndersonStep:
+    """:func:`anderson_update` from the current and the previous pair, judged
+    by the FRF; not taken without a previous pair or after a divergence
+    (the mix would pair a drive with the worse one).
+
+    Parameters
+    ----------
+    frf : FrequencyResponse
+        The identified ``H0``, outputs in the target's order.
+    inverse_options : dict
+        For :func:`rigctl.dsp.inverse.invert_frf` (``band_hz`` required).
+    """
+
+    name = "anderson"
+
+    def __init__(self, frf: FrequencyResponse, inverse_options: dict) -> None:
+        self.frf, self.inverse_options = frf, inverse_options
+
+    def propose(self, history: PairHistory, gain: float) -> Candidate | None:
+        h = history
+        if h.previous is None or h.diverged:
+            return None
+        raw = anderson_update(
+            self.frf,
+            h.drive,
+            h.target,
+            h.response,
+            h.fs_hz,
+            previous=h.previous,
+            gain=gain,
+            inverse_options=self.inverse_options,
+            error_weight=h.weight,
+        )
+        return frf_candidate(self.frf, h, raw)

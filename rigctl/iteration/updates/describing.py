@@ -57,12 +57,14 @@ from rigctl.dsp.filtering import apply_frequency_response
 from rigctl.dsp.frf import FrequencyResponse, apply_lines
 from rigctl.dsp.inverse import invert_frf
 from rigctl.errors import SignalError
+from rigctl.iteration.updates.base import Candidate, PairHistory, frf_candidate
 
 __all__ = [
     "INVERSE_BLOCK",
     "MAX_FACTOR",
     "SHRINK",
     "SMOOTH_HZ",
+    "DescribingStep",
     "describing_factors",
     "describing_update",
 ]
@@ -239,3 +241,35 @@ def describing_update(
     if error_weight is not None:
         e = e * error_weight[:, None]
     return d0 + apply_frequency_response(e, fs_hz, H_inv, freq_hz=f)
+
+
+class DescribingStep:
+    """:func:`describing_update` from the base pair alone (stateless), judged
+    by the FRF (:func:`rigctl.iteration.updates.base.frf_candidate`).
+
+    Parameters
+    ----------
+    frf : FrequencyResponse
+        The identified ``H0``, outputs in the target's order.
+    inverse_options : dict
+        For :func:`rigctl.dsp.inverse.invert_frf` (``band_hz`` required).
+    """
+
+    name = "describing"
+
+    def __init__(self, frf: FrequencyResponse, inverse_options: dict) -> None:
+        self.frf, self.inverse_options = frf, inverse_options
+
+    def propose(self, history: PairHistory, gain: float) -> Candidate:
+        h = history
+        raw = describing_update(
+            self.frf,
+            h.base_drive,
+            h.target,
+            h.base_response,
+            h.fs_hz,
+            gain=gain,
+            inverse_options=self.inverse_options,
+            error_weight=h.weight,
+        )
+        return frf_candidate(self.frf, h, raw)
