@@ -5,10 +5,9 @@ the shipped target ``config/examples/iso8608-c-85kmh.mcap``, in one run:
 
 1. one identification (the rig's defaults), shared by every session below;
 2. the classic constant-gain update against the improved ones, side by side
-   (``adaptive``: Broyden secant model update; ``describing``:
-   the model re-fitted at the test level from each iteration's own pair,
-   :mod:`rigctl.iteration.updates.describing`; ``anderson``: the describing step
-   from the Anderson-mixed pair of the last two iterations,
+   (``anderson``: the describing step, the model re-fitted at the test
+   level, :mod:`rigctl.iteration.updates.describing`, from the
+   Anderson-mixed pair of the last two iterations,
    :mod:`rigctl.iteration.updates.anderson`, at the config gain (1.0) and at 0.8, and
    without the end fades and the tyre lift-off weight,
    :mod:`rigctl.iteration.liftoff`; ``newton``, the default: Newton steps on
@@ -269,23 +268,6 @@ def _timed(step, hours: float, repeat: int) -> dict:
     return {"median_s": float(np.median(walls)), "peak_alloc_mb": peak, "hours": hours}
 
 
-def _secant_timing(hours: float = 1.0, fs: float = 1000.0) -> dict:
-    """Time the adaptive step of :class:`rigctl.iteration.update.DriveIterator`
-    (secant model update, inverse, drive update) on H's synthetic 1 h 2x2 record."""
-    from rigctl.dsp.inverse import invert_frf
-    from rigctl.dsp.update import update_drive
-    from rigctl.iteration.updates.adaptive import secant_model_update
-
-    x, y, frf = _h_record(hours, fs)
-
-    def step():
-        model = secant_model_update(frf, 0.1 * x, 0.1 * y, fs, (0.3, 40.0))
-        inv = invert_frf(model, band_hz=(0.3, 40.0))
-        return update_drive(x, 1.1 * y, y, inv, fs_hz=fs)
-
-    return _timed(step, hours, repeat=2)
-
-
 def _step_timing(kind: str, hours: float = 1.0, fs: float = 1000.0, repeat: int = 3) -> dict:
     """Time one ``describing`` or ``anderson`` step (re-fit on the fine grid,
     mixing, inverse, filtering) on H's synthetic 1 h 2x2 record."""
@@ -404,12 +386,6 @@ def main(argv=None) -> int:
         n = args.iterations
         res_c, w = _session(rig, TARGET, frf, tmp, "classic", update="classic", max_iterations=n)
         rows.append(_row("shipped target, classic", res_c, tol, w))
-        res_a, w = _session(rig, TARGET, frf, tmp, "adaptive", update="adaptive", max_iterations=n)
-        rows.append(_row("shipped target, adaptive", res_a, tol, w))
-        res_d, w = _session(
-            rig, TARGET, frf, tmp, "describing", update="describing", max_iterations=n
-        )
-        rows.append(_row("shipped target, describing", res_d, tol, w))
         res_n, w = _session(rig, TARGET, frf, tmp, "anderson", update="anderson", max_iterations=n)
         rows.append(_row("shipped target, anderson", res_n, tol, w))
         res_m, w = _session(rig, TARGET, frf, tmp, "newton", update="newton", max_iterations=n)
@@ -498,10 +474,8 @@ def main(argv=None) -> int:
                 )
                 rows.append(_row(f"sim {label}, {upd}", res, tol, time.perf_counter() - t0))
         out["updates"] = rows
-        out["initial_drive"] = res_a.initial_drive
-        best = min(
-            (res_c, res_a, res_d, res_n, res_n1, res_m), key=lambda r: max(r.rms_error_pct.values())
-        )
+        out["initial_drive"] = res_n.initial_drive
+        best = min((res_c, res_n, res_n1, res_m), key=lambda r: max(r.rms_error_pct.values()))
         out["noise_floor"] = _noise_floor(rig, best)
         if args.accel_rsp is not None:
             acc = _accel_target(rig, tmp, args.accel_rsp)
@@ -515,7 +489,6 @@ def main(argv=None) -> int:
                 "clip_notices": [x for x in res.notices if "clipped" in x],
             }
     if not args.skip_dsp:
-        out["secant_update_1h"] = _secant_timing()
         out["describing_update_1h"] = _step_timing("describing")
         out["anderson_update_1h"] = _step_timing("anderson")
         out["newton_update_1h"] = _newton_timing()
@@ -577,15 +550,10 @@ def main(argv=None) -> int:
                 + "  ".join(
                     f"{k} {v['median_s']:.2f} s/{v['peak_alloc_mb']:.0f} MB" for k, v in st.items()
                 )
-                + f"  | identify+invert+adaptive {r['total_s']:.2f} s"
+                + f"  | identify+invert+update {r['total_s']:.2f} s"
             )
         if "process_max_rss_mb" in out["dsp_1h"]:
             print(f"  process max RSS {out['dsp_1h']['process_max_rss_mb']:.0f} MB")
-        sec = out["secant_update_1h"]
-        print(
-            f"  2x2 rigctl iterate adaptive step (secant model update + inverse + update): "
-            f"{sec['median_s']:.2f} s, peak {sec['peak_alloc_mb']:.0f} MB"
-        )
         for kind, what in (
             ("describing", "re-fit + inverse + update"),
             ("anderson", "mixing + re-fit + inverse + update"),

@@ -119,6 +119,9 @@ def _summary(res: Any, tol: float, wall_s: float) -> dict[str, Any]:
         "tripped": bool(res.tripped), "stopped": res.stopped,
         "clipped": sum("clip" in n for n in res.notices),
         "diverged": sum("grew" in n for n in res.notices),
+        # Which step made each next drive, and the model steps not played.
+        "steps": [h.get("next_step") for h in res.history],
+        "model_refused": [n for n in res.notices if "the model step (" in n],
         "budget": budget, "wall_s": wall_s,
     }  # fmt: skip
 
