@@ -323,15 +323,16 @@ def _first_step(configured, frf, truth, *, target_scale, rig_hardening, model_ha
         actuator_channels=POSTS,
     )
     if model_hardening is not None:
-        assert it.newton is not None
-        calibrate = it.newton.calibrate
+        assert it.model_step is not None
+        model = it.model_step.model
+        calibrate = model.calibrate
 
         def wrong_springs():  # the calibration, then a spring law the rig has not
             cal = calibrate()
-            it.newton.hardening = np.asarray(model_hardening, dtype=float)
+            model.hardening = np.asarray(model_hardening, dtype=float)
             return cal
 
-        it.newton.calibrate = wrong_springs
+        model.calibrate = wrong_springs
     d1 = it.frf_initial_drive()
     r1 = _play(truth, d1.samples, rig_hardening)
     step = it.step(1, d1, _lvdt_history(r1))
