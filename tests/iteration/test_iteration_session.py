@@ -167,8 +167,8 @@ def test_resume_after_sigkill_gives_the_same_drives_and_errors(tmp_path, short_t
         assert np.array_equal(x, y)
 
 
-@pytest.mark.parametrize("update", ["describing", "anderson", "newton"])
-def test_a_describing_session_extended_by_resume_equals_an_uninterrupted_one(
+@pytest.mark.parametrize("update", ["classic", "anderson", "newton"])
+def test_a_session_extended_by_resume_equals_an_uninterrupted_one(
     tmp_path, short_target, update
 ):
     # anderson: the mixing needs the previous pair, rebuilt by the replay;
