@@ -168,9 +168,7 @@ def test_resume_after_sigkill_gives_the_same_drives_and_errors(tmp_path, short_t
 
 
 @pytest.mark.parametrize("update", ["classic", "anderson", "newton"])
-def test_a_session_extended_by_resume_equals_an_uninterrupted_one(
-    tmp_path, short_target, update
-):
+def test_a_session_extended_by_resume_equals_an_uninterrupted_one(tmp_path, short_target, update):
     # anderson: the mixing needs the previous pair, rebuilt by the replay;
     # newton: the calibrations too (a model step from iteration 2's pair).
     from rigctl.iteration import IterationSettings

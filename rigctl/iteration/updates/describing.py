@@ -36,7 +36,8 @@ Measured on the default sim and the shipped target (``tools/bench/iterate.py``)
     worst RMS error per iteration 36.7, 18.0, 10.1, 6.1, 4.5% at gain 1.0
     (with the end fades and the lift-off weight of
     :mod:`rigctl.iteration.update`), against 36.7, 25.5, 13.1, 6.9, 4.3%
-    for the Broyden secant (``adaptive``) and 13.3% at iteration 5 for the
+    for the Broyden secant (the ``adaptive`` update, since removed) and
+    13.3% at iteration 5 for the
     classic update: ahead of the secant until iteration 4, level with it at
     5, and not the 3% goal. What is left is mostly around 1.5-1.65 Hz, where the response
     change of a step is ~1.5 times this model's prediction with a 30-40
