@@ -36,7 +36,8 @@ Measured on the default sim and the shipped target (``tools/bench/iterate.py``)
     worst RMS error per iteration 36.7, 18.0, 10.1, 6.1, 4.5% at gain 1.0
     (with the end fades and the lift-off weight of
     :mod:`rigctl.iteration.update`), against 36.7, 25.5, 13.1, 6.9, 4.3%
-    for the Broyden secant (``adaptive``) and 13.3% at iteration 5 for the
+    for the Broyden secant (the ``adaptive`` update, since removed) and
+    13.3% at iteration 5 for the
     classic update: ahead of the secant until iteration 4, level with it at
     5, and not the 3% goal. What is left is mostly around 1.5-1.65 Hz, where the response
     change of a step is ~1.5 times this model's prediction with a 30-40
@@ -57,12 +58,14 @@ from rigctl.dsp.filtering import apply_frequency_response
 from rigctl.dsp.frf import FrequencyResponse, apply_lines
 from rigctl.dsp.inverse import invert_frf
 from rigctl.errors import SignalError
+from rigctl.iteration.updates.base import Candidate, PairHistory, frf_candidate
 
 __all__ = [
     "INVERSE_BLOCK",
     "MAX_FACTOR",
     "SHRINK",
     "SMOOTH_HZ",
+    "DescribingStep",
     "describing_factors",
     "describing_update",
 ]
@@ -239,3 +242,35 @@ def describing_update(
     if error_weight is not None:
         e = e * error_weight[:, None]
     return d0 + apply_frequency_response(e, fs_hz, H_inv, freq_hz=f)
+
+
+class DescribingStep:
+    """:func:`describing_update` from the base pair alone (stateless), judged
+    by the FRF (:func:`rigctl.iteration.updates.base.frf_candidate`).
+
+    Parameters
+    ----------
+    frf : FrequencyResponse
+        The identified ``H0``, outputs in the target's order.
+    inverse_options : dict
+        For :func:`rigctl.dsp.inverse.invert_frf` (``band_hz`` required).
+    """
+
+    name = "describing"
+
+    def __init__(self, frf: FrequencyResponse, inverse_options: dict) -> None:
+        self.frf, self.inverse_options = frf, inverse_options
+
+    def propose(self, history: PairHistory, gain: float) -> Candidate:
+        h = history
+        raw = describing_update(
+            self.frf,
+            h.base_drive,
+            h.target,
+            h.base_response,
+            h.fs_hz,
+            gain=gain,
+            inverse_options=self.inverse_options,
+            error_weight=h.weight,
+        )
+        return frf_candidate(self.frf, h, raw)
