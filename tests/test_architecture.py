@@ -146,13 +146,6 @@ def test_the_rule_check_sees_a_forbidden_import(tmp_path):
 #: Most lines a module under rigctl/ or drivers/ may have: a module that grows
 #: past it holds more than one responsibility (split it along a real seam).
 MAX_MODULE_LINES = 500
-#: Modules being split elsewhere; each entry must still be too long (the last
-#: test says when one can go), and the list ends empty.
-OVER_LONG_FOR_NOW = {
-    "rigctl/iteration/run.py",
-    "rigctl/iteration/update.py",
-    "rigctl/iteration/updates/newton.py",
-}
 
 
 def _line_counts(root: Path = ROOT) -> dict[str, int]:
@@ -164,7 +157,7 @@ def _line_counts(root: Path = ROOT) -> dict[str, int]:
 
 
 def _too_long(counts: dict[str, int]) -> dict[str, int]:
-    return {p: n for p, n in counts.items() if n > MAX_MODULE_LINES and p not in OVER_LONG_FOR_NOW}
+    return {p: n for p, n in counts.items() if n > MAX_MODULE_LINES}
 
 
 def test_no_module_is_longer_than_the_limit():
@@ -174,21 +167,12 @@ def test_no_module_is_longer_than_the_limit():
     )
 
 
-def test_the_allow_list_names_only_modules_that_are_still_too_long():
-    # an entry whose module was split (or removed) must leave the list
-    counts = _line_counts()
-    stale = sorted(p for p in OVER_LONG_FOR_NOW if counts.get(p, 0) <= MAX_MODULE_LINES)
-    assert not stale, f"no longer over {MAX_MODULE_LINES} lines, remove from the list: {stale}"
-
-
 def test_the_line_limit_sees_a_long_module(tmp_path):
-    # the check itself: a 501-line module is reported, a 500-line one and an
-    # allow-listed one are not
+    # the check itself: a 501-line module is reported, a 500-line one is not
     (tmp_path / "drivers").mkdir()
-    (tmp_path / "rigctl" / "iteration").mkdir(parents=True)
+    (tmp_path / "rigctl").mkdir()
     (tmp_path / "drivers" / "big.py").write_text("x = 1\n" * (MAX_MODULE_LINES + 1))
     (tmp_path / "drivers" / "full.py").write_text("x = 1\n" * MAX_MODULE_LINES)
-    (tmp_path / "rigctl" / "iteration" / "run.py").write_text("x = 1\n" * 900)
     counts = _line_counts(tmp_path)
     assert counts["drivers/big.py"] == MAX_MODULE_LINES + 1
     assert _too_long(counts) == {"drivers/big.py": MAX_MODULE_LINES + 1}
