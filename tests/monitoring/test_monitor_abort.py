@@ -7,9 +7,7 @@ from __future__ import annotations
 import json
 import logging
 import random
-import shutil
 import socket
-import subprocess
 import time
 
 import numpy as np
@@ -31,6 +29,7 @@ from rigctl.runtime.loop import BlockConsumer
 from rigctl.runtime.play import play_drive
 from rigctl.runtime.safety import Supervisor
 from rigctl.signals import Channel, TimeHistory
+from tests.tls_support import make_certs
 
 pytestmark = pytest.mark.timeout(120)
 FS = 1000.0
@@ -301,55 +300,10 @@ def test_an_abort_is_requested_before_the_payload_is_read(monitor, sender, monke
 # ------------------------------------------------------------------------ identity
 
 
-def _openssl(*args: str, cwd) -> None:
-    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, timeout=30)
-
-
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory):
     """A lab CA; the rig's certificate for 127.0.0.1; client certificates of bob and carol."""
-    if shutil.which("openssl") is None:
-        pytest.skip("openssl is not installed")
-    d = tmp_path_factory.mktemp("tls")
-    ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")
-    (d / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1\n")
-    _openssl(
-        "req",
-        "-x509",
-        *ec,
-        "-keyout",
-        "ca.key",
-        "-out",
-        "ca.pem",
-        "-days",
-        "2",
-        "-subj",
-        "/CN=rigctl test ca",
-        cwd=d,
-    )
-    for who, cn in (("rig", "127.0.0.1"), ("bob", "bob"), ("carol", "carol")):
-        _openssl(
-            "req", *ec, "-keyout", f"{who}.key", "-out", f"{who}.csr", "-subj", f"/CN={cn}", cwd=d
-        )
-        _openssl(
-            "x509",
-            "-req",
-            "-in",
-            f"{who}.csr",
-            "-CA",
-            "ca.pem",
-            "-CAkey",
-            "ca.key",
-            "-CAcreateserial",
-            "-out",
-            f"{who}.pem",
-            "-days",
-            "2",
-            "-extfile",
-            "ext.cnf",
-            cwd=d,
-        )
-    return d
+    return make_certs(tmp_path_factory.mktemp("tls"), ("bob", "carol"))
 
 
 def _tls_rig(certs, *, mtls: bool) -> RigConfig:
