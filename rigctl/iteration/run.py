@@ -15,6 +15,15 @@ drive is played once more (``repeat_best``) and the remaining error is
 split into its parts (:mod:`rigctl.iteration.budget`, ``budget.json``).
 This module sets a session up (new or resumed); the loop that plays and
 records is :class:`rigctl.iteration.runner.SessionRunner`.
+
+A session can also run with the rig held in a real-time process of its
+own (``play_options["runner"]``, a started
+:class:`~rigctl.runtime.rtprocess.RealtimeRunner`, as a service keeps one):
+no driver object is made or given here, every play goes to that process,
+the zeroing reads the process's supervised hold through a
+:class:`~rigctl.runtime.zeroing.RestSource`, and no driver state snapshots
+are taken (the session says so; a resume continues from the stored
+drives). Its clock is the process's.
 """
 
 from __future__ import annotations
@@ -37,7 +46,7 @@ from rigctl.iteration.runner import Event, SessionRunner, read_th, sha256
 from rigctl.iteration.target import check_target_length, load_target
 from rigctl.iteration.update import DriveIterator, IterationSettings
 from rigctl.runtime.runlog import run_log
-from rigctl.runtime.zeroing import RestReading
+from rigctl.runtime.zeroing import RestReading, RestSource
 from rigctl.signals import TimeHistory
 
 if TYPE_CHECKING:
@@ -69,7 +78,7 @@ def _session_record(
 
 
 def _prepare_frf(
-    runner: SessionRunner, driver: RigDriver, ident: IdentifySettings, frf_path: Path | None
+    runner: SessionRunner, driver: RigDriver | None, ident: IdentifySettings, frf_path: Path | None
 ):
     """The FRF: copied from ``frf_path`` or identified now; saved in the session."""
     dest = runner.path / ses.FRF_FILE
@@ -85,7 +94,8 @@ def _prepare_frf(
     for n in result.notices:
         runner.emit("notice", message=n)
     save_identification(dest, result)
-    ses.write_state(runner.path / "rig-state-0.pkl", ses.snapshot_driver_state(driver))
+    if driver is not None:
+        ses.write_state(runner.path / "rig-state-0.pkl", ses.snapshot_driver_state(driver))
     return result.frf
 
 
@@ -121,10 +131,13 @@ def _iterator(
     )
 
 
-def _zero(runner: SessionRunner, driver: RigDriver, completed: list[int]) -> RestReading | None:
+def _zero(
+    runner: SessionRunner, driver: RigDriver | None, completed: list[int], rest: RestSource | None
+) -> RestReading | None:
     """The session's zeroing: the stored one, or (a new session) one made now,
-    before anything moves, and stored in ``session.json``."""
-    from rigctl.runtime.zeroing import read_at_rest
+    before anything moves, and stored in ``session.json``: read by ``driver``
+    held here, or without one from ``rest`` (a rig held elsewhere)."""
+    from rigctl.runtime.zeroing import read_at_rest, read_rest_rows
 
     rec = ses.read_json(runner.path / ses.SESSION_FILE)
     if rec.get("zero") is not None:
@@ -132,13 +145,21 @@ def _zero(runner: SessionRunner, driver: RigDriver, completed: list[int]) -> Res
     s = runner.settings
     if completed or s.zero_s <= 0:
         return None  # a session made without zeroing stays so on resume
-    zero = read_at_rest(
-        runner.rig,
-        driver,
-        duration_s=s.zero_s,
-        drift_limit=s.zero_drift_limit,
-        clock=runner.play_options.get("clock"),
-    )
+    if driver is not None:
+        zero = read_at_rest(
+            runner.rig,
+            driver,
+            duration_s=s.zero_s,
+            drift_limit=s.zero_drift_limit,
+            clock=runner.play_options.get("clock"),
+        )
+    elif rest is not None:
+        zero = read_rest_rows(runner.rig, rest, duration_s=s.zero_s, drift_limit=s.zero_drift_limit)
+    else:
+        raise InputError(
+            "the session zeroes the rig at rest (zero_s > 0) but has neither a driver "
+            "nor a source of readings at rest (rest=) for a rig held in another process"
+        )
     ses.write_json_atomic(runner.path / ses.SESSION_FILE, {**rec, "zero": zero.to_dict()})
     runner.emit("zero", reading=zero.to_dict(), message=zero.message())
     return zero
@@ -155,6 +176,7 @@ def run_session(
     driver: RigDriver | None = None,
     on_event: Event | None = None,
     play_options: dict[str, Any] | None = None,
+    rest: RestSource | None = None,
 ) -> SessionResult:
     """Start a new session in ``session_dir`` and run it to the end.
 
@@ -172,21 +194,29 @@ def run_session(
     frf_path : path-like, optional
         An FRF file from ``rigctl identify``; otherwise the rig is identified first.
     driver : RigDriver, optional
-        A driver to use (configured if needed, not closed); default one made here.
+        A driver to use (configured if needed, not closed); default one made
+        here, or none with ``play_options["runner"]``.
     on_event : callable, optional
         ``on_event(kind, data)`` for progress: ``"zero"`` (data ``reading``,
         ``message``), ``"identify"``, ``"play"``, ``"iteration"`` (data
         ``record``), ``"notice"`` (data ``message``).
     play_options : dict, optional
         More keyword arguments for :func:`rigctl.runtime.play.play_drive` (``progress``,
-        ``consumers``, ``handle_signals``, ``clock``).
+        ``consumers``, ``handle_signals``, ``clock``, ``supervisor``). With
+        ``runner`` (a started :class:`~rigctl.runtime.rtprocess.RealtimeRunner`)
+        the rig is the one held in its real-time process (see the module notes):
+        no ``driver`` then, and no ``clock`` (the process has its own).
+    rest : RestSource, optional
+        The readings at rest of the runner's rig, for the zeroing (needed with
+        ``runner`` unless ``settings.zero_s`` is 0).
 
     Raises
     ------
     CapabilityError
         The driver cannot run on the requested clock (nothing moved).
     InputError
-        A bad target (unknown channel, wrong rate, NaN, too short), a bad FRF
+        ``driver`` or ``clock`` with ``runner``, or ``runner`` with zeroing
+        but no ``rest``; a bad target (unknown channel, wrong rate, NaN, too short), a bad FRF
         file, a session directory already in use; a
         :class:`~rigctl.runtime.zeroing.ZeroingError` when a channel reads NaN or
         drifts while the rig is held at rest (nothing has moved).
@@ -203,6 +233,7 @@ def run_session(
     else:
         check_target_length(target.target, segment_s=ident.segment_s, source=str(target_path))
     options = dict(play_options or {})
+    _check_remote(driver, options, rest, settings)
     with _session_driver(rig, driver, options) as drv:
         path.mkdir(parents=True, exist_ok=True)
         with run_log(path / ses.LOG_FILE):
@@ -230,7 +261,7 @@ def run_session(
             runner = SessionRunner(
                 rig, path, target, settings=settings, on_event=on_event, play_options=options
             )
-            return _drive(runner, drv, ident, frf_file, completed=[])
+            return _drive(runner, drv, ident, frf_file, completed=[], rest=rest)
 
 
 def _log_start(
@@ -263,18 +294,49 @@ def _log_start(
     )
 
 
+def _check_remote(
+    driver: RigDriver | None,
+    options: dict[str, Any],
+    rest: RestSource | None,
+    settings: IterationSettings,
+    *,
+    new: bool = True,
+) -> None:
+    """Refuse, before anything is written, a session with the rig in a
+    real-time process (``options["runner"]``) that is also given a driver or
+    a clock, or (``new``) that must zero with no readings at rest."""
+    if options.get("runner") is None:
+        return
+    if driver is not None:
+        raise InputError(
+            "play_options runner= holds the rig in its real-time process: pass no driver"
+        )
+    if options.get("clock") is not None:
+        raise InputError("play_options runner= runs on its real-time process's clock: no clock")
+    if new and rest is None and settings.zero_s > 0:
+        raise InputError(
+            "a session with the rig in a real-time process zeroes it from readings of the "
+            "process's hold at rest: pass rest= (or set the zeroing time to 0)"
+        )
+
+
 @contextlib.contextmanager
 def _session_driver(
     rig: RigConfig, driver: RigDriver | None, play_options: dict[str, Any]
-) -> Iterator[RigDriver]:
+) -> Iterator[RigDriver | None]:
     """The session's driver, made here (and closed after) unless given, with
     one clock for the whole session chosen into ``play_options["clock"]``:
     a driver that cannot run on the clock asked for is refused before
-    anything is written, configured or moved."""
+    anything is written, configured or moved. None with
+    ``play_options["runner"]``: the rig is in the runner's process, and the
+    runner's owner holds its lock."""
     from drivers.base import create_driver
     from rigctl.runtime.loop import clock_for
     from rigctl.runtime.riglock import RigLock
 
+    if play_options.get("runner") is not None:
+        yield None
+        return
     own = driver is None
     # A driver made here holds the rig lock for the session (never two processes).
     lock = RigLock(rig, "rigctl iterate").acquire() if own else None
@@ -293,17 +355,28 @@ def _session_driver(
 
 def _drive(
     runner: SessionRunner,
-    drv: RigDriver,
+    drv: RigDriver | None,
     ident: IdentifySettings,
     frf_path: Path | None,
+    *,
     completed: list[int],
+    rest: RestSource | None = None,
 ) -> SessionResult:
     from drivers.base import State
 
-    runner.clock = runner.play_options["clock"].kind
-    if drv.state is State.UNCONFIGURED:
-        drv.configure()
-    runner.zero = _zero(runner, drv, completed)
+    rt = runner.play_options.get("runner")
+    if drv is None:
+        runner.clock = str(rt.child_info.get("clock")) if rt is not None else None
+        runner.emit(
+            "notice",
+            message="the rig runs in a real-time process of its own: no rig state "
+            "snapshots are taken (a resume continues from the stored drives)",
+        )
+    else:
+        runner.clock = runner.play_options["clock"].kind
+        if drv.state is State.UNCONFIGURED:
+            drv.configure()
+    runner.zero = _zero(runner, drv, completed, rest)
     if completed:
         blob = ses.read_state(ses.iteration_dir(runner.path, completed[-1]) / ses.STATE_FILE)
     elif (runner.path / ses.FRF_FILE).exists():
@@ -311,7 +384,7 @@ def _drive(
     else:
         blob = None
     frf = _prepare_frf(runner, drv, ident, frf_path)
-    if blob is not None and not ses.restore_driver_state(drv, blob):
+    if blob is not None and drv is not None and not ses.restore_driver_state(drv, blob):
         runner.emit(
             "notice",
             message=f"driver {drv.driver_name!r} cannot restore the "
@@ -346,6 +419,7 @@ def resume_session(
     on_event: Event | None = None,
     play_options: dict[str, Any] | None = None,
     max_iterations: int | None = None,
+    rest: RestSource | None = None,
 ) -> SessionResult:
     """Continue a session from its last completed iteration.
 
@@ -354,7 +428,9 @@ def resume_session(
     run gives. ``max_iterations`` may extend a finished session. The rig's
     state saved after the last play is restored when the driver declares
     ``state_snapshot``; otherwise the session continues from the stored
-    drives (with a notice).
+    drives (with a notice). ``driver``, ``play_options`` and ``rest`` as
+    :func:`run_session` takes them (a stored zeroing is reused, so ``rest``
+    is only read when the session has none and nothing has been played).
 
     Raises
     ------
@@ -388,6 +464,7 @@ def resume_session(
         )
     target = load_target(path / ses.TARGET_FILE, rig)
     options = dict(play_options or {})
+    _check_remote(driver, options, rest, settings, new=False)
     with _session_driver(rig, driver, options) as drv, run_log(path / ses.LOG_FILE):
         frf_src = rec.get("frf_source")
         _log_start(
@@ -408,4 +485,5 @@ def resume_session(
             ident,
             None if frf_src is None else Path(frf_src),
             completed=ses.completed_iterations(path),
+            rest=rest,
         )

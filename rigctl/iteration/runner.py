@@ -117,7 +117,7 @@ class SessionRunner:
             )
         self.on_event(kind, data)
 
-    def play(self, driver: RigDriver, drive: TimeHistory, label: str):
+    def play(self, driver: RigDriver | None, drive: TimeHistory, label: str):
         from rigctl.runtime.play import play_drive
 
         self.emit("play", label=label, duration_s=drive.duration)
@@ -173,7 +173,7 @@ class SessionRunner:
         return res
 
     def iterate(
-        self, driver: RigDriver, it: DriveIterator, k0: int, drive: TimeHistory | None
+        self, driver: RigDriver | None, it: DriveIterator, k0: int, drive: TimeHistory | None
     ) -> SessionResult:
         """Iterations ``k0``.. from ``drive`` (None at k0 = 1: the initial drive)."""
         s = self.settings
@@ -224,7 +224,8 @@ class SessionRunner:
                 self.emit("notice", message=n)
             rec = _step_record(step, extra)
             ses.write_json_atomic(part / ses.METRICS_FILE, rec)
-            ses.write_state(part / ses.STATE_FILE, ses.snapshot_driver_state(driver))
+            if driver is not None:  # a rig in a real-time process: no snapshot
+                ses.write_state(part / ses.STATE_FILE, ses.snapshot_driver_state(driver))
             ses.commit_iteration(self.path, k)
             self.history.append(rec)
             self.emit("iteration", record=rec)
@@ -238,7 +239,11 @@ class SessionRunner:
         return self.finish(driver, it, "max_iterations")
 
     def finish(
-        self, driver: RigDriver, it: DriveIterator, stopped: str | None, tripped: bool = False
+        self,
+        driver: RigDriver | None,
+        it: DriveIterator,
+        stopped: str | None,
+        tripped: bool = False,
     ) -> SessionResult:
         """The end of a session: the error budget (after a second play of the
         best drive when asked for and nothing tripped), then the summary."""
@@ -247,7 +252,7 @@ class SessionRunner:
         return self.summary(it, True, stopped, tripped or self.repeat_tripped)
 
     def error_budget(
-        self, driver: RigDriver, it: DriveIterator, best: int, *, replay: bool
+        self, driver: RigDriver | None, it: DriveIterator, best: int, *, replay: bool
     ) -> dict[str, Any]:
         """The best iteration's error budget, after the best drive's second play."""
         bdir = ses.iteration_dir(self.path, best)
@@ -256,15 +261,17 @@ class SessionRunner:
             repeat = self.repeat(driver, read_th(bdir / ses.DRIVE_FILE, "/drive"), best)
         return session_budget(self.path, it, best, repeat)
 
-    def repeat_wanted(self, driver: RigDriver) -> bool:
+    def repeat_wanted(self, driver: RigDriver | None) -> bool:
         """``repeat_best``: always, never, or in virtual time only (auto)."""
         from rigctl.runtime.loop import clock_for
 
         if self.settings.repeat_best != "auto":
             return self.settings.repeat_best == "always"
+        if driver is None:  # the rig in a real-time process: its clock's kind
+            return self.clock == "virtual"
         return not clock_for(driver, self.play_options.get("clock")).realtime
 
-    def repeat(self, driver: RigDriver, drive: TimeHistory, best: int) -> TimeHistory | None:
+    def repeat(self, driver: RigDriver | None, drive: TimeHistory, best: int) -> TimeHistory | None:
         """The best drive's second play (kept in the session; reused when it is
         of the same iteration); None when it tripped or could not be played."""
         path = self.path / REPEAT_FILE
@@ -291,7 +298,7 @@ class SessionRunner:
         write_th(path, "/response", played.response, {"iteration": str(best)})
         return played.response
 
-    def first_drive(self, driver: RigDriver, it: DriveIterator):
+    def first_drive(self, driver: RigDriver | None, it: DriveIterator):
         """Iteration 1: the FRF-inverse drive, the model drive, or both (auto)."""
         choice = self.settings.initial_drive
         model = self.target.model_drive

@@ -26,8 +26,10 @@ What
     driver is never activated, so nothing moves.
 
     :func:`rest_statistics` is the same judgement on readings already taken
-    (pure numerics); :class:`RestReading` stores into and reads from a
-    session's JSON.
+    (pure numerics); :func:`read_rest_rows` takes them from a rig held at
+    rest elsewhere (the supervised hold of a real-time process, through a
+    :data:`RestRows` callable), for a caller with no driver object of its
+    own; :class:`RestReading` stores into and reads from a session's JSON.
 
 Used by the iteration session before identification (the offsets are kept
 in ``session.json`` and reused on resume); free of CLI code so a bring-up
@@ -37,7 +39,7 @@ command and a long-running service can reuse it.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -56,9 +58,12 @@ __all__ = [
     "MIN_SAMPLES",
     "ChannelRest",
     "RestReading",
+    "RestRows",
+    "RestSource",
     "ZeroingError",
     "channel_rest",
     "read_at_rest",
+    "read_rest_rows",
     "rest_statistics",
 ]
 
@@ -74,6 +79,28 @@ DEFAULT_DRIFT_LIMIT = 1.0
 MIN_SAMPLES = 30
 #: The channel kinds judged and zeroed by default.
 ZEROED_KINDS = ("lvdt", "load")
+
+#: ``rows(frames)``: ``frames`` readings of every channel of the rig (in the
+#: rig's order) with the rig held at rest and supervised, evenly spaced, as an
+#: array of shape (frames, n_channels); raises
+#: :class:`~rigctl.errors.SafetyError` when the hold trips.
+RestRows = Callable[[int], np.ndarray]
+
+
+@dataclass(frozen=True)
+class RestSource:
+    """Readings of a rig held at rest elsewhere (no driver object here).
+
+    Attributes
+    ----------
+    rows : RestRows
+        Takes the readings (see :data:`RestRows`).
+    period_s : float
+        Time between two rows (s), e.g. the hold's ``service.hold_period_s``.
+    """
+
+    rows: RestRows
+    period_s: float
 
 
 class ZeroingError(InputError):
@@ -366,6 +393,63 @@ def read_at_rest(
         values[i] = frame.values[cols]
     reading = rest_statistics(
         values, [driver.channels[j] for j in cols], sample_rate_hz=fs, drift_limit=drift_limit
+    )
+    logger.info("%s", reading.message())
+    return reading
+
+
+def read_rest_rows(
+    rig: RigConfig,
+    source: RestSource,
+    *,
+    duration_s: float = DEFAULT_DURATION_S,
+    drift_limit: float = DEFAULT_DRIFT_LIMIT,
+) -> RestReading:
+    """Zero from readings of a rig held at rest by someone else.
+
+    The judgement of :func:`read_at_rest` (same channels, same refusals) on
+    ``rows``, for a caller whose rig is held in another process (its
+    supervised hold takes the readings; nothing is commanded here).
+
+    Parameters
+    ----------
+    rig : RigConfig
+        Its channels, in the order of the rows' columns.
+    source : RestSource
+        Where the readings at rest come from, and their period.
+    duration_s : float
+        Time held at rest (s): ``duration_s / source.period_s`` rows are read (at
+        least :data:`MIN_SAMPLES`).
+    drift_limit : float
+        See :func:`rest_statistics`.
+
+    Raises
+    ------
+    ZeroingError
+        See :func:`rest_statistics`; also for a bad ``duration_s`` or
+        period, or rows of the wrong shape.
+    SafetyError
+        What ``source.rows`` raised: the hold tripped while reading (a safety
+        event, not a bad reading, so it is not turned into a refusal here).
+    """
+    if not duration_s > 0:
+        raise ZeroingError(f"the zeroing time must be > 0 s, got {duration_s!r}")
+    period_s = float(source.period_s)
+    if not period_s > 0:
+        raise ZeroingError(f"the rest reading period must be > 0 s, got {period_s!r}")
+    n = max(MIN_SAMPLES, round(duration_s / period_s))
+    x = np.asarray(source.rows(n), dtype=float)
+    if x.ndim != 2 or x.shape != (n, len(rig.channels)):
+        raise ZeroingError(
+            f"the rest readings have shape {x.shape}, not ({n}, {len(rig.channels)}) "
+            f"(frames, channels of rig {rig.name!r})"
+        )
+    cols = [i for i, c in enumerate(rig.channels) if c.kind in ZEROED_KINDS]
+    reading = rest_statistics(
+        x[:, cols],
+        [rig.channels[i] for i in cols],
+        sample_rate_hz=1.0 / period_s,
+        drift_limit=drift_limit,
     )
     logger.info("%s", reading.message())
     return reading

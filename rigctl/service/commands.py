@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from drivers.base import State
-from rigctl.errors import CapabilityError, DriveLimitError, InputError
+from rigctl.errors import DriveLimitError, InputError
 from rigctl.iteration.identify import IdentifySettings, identify_rig, save_identification
 from rigctl.iteration.run import run_session
 from rigctl.iteration.update import IterationSettings
@@ -328,10 +328,7 @@ class CommandHandlers:
                 raise RequestError(f"no FRF of an identify job {frf_job!r}")
         n = optional_number(req.body, "max_iterations", 1, 100)
         assert svc.runner is not None
-        try:
-            options = svc.runner.session_options()
-        except CapabilityError as exc:
-            return False, str(exc), None
+        options = svc.runner.session_options()
         settings = IterationSettings.from_config(
             self.rig.iteration, max_iterations=None if n is None else int(n)
         )
@@ -363,6 +360,7 @@ class CommandHandlers:
                 driver=options["driver"],
                 on_event=on_event,
                 play_options={**options["play_options"], "consumers": monitor.consumers},
+                rest=options["rest"],
             )
             return res.to_dict()
 

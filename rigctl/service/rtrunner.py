@@ -9,7 +9,9 @@ service's process does: a stall of the Zenoh handlers, an upload, a slow
 recorder). The service's process only asks: it reads the hold's state with
 :meth:`~rigctl.runtime.rtprocess.RealtimeRunner.status`, and aborts through
 this runner's :attr:`supervisor`, which the run's relay passes on to the
-child within a millisecond.
+child within a millisecond. Identification and iteration sessions play
+through the child the same way; a session's zeroing reads the child's hold
+(:meth:`rest_rows`).
 
 The child watches the service's heartbeat (:mod:`rigctl.runtime.rtbeat`):
 a service that stops (SIGSTOP, a deadlock) for ``parent_timeout_s`` has a
@@ -25,11 +27,12 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from drivers.base import State
-from rigctl.errors import CapabilityError, RealtimeProcessError
+from rigctl.errors import RealtimeProcessError
 from rigctl.runtime.play import PlayResult, play_drive
 from rigctl.runtime.rtbeat import DEFAULT_PARENT_TIMEOUT_S
 from rigctl.runtime.rtprocess import RealtimeRunner
 from rigctl.runtime.safety import Supervisor, TripRecord
+from rigctl.runtime.zeroing import RestSource
 
 if TYPE_CHECKING:
     import numpy as np
@@ -163,12 +166,13 @@ class RealtimeServiceRunner:
         return self.play_options()
 
     def session_options(self) -> dict[str, Any]:
-        raise CapabilityError(
-            "iterate over the API needs the driver in the service's process (the session "
-            "zeroes, snapshots and restores it), and this service runs its rig in a real-time "
-            "process: start the service with --virtual on a simulated rig, or run "
-            "'rigctl iterate' standalone"
-        )
+        # No driver here: the session plays through the child, zeroes from its
+        # supervised hold and takes no state snapshots (rigctl.iteration.run).
+        return {
+            "driver": None,
+            "play_options": self.play_options(),
+            "rest": RestSource(self.rest_rows, self.rig.service.hold_period_s),
+        }
 
     def settle(self) -> None:
         # The child re-arms its hold after every run; what it found is in its status.

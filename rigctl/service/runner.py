@@ -99,7 +99,9 @@ class Runner(Protocol):
         ...
 
     def session_options(self) -> dict[str, Any]:
-        """``driver`` and ``play_options`` of :func:`rigctl.iteration.run.run_session`."""
+        """``driver``, ``play_options`` and ``rest`` of
+        :func:`rigctl.iteration.run.run_session` (``driver`` None and ``rest``
+        the hold's readings when the rig is in another process)."""
         ...
 
     def close(self) -> None:
@@ -147,7 +149,7 @@ class InProcessRunner:
         return {"driver": self.driver, **self.play_options()}
 
     def session_options(self) -> dict[str, Any]:
-        return {"driver": self.driver, "play_options": self.play_options()}
+        return {"driver": self.driver, "play_options": self.play_options(), "rest": None}
 
     def run(
         self,

@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 
 from drivers.base import State
-from rigctl.errors import DriverStateError, InputError
-from rigctl.runtime.zeroing import RestReading, ZeroingError, read_at_rest, rest_statistics
+from rigctl.errors import DriverStateError, InputError, SafetyError
+from rigctl.runtime.zeroing import (
+    RestReading,
+    RestSource,
+    ZeroingError,
+    read_at_rest,
+    read_rest_rows,
+    rest_statistics,
+)
 from rigctl.signals import Channel
 from tests.rig_double import LagRig
 
@@ -162,3 +169,65 @@ def test_a_session_on_a_settling_rig_stops_before_identification(rig_config, tmp
     assert not (tmp_path / "s" / "frf.mcap").exists()
     assert not (tmp_path / "s" / "iter-001").exists()
     drv.close()
+
+
+class _HeldRows:
+    """Rows of a rig held elsewhere: every channel, a known mean per channel."""
+
+    def __init__(self, rig, means: dict[str, float], noise: float = 1e-5, drift=None):
+        self.rig, self.means, self.noise, self.drift = rig, means, noise, drift or {}
+        self.asked: list[int] = []
+
+    def __call__(self, frames: int) -> np.ndarray:
+        self.asked.append(frames)
+        rng = np.random.default_rng(3)
+        ramp = np.linspace(0.0, 1.0, frames)
+        cols = [
+            self.means.get(c.name, 0.0)
+            + self.noise * rng.standard_normal(frames)
+            + self.drift.get(c.name, 0.0) * ramp
+            for c in self.rig.channels
+        ]
+        return np.column_stack(cols)
+
+
+def test_read_rest_rows_judges_the_lvdt_and_load_columns_of_a_rig_held_elsewhere(rig_config):
+    means = {c.name: 0.001 * (i + 1) for i, c in enumerate(rig_config.channels)}
+    rows = _HeldRows(rig_config, means)
+    r = read_rest_rows(rig_config, RestSource(rows, 0.01), duration_s=2.0)
+    assert rows.asked == [200]  # 2 s at 10 ms
+    judged = [c.name for c in rig_config.channels if c.kind in ("lvdt", "load")]
+    assert list(r.channels) == judged
+    for name in judged:  # 200 rows with 10 um noise: within 4 standard errors
+        assert r.channels[name].mean == pytest.approx(means[name], abs=4e-5 / np.sqrt(200))
+    assert r.n_samples == 200 and r.duration_s == pytest.approx(2.0)
+    # a short zeroing still reads the fewest rows the judgement accepts
+    read_rest_rows(rig_config, RestSource(rows, 0.01), duration_s=0.05)
+    assert rows.asked[-1] == 30
+
+
+def test_read_rest_rows_refuses_drift_nan_a_bad_shape_and_passes_a_hold_trip_on(rig_config):
+    lvdt = next(c.name for c in rig_config.channels if c.kind == "lvdt")
+    drifting = _HeldRows(rig_config, {}, drift={lvdt: 1e-3})
+    with pytest.raises(ZeroingError, match=f"{lvdt}.*drifted"):
+        read_rest_rows(rig_config, RestSource(drifting, 0.01))
+
+    def nan_rows(frames):
+        x = _HeldRows(rig_config, {})(frames)
+        x[5, [c.name for c in rig_config.channels].index(lvdt)] = np.nan
+        return x
+
+    with pytest.raises(ZeroingError, match=f"{lvdt}.*non-finite"):
+        read_rest_rows(rig_config, RestSource(nan_rows, 0.01))
+    with pytest.raises(ZeroingError, match="shape"):
+        read_rest_rows(rig_config, RestSource(lambda n: np.zeros((n, 1)), 0.01))
+    with pytest.raises(ZeroingError, match="period"):
+        read_rest_rows(rig_config, RestSource(drifting, 0.0))
+    with pytest.raises(ZeroingError, match="zeroing time"):
+        read_rest_rows(rig_config, RestSource(drifting, 0.01), duration_s=0.0)
+
+    def tripping(frames):
+        raise SafetyError("hold tripped: middle_lvdt over its limit")
+
+    with pytest.raises(SafetyError, match="hold tripped"):
+        read_rest_rows(rig_config, RestSource(tripping, 0.01))
