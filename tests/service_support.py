@@ -40,7 +40,13 @@ def write_drive(path: Path, duration_s: float, amp: float = 0.01, f: float = 2.0
 
 
 def write_rig(
-    path: Path, folder: Path, port: int, *, lease_s: float = 1.0, extra: str = ""
+    path: Path,
+    folder: Path,
+    port: int,
+    *,
+    lease_s: float = 1.0,
+    extra: str = "",
+    service_extra: str = "",
 ) -> Path:
     path.write_text(
         "[monitoring]\n"
@@ -51,6 +57,7 @@ def write_rig(
         f'lock_dir = "{folder / "lock"}"\n'
         f"lease_timeout_s = {lease_s}\n"
         "zero_frames = 50\n"
+        f"{service_extra}"
     )
     return path
 

@@ -13,10 +13,23 @@ from tests.service_support import Service, free_port, write_rig
 def service_factory(tmp_path):
     started: list[Service] = []
 
-    def make(*args: str, lease_s: float = 1.0, extra: str = "", folder: Path | None = None):
+    def make(
+        *args: str,
+        lease_s: float = 1.0,
+        extra: str = "",
+        service_extra: str = "",
+        folder: Path | None = None,
+    ):
         folder = folder or tmp_path
         port = free_port()
-        cfg = write_rig(folder / "rig.toml", folder, port, lease_s=lease_s, extra=extra)
+        cfg = write_rig(
+            folder / "rig.toml",
+            folder,
+            port,
+            lease_s=lease_s,
+            extra=extra,
+            service_extra=service_extra,
+        )
         svc = Service(folder, cfg, port, *args)
         started.append(svc)
         svc.wait_ready()
