@@ -18,14 +18,13 @@ is one aligned 8-byte store.
 from __future__ import annotations
 
 import contextlib
-import sys
 import threading
 import time
 from multiprocessing import shared_memory
 
 import numpy as np
 
-from rigctl.runtime.shm_ring import _untracked
+from rigctl.runtime.shm_ring import attach_segment
 
 __all__ = ["DEFAULT_PARENT_TIMEOUT_S", "ParentBeat"]
 
@@ -59,12 +58,7 @@ class ParentBeat:
 
     @classmethod
     def attach(cls, name: str) -> ParentBeat:
-        if sys.version_info >= (3, 13):
-            shm = shared_memory.SharedMemory(name=name, track=False)
-        else:
-            with _untracked():
-                shm = shared_memory.SharedMemory(name=name)
-        return cls(shm, owner=False)
+        return cls(attach_segment(name), owner=False)
 
     def beat(self) -> None:
         """One beat (the parent): the time, then the count."""

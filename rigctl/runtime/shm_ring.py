@@ -44,7 +44,7 @@ import numpy as np
 if TYPE_CHECKING:
     from rigctl.runtime.blocks import SampleBlock
 
-__all__ = ["BLOCK", "FINISH", "MESSAGE", "MIN_MESSAGE_BYTES", "PHASES", "ShmRing"]
+__all__ = ["BLOCK", "FINISH", "MESSAGE", "MIN_MESSAGE_BYTES", "PHASES", "ShmRing", "attach_segment"]
 
 MAGIC = 0x5249_4743_5452_4C31  # "RIGCTRL1"
 VERSION = 1
@@ -73,6 +73,15 @@ def _untracked():
         yield
     finally:
         resource_tracker.register = register
+
+
+def attach_segment(name: str) -> shared_memory.SharedMemory:
+    """The shared-memory segment another process created, attached without
+    taking ownership: this process's resource tracker must not unlink it."""
+    if sys.version_info >= (3, 13):
+        return shared_memory.SharedMemory(name=name, track=False)
+    with _untracked():
+        return shared_memory.SharedMemory(name=name)
 
 
 class ShmRing:
@@ -171,12 +180,7 @@ class ShmRing:
     @classmethod
     def attach(cls, name: str) -> ShmRing:
         """The ring another process created, by its shared-memory name."""
-        if sys.version_info >= (3, 13):
-            shm = shared_memory.SharedMemory(name=name, track=False)
-        else:
-            with _untracked():
-                shm = shared_memory.SharedMemory(name=name)
-        return cls(shm, owner=False)
+        return cls(attach_segment(name), owner=False)
 
     @property
     def name(self) -> str:
