@@ -224,15 +224,45 @@ class PutAt(BlockConsumer):
             self.sent = True
 
 
+class WaitsForTheAbort(Supervisor):
+    """A supervisor whose checks wait, once ``trigger`` has sent, for the abort to arrive.
+
+    In virtual time the loop can finish a 20 s drive before a loaded machine
+    delivers a Zenoh message; the wait makes the test about what the abort
+    does, not about how fast the network is.
+    """
+
+    def __init__(self, rig: RigConfig) -> None:
+        super().__init__(rig)
+        self.trigger: PutAt | None = None
+
+    def _await_abort(self, time_s: float) -> None:
+        trigger = self.trigger
+        if trigger is None or self.abort_requested:
+            return
+        if time_s > 12.0:  # block 80 is long queued: its consumer must send it
+            wait_for(lambda: trigger.sent, what="the consumer to send the abort")
+        if trigger.sent:
+            wait_for(lambda: self.abort_requested, what="the abort to reach the supervisor")
+
+    def check(self, values, timestamp, *args, **kwargs):
+        self._await_abort(float(timestamp))
+        return super().check(values, timestamp, *args, **kwargs)
+
+    def check_block(self, values, timestamps, *args, **kwargs):
+        self._await_abort(float(timestamps[-1]))
+        return super().check_block(values, timestamps, *args, **kwargs)
+
+
 @pytest.mark.parametrize("which", ["deep [", "huge int in object", "binary garbage"])
 def test_a_malformed_abort_stops_a_running_play_and_the_recording_says_why(
     monitor, sender, tmp_path, which
 ):
     payload = next(p for n, p, _ in MALFORMED if n == which)
     rec = tmp_path / "abort.mcap"
-    sup = Supervisor(monitor.rig)
+    sup = WaitsForTheAbort(monitor.rig)
     monitor.attach(sup)
-    trigger = PutAt(sender, monitor.keys.abort, payload, seq=80)
+    trigger = sup.trigger = PutAt(sender, monitor.keys.abort, payload, seq=80)
     result = play_drive(
         monitor.rig,
         drive(20.0),
