@@ -90,6 +90,17 @@ class ServiceConfig(ConfigModel):
         description="who may take the lease when authentication is configured: 'cert:<CN>' "
         "for a mutual-TLS client certificate, a user name for user/password logins",
     )
+    # Well above the stalls measured in a loaded service process (up to
+    # 0.5 s), well below what a lab would tolerate of a rig left playing
+    # without its recorder.
+    parent_timeout_s: float = Field(
+        2.0,
+        ge=0.1,
+        le=60.0,
+        description="the real-time process takes its controlling process (the service, or "
+        "rigctl play in real time) as hung when it has not beaten for this long, and ramps a "
+        "moving rig to rest (s)",
+    )
     hold_period_s: float = Field(
         0.01,
         ge=0.001,

@@ -26,12 +26,8 @@ import numpy as np
 
 from rigctl.runtime.shm_ring import attach_segment
 
-__all__ = ["DEFAULT_PARENT_TIMEOUT_S", "ParentBeat"]
+__all__ = ["ParentBeat"]
 
-#: A parent that has not beaten for this long is hung (s). Well above the
-#: stalls measured in a loaded service process (up to 0.5 s), well below
-#: what a lab would tolerate of a rig left playing without its recorder.
-DEFAULT_PARENT_TIMEOUT_S = 2.0
 
 
 class ParentBeat:

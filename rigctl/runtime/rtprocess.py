@@ -47,13 +47,13 @@ import threading
 import time
 from multiprocessing.connection import wait as mp_wait
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
 
 from rigctl.errors import InputError, RealtimeProcessError
 from rigctl.runtime.blocks import SampleBlock
-from rigctl.runtime.rtbeat import DEFAULT_PARENT_TIMEOUT_S, ParentBeat
+from rigctl.runtime.rtbeat import ParentBeat
 from rigctl.runtime.rtchild import COMMAND_SIGNAL, child_main
 from rigctl.runtime.rterrors import rebuild_exception
 from rigctl.runtime.rtrelay import Relay, requester_details, start_consumers
@@ -108,10 +108,11 @@ class RealtimeRunner:
         Between runs the child holds the rig supervised at rest, a frame every
         ``hold_period_s`` (:class:`~rigctl.runtime.resthold.RestHold`; see
         :meth:`status`, :meth:`rest_rows`). None: the driver just waits.
-    parent_timeout_s : float or None
+    parent_timeout_s : float, "rig" or None
         A parent that has not beaten (:mod:`rigctl.runtime.rtbeat`) for this
-        long is hung: the child aborts a running drive with the ramp home
-        (source ``"parent"``) and, with a hold, holds. None: not watched.
+        long (s) is hung: the child aborts a running drive with the ramp home
+        (source ``"parent"``) and, with a hold, holds. "rig" (default): the
+        rig config's ``service.parent_timeout_s``. None: not watched.
     """
 
     def __init__(
@@ -126,7 +127,7 @@ class RealtimeRunner:
         journal: str | Path | None = None,
         poll_s: float = 0.001,
         hold_period_s: float | None = None,
-        parent_timeout_s: float | None = DEFAULT_PARENT_TIMEOUT_S,
+        parent_timeout_s: float | Literal["rig"] | None = "rig",
     ) -> None:
         if start_method not in START_METHODS:
             raise InputError(
@@ -142,7 +143,9 @@ class RealtimeRunner:
         self.journal = None if journal is None else str(journal)
         self.poll_s = float(poll_s)
         self.hold_period_s = hold_period_s
-        self.parent_timeout_s = parent_timeout_s
+        self.parent_timeout_s = (
+            rig.service.parent_timeout_s if parent_timeout_s == "rig" else parent_timeout_s
+        )
         self.beat: ParentBeat | None = None
         self._process: Any = None
         self._conn: Any = None

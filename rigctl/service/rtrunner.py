@@ -24,12 +24,11 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from drivers.base import State
 from rigctl.errors import RealtimeProcessError
 from rigctl.runtime.play import PlayResult, play_drive
-from rigctl.runtime.rtbeat import DEFAULT_PARENT_TIMEOUT_S
 from rigctl.runtime.rtprocess import RealtimeRunner
 from rigctl.runtime.safety import Supervisor, TripRecord
 from rigctl.runtime.zeroing import RestSource
@@ -74,8 +73,9 @@ class RealtimeServiceRunner:
         The child makes the driver from ``rig.driver``.
     clock : {"realtime"} or None
         As :func:`rigctl.runtime.clock.clock_for` (evaluated in the child).
-    parent_timeout_s : float
-        See :class:`~rigctl.runtime.rtprocess.RealtimeRunner`.
+    parent_timeout_s : float or "rig"
+        See :class:`~rigctl.runtime.rtprocess.RealtimeRunner` (default: the
+        rig config's ``service.parent_timeout_s``).
     **options
         More :class:`RealtimeRunner` keyword arguments (``realtime_priority``...).
 
@@ -92,7 +92,7 @@ class RealtimeServiceRunner:
         rig: RigConfig,
         clock: str | None = None,
         *,
-        parent_timeout_s: float = DEFAULT_PARENT_TIMEOUT_S,
+        parent_timeout_s: float | Literal["rig"] = "rig",
         **options: Any,
     ) -> None:
         self.rig = rig

@@ -95,6 +95,10 @@ def _write(tmp_path: Path, text: str, name: str = "rig.toml") -> Path:
         ),
         ("[safety]\nmotion_filter_hz = 0\n", ["safety.motion_filter_hz", "greater than 0"]),
         (
+            "[service]\nparent_timeout_s = 0\n",
+            ["service.parent_timeout_s", "greater than or equal to 0.1", "0"],
+        ),
+        (
             "[safety]\nmotion_filter_hz = 300\n",
             ["safety.motion_filter_hz", "less than or equal to 200", "300"],
         ),

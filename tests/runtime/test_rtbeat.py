@@ -80,10 +80,10 @@ def test_a_stopped_parent_makes_the_child_ramp_home_and_hold(rig_config, tmp_pat
                     Path({str(ready)!r}).write_text(str(runner.pid))
 
         if __name__ == "__main__":
-            rig = load_rig_config(env={{}})
+            # the watchdog's timeout from the rig config (the default is 2 s)
+            rig = load_rig_config(env={{}}, overrides={{"service.parent_timeout_s": 0.5}})
             runner = RealtimeRunner(
-                rig, clock="realtime", journal={str(journal)!r}, hold_period_s=0.01,
-                parent_timeout_s=0.5,
+                rig, clock="realtime", journal={str(journal)!r}, hold_period_s=0.01
             )
             runner.start()
             before = runner.status()["hold"]["cycles"]
