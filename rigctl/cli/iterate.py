@@ -75,14 +75,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="drive update: the classic step with the identified FRF (the reference), "
         "the describing-function step from the Anderson-mixed "
         "last two iterations, or Newton steps on the vehicle model calibrated "
-        "from the iterations, then Anderson (default from the config: "
+        "from the iterations, then the secant and Anderson steps (default from the config: "
         "iteration.update)",
     )
     p.add_argument(
         "--model-steps",
         type=int,
         metavar="N",
-        help="newton update: model steps before Anderson takes over (default from the config: 2)",
+        help="newton update: model steps before the data-driven steps take over "
+        "(default from the config: 2)",
     )
     p.add_argument(
         "--initial-drive",

@@ -85,7 +85,7 @@ class IterationConfig(ConfigModel):
         ge=0,
         le=100,
         description="newton update: steps on the calibrated vehicle model "
-        "before the Anderson step takes over",
+        "before the data-driven (secant, Anderson) steps take over",
     )
     error_band_hz: tuple[float, float] | None = Field(
         None, description="band of the judged RMS error (Hz), inside band_hz; default band_hz"

@@ -15,8 +15,9 @@ from rigctl.iteration.updates.newton import DEFAULT_MODEL_STEPS
 
 __all__ = ["UPDATES", "IterationSettings"]
 
-#: The drive updates: the describing function after Anderson mixing, and
-#: Newton steps on the calibrated vehicle model then Anderson (the default).
+#: The drive updates: the classic step, the describing function after
+#: Anderson mixing, and Newton steps on the calibrated vehicle model then the
+#: secant and Anderson steps (the default).
 UPDATES = tuple(UPDATE_STEPS)
 
 

@@ -16,10 +16,12 @@ per channel), and proposes the next drive with
     the default: ``model_steps`` (2) Newton steps on the trailer's physical
     model calibrated from the pairs (vehicle factors and hardening springs,
     :mod:`rigctl.iteration.updates.newton`,
-    :mod:`rigctl.iteration.updates.model_step`), then the Anderson step. It
-    needs the middle and rear LVDTs as the target, an LVDT per suspension,
-    the posts' positions in the FRF and a vehicle with tyres; otherwise it
-    takes the Anderson step and says why;
+    :mod:`rigctl.iteration.updates.model_step`), then the secant step (the
+    classic step on an FRF that learns the test level from the drives
+    played, :mod:`rigctl.iteration.updates.secant`), then the Anderson step.
+    Its model needs the middle and rear LVDTs as the target, an LVDT per
+    suspension, the posts' positions in the FRF and a vehicle with tyres;
+    otherwise it goes on without the model steps and says why;
 ``classic``
     ``d_{k+1} = d_k + g H^-1 (target - response_k)``, ``H`` fixed
     (:mod:`rigctl.iteration.updates.classic`): the reference, and the last
@@ -33,9 +35,10 @@ describing step (stateless, from the base pair) and the classic step
 ``d + g H^-1 e`` (:mod:`rigctl.iteration.updates.classic`), then ever
 smaller classic steps. The first candidate whose own prediction is not
 worse than the pair it steps from is played. The ``adaptive`` (Broyden
-secant) and ``describing`` updates were dropped as choices: on the matrix
-of rig variants (``docs/notes/iterate-matrix.md``) neither reached the
-tolerance in more cases than ``anderson``.
+secant alone) and ``describing`` updates were dropped as choices: on the
+matrix of rig variants (``docs/notes/iterate-matrix.md``) neither reached
+the tolerance in more cases than ``anderson``; the secant FRF update came
+back as a step of ``newton``, where it raised the matrix's share.
 
 Whatever the update, every drive is faded to rest over its first and last
 ``fade_s`` seconds (the loop would otherwise ramp to the first sample before
@@ -79,6 +82,7 @@ from rigctl.iteration.updates.base import Candidate, DriveUpdate, PairHistory
 from rigctl.iteration.updates.classic import ClassicStep
 from rigctl.iteration.updates.describing import DescribingStep
 from rigctl.iteration.updates.model_step import ModelStep, start_model_step
+from rigctl.iteration.updates.secant import SecantStep
 from rigctl.signals import Channel, TimeHistory
 from rigctl.vehicle.onrig import RigVehicleModel
 
@@ -111,7 +115,7 @@ class DriveIterator:
         The rig's LVDT channels (one per suspension) and the posts' position
         channels (actuator order), for the ``newton`` update. Without them,
         or when the target is not the middle and rear LVDTs, ``newton``
-        takes the Anderson step from the start and says why in the first
+        goes on without its model steps and says why in the first
         iteration's notices.
     offsets : mapping of str to float, optional
         Readings at ride height (channel units, :mod:`rigctl.runtime.zeroing`),
@@ -181,13 +185,14 @@ class DriveIterator:
                 disagreement_limit_pct=settings.model_disagreement_limit_pct,
             )
             if why is not None:
-                self._notices.append(f"{why}: taking the Anderson step from the start")
+                self._notices.append(f"{why}: no model steps, the data-driven steps from the start")
         # The update's chain of steps (the registry), then smaller classic steps.
         steps: dict[str, Callable[[], DriveUpdate | None]] = {
             "model": lambda: self.model_step,
             "anderson": lambda: AndersonStep(self.frf, opts),
             "describing": lambda: DescribingStep(self.frf, opts),
             "classic": lambda: ClassicStep(self.frf, self.inverse),
+            "secant": lambda: SecantStep(self.frf, opts),
         }
         chain = (steps[name]() for name in UPDATE_STEPS[settings.update])
         self.steps: list[DriveUpdate] = [st for st in chain if st is not None]
@@ -299,7 +304,7 @@ class DriveIterator:
             if self.model_step is not None:
                 notices.append(
                     f"iteration {k}: no more model steps (the error grew); "
-                    f"continuing with the Anderson step"
+                    f"continuing with the data-driven steps"
                 )
                 self.steps = [st for st in self.steps if st is not self.model_step]
                 self.model_step = None

@@ -29,7 +29,6 @@ from rigctl.runtime.shm_ring import attach_segment
 __all__ = ["ParentBeat"]
 
 
-
 class ParentBeat:
     """The beat segment: :meth:`create` in the parent, :meth:`attach` in the child."""
 

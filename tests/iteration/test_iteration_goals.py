@@ -199,16 +199,19 @@ def test_a_sim_vehicle_far_from_the_configured_one_gets_no_model_step(
         for f in ("front", "middle", "rear"):
             assert f"{f} stiffness {bound}" in msg, msg
         assert "fit residual" in msg and "above the limit 15%" in msg
-    # The model changed nothing: what was played is what the data-driven
-    # update (Anderson) plays on its own, iteration by iteration.
+    # The model changed nothing: up to the first step that needs two played
+    # pairs (the secant one), what was played is what the data-driven update
+    # (Anderson) plays on its own.
     alone = _run(
         rig, EXAMPLE_TARGET, frf, tmp_path / "anderson", update="anderson", max_iterations=4
     )
     worst = [max(h["rms_error_pct"].values()) for h in res.history]
-    np.testing.assert_allclose(
-        worst, [max(h["rms_error_pct"].values()) for h in alone.history], rtol=1e-9
-    )
+    alone_worst = [max(h["rms_error_pct"].values()) for h in alone.history]
+    np.testing.assert_allclose(worst[:2], alone_worst[:2], rtol=1e-9)
     assert worst[1] < 0.8 * worst[0]
+    # and then the secant step does no worse than Anderson alone (x0.5:
+    # 3.9 against 5.8% at iteration 4; x1.8: 12.8 against 12.8%)
+    assert worst[-1] <= 1.02 * alone_worst[-1], (worst, alone_worst)
     if scale < 1:
         assert all(b <= a for a, b in pairwise(worst)), worst
     # (x1.8: the target needs some 250 m/s^2 of the rear post against its

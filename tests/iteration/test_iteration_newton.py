@@ -258,7 +258,7 @@ def test_the_iterator_takes_model_steps_then_anderson_and_replays_identically(
     assert [st.worst_rms_error_pct for st in steps2] == errs and np.array_equal(last, last2)
 
 
-def test_without_a_vehicle_model_newton_says_so_and_takes_the_anderson_step(frf, truth):
+def test_without_a_vehicle_model_newton_says_so_and_takes_the_data_driven_steps(frf, truth):
     target = band_limited_target(FS, seconds=40.0)
     runs = {}
     for update in ("newton", "anderson"):
@@ -266,14 +266,20 @@ def test_without_a_vehicle_model_newton_says_so_and_takes_the_anderson_step(frf,
             frf, target, IterationSettings(update=update, tolerance_pct=0.01), list(DRIVES)
         )
         runs[update] = _iterate(it, truth, 3)
-    (steps, last), (_, last_a) = runs["newton"], runs["anderson"]
+    (steps, _), (steps_a, _) = runs["newton"], runs["anderson"]
     assert any(
         "the newton update needs a model of the vehicle on the rig" in m
-        and "taking the Anderson step from the start" in m
+        and "no model steps, the data-driven steps from the start" in m
         for m in steps[0].notices
     )
     assert not any("newton" in m for st in steps[1:] for m in st.notices)
-    assert np.array_equal(last, last_a)
+    # no model step: the second drive is Anderson's own first (describing)
+    # step; from the third on the secant step has two pairs to learn from
+    assert steps[0].next_step == steps_a[0].next_step == "describing"
+    assert np.array_equal(steps[0].next_drive.samples, steps_a[0].next_drive.samples)
+    assert "secant" in [st.next_step for st in steps]
+    # and it does better: 0.26% at iteration 3 against Anderson's 0.81%
+    assert steps[2].worst_rms_error_pct < 0.5 * steps_a[2].worst_rms_error_pct
 
 
 def test_a_calibration_names_what_makes_it_untrustworthy():

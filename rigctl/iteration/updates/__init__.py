@@ -5,6 +5,8 @@ gain in, a candidate drive and its own predicted error out):
 - :mod:`~rigctl.iteration.updates.model_step`: Newton steps on the trailer's
   physical model calibrated from the iterations
   (:mod:`~rigctl.iteration.updates.newton`), judged by the model;
+- :mod:`~rigctl.iteration.updates.secant`: the classic step on an FRF that
+  a secant (Broyden) update teaches the test level from the drives played;
 - :mod:`~rigctl.iteration.updates.anderson`: the describing step from the
   Anderson-mixed last two iterations;
 - :mod:`~rigctl.iteration.updates.describing`: the model re-fitted at the test
@@ -23,5 +25,5 @@ gain in, a candidate drive and its own predicted error out):
 UPDATE_STEPS: dict[str, tuple[str, ...]] = {
     "classic": ("classic",),
     "anderson": ("anderson", "describing", "classic"),
-    "newton": ("model", "anderson", "describing", "classic"),
+    "newton": ("model", "secant", "anderson", "describing", "classic"),
 }
