@@ -10,7 +10,9 @@ cannot run in virtual time exits 2 before anything moves. Exit 0 after a clean r
 1 after a trip or an abort, 2 on bad input or configuration.
 
 ``--service`` plays the drive through a running ``rigctl serve`` instead
-(:mod:`rigctl.cli.play_service`), with the same checks, output and exit codes.
+(:mod:`rigctl.cli.play_service`), with the same checks, output and exit codes;
+so does a plain ``rigctl play`` when the rig's lock is held by a service (a
+rig is never opened by two processes, and the service is the one that has it).
 """
 
 from __future__ import annotations
@@ -135,15 +137,29 @@ def _summary_lines(result, drive_path: str, rig_name: str) -> list[str]:
     return lines
 
 
-def _run_service(rig, args: argparse.Namespace) -> int:
+def _service_holding(rig) -> dict | None:
+    """The holder of the rig's lock when it is a ``rigctl serve``, else None."""
+    from rigctl.runtime.riglock import RigBusyError, RigLock
+
+    try:
+        RigLock(rig, "rigctl play").acquire().release()
+    except RigBusyError as exc:
+        if exc.holder and exc.holder.get("service"):
+            return exc.holder
+        raise
+    return None
+
+
+def _run_service(rig, args: argparse.Namespace, held_by: str | None = None) -> int:
     from rigctl.cli.play_service import play_through_service, summary_view
 
     if not args.service:
         raise InputError("--rig and --connect choose a service: add --service")
+    via = "with --service" if held_by is None else f"when {held_by} holds the rig"
     for flag, value in (("--output", args.output), ("--virtual/--realtime", args.clock)):
         if value is not None:
             raise InputError(
-                f"{flag} is the service's business with --service (its clock; its "
+                f"{flag} is the service's business {via} (its clock; its "
                 f"recording, whose path the result gives)"
             )
     rec, result = play_through_service(rig, args)
@@ -172,6 +188,15 @@ def run(args: argparse.Namespace) -> int:
     preflight(rig, drive, join=args.join)
     if args.service or args.rig or args.connect:
         return _run_service(rig, args)
+    holder = _service_holding(rig)
+    if holder is not None:
+        who = f"rigctl serve (pid {holder.get('pid', '?')})"
+        logger.warning("the rig is held by %s: playing %s through it", who, args.drive)
+        args.service = True
+        listen = holder.get("listen")
+        if isinstance(listen, list) and listen:
+            args.connect = [str(e) for e in listen]
+        return _run_service(rig, args, held_by=who)
     progress = None
     if not args.json and sys.stdout.isatty():
         progress = ProgressDisplay(sys.stdout)

@@ -1,4 +1,5 @@
-"""`rigctl play DRIVE --service` against a running `rigctl serve`, across
+"""`rigctl play DRIVE --service` (or a plain `rigctl play` while a service
+holds the rig) against a running `rigctl serve`, across
 processes on loopback: the same result object and exit codes as a standalone
 `rigctl play` (0 clean, 1 aborted, 2 a bad drive), the drive uploaded and the
 recording made on the service's side. Every subprocess is ended by its pid."""
@@ -55,6 +56,14 @@ def test_play_through_the_service_gives_play_s_result(service_factory, tmp_path)
     r = _play(svc, str(drive), "--service")  # endpoints from the rig file
     assert r.returncode == 0, r.stderr[-3000:]
     assert "played 1.500 s (1500 samples)" in r.stdout and "on the service: done" in r.stdout
+    # a plain play while the service holds the rig goes through it, and says so
+    r = _play(svc, str(drive))
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "on the service: done" in r.stdout
+    assert "the rig is held by rigctl serve (pid " in r.stderr and "through it" in r.stderr
+    r = _play(svc, str(drive), "-o", str(tmp_path / "mine.mcap"))
+    assert r.returncode == 2 and "--output is the service's business when rigctl serve" in r.stderr
+    assert not (tmp_path / "mine.mcap").exists()
 
 
 def test_an_abort_from_another_client_exits_1(service_factory, tmp_path):
