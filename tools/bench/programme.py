@@ -108,7 +108,9 @@ def resumption(out: Path, reference: dict) -> dict:
             for m in ("dlc", "fourth_power"):
                 worst = max(worst, abs(b[axle][m] - a[axle][m]) / abs(a[axle][m]))
     return {
-        "killed_in": victim,
+        # the step running when the kill landed (the victim may have finished
+        # in the second waited, and the next one begun)
+        "killed_in": ", ".join(k for k, st in at_kill.items() if st == "running") or "-",
         "done_at_kill": [k for k, s in at_kill.items() if s == "done"],
         "attempts": {k: after[k]["attempts"] for k in after},
         "redone": [k for k in after if after[k]["attempts"] > 1],
