@@ -437,7 +437,21 @@ def _play(
     for name, err in result.consumer_errors.items():
         logger.warning("consumer %s failed (the run went on): %s", name, err)
     if result.dropped_blocks:
-        logger.warning("%d blocks dropped by slow consumers", result.dropped_blocks)
+        # Name who dropped them: a recorder's drops (or the ring's, which every
+        # consumer misses) are gaps in the recording; a progress view's or a
+        # live publisher's are not (in virtual time the run outpaces them).
+        by = [f"{c.name} {c.dropped}" for c in sinks if c.dropped]
+        ring = result.dropped_blocks - sum(c.dropped for c in sinks)
+        if ring > 0:
+            by.append(f"the real-time process's ring {ring}")
+        gaps = ring > 0 or (recorder is not None and recorder.dropped > 0)
+        logger.log(
+            logging.WARNING if gaps else logging.INFO,
+            "%d blocks dropped by slow consumers (%s)%s",
+            result.dropped_blocks,
+            ", ".join(by),
+            "" if gaps or output is None else "; the recording is complete",
+        )
     if result.trip is not None:
         log_trip(result.trip)
     logger.info(
