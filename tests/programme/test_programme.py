@@ -175,12 +175,16 @@ def test_killed_mid_programme_resumes_without_redoing_finished_cases(whole, tmp_
     second = "as-configured/C-1/80kmh"
     try:
         deadline = time.monotonic() + 300
-        # killed while the second case iterates, the first one finished
-        while _state(out).get(second, {}).get("status") != "running":
+        # killed while the second case iterates, the first one finished: as
+        # soon as its session has begun its first iteration (a fixed wait
+        # after "running" let a fast machine finish the case before the kill)
+        first_iteration = out / "cases/as-configured/C-1-80kmh/session/iter-001"
+        while not (
+            _state(out).get(second, {}).get("status") == "running" and first_iteration.exists()
+        ):
             assert proc.poll() is None, proc.stderr.read().decode()
             assert time.monotonic() < deadline
-            time.sleep(0.02)
-        time.sleep(1.0)
+            time.sleep(0.005)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
     finally:

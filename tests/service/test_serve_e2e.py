@@ -152,16 +152,20 @@ def test_an_uploaded_drive_gets_the_pre_flight_of_one_on_disk(service_factory, t
             check=False,
         )
 
-    # a good drive on disk: refused by the rig lock, the service holds the rig
+    # a good drive on disk: the service holds the rig, so the play goes through
+    # it (the rig is never opened by two processes)
     disk = play_on_disk(ok)
-    assert disk.returncode == 1, disk.stderr
-    assert "open in rigctl serve (pid" in disk.stderr and "never opened by two" in disk.stderr
+    assert disk.returncode == 0, disk.stderr
+    assert "the rig is held by rigctl serve (pid" in disk.stderr and "through it" in disk.stderr
+    assert "on the service: done" in disk.stdout
     # a bad one: refused by pre-flight first (exit 2), before the lock is even asked
     disk = play_on_disk(fast)
     assert disk.returncode == 2
     message = disk.stderr.split("error: ", 1)[1].strip()
     with svc.client() as c:
         c.acquire()
+        last = c.status()["job"]  # the good drive's, played through the service
+        assert last["args"]["drive"] == "ok.mcap" and last["status"] == "done"
         put = c.upload(fast)
         assert put["preflight"]["ok"] is False
         # the same refusal, word for word, as rigctl play of the file on disk
@@ -169,7 +173,7 @@ def test_an_uploaded_drive_gets_the_pre_flight_of_one_on_disk(service_factory, t
         with pytest.raises(CommandRefused) as err:
             c.play("fast.mcap")
         assert err.value.reply["reason"] == f"pre-flight refused fast.mcap: {message}"
-        assert c.status()["job"] is None  # nothing queued, nothing moved
+        assert c.status()["job"]["id"] == last["id"]  # nothing queued, nothing moved
     svc.stop()
 
 
